@@ -1,0 +1,181 @@
+"""Pinhole cameras: conventions, intrinsics, pixel rays and projection.
+
+Internally every camera is stored in the OpenCV convention (x right, y down, looking down +z),
+so one code path generates rays and projects points. Pixel ``(i, j)`` is column ``i``, row
+``j``; its centre is at continuous coordinates ``(i + 0.5, j + 0.5)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+#: Right-multiplying a camera-to-world matrix given in a convention by this flip gives the
+#: OpenCV camera-to-world matrix (same centre, axes renamed).
+CONVENTION_TO_OPENCV: dict[str, np.ndarray] = {
+    "opencv": np.diag([1.0, 1.0, 1.0]),
+    "opengl": np.diag([1.0, -1.0, -1.0]),
+    "mitsuba": np.diag([-1.0, -1.0, 1.0]),
+}
+
+#: Tolerance on ``R^T R = I``, ``det R = 1`` and the last row for a rigid ``to_world``.
+RIGID_TOLERANCE = 1e-4
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera with square-pixel-free intrinsics, in the OpenCV convention.
+
+    Attributes:
+        name: unique camera name.
+        to_world: ``(4, 4) float64`` camera-to-world rigid transform (OpenCV axes).
+        fx, fy: focal lengths in pixels.
+        cx, cy: principal point in continuous pixel coordinates.
+        width, height: image size in pixels.
+        image: the observed radiance EXR, if any.
+        reference: an optional clean EXR, used only by reports.
+    """
+
+    name: str
+    to_world: np.ndarray
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    image: Path | None = None
+    reference: Path | None = field(default=None, compare=False)
+
+    @property
+    def center(self) -> np.ndarray:
+        """``(3,) float64`` camera centre in world space."""
+        return self.to_world[:3, 3]
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """``(3, 3) float64`` camera-to-world rotation (columns: x right, y down, z forward)."""
+        return self.to_world[:3, :3]
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """``(3, 3) float64`` pinhole matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def pixel_centers(self, rows: slice | None = None) -> np.ndarray:
+        """``(P, 2) float64`` centres of all pixels in raster order (row-major), or of ``rows``."""
+        rows = rows or slice(0, self.height)
+        j, i = np.mgrid[rows, 0 : self.width]
+        return np.stack([i.ravel() + 0.5, j.ravel() + 0.5], axis=-1).astype(np.float64)
+
+    def rays(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rays through continuous pixel coordinates.
+
+        Args:
+            pixels: ``(P, 2)`` float, ``(x, y)`` in pixels.
+
+        Returns:
+            ``origins: (P, 3) float64`` (the centre) and ``directions: (P, 3) float64``, unit.
+        """
+        pixels = np.asarray(pixels, dtype=np.float64)
+        local = np.empty((pixels.shape[0], 3))
+        local[:, 0] = (pixels[:, 0] - self.cx) / self.fx
+        local[:, 1] = (pixels[:, 1] - self.cy) / self.fy
+        local[:, 2] = 1.0
+        directions = local @ self.rotation.T
+        directions /= np.sqrt(np.einsum("ij,ij->i", directions, directions))[:, None]
+        origins = np.broadcast_to(self.center, directions.shape)
+        return origins, directions
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project world points into the image.
+
+        Args:
+            points: ``(N, 3)`` world positions.
+
+        Returns:
+            ``pixels: (N, 2) float64`` continuous ``(x, y)`` and ``depth: (N,) float64`` along
+            the optical axis (``<= 0`` behind the camera, where ``pixels`` is meaningless).
+        """
+        local = (np.asarray(points, dtype=np.float64) - self.center) @ self.rotation
+        depth = local[:, 2]
+        safe = np.where(depth > 0, depth, 1.0)
+        pixels = np.stack(
+            [self.fx * local[:, 0] / safe + self.cx, self.fy * local[:, 1] / safe + self.cy], -1
+        )
+        return pixels, depth
+
+
+def check_rigid(matrix: object, file: str | Path | None, field_name: str) -> np.ndarray:
+    """Parse a row-major 4x4 camera-to-world matrix and require it to be rigid.
+
+    Returns:
+        ``(4, 4) float64`` with its rotation snapped to the nearest orthonormal matrix.
+
+    Raises:
+        InputError: wrong shape, non-finite values, scale/shear, a reflection, or a last row
+            other than ``[0, 0, 0, 1]``; the message shows the offending numbers.
+    """
+    try:
+        m = np.asarray(matrix, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(file, field_name, f"must be a 4x4 list of numbers ({exc})") from exc
+    if m.shape != (4, 4):
+        raise InputError(file, field_name, f"must be a 4x4 matrix, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise InputError(file, field_name, "contains NaN or Inf")
+    if not np.allclose(m[3], [0, 0, 0, 1], atol=RIGID_TOLERANCE):
+        raise InputError(file, field_name, f"last row must be [0, 0, 0, 1], got {m[3].tolist()}")
+    r = m[:3, :3]
+    gram_error = float(np.abs(r.T @ r - np.eye(3)).max())
+    det = float(np.linalg.det(r))
+    if gram_error > RIGID_TOLERANCE or det < 0:
+        raise InputError(
+            file,
+            field_name,
+            "is not a rigid transform (rotation + translation): "
+            f"max |R^T R - I| = {gram_error:.3g}, det R = {det:.4g}",
+        )
+    # Snap to the nearest rotation, so rays and projection are exact inverses even when the
+    # file rounded the matrix.
+    u, _, vt = np.linalg.svd(r)
+    m[:3, :3] = u @ vt
+    m[3] = [0, 0, 0, 1]
+    return m
+
+
+def to_opencv(to_world: np.ndarray, convention: str) -> np.ndarray:
+    """Convert a camera-to-world matrix from ``convention`` to the OpenCV convention."""
+    out = to_world.copy()
+    out[:3, :3] = to_world[:3, :3] @ CONVENTION_TO_OPENCV[convention]
+    return out
+
+
+def focal_from_fov(fov_degrees: float, size_pixels: int) -> float:
+    """Focal length in pixels for a full field of view spanning ``size_pixels``."""
+    return 0.5 * size_pixels / math.tan(math.radians(fov_degrees) / 2.0)
+
+
+def check_intrinsics(
+    fx: float, fy: float, cx: float, cy: float, width: int, height: int, file, field_name: str
+) -> None:
+    """Require positive finite focal lengths and a principal point inside the image."""
+    values = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    for key, value in values.items():
+        if not math.isfinite(value):
+            raise InputError(file, f"{field_name}.{key}", f"must be finite, got {value}")
+    for key in ("fx", "fy"):
+        if values[key] <= 0:
+            raise InputError(file, f"{field_name}.{key}", f"must be > 0, got {values[key]}")
+    if not (0 <= cx <= width and 0 <= cy <= height):
+        raise InputError(
+            file,
+            field_name,
+            f"principal point ({cx}, {cy}) lies outside the {width}x{height} image "
+            "the EXR has: intrinsics and image size disagree",
+        )

@@ -1,0 +1,117 @@
+"""The ``drprep`` command line.
+
+    drprep preprocess configs/cornell_box.yaml --out out/cornell_box
+
+Bad input (a scene field, a mesh, an image) is reported as one line naming the file and the
+field, with exit status 2; the output folder is written under a temporary name and renamed only
+when complete, so a failed run leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ._atomic import atomic_directory
+from .errors import InputError
+from .formation import FormationConfig
+from .imageio import write_mask_png
+from .lighting import LightSamplingConfig
+from .pipeline import PreprocessConfig, preprocess
+from .raytracing import DEFAULT_CHUNK_RAYS
+from .report import build_report, write_report
+from .scene_yaml import load_scene
+
+POINTS_FILE = "points.pt"
+
+
+def run_preprocess(
+    config_path: str | Path,
+    out: str | Path,
+    config: PreprocessConfig | None = None,
+    progress: bool | None = None,
+) -> dict:
+    """Load a scene, preprocess it and write ``out/`` (points, masks, report).
+
+    Returns:
+        The report that was written to ``out/report.json``.
+    """
+    start = time.perf_counter()
+    scene = load_scene(config_path)
+    loaded = time.perf_counter()
+    points = preprocess(scene, config, progress=progress)
+    processed = time.perf_counter()
+    with atomic_directory(out) as tmp:
+        points.save(tmp / POINTS_FILE)
+        for name, view in zip(scene.camera_names, points.views, strict=True):
+            write_mask_png(tmp / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
+        written = time.perf_counter()
+        timings = {"load": loaded - start, "write": written - processed, "total": written - start}
+        report = build_report(scene, points, timings)
+        write_report(tmp / "report.json", report)
+    return report
+
+
+def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
+    lighting = LightSamplingConfig(
+        area_samples=args.light_samples, cos_min=args.cos_min, seed=args.seed
+    )
+    formation = FormationConfig(lighting=lighting, chunk_rays=args.chunk_rays, threads=args.threads)
+    return PreprocessConfig(formation=formation)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="drprep", description="Image preprocessing for differentiable rendering."
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    pre = commands.add_parser("preprocess", help="form DRPoints from a scene and its images")
+    pre.add_argument("config", type=Path, help="scene YAML")
+    pre.add_argument("--out", type=Path, required=True, help="output folder")
+    defaults = LightSamplingConfig()
+    pre.add_argument(
+        "--light-samples",
+        type=int,
+        default=defaults.area_samples,
+        help="shadow rays per area light and point, a perfect square (default %(default)s)",
+    )
+    pre.add_argument(
+        "--cos-min",
+        type=float,
+        default=defaults.cos_min,
+        help="grazing cut-off on cos(normal, light) (default %(default)s, the paper's)",
+    )
+    pre.add_argument("--seed", type=int, default=defaults.seed, help="light-sampling seed")
+    pre.add_argument("--chunk-rays", type=int, default=DEFAULT_CHUNK_RAYS, help="rays per batch")
+    pre.add_argument("--threads", type=int, default=None, help="threads (default: all cores)")
+    pre.add_argument("--no-progress", action="store_true", help="never show progress bars")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "preprocess":
+            config = _preprocess_config(args)
+            progress = False if args.no_progress else None
+            report = run_preprocess(args.config, args.out, config, progress=progress)
+            counts = report["counts"]
+            print(
+                f"{counts['points']} points, {counts['observations']} observations from "
+                f"{len(report['cameras'])} cameras in {report['seconds']['total']:.2f} s "
+                f"-> {args.out}"
+            )
+    except InputError as exc:
+        print(f"drprep: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # bad option values caught by the config dataclasses
+        print(f"drprep: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,369 @@
+"""Point formation (SPEC steps 1 and 2): from pixels to direct-lit, multi-view DRPoints.
+
+1. A ray through every pixel centre of every camera gives each camera's hit buffers.
+2. Cameras are visited in order. Each pixel of the visited camera that hits an object, holds a
+   valid radiance and is not yet held by a point gets shadow rays to every light; where any
+   light reaches it (:mod:`drprep_torch.lighting`), it becomes a new point.
+3. Each new point is offered to every other camera: it must face the camera (point, light and
+   camera on one side), project inside the image, see the camera unoccluded, and land on a
+   pixel that is free, valid and whose own centre ray hits the same object. The pixel then
+   holds the point (an observation); two points landing on one free pixel go to the one
+   nearest the pixel centre, so every pixel serves at most one point.
+
+Because step 2 only starts from free pixels, no surface spot becomes two points, and every
+direct-lit pixel ends up held by exactly one point.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .cameras import Camera
+from .lighting import SHADOW_SHORTEN, LightSamplingConfig, direct_illumination
+from .points import CameraView, DRPoints
+from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer, offset_ray_origin
+from .scene import Scene
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    """Parameters of point formation.
+
+    Attributes:
+        lighting: shadow-ray sampling (samples per area light, the 0.01 cosine cut-off, seed).
+        chunk_rays: rays per Embree call; bounds memory at any image size.
+        threads: ray-tracing threads (default: all cores).
+    """
+
+    lighting: LightSamplingConfig = field(default_factory=LightSamplingConfig)
+    chunk_rays: int = DEFAULT_CHUNK_RAYS
+    threads: int | None = None
+
+
+@dataclass
+class _Buffers:
+    """One camera's flat (H*W) hit buffers while points are being formed."""
+
+    object_id: np.ndarray
+    primitive_id: np.ndarray
+    position: np.ndarray  # float32
+    normal: np.ndarray  # float32, toward the camera
+    owner: np.ndarray
+    radiance: np.ndarray
+    valid: np.ndarray
+
+
+@dataclass
+class _Collected:
+    """Points and observations gathered camera by camera, assembled at the end."""
+
+    points: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    obs: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    count: int = 0
+
+    def add(self, store: dict[str, list[np.ndarray]], **arrays: np.ndarray) -> None:
+        for key, value in arrays.items():
+            store.setdefault(key, []).append(value)
+
+    def cat(self, store: dict[str, list[np.ndarray]], key: str, empty: np.ndarray) -> np.ndarray:
+        return np.concatenate(store[key]) if store.get(key) else empty
+
+
+class FormPoints:
+    """Transform from a :class:`Scene` to :class:`DRPoints` (SPEC steps 1-2).
+
+    Example:
+        >>> points = FormPoints(FormationConfig())(scene)   # doctest: +SKIP
+    """
+
+    def __init__(self, config: FormationConfig | None = None, progress: bool | None = None):
+        self.config = config or FormationConfig()
+        self.progress = progress
+
+    def __call__(self, scene: Scene) -> DRPoints:
+        return form_points(scene, self.config, progress=self.progress)
+
+    def __repr__(self) -> str:
+        return f"FormPoints({self.config})"
+
+
+def form_points(
+    scene: Scene, config: FormationConfig | None = None, progress: bool | None = None
+) -> DRPoints:
+    """Trace the scene's cameras and form direct-lit points with their observations.
+
+    Args:
+        scene: scene with cameras and images.
+        config: formation parameters (defaults: the paper's).
+        progress: show a progress bar (``None``: only on a terminal).
+
+    Returns:
+        DRPoints with position, normal, ids, light visibility and irradiance, the observations
+        of every camera that sees each point, and every camera's hit buffers. ``info`` holds
+        ray counts, Embree time and stage timings.
+    """
+    config = config or FormationConfig()
+    timings: Counter[str] = Counter()
+    total = 2 * len(scene.cameras)
+    with (
+        RayTracer(scene, config.chunk_rays, config.threads) as tracer,
+        tqdm(total=total, desc="points", unit="step", disable=_disable(progress)) as bar,
+    ):
+        start = time.perf_counter()
+        buffers = _trace_cameras(tracer, scene)
+        timings["primary"] += time.perf_counter() - start
+        bar.update(len(scene.cameras))
+        collected = _Collected()
+        for k, camera in enumerate(scene.cameras):
+            bar.set_postfix_str(camera.name)
+            _spawn_points(tracer, scene, k, buffers, collected, config, timings)
+            bar.update()
+        start = time.perf_counter()
+        points = _assemble(scene, buffers, collected)
+        timings["assemble"] += time.perf_counter() - start
+        points.info = {
+            "rays": dict(tracer.rays),
+            "embree_seconds": dict(tracer.embree_seconds),
+            "seconds": dict(timings),
+            "config": {
+                "area_samples": config.lighting.area_samples,
+                "cos_min": config.lighting.cos_min,
+                "seed": config.lighting.seed,
+                "chunk_rays": config.chunk_rays,
+                "threads": tracer.threads,
+            },
+        }
+    return points
+
+
+def _disable(progress: bool | None) -> bool | None:
+    return None if progress is None else not progress
+
+
+#: Pixels per primary-ray task: tasks of all cameras run on the tracer's threads.
+_PRIMARY_TASK_PIXELS = 1 << 15
+
+
+def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[_Buffers]:
+    """Every camera's hit buffers, from one ray through each pixel centre."""
+    tasks = []
+    for c, camera in enumerate(scene.cameras):
+        rows = max(1, min(tracer.chunk_rays, _PRIMARY_TASK_PIXELS) // camera.width)
+        tasks += [
+            (c, slice(r, min(r + rows, camera.height))) for r in range(0, camera.height, rows)
+        ]
+
+    def trace(task: tuple[int, slice]):
+        camera = scene.cameras[task[0]]
+        origins, directions = camera.rays(camera.pixel_centers(task[1]))
+        hits = tracer.intersect(origins, directions, kind="primary")
+        facing = np.sum(hits.normal * directions, axis=1) > 0
+        hits.normal[facing] *= -1
+        return hits
+
+    parts = tracer.map(trace, tasks)
+    buffers = []
+    for c, camera in enumerate(scene.cameras):
+        mine = [hits for (cam, _), hits in zip(tasks, parts, strict=True) if cam == c]
+
+        def cat(key: str, mine=mine) -> np.ndarray:
+            return np.concatenate([getattr(hits, key) for hits in mine])
+
+        buffers.append(
+            _Buffers(
+                object_id=cat("object_id"),
+                primitive_id=cat("primitive_id"),
+                position=cat("position"),
+                normal=cat("normal"),
+                owner=np.full(camera.height * camera.width, -1, np.int32),
+                radiance=scene.images[c].reshape(-1, 3),
+                valid=scene.valid[c].reshape(-1),
+            )
+        )
+    return buffers
+
+
+def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None:
+    """Form the new points of camera ``k`` and offer them to every other camera."""
+    src = buffers[k]
+    camera = scene.cameras[k]
+    candidates = np.flatnonzero((src.object_id >= 0) & src.valid & (src.owner < 0))
+    start = time.perf_counter()
+    visibility, irradiance = direct_illumination(
+        tracer, src.position[candidates], src.normal[candidates], scene.lights, config.lighting, k
+    )
+    timings["direct_light"] += time.perf_counter() - start
+    lit = (visibility > 0).any(axis=1)
+    pix = candidates[lit]
+    if pix.size == 0:
+        return
+    ids = collected.count + np.arange(pix.size, dtype=np.int64)
+    collected.count += pix.size
+    src.owner[pix] = ids
+    collected.add(
+        collected.points,
+        position=src.position[pix],
+        normal=src.normal[pix],
+        object_id=src.object_id[pix],
+        primitive_id=src.primitive_id[pix],
+        visibility=visibility[lit],
+        irradiance=irradiance[lit],
+    )
+    pixel_xy = np.stack([pix % camera.width, pix // camera.width], axis=-1).astype(np.float32) + 0.5
+    collected.add(
+        collected.obs,
+        point=ids,
+        camera=np.full(pix.size, k, np.int32),
+        pixel=pixel_xy,
+        radiance=src.radiance[pix],
+    )
+    start = time.perf_counter()
+    position, normal = src.position[pix], src.normal[pix]
+    new = _NewPoints(
+        ids,
+        position,
+        normal,
+        src.object_id[pix],
+        offset_ray_origin(position, normal),
+        np.einsum("ij,ij->i", normal.astype(np.float64), position),
+    )
+
+    def claim(c: int) -> list[dict[str, np.ndarray]]:
+        # Chunks in order: a later chunk sees the pixels an earlier one claimed. Cameras are
+        # independent (each writes only its own buffers), so they run in parallel.
+        return [
+            _claim_pixels(tracer, scene.cameras[c], c, buffers[c], new.part(slice(s, s + step)))
+            for s in range(0, pix.size, step)
+        ]
+
+    step = config.chunk_rays
+    others = [c for c in range(len(scene.cameras)) if c != k]
+    for found in tracer.map(claim, others):
+        for obs in found:
+            collected.add(collected.obs, **obs)
+    timings["visibility"] += time.perf_counter() - start
+
+
+@dataclass
+class _NewPoints:
+    """The points a camera just formed, gathered once for every camera they are offered to."""
+
+    ids: np.ndarray  # (n,) int64
+    position: np.ndarray  # (n, 3) float32
+    normal: np.ndarray  # (n, 3) float32, toward the lit side
+    object_id: np.ndarray  # (n,) int32
+    origin: np.ndarray  # (n, 3) float32, offset off the surface for visibility rays
+    normal_dot_position: np.ndarray  # (n,) float64, so facing a camera is one mat-vec
+
+    def part(self, sl: slice) -> _NewPoints:
+        return _NewPoints(*(getattr(self, f)[sl] for f in self.__dataclass_fields__))
+
+
+def _claim_pixels(tracer, camera: Camera, c: int, dst: _Buffers, new: _NewPoints) -> dict:
+    """Give camera ``c``'s free pixels to the new points that it sees.
+
+    Returns:
+        The new observations, as arrays for :meth:`_Collected.add`.
+    """
+    xy, depth = camera.project(new.position)
+    inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < camera.width)
+    inside &= (xy[:, 1] >= 0) & (xy[:, 1] < camera.height)
+    cand = np.flatnonzero(inside)
+    facing = new.normal[cand] @ camera.center > new.normal_dot_position[cand]
+    cand = cand[facing]
+    column, row = np.floor(xy[cand, 0]).astype(np.int64), np.floor(xy[cand, 1]).astype(np.int64)
+    q = row * camera.width + column
+    free = (dst.owner[q] < 0) & dst.valid[q] & (dst.object_id[q] == new.object_id[cand])
+    cand, q = cand[free], q[free]
+    if cand.size:
+        # Unnormalised directions to the camera centre: the segment ends at t = 1.
+        seg = camera.center.astype(np.float32) - new.origin[cand]
+        tmax = np.full(cand.size, 1.0 - SHADOW_SHORTEN, np.float32)
+        visible = ~tracer.occluded(new.origin[cand], seg, tmax, kind="visibility")
+        cand, q = cand[visible], q[visible]
+    if cand.size:
+        # Two points on one free pixel: the one nearest the pixel centre wins, then the lower
+        # id (a stable sort of candidates already in id order). Only clashing pixels are sorted.
+        clash = np.bincount(q, minlength=camera.width * camera.height)[q] > 1
+        if clash.any():
+            idx = np.flatnonzero(clash)
+            centre = np.stack([q[idx] % camera.width, q[idx] // camera.width], axis=-1) + 0.5
+            off_centre = np.sum((xy[cand[idx]] - centre) ** 2, axis=1)  # < 0.5: key stays in q
+            order = idx[np.argsort(q[idx] + off_centre, kind="stable")]
+            first = np.ones(order.size, bool)
+            first[1:] = q[order][1:] != q[order][:-1]
+            keep = np.sort(np.concatenate([np.flatnonzero(~clash), order[first]]))
+            cand, q = cand[keep], q[keep]
+        dst.owner[q] = new.ids[cand]
+    return {
+        "point": new.ids[cand],
+        "camera": np.full(cand.size, c, np.int32),
+        "pixel": xy[cand].astype(np.float32),
+        "radiance": dst.radiance[q],
+    }
+
+
+def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> DRPoints:
+    n_lights = len(scene.lights)
+    pts, obs = collected.points, collected.obs
+    point = collected.cat(obs, "point", np.zeros(0, np.int64))
+    camera = collected.cat(obs, "camera", np.zeros(0, np.int32))
+    order = np.argsort(point * len(scene.cameras) + camera, kind="stable")
+    n = collected.count
+    offsets = np.zeros(n + 1, np.int64)
+    offsets[1:] = np.cumsum(np.bincount(point, minlength=n))
+    radiance = collected.cat(obs, "radiance", np.zeros((0, 3), np.float32))[order]
+    m = len(order)
+
+    def t(array: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(array)).to(dtype)
+
+    views = []
+    for cam, b in zip(scene.cameras, buffers, strict=True):
+        shape = (cam.height, cam.width)
+        views.append(
+            CameraView(
+                object_id=t(b.object_id.reshape(shape), torch.int32),
+                primitive_id=t(b.primitive_id.reshape(shape), torch.int32),
+                position=t(b.position.reshape(*shape, 3), torch.float32),
+                normal=t(b.normal.reshape(*shape, 3), torch.float32),
+                point=t(b.owner.reshape(shape), torch.int32),
+                radiance=t(b.radiance.reshape(*shape, 3), torch.float32),
+                valid=t(b.valid.reshape(shape), torch.bool),
+            )
+        )
+    return DRPoints(
+        position=t(collected.cat(pts, "position", np.zeros((0, 3))), torch.float32),
+        normal=t(collected.cat(pts, "normal", np.zeros((0, 3))), torch.float32),
+        object_id=t(collected.cat(pts, "object_id", np.zeros(0)), torch.int32),
+        primitive_id=t(collected.cat(pts, "primitive_id", np.zeros(0)), torch.int32),
+        light_visibility=t(
+            collected.cat(pts, "visibility", np.zeros((0, n_lights))), torch.float32
+        ),
+        irradiance=t(collected.cat(pts, "irradiance", np.zeros((0, n_lights, 3))), torch.float32),
+        obs_offsets=t(offsets, torch.int64),
+        obs_camera=t(camera[order], torch.int32),
+        obs_pixel=t(
+            collected.cat(obs, "pixel", np.zeros((0, 2), np.float32))[order], torch.float32
+        ),
+        obs_radiance=t(radiance, torch.float32),
+        obs_noisy=torch.zeros(m, dtype=torch.bool),
+        obs_highlight=torch.zeros(m, dtype=torch.uint8),
+        obs_mixed=torch.zeros(m, dtype=torch.bool),
+        obs_denoised=t(radiance.copy(), torch.float32),
+        score=torch.zeros(n, dtype=torch.float32),
+        selected=torch.ones(n, dtype=torch.bool),
+        views=views,
+        camera_to_world=t(np.stack([c.to_world for c in scene.cameras]), torch.float32),
+        intrinsics=t(np.array([[c.fx, c.fy, c.cx, c.cy] for c in scene.cameras]), torch.float32),
+        object_names=scene.object_names,
+        camera_names=scene.camera_names,
+        light_names=scene.light_names,
+        scene_hash=scene.content_hash,
+    )

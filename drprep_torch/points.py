@@ -1,0 +1,266 @@
+"""DRPoints: the struct of tensors every stage takes and returns.
+
+N points, M observations grouped by point in CSR form (``obs_offsets``), plus each camera's
+per-pixel hit buffers (:class:`CameraView`) that the neighbourhood-based stages read. The
+fields are those of SPEC.md's DRPoints table; see there for their meaning.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import torch
+
+from ._atomic import atomic_file
+from .errors import InputError
+
+#: Bumped whenever the saved layout changes; older files are refused, not misread.
+FORMAT_VERSION = 1
+_FORMAT_NAME = "drprep_torch.DRPoints"
+
+#: obs_highlight codes.
+HIGHLIGHT_NONE, HIGHLIGHT_PHONG, HIGHLIGHT_MIRROR = 0, 1, 2
+
+
+@dataclass
+class CameraView:
+    """One camera's per-pixel buffers, ``(H, W)`` in raster order (row ``j``, column ``i``).
+
+    Attributes:
+        object_id: ``(H, W) int32`` object hit by the pixel-centre ray; -1 none, -2 a light.
+        primitive_id: ``(H, W) int32`` triangle within that object (index in its mesh file).
+        position: ``(H, W, 3) float32`` world hit point (0 where nothing was hit).
+        normal: ``(H, W, 3) float32`` unit geometric normal, turned toward this camera.
+        point: ``(H, W) int32`` the DRPoint that holds this pixel, -1 if none.
+        radiance: ``(H, W, 3) float32`` observed linear RGB; 0 where not ``valid``.
+        valid: ``(H, W) bool`` False where the image held NaN, ±Inf or a negative value.
+    """
+
+    object_id: torch.Tensor
+    primitive_id: torch.Tensor
+    position: torch.Tensor
+    normal: torch.Tensor
+    point: torch.Tensor
+    radiance: torch.Tensor
+    valid: torch.Tensor
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.object_id.shape)
+
+    @property
+    def direct(self) -> torch.Tensor:
+        """``(H, W) bool``: the pixel belongs to a point with direct illumination."""
+        return self.point >= 0
+
+    def to(self, device: torch.device | str) -> CameraView:
+        return CameraView(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+    def state(self) -> dict[str, torch.Tensor]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+_POINT_FIELDS = (
+    "position",
+    "normal",
+    "object_id",
+    "primitive_id",
+    "light_visibility",
+    "irradiance",
+    "score",
+    "selected",
+)
+_OBS_FIELDS = (
+    "obs_camera",
+    "obs_pixel",
+    "obs_radiance",
+    "obs_noisy",
+    "obs_highlight",
+    "obs_mixed",
+    "obs_denoised",
+)
+
+
+@dataclass
+class DRPoints:
+    """Direct-lit scene points and their observations from every camera that sees them.
+
+    Point fields (N = number of points, L = number of lights):
+        position: ``(N, 3) float32`` world-space hit point.
+        normal: ``(N, 3) float32`` unit geometric normal, on the lit side.
+        object_id: ``(N,) int32`` index into ``object_names``.
+        primitive_id: ``(N,) int32`` triangle index within the object's mesh file.
+        light_visibility: ``(N, L) float32`` unoccluded fraction of each light.
+        irradiance: ``(N, L, 3) float32`` direct irradiance from each light.
+        score: ``(N,) float32`` selection score (0 until selection runs).
+        selected: ``(N,) bool`` current selection (all True until selection runs).
+
+    Observation fields (M observations, those of point n at ``obs_offsets[n]:obs_offsets[n+1]``):
+        obs_offsets: ``(N + 1,) int64``.
+        obs_camera: ``(M,) int32`` camera index.
+        obs_pixel: ``(M, 2) float32`` continuous ``(x, y)`` of the point in that camera.
+        obs_radiance: ``(M, 3) float32`` observed RGB of the pixel holding it.
+        obs_noisy: ``(M,) bool``; obs_highlight: ``(M,) uint8`` (0, 1 = 20° cone, 2 = 5° cone);
+        obs_mixed: ``(M,) bool``; obs_denoised: ``(M, 3) float32`` (a copy of obs_radiance until
+        denoising runs).
+
+    Cameras (C) and provenance:
+        views: one :class:`CameraView` per camera.
+        camera_to_world: ``(C, 4, 4) float32`` OpenCV-convention camera-to-world.
+        intrinsics: ``(C, 4) float32`` ``fx, fy, cx, cy`` in pixels.
+        object_names, camera_names, light_names: names in index order.
+        scene_hash: :attr:`Scene.content_hash` of the scene the points were made from.
+    """
+
+    position: torch.Tensor
+    normal: torch.Tensor
+    object_id: torch.Tensor
+    primitive_id: torch.Tensor
+    light_visibility: torch.Tensor
+    irradiance: torch.Tensor
+    obs_offsets: torch.Tensor
+    obs_camera: torch.Tensor
+    obs_pixel: torch.Tensor
+    obs_radiance: torch.Tensor
+    obs_noisy: torch.Tensor
+    obs_highlight: torch.Tensor
+    obs_mixed: torch.Tensor
+    obs_denoised: torch.Tensor
+    score: torch.Tensor
+    selected: torch.Tensor
+    views: list[CameraView]
+    camera_to_world: torch.Tensor
+    intrinsics: torch.Tensor
+    object_names: list[str]
+    camera_names: list[str]
+    light_names: list[str]
+    scene_hash: str
+    info: dict = field(default_factory=dict)
+
+    @property
+    def num_points(self) -> int:
+        return int(self.position.shape[0])
+
+    @property
+    def num_observations(self) -> int:
+        return int(self.obs_camera.shape[0])
+
+    @property
+    def device(self) -> torch.device:
+        return self.position.device
+
+    @property
+    def obs_count(self) -> torch.Tensor:
+        """``(N,) int64`` number of cameras that observe each point."""
+        return self.obs_offsets[1:] - self.obs_offsets[:-1]
+
+    @property
+    def obs_point(self) -> torch.Tensor:
+        """``(M,) int64`` the point each observation belongs to."""
+        idx = torch.arange(self.num_points, device=self.obs_offsets.device)
+        return torch.repeat_interleave(idx, self.obs_count)
+
+    def replace(self, **changes: object) -> DRPoints:
+        """A shallow copy with some fields replaced (stages return new DRPoints this way)."""
+        return dataclasses.replace(self, **changes)
+
+    def to(self, device: torch.device | str) -> DRPoints:
+        """Every tensor, the camera views' included, on ``device``."""
+        moved = {name: getattr(self, name).to(device) for name in _POINT_FIELDS + _OBS_FIELDS}
+        return self.replace(
+            **moved,
+            obs_offsets=self.obs_offsets.to(device),
+            views=[v.to(device) for v in self.views],
+            camera_to_world=self.camera_to_world.to(device),
+            intrinsics=self.intrinsics.to(device),
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"DRPoints({self.num_points} points, {self.num_observations} observations, "
+            f"{len(self.camera_names)} cameras, {len(self.object_names)} objects, "
+            f"{len(self.light_names)} lights, device={self.device})"
+        )
+
+    # ---------------------------------------------------------------------------------------
+    # Persistence
+    # ---------------------------------------------------------------------------------------
+
+    def save(self, path: str | Path) -> Path:
+        """Write everything to one file (``torch.save``), atomically.
+
+        The file records the format version and the scene's content hash, so :meth:`load`
+        detects a stale or foreign file.
+        """
+        tensors = {name: getattr(self, name).cpu() for name in _POINT_FIELDS + _OBS_FIELDS}
+        tensors["obs_offsets"] = self.obs_offsets.cpu()
+        tensors["camera_to_world"] = self.camera_to_world.cpu()
+        tensors["intrinsics"] = self.intrinsics.cpu()
+        payload = {
+            "format": _FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "scene_hash": self.scene_hash,
+            "object_names": list(self.object_names),
+            "camera_names": list(self.camera_names),
+            "light_names": list(self.light_names),
+            "tensors": tensors,
+            "views": [{k: t.cpu() for k, t in v.state().items()} for v in self.views],
+            "info": self.info,
+        }
+        path = Path(path)
+        with atomic_file(path) as tmp:
+            torch.save(payload, tmp)
+        return path
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        scene_hash: str | None = None,
+        map_location: torch.device | str = "cpu",
+    ) -> DRPoints:
+        """Read a file written by :meth:`save`.
+
+        Args:
+            path: the file.
+            scene_hash: when given (``scene.content_hash``), the file must have been made from
+                that scene.
+            map_location: device for the tensors.
+
+        Raises:
+            InputError: not a DRPoints file, another format version, or another scene.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(path, "", "points file not found")
+        try:
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+        except Exception as exc:  # torch raises pickle/zip errors of many types
+            raise InputError(path, "", f"not a DRPoints file ({exc})") from exc
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT_NAME:
+            raise InputError(path, "format", "not a DRPoints file")
+        if payload.get("version") != FORMAT_VERSION:
+            raise InputError(
+                path,
+                "version",
+                f"written in format version {payload.get('version')}, this drprep_torch reads "
+                f"version {FORMAT_VERSION}: run `drprep preprocess` again",
+            )
+        if scene_hash is not None and payload["scene_hash"] != scene_hash:
+            raise InputError(
+                path,
+                "scene_hash",
+                f"made from another scene (hash {payload['scene_hash'][:12]}…, this scene is "
+                f"{scene_hash[:12]}…): the cache is stale, run `drprep preprocess` again",
+            )
+        return cls(
+            **payload["tensors"],
+            views=[CameraView(**v) for v in payload["views"]],
+            object_names=payload["object_names"],
+            camera_names=payload["camera_names"],
+            light_names=payload["light_names"],
+            scene_hash=payload["scene_hash"],
+            info=payload.get("info", {}),
+        )

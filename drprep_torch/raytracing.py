@@ -1,0 +1,247 @@
+"""Batched ray queries through Embree (embreex): closest hit and occlusion.
+
+One Embree scene holds every object and every occluding area light. Queries run in chunks of
+``chunk_rays`` rays, so memory stays bounded at any image size, on a small thread pool (embreex
+releases the GIL inside ``run``), and every call is counted by kind for the report.
+
+Secondary rays start on a surface. Their origins are pushed off it by a few units in the last
+place of each coordinate (Wächter & Binder, "A Fast and Robust Method for Avoiding
+Self-Intersection", Ray Tracing Gems, 2019), which works at any scene scale, unlike a fixed
+epsilon.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from embreex import mesh_construction, rtcore_scene
+
+from .scene import AreaLight, Scene
+
+#: Embree takes float32 rays.
+RAY_DTYPE = np.float32
+#: object_id of a primary hit on no geometry.
+HIT_NONE = -1
+#: object_id of a primary hit on an (occluding) area light.
+HIT_LIGHT = -2
+#: Rays per Embree call: bounds the memory of every query at any image size.
+DEFAULT_CHUNK_RAYS = 1 << 18
+
+# Wächter & Binder's constants, for float32 positions.
+_OFFSET_ORIGIN = 1.0 / 32.0
+_OFFSET_FLOAT_SCALE = 1.0 / 65536.0
+_OFFSET_INT_SCALE = 256.0
+
+
+def offset_ray_origin(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Move surface points off their surface, to the side ``normals`` point to.
+
+    Args:
+        points: ``(N, 3)`` positions on a surface.
+        normals: ``(N, 3)`` unit geometric normals, pointing to the side the ray leaves into.
+
+    Returns:
+        ``(N, 3) float32`` origins a few ulps off the surface, scale-independent.
+    """
+    p = np.ascontiguousarray(points, dtype=RAY_DTYPE)
+    n = np.asarray(normals, dtype=np.float64)
+    of_i = (_OFFSET_INT_SCALE * n).astype(np.int32)
+    p_i = (p.view(np.int32) + np.where(p < 0, -of_i, of_i)).view(RAY_DTYPE)
+    near_zero = np.abs(p) < _OFFSET_ORIGIN
+    return np.where(near_zero, p + RAY_DTYPE(_OFFSET_FLOAT_SCALE) * n.astype(RAY_DTYPE), p_i)
+
+
+@dataclass
+class Hits:
+    """Closest hits of a batch of rays.
+
+    Attributes:
+        object_id: ``(N,) int32`` object index, :data:`HIT_NONE` or :data:`HIT_LIGHT`.
+        light_id: ``(N,) int32`` area-light index where ``object_id == HIT_LIGHT``, else -1.
+        face: ``(N,) int32`` index into the hit mesh's (kept) faces, -1 on a miss.
+        primitive_id: ``(N,) int32`` the face's index in the user's mesh file, -1 on a miss.
+        t: ``(N,) float32`` hit distance (ray directions are unit), ``inf`` on a miss.
+        position: ``(N, 3) float32`` hit point re-evaluated from barycentrics (more accurate
+            than ``origin + t * direction`` far from the origin); 0 on a miss.
+        normal: ``(N, 3) float32`` unit geometric normal of the face, as wound (not flipped).
+    """
+
+    object_id: np.ndarray
+    light_id: np.ndarray
+    face: np.ndarray
+    primitive_id: np.ndarray
+    t: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+
+
+class RayTracer:
+    """Closest-hit and occlusion queries on the scene's objects and occluding lights.
+
+    Args:
+        scene: the scene; transparent lights (``occluder: false``) are not added.
+        chunk_rays: rays per Embree call.
+        threads: worker threads (default: all cores).
+
+    Attributes:
+        rays: how many rays were cast, by kind (``primary``, ``shadow``, ``visibility`` ...).
+        embree_seconds: time spent inside Embree calls, by kind (summed over threads when
+            calls run from :meth:`map`).
+    """
+
+    def __init__(
+        self, scene: Scene, chunk_rays: int = DEFAULT_CHUNK_RAYS, threads: int | None = None
+    ) -> None:
+        if chunk_rays < 1:
+            raise ValueError(f"chunk_rays must be >= 1, got {chunk_rays}")
+        self.chunk_rays = int(chunk_rays)
+        self.threads = int(threads or os.cpu_count() or 1)
+        self.rays: Counter[str] = Counter()
+        self.embree_seconds: Counter[str] = Counter()
+        self._embree = rtcore_scene.EmbreeScene(robust=True)
+        meshes, kinds = [], []
+        for i, obj in enumerate(scene.objects):
+            meshes.append(obj.mesh)
+            kinds.append((i, -1))
+        for i, light in enumerate(scene.lights):
+            if isinstance(light, AreaLight) and light.occluder:
+                meshes.append(light.mesh)
+                kinds.append((HIT_LIGHT, i))
+        for mesh in meshes:
+            mesh_construction.TriangleMesh(
+                self._embree,
+                np.ascontiguousarray(mesh.vertices, dtype=RAY_DTYPE),
+                np.ascontiguousarray(mesh.faces, dtype=np.int32),
+            )
+        self._geom_object = np.array([k[0] for k in kinds] + [HIT_NONE], dtype=np.int32)
+        self._geom_light = np.array([k[1] for k in kinds] + [-1], dtype=np.int32)
+        # One table of every face of every mesh (plus a dummy row for misses), indexed by
+        # face_offset[geomID] + primID, so hits are resolved with one gather per field.
+        self._face_offset = np.cumsum([0] + [len(m.faces) for m in meshes])
+        tri = np.concatenate([m.triangles for m in meshes] + [np.zeros((1, 3, 3))])
+        corners = (tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self._v0, self._e1, self._e2 = (c.astype(RAY_DTYPE) for c in corners)
+        normals = [m.face_normals for m in meshes] + [np.zeros((1, 3))]
+        self._face_normal = np.concatenate(normals).astype(RAY_DTYPE)
+        self._face_id = np.concatenate([m.face_ids for m in meshes] + [[-1]]).astype(np.int32)
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self._worker = threading.local()
+        self._lock = threading.Lock()
+
+    def map(self, fn: Callable, items: Iterable) -> list:
+        """``[fn(item) for item in items]`` on the tracer's threads, results in order.
+
+        Inside ``fn`` the tracer's own queries run on the calling thread, so array work in
+        ``fn`` (numpy releases the GIL) overlaps with Embree work of the other threads.
+        """
+        items = list(items)
+        if self._pool is None or len(items) < 2 or getattr(self._worker, "active", False):
+            return [fn(item) for item in items]
+
+        def run(item):
+            self._worker.active = True
+            try:
+                return fn(item)
+            finally:
+                self._worker.active = False
+
+        return list(self._pool.map(run, items))
+
+    def close(self) -> None:
+        """Stop the worker threads."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> RayTracer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _run(self, kind: str, origins, directions, **kwargs) -> list:
+        n = len(directions)
+        bounds = [(s, min(s + self.chunk_rays, n)) for s in range(0, n, self.chunk_rays)]
+        # Spread work over every thread even when one chunk would hold it all.
+        spread = self._pool is not None and not getattr(self._worker, "active", False)
+        if spread and len(bounds) < self.threads and n >= 2 * self.threads:
+            step = -(-n // self.threads)
+            bounds = [(s, min(s + step, n)) for s in range(0, n, step)]
+        dists = kwargs.pop("dists", None)
+
+        def call(bound: tuple[int, int]):
+            s, e = bound
+            o = np.ascontiguousarray(origins[s:e], dtype=RAY_DTYPE)
+            d = np.ascontiguousarray(directions[s:e], dtype=RAY_DTYPE)
+            extra = {} if dists is None else {"dists": np.ascontiguousarray(dists[s:e], RAY_DTYPE)}
+            return self._embree.run(o, d, **extra, **kwargs)
+
+        start = time.perf_counter()
+        serial = self._pool is None or len(bounds) == 1 or getattr(self._worker, "active", False)
+        results = [call(b) for b in bounds] if serial else list(self._pool.map(call, bounds))
+        elapsed = time.perf_counter() - start
+        with self._lock:
+            self.embree_seconds[kind] += elapsed
+            self.rays[kind] += n
+        return results
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, kind: str = "primary") -> Hits:
+        """Closest hit of each ray.
+
+        Args:
+            origins: ``(N, 3)`` ray origins.
+            directions: ``(N, 3)`` unit directions.
+            kind: the name this batch is counted under.
+        """
+        n = len(origins)
+        results = self._run(kind, origins, directions, output=1) if n else []
+
+        def field(key: str, dtype) -> np.ndarray:
+            return np.concatenate([r[key] for r in results]) if results else np.zeros(0, dtype)
+
+        geom, prim = field("geomID", np.int32), field("primID", np.int32)
+        u, v, tfar = field("u", RAY_DTYPE), field("v", RAY_DTYPE), field("tfar", RAY_DTYPE)
+        hit = geom >= 0
+        geom_index = np.where(hit, geom, len(self._geom_object) - 1)
+        row = np.where(hit, self._face_offset[geom_index] + prim, -1)  # -1: the dummy row
+        position = self._v0[row] + u[:, None] * self._e1[row] + v[:, None] * self._e2[row]
+        return Hits(
+            object_id=self._geom_object[geom_index],
+            light_id=self._geom_light[geom_index],
+            face=np.where(hit, prim, -1).astype(np.int32),
+            primitive_id=self._face_id[row],
+            t=np.where(hit, tfar, np.inf).astype(RAY_DTYPE),
+            position=np.where(hit[:, None], position, RAY_DTYPE(0)),
+            normal=self._face_normal[row],
+        )
+
+    def occluded(
+        self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray, kind: str = "shadow"
+    ) -> np.ndarray:
+        """Whether anything lies on each ray segment ``origin + t * direction, t in [0, tmax)``.
+
+        Args:
+            origins: ``(N, 3)`` ray origins (offset off their surface).
+            directions: ``(N, 3)`` directions, not necessarily unit: ``tmax`` is in their units.
+            tmax: ``(N,)`` segment ends; a negative value marks a ray that is not cast (it is
+                reported unoccluded and not counted).
+            kind: the name this batch is counted under.
+
+        Returns:
+            ``(N,) bool``.
+        """
+        if len(origins) == 0:
+            return np.zeros(0, bool)
+        results = self._run(kind, origins, directions, query="OCCLUDED", dists=tmax)
+        inactive = int(np.count_nonzero(np.asarray(tmax) < 0))
+        if inactive:
+            with self._lock:
+                self.rays[kind] -= inactive
+        return np.concatenate(results) != -1

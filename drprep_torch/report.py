@@ -1,0 +1,104 @@
+"""``report.json``: what preprocessing found and what it cost.
+
+Counts per camera and per object, excluded pixels by reason, rays by kind, Embree time and
+stage timings. Everything is plain JSON types so the file reads anywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ._atomic import atomic_file
+from .points import DRPoints
+from .raytracing import HIT_LIGHT
+from .scene import Scene
+
+
+def build_report(scene: Scene, points: DRPoints, timings: dict[str, float] | None = None) -> dict:
+    """Summarise a preprocessing run.
+
+    Args:
+        scene: the scene the points were made from.
+        points: the result.
+        timings: extra wall times in seconds (loading, writing) to record beside the stages'.
+
+    Returns:
+        A JSON-serialisable dict.
+    """
+    object_id = points.object_id.cpu().numpy()
+    obs_count = points.obs_count.cpu().numpy()
+    obs_object = np.repeat(object_id, obs_count)
+    cameras = {}
+    for cam, view, counts in zip(scene.cameras, points.views, scene.invalid_counts, strict=True):
+        hit = view.object_id.cpu().numpy()
+        cameras[cam.name] = {
+            "size": [cam.width, cam.height],
+            "pixels": int(hit.size),
+            "object_pixels": int((hit >= 0).sum()),
+            "light_pixels": int((hit == HIT_LIGHT).sum()),
+            "direct_pixels": int(view.direct.sum()),
+            "observations": int((points.obs_camera == scene.cameras.index(cam)).sum()),
+            "invalid_pixels": {
+                "nan": counts.nan,
+                "inf": counts.inf,
+                "negative": counts.negative,
+                "total": counts.total,
+            },
+        }
+    objects = {}
+    for index, obj in enumerate(scene.objects):
+        mine = object_id == index
+        objects[obj.name] = {
+            "points": int(mine.sum()),
+            "observations": int((obs_object == index).sum()),
+            "mean_cameras_per_point": float(obs_count[mine].mean()) if mine.any() else 0.0,
+            "triangles": len(obj.mesh.faces),
+            "dropped_degenerate_triangles": int(obj.mesh.dropped_faces),
+        }
+    info = points.info
+    seconds = _rounded({**info.get("seconds", {}), **(timings or {})})
+    histogram = np.bincount(obs_count, minlength=len(scene.cameras) + 1)
+    return {
+        "scene": str(scene.path) if scene.path else None,
+        "scene_hash": scene.content_hash,
+        "counts": {
+            "points": points.num_points,
+            "observations": points.num_observations,
+            "points_by_camera_count": {str(i): int(c) for i, c in enumerate(histogram) if i},
+            "invalid_pixels": sum(c.total for c in scene.invalid_counts),
+        },
+        "cameras": cameras,
+        "objects": objects,
+        "lights": scene.light_names,
+        "rays": {k: int(v) for k, v in info.get("rays", {}).items()},
+        "embree_seconds": _rounded(info.get("embree_seconds", {})),
+        "seconds": seconds,
+        "config": info.get("config", {}),
+        "versions": {
+            "drprep_torch": _version(),
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "numpy": np.__version__,
+        },
+    }
+
+
+def write_report(path: str | Path, report: dict) -> None:
+    """Write ``report`` as indented JSON, atomically."""
+    with atomic_file(path) as tmp:
+        tmp.write_text(json.dumps(report, indent=2) + "\n")
+
+
+def _rounded(seconds: dict) -> dict[str, float]:
+    return {k: round(float(v), 6) for k, v in seconds.items()}
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__

@@ -1,0 +1,227 @@
+"""The scene: triangle-mesh objects, lights, cameras and their images.
+
+:mod:`drprep_torch.scene_yaml` builds a :class:`Scene` from a YAML file; this module holds the
+data classes, mesh loading and the content hash that ties a DRPoints file to its scene.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .cameras import Camera
+from .errors import InputError
+from .imageio import InvalidPixelCounts
+
+#: A triangle whose area is below this fraction of the squared bounding-box diagonal of its
+#: mesh is degenerate: its normal is undefined, so it is dropped with a warning.
+DEGENERATE_AREA_FRACTION = 1e-14
+
+
+@dataclass(frozen=True)
+class TriangleMesh:
+    """A triangle mesh in world space.
+
+    Attributes:
+        vertices: ``(V, 3) float64`` world positions.
+        faces: ``(F, 3) int64`` vertex indices, counter-clockwise around the face normal.
+        face_ids: ``(F,) int64`` index of each kept face in the file (after triangulation), so
+            ``primitive_id`` refers to the user's own mesh even when degenerate faces were dropped.
+        dropped_faces: how many degenerate faces were dropped on loading.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_ids: np.ndarray
+    dropped_faces: int = 0
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """``(F, 3, 3) float64`` corner positions."""
+        return self.vertices[self.faces]
+
+    @property
+    def face_normals(self) -> np.ndarray:
+        """``(F, 3) float64`` unit normals, right-handed in the winding order."""
+        t = self.triangles
+        n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    @property
+    def face_areas(self) -> np.ndarray:
+        """``(F,) float64`` triangle areas."""
+        t = self.triangles
+        return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """One named object of the scene (its BRDF is what users recover)."""
+
+    name: str
+    mesh: TriangleMesh
+    source: Path | None = None
+
+
+@dataclass(frozen=True)
+class AreaLight:
+    """An emitting triangle mesh of constant radiance.
+
+    Attributes:
+        radiance: ``(3,)`` emitted RGB radiance, on the side the face normals point to.
+        two_sided: emits on both sides.
+        occluder: blocks rays (the light is geometry); ``False`` makes it transparent.
+    """
+
+    name: str
+    mesh: TriangleMesh
+    radiance: np.ndarray
+    two_sided: bool = False
+    occluder: bool = True
+    source: Path | None = None
+
+
+@dataclass(frozen=True)
+class PointLight:
+    """An isotropic point light of RGB ``intensity`` (radiant intensity, W/sr or any unit)."""
+
+    name: str
+    position: np.ndarray
+    intensity: np.ndarray
+
+
+Light = AreaLight | PointLight
+
+
+@dataclass
+class Scene:
+    """Everything preprocessing needs: geometry, lights, cameras and the observed images.
+
+    Attributes:
+        objects: the scene's objects; their index is ``object_id``.
+        lights: area and point lights; their index is the light axis of DRPoints.
+        cameras: cameras, each with its image size taken from its EXR.
+        images: ``(H, W, 3) float32`` observed radiance per camera, invalid pixels set to 0.
+        valid: ``(H, W) bool`` per camera: False where the file held NaN, ±Inf or negatives.
+        invalid_counts: why pixels were excluded, per camera.
+        luminance_scale: factor from ``Y`` of linear RGB to the reported luminance unit.
+        path: the YAML file, if loaded from one.
+    """
+
+    objects: list[SceneObject]
+    lights: list[Light]
+    cameras: list[Camera]
+    images: list[np.ndarray]
+    valid: list[np.ndarray]
+    invalid_counts: list[InvalidPixelCounts] = field(default_factory=list)
+    luminance_scale: float = 1.0
+    path: Path | None = None
+    _hash: str | None = field(default=None, init=False, repr=False, compare=False)
+
+    @property
+    def object_names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    @property
+    def light_names(self) -> list[str]:
+        return [light.name for light in self.lights]
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """``(2, 3) float64`` axis-aligned bounds of the objects and area lights."""
+        vertices = [o.mesh.vertices for o in self.objects]
+        vertices += [light.mesh.vertices for light in self.lights if isinstance(light, AreaLight)]
+        stacked = np.concatenate(vertices)
+        return np.stack([stacked.min(axis=0), stacked.max(axis=0)])
+
+    @property
+    def scale(self) -> float:
+        """Length of the bounding-box diagonal: the scene's size, for scale-aware tolerances."""
+        lo, hi = self.bounds
+        return float(np.linalg.norm(hi - lo))
+
+    @property
+    def content_hash(self) -> str:
+        """SHA-256 over geometry, lights, cameras and image pixels (not over file paths)."""
+        if self._hash is None:
+            self._hash = _content_hash(self)
+        return self._hash
+
+    def __repr__(self) -> str:
+        sizes = sorted({f"{c.width}x{c.height}" for c in self.cameras})
+        return (
+            f"Scene({len(self.objects)} objects, {len(self.lights)} lights, "
+            f"{len(self.cameras)} cameras at {', '.join(sizes)}, path={self.path})"
+        )
+
+
+def _content_hash(scene: Scene) -> str:
+    h = hashlib.sha256()
+
+    def add(*parts: object) -> None:
+        for part in parts:
+            if isinstance(part, np.ndarray):
+                h.update(str(part.dtype).encode() + str(part.shape).encode())
+                h.update(np.ascontiguousarray(part).tobytes())
+            else:
+                h.update(repr(part).encode())
+
+    add("luminance_scale", float(scene.luminance_scale))
+    for obj in scene.objects:
+        add("object", obj.name, obj.mesh.vertices, obj.mesh.faces)
+    for light in scene.lights:
+        if isinstance(light, AreaLight):
+            add("area", light.name, light.mesh.vertices, light.mesh.faces, light.radiance)
+            add(light.two_sided, light.occluder)
+        else:
+            add("point", light.name, light.position, light.intensity)
+    for cam, image in zip(scene.cameras, scene.images, strict=True):
+        add("camera", cam.name, cam.to_world, cam.fx, cam.fy, cam.cx, cam.cy, image)
+    return h.hexdigest()
+
+
+def load_mesh(path: Path, file: Path | None = None, field_name: str = "mesh") -> TriangleMesh:
+    """Load a triangle mesh with trimesh, dropping degenerate faces with a warning.
+
+    Args:
+        path: any format trimesh reads (PLY, OBJ, STL, ...); polygons are triangulated.
+        file, field_name: where the path came from, for error messages.
+
+    Raises:
+        InputError: missing or unreadable file, no faces, or non-finite vertices.
+    """
+    where = file if file is not None else path
+    if not path.is_file():
+        raise InputError(where, field_name, f"mesh file not found: {path}")
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for malformed files
+        raise InputError(where, field_name, f"cannot read mesh {path}: {exc}") from exc
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    if len(faces) == 0:
+        raise InputError(where, field_name, f"mesh {path} has no faces")
+    if not np.isfinite(vertices).all():
+        raise InputError(where, field_name, f"mesh {path} has NaN or Inf vertex positions")
+    t = vertices[faces]
+    areas = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    diagonal2 = float(np.sum((vertices.max(0) - vertices.min(0)) ** 2))
+    keep = areas > DEGENERATE_AREA_FRACTION * max(diagonal2, np.finfo(float).tiny)
+    dropped = int((~keep).sum())
+    if dropped == len(faces):
+        raise InputError(where, field_name, f"mesh {path} has no faces of non-zero area")
+    if dropped:
+        warnings.warn(
+            f"{path}: dropped {dropped} degenerate triangle(s) of {len(faces)}",
+            stacklevel=2,
+        )
+    return TriangleMesh(vertices, faces[keep], np.flatnonzero(keep).astype(np.int64), dropped)

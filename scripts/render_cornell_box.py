@@ -1,0 +1,228 @@
+"""Render Mitsuba 3's Cornell box into a drprep_torch scene: meshes, EXRs and the YAML.
+
+Every shape of ``mi.cornell_box()`` is exported as a world-space PLY, and Mitsuba renders a scene
+built from exactly those PLYs (flat face normals), so the geometry drprep_torch traces is the
+geometry the images were rendered from. Three 256x256 cameras look into the box; each gets a
+noisy image (few samples per pixel) and a reference (many). A ``box`` pixel filter makes a pixel
+exactly the radiance through its footprint.
+
+    python scripts/render_cornell_box.py                       # path tracer -> data/cornell_box
+    python scripts/render_cornell_box.py --integrator direct   # direct light -> ..._direct
+
+Needs the ``render`` extra and, for the vectorised ``llvm_ad_rgb`` variant, a libLLVM (set
+``DRJIT_LIBLLVM_PATH``; Debian's libllvm19 works, 15 does not).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yaml
+
+from drprep_torch.imageio import write_exr
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Mitsuba shape key -> drprep object name.
+OBJECT_NAMES = {
+    "floor": "floor",
+    "ceiling": "ceiling",
+    "back": "back_wall",
+    "green-wall": "green_wall",
+    "red-wall": "red_wall",
+    "small-box": "short_box",
+    "large-box": "tall_box",
+}
+LIGHT_KEY, LIGHT_NAME = "light", "ceiling_light"
+
+#: (origin, target) of each camera; up is +y. cam0 is Mitsuba's own Cornell-box camera.
+CAMERAS = {
+    "cam0": ([0.0, 0.0, 3.9], [0.0, 0.0, 0.0]),
+    "cam1": ([0.9, 0.35, 3.7], [0.0, -0.05, 0.0]),
+    "cam2": ([-0.85, -0.3, 3.7], [0.0, 0.05, 0.0]),
+}
+FOV_Y = 39.3077
+
+
+def shape_mesh(shape: dict) -> trimesh.Trimesh:
+    """World-space triangles of a Mitsuba ``rectangle`` or ``cube`` with the same orientation."""
+    matrix = np.array(shape["to_world"].matrix, dtype=np.float64)
+    if shape["type"] == "rectangle":
+        # Mitsuba's rectangle: [-1, 1]^2 in z = 0, normal +z.
+        vertices = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float64)
+        faces = np.array([[0, 1, 2], [0, 2, 3]])
+        mesh = trimesh.Trimesh(vertices, faces, process=False)
+    elif shape["type"] == "cube":
+        mesh = trimesh.creation.box(extents=[2.0, 2.0, 2.0])  # [-1, 1]^3, outward normals
+    else:
+        raise ValueError(f"unsupported shape type {shape['type']!r}")
+    mesh.apply_transform(matrix)
+    return mesh
+
+
+def bsdf_reflectance(box: dict, shape: dict) -> list[float]:
+    ref = shape["bsdf"]
+    bsdf = box[ref["id"]] if ref.get("type") == "ref" else ref
+    return [float(v) for v in bsdf["reflectance"]["value"]]
+
+
+def build_render_scene(mi, box: dict, meshes_dir: Path, integrator: str, size: int) -> dict:
+    scene: dict = {"type": "scene"}
+    for key, name in OBJECT_NAMES.items():
+        scene[name] = {
+            "type": "ply",
+            "filename": str(meshes_dir / f"{name}.ply"),
+            "face_normals": True,
+            "bsdf": {
+                "type": "diffuse",
+                "reflectance": {"type": "rgb", "value": bsdf_reflectance(box, box[key])},
+            },
+        }
+    light = box[LIGHT_KEY]
+    scene[LIGHT_NAME] = {
+        "type": "ply",
+        "filename": str(meshes_dir / f"{LIGHT_NAME}.ply"),
+        "face_normals": True,
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+        "emitter": {"type": "area", "radiance": light["emitter"]["radiance"]},
+    }
+    for name, (origin, target) in CAMERAS.items():
+        scene[name] = {
+            "type": "perspective",
+            "fov": FOV_Y,
+            "fov_axis": "y",
+            "near_clip": 0.001,
+            "far_clip": 100.0,
+            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=[0, 1, 0]),
+            "film": {
+                "type": "hdrfilm",
+                "width": size,
+                "height": size,
+                "pixel_format": "rgb",
+                "component_format": "float32",
+                "rfilter": {"type": "box"},
+            },
+            "sampler": {"type": "independent"},
+        }
+    if integrator == "path":
+        scene["integrator"] = {"type": "path", "max_depth": 8}
+    else:
+        scene["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
+    return scene
+
+
+def render(mi, scene, sensor: int, spp: int, seed: int, batch: int = 64) -> np.ndarray:
+    """Mean of several renders of at most ``batch`` spp each (bounds the JIT's memory)."""
+    total, done, index = None, 0, 0
+    while done < spp:
+        n = min(batch, spp - done)
+        image = np.array(mi.render(scene, sensor=sensor, spp=n, seed=seed * 1000 + index))
+        total = image * n if total is None else total + image * n
+        done += n
+        index += 1
+    return (total / spp).astype(np.float32)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--integrator", choices=["path", "direct"], default="path")
+    parser.add_argument("--spp", type=int, default=8, help="samples per pixel, noisy images")
+    parser.add_argument("--ref-spp", type=int, default=1024, help="samples per pixel, references")
+    parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--variant", default="llvm_ad_rgb")
+    parser.add_argument("--name", default=None, help="scene name (default by integrator)")
+    args = parser.parse_args()
+    if args.spp > 8:
+        parser.error("the noisy images are meant to be noisy: --spp at most 8")
+    if args.ref_spp < 1024:
+        parser.error("references need at least 1024 spp")
+
+    import mitsuba as mi
+
+    mi.set_variant(args.variant)
+    name = args.name or ("cornell_box" if args.integrator == "path" else "cornell_box_direct")
+    data_dir = ROOT / "data" / name
+    meshes_dir = data_dir / "meshes"
+    meshes_dir.mkdir(parents=True, exist_ok=True)
+    (data_dir / "images").mkdir(exist_ok=True)
+    (data_dir / "reference").mkdir(exist_ok=True)
+
+    box = mi.cornell_box()
+    materials = {}
+    for key, obj_name in {**OBJECT_NAMES, LIGHT_KEY: LIGHT_NAME}.items():
+        shape_mesh(box[key]).export(meshes_dir / f"{obj_name}.ply", encoding="binary")
+        if key != LIGHT_KEY:
+            materials[obj_name] = {
+                "bsdf": "diffuse",
+                "reflectance": bsdf_reflectance(box, box[key]),
+            }
+    scene = mi.load_dict(build_render_scene(mi, box, meshes_dir, args.integrator, args.size))
+
+    cameras = []
+    for index, (cam_name, _) in enumerate(CAMERAS.items()):
+        noisy = render(mi, scene, index, args.spp, args.seed + index)
+        reference = render(mi, scene, index, args.ref_spp, args.seed + 100 + index)
+        write_exr(data_dir / "images" / f"{cam_name}.exr", noisy)
+        write_exr(data_dir / "reference" / f"{cam_name}.exr", reference, half=True)
+        to_world = np.array(scene.sensors()[index].world_transform().matrix, dtype=np.float64)
+        to_world = to_world.reshape(4, 4)
+        cameras.append(
+            {
+                "name": cam_name,
+                "image": f"../data/{name}/images/{cam_name}.exr",
+                "reference": f"../data/{name}/reference/{cam_name}.exr",
+                "to_world": [[round(float(v), 7) for v in row] for row in to_world],
+                "fov_y": FOV_Y,
+            }
+        )
+        print(f"{cam_name}: noisy {args.spp} spp, reference {args.ref_spp} spp")
+
+    radiance = [float(v) for v in box[LIGHT_KEY]["emitter"]["radiance"]["value"]]
+    config = {
+        "luminance_scale": 1.0,
+        "objects": [
+            {"name": n, "mesh": f"../data/{name}/meshes/{n}.ply"} for n in OBJECT_NAMES.values()
+        ],
+        "lights": [
+            {
+                "name": LIGHT_NAME,
+                "type": "area",
+                "mesh": f"../data/{name}/meshes/{LIGHT_NAME}.ply",
+                "radiance": radiance,
+                "two_sided": False,
+                "occluder": True,
+            }
+        ],
+        "cameras": {"convention": "mitsuba", "list": cameras},
+    }
+    header = (
+        f"# Mitsuba 3 Cornell box ({args.integrator} integrator, {args.spp} spp noisy, "
+        f"{args.ref_spp} spp reference), written by scripts/render_cornell_box.py\n"
+    )
+    config_path = ROOT / "configs" / f"{name}.yaml"
+    config_path.write_text(
+        header + yaml.safe_dump(config, sort_keys=False, width=100, default_flow_style=None)
+    )
+    (data_dir / "materials.json").write_text(
+        json.dumps(
+            {
+                "renderer": f"mitsuba {mi.__version__} ({args.variant})",
+                "integrator": args.integrator,
+                "spp": args.spp,
+                "reference_spp": args.ref_spp,
+                "objects": materials,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    print(f"wrote {config_path.relative_to(ROOT)} and {data_dir.relative_to(ROOT)}/")
+
+
+if __name__ == "__main__":
+    main()

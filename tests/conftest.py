@@ -1,0 +1,54 @@
+"""Shared fixtures: the shipped Cornell box, a seeded RNG and Mitsuba (llvm variant)."""
+
+from __future__ import annotations
+
+import glob
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import drprep_torch
+
+ROOT = Path(__file__).resolve().parents[1]
+CORNELL_BOX = ROOT / "configs" / "cornell_box.yaml"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def cornell_scene() -> drprep_torch.Scene:
+    return drprep_torch.load_scene(CORNELL_BOX)
+
+
+@pytest.fixture(scope="session")
+def cornell_points(cornell_scene) -> drprep_torch.DRPoints:
+    return drprep_torch.preprocess(cornell_scene, progress=False)
+
+
+@pytest.fixture(scope="session")
+def mi():
+    """Mitsuba 3 with the vectorised ``llvm_ad_rgb`` variant.
+
+    Skipped where Mitsuba is not installed; under CI (``CI=true``) a missing Mitsuba or
+    libLLVM fails instead, so the external-truth tests cannot vanish silently.
+    """
+    if not os.environ.get("DRJIT_LIBLLVM_PATH"):
+        found = sorted(
+            glob.glob("/usr/lib/*/libLLVM.so.1[6-9]*") + glob.glob("/usr/lib/*/libLLVM-1[6-9]*.so*")
+        )
+        if found:
+            os.environ["DRJIT_LIBLLVM_PATH"] = found[-1]
+    try:
+        import mitsuba
+
+        mitsuba.set_variant("llvm_ad_rgb")
+    except Exception as exc:  # ImportError, or drjit failing to load libLLVM
+        if os.environ.get("CI"):
+            pytest.fail(f"Mitsuba llvm_ad_rgb is required in CI: {exc}")
+        pytest.skip(f"Mitsuba llvm_ad_rgb unavailable: {exc}")
+    return mitsuba
