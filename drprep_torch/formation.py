@@ -16,10 +16,12 @@ direct-lit pixel ends up held by exactly one point.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+import kornia
 import numpy as np
 import torch
 from tqdm.auto import tqdm
@@ -27,7 +29,7 @@ from tqdm.auto import tqdm
 from .cameras import Camera
 from .lighting import SHADOW_SHORTEN, LightSamplingConfig, direct_illumination
 from .points import CameraView, DRPoints
-from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer, offset_ray_origin
+from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer
 from .scene import Scene
 
 
@@ -133,6 +135,8 @@ def form_points(
             "seconds": dict(timings),
             "config": {
                 "area_samples": config.lighting.area_samples,
+                "penumbra_samples": config.lighting.penumbra_samples,
+                "penumbra_outline_samples": config.lighting.penumbra_outline_samples,
                 "cos_min": config.lighting.cos_min,
                 "seed": config.lighting.seed,
                 "chunk_rays": config.chunk_rays,
@@ -189,15 +193,50 @@ def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[_Buffers]:
     return buffers
 
 
+def _shadow_boundary(
+    camera: Camera, owner: np.ndarray, candidates: np.ndarray, visibility: np.ndarray
+) -> np.ndarray:
+    """Candidates on a shadow boundary: partly lit, or unlit with a lit 8-neighbour.
+
+    Args:
+        owner: ``(H * W,)`` the camera's pixel owners; held pixels hold lit points.
+        candidates: ``(n,)`` flat pixel indices of the camera's candidate pixels.
+        visibility: ``(n, L)`` their light visibility from the first pass.
+
+    Returns:
+        ``(n,) bool``.
+    """
+    lit = (owner >= 0).astype(np.float32)
+    lit[candidates] = (visibility > 0).any(axis=1)
+    lit_image = torch.from_numpy(lit.reshape(1, 1, camera.height, camera.width))
+    near_lit = kornia.morphology.dilation(lit_image, torch.ones(3, 3)).numpy().reshape(-1)
+    partial = ((visibility > 0) & (visibility < 1)).any(axis=1)
+    return partial | ((lit[candidates] == 0) & (near_lit[candidates] > 0))
+
+
 def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None:
     """Form the new points of camera ``k`` and offer them to every other camera."""
     src = buffers[k]
     camera = scene.cameras[k]
     candidates = np.flatnonzero((src.object_id >= 0) & src.valid & (src.owner < 0))
     start = time.perf_counter()
+    position, normal = src.position[candidates], src.normal[candidates]
+    lighting = config.lighting
     visibility, irradiance = direct_illumination(
-        tracer, src.position[candidates], src.normal[candidates], scene.lights, config.lighting, k
+        tracer, position, normal, scene.lights, lighting, stream=k
     )
+    if lighting.penumbra_samples + lighting.penumbra_outline_samples > lighting.area_samples:
+        band = _shadow_boundary(camera, src.owner, candidates, visibility)
+        refine = dataclasses.replace(lighting, area_samples=max(1, lighting.penumbra_samples))
+        visibility[band], irradiance[band] = direct_illumination(
+            tracer,
+            position[band],
+            normal[band],
+            scene.lights,
+            refine,
+            stream=len(scene.cameras) + k,
+            outline_samples=lighting.penumbra_outline_samples,
+        )
     timings["direct_light"] += time.perf_counter() - start
     lit = (visibility > 0).any(axis=1)
     pix = candidates[lit]
@@ -230,23 +269,18 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None
         position,
         normal,
         src.object_id[pix],
-        offset_ray_origin(position, normal),
+        tracer.offset(position, normal),
         np.einsum("ij,ij->i", normal.astype(np.float64), position),
     )
 
-    def claim(c: int) -> list[dict[str, np.ndarray]]:
-        # Chunks in order: a later chunk sees the pixels an earlier one claimed. Cameras are
-        # independent (each writes only its own buffers), so they run in parallel.
-        return [
-            _claim_pixels(tracer, scene.cameras[c], c, buffers[c], new.part(slice(s, s + step)))
-            for s in range(0, pix.size, step)
-        ]
-
-    step = config.chunk_rays
+    # Cameras are independent (each writes only its own buffers), so they run in parallel.
+    # Each sees all new points at once, so which point wins a pixel never depends on chunking.
     others = [c for c in range(len(scene.cameras)) if c != k]
-    for found in tracer.map(claim, others):
-        for obs in found:
-            collected.add(collected.obs, **obs)
+    claims = tracer.map(
+        lambda c: _claim_pixels(tracer, scene.cameras[c], c, buffers[c], new), others
+    )
+    for obs in claims:
+        collected.add(collected.obs, **obs)
     timings["visibility"] += time.perf_counter() - start
 
 
@@ -260,9 +294,6 @@ class _NewPoints:
     object_id: np.ndarray  # (n,) int32
     origin: np.ndarray  # (n, 3) float32, offset off the surface for visibility rays
     normal_dot_position: np.ndarray  # (n,) float64, so facing a camera is one mat-vec
-
-    def part(self, sl: slice) -> _NewPoints:
-        return _NewPoints(*(getattr(self, f)[sl] for f in self.__dataclass_fields__))
 
 
 def _claim_pixels(tracer, camera: Camera, c: int, dst: _Buffers, new: _NewPoints) -> dict:

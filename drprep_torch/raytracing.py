@@ -40,22 +40,27 @@ _OFFSET_FLOAT_SCALE = 1.0 / 65536.0
 _OFFSET_INT_SCALE = 256.0
 
 
-def offset_ray_origin(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+def offset_ray_origin(
+    points: np.ndarray, normals: np.ndarray, magnitude: float = 1.0
+) -> np.ndarray:
     """Move surface points off their surface, to the side ``normals`` point to.
 
     Args:
         points: ``(N, 3)`` positions on a surface.
         normals: ``(N, 3)`` unit geometric normals, pointing to the side the ray leaves into.
+        magnitude: the scene's largest absolute coordinate. Near the origin, where a few ulps
+            are too little, Wächter & Binder fall back to a fixed offset tuned for unit-sized
+            scenes; scaling that fallback by the scene's magnitude keeps it scale-invariant.
 
     Returns:
-        ``(N, 3) float32`` origins a few ulps off the surface, scale-independent.
+        ``(N, 3) float32`` origins a few ulps off the surface.
     """
     p = np.ascontiguousarray(points, dtype=RAY_DTYPE)
-    n = np.asarray(normals, dtype=np.float64)
+    n = np.asarray(normals, dtype=RAY_DTYPE)
     of_i = (_OFFSET_INT_SCALE * n).astype(np.int32)
     p_i = (p.view(np.int32) + np.where(p < 0, -of_i, of_i)).view(RAY_DTYPE)
-    near_zero = np.abs(p) < _OFFSET_ORIGIN
-    return np.where(near_zero, p + RAY_DTYPE(_OFFSET_FLOAT_SCALE) * n.astype(RAY_DTYPE), p_i)
+    near_zero = np.abs(p) < RAY_DTYPE(_OFFSET_ORIGIN * magnitude)
+    return np.where(near_zero, p + RAY_DTYPE(_OFFSET_FLOAT_SCALE * magnitude) * n, p_i)
 
 
 @dataclass
@@ -131,9 +136,15 @@ class RayTracer:
         normals = [m.face_normals for m in meshes] + [np.zeros((1, 3))]
         self._face_normal = np.concatenate(normals).astype(RAY_DTYPE)
         self._face_id = np.concatenate([m.face_ids for m in meshes] + [[-1]]).astype(np.int32)
+        #: Largest absolute coordinate of the geometry: the scale of ray-origin offsets.
+        self.magnitude = float(max(np.abs(m.vertices).max() for m in meshes))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._worker = threading.local()
         self._lock = threading.Lock()
+
+    def offset(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """:func:`offset_ray_origin` at this scene's scale: ``(N, 3) float32`` ray origins."""
+        return offset_ray_origin(points, normals, self.magnitude)
 
     def map(self, fn: Callable, items: Iterable) -> list:
         """``[fn(item) for item in items]`` on the tracer's threads, results in order.

@@ -69,8 +69,8 @@ def write_large_scene(folder: Path, size: int = 512) -> Path:
 
 def raw_embreex(scene, rays: dict[str, int], repeat: int) -> dict:
     """Cast the same number of rays of each kind straight through embreex."""
-    from drprep_torch.lighting import sample_area_light
-    from drprep_torch.raytracing import RayTracer, offset_ray_origin
+    from drprep_torch.light_geometry import sample_area_light
+    from drprep_torch.raytracing import RayTracer
     from drprep_torch.scene import AreaLight
 
     rng = np.random.default_rng(0)
@@ -86,7 +86,7 @@ def raw_embreex(scene, rays: dict[str, int], repeat: int) -> dict:
     hits = tracer.intersect(prim_o, prim_d)
     on_object = np.flatnonzero(hits.object_id >= 0)
     normal = hits.normal[on_object]
-    surface = offset_ray_origin(hits.position[on_object], normal)
+    surface = tracer.offset(hits.position[on_object], normal)
 
     def from_surface(count: int):
         pick = rng.integers(0, len(surface), count)

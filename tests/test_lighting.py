@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drprep_torch.lighting import LightSamplingConfig, direct_illumination, sample_area_light
+from drprep_torch.light_geometry import sample_area_light
+from drprep_torch.lighting import LightSamplingConfig, direct_illumination
 from drprep_torch.raytracing import RayTracer
 
 from .scenes import area_light, memory_scene, point_light, quad
