@@ -56,7 +56,11 @@ def run_preprocess(
 
 def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
     lighting = LightSamplingConfig(
-        area_samples=args.light_samples, cos_min=args.cos_min, seed=args.seed
+        area_samples=args.light_samples,
+        penumbra_samples=args.penumbra_samples,
+        penumbra_outline_samples=args.penumbra_outline_samples,
+        cos_min=args.cos_min,
+        seed=args.seed,
     )
     formation = FormationConfig(lighting=lighting, chunk_rays=args.chunk_rays, threads=args.threads)
     return PreprocessConfig(formation=formation)
@@ -76,6 +80,19 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=defaults.area_samples,
         help="shadow rays per area light and point, a perfect square (default %(default)s)",
+    )
+    pre.add_argument(
+        "--penumbra-samples",
+        type=int,
+        default=defaults.penumbra_samples,
+        help="area samples again for shadow-boundary points, a perfect square or 0 "
+        "(default %(default)s)",
+    )
+    pre.add_argument(
+        "--penumbra-outline-samples",
+        type=int,
+        default=defaults.penumbra_outline_samples,
+        help="samples along the light's outline for shadow-boundary points (default %(default)s)",
     )
     pre.add_argument(
         "--cos-min",

@@ -3,12 +3,10 @@
 1. A ray through every pixel centre of every camera gives each camera's hit buffers.
 2. Cameras are visited in order. Each pixel of the visited camera that hits an object, holds a
    valid radiance and is not yet held by a point gets shadow rays to every light; where any
-   light reaches it (:mod:`drprep_torch.lighting`), it becomes a new point.
-3. Each new point is offered to every other camera: it must face the camera (point, light and
-   camera on one side), project inside the image, see the camera unoccluded, and land on a
-   pixel that is free, valid and whose own centre ray hits the same object. The pixel then
-   holds the point (an observation); two points landing on one free pixel go to the one
-   nearest the pixel centre, so every pixel serves at most one point.
+   light reaches it (:mod:`drprep_torch.lighting`), it becomes a new point. Pixels on a shadow
+   boundary are sampled a second time, with samples along the light's outline too.
+3. Each new point is offered to every other camera (:mod:`drprep_torch.visibility`); a camera
+   that sees it gives it the free pixel it lands on, and that pixel holds the observation.
 
 Because step 2 only starts from free pixels, no surface spot becomes two points, and every
 direct-lit pixel ends up held by exactly one point.
@@ -27,10 +25,11 @@ import torch
 from tqdm.auto import tqdm
 
 from .cameras import Camera
-from .lighting import SHADOW_SHORTEN, LightSamplingConfig, direct_illumination
+from .lighting import LightSamplingConfig, direct_illumination
 from .points import CameraView, DRPoints
 from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer
 from .scene import Scene
+from .visibility import NewPoints, claim_pixels
 
 
 @dataclass(frozen=True)
@@ -264,7 +263,7 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None
     )
     start = time.perf_counter()
     position, normal = src.position[pix], src.normal[pix]
-    new = _NewPoints(
+    new = NewPoints(
         ids,
         position,
         normal,
@@ -277,67 +276,11 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None
     # Each sees all new points at once, so which point wins a pixel never depends on chunking.
     others = [c for c in range(len(scene.cameras)) if c != k]
     claims = tracer.map(
-        lambda c: _claim_pixels(tracer, scene.cameras[c], c, buffers[c], new), others
+        lambda c: claim_pixels(tracer, scene.cameras[c], c, buffers[c], new), others
     )
     for obs in claims:
         collected.add(collected.obs, **obs)
     timings["visibility"] += time.perf_counter() - start
-
-
-@dataclass
-class _NewPoints:
-    """The points a camera just formed, gathered once for every camera they are offered to."""
-
-    ids: np.ndarray  # (n,) int64
-    position: np.ndarray  # (n, 3) float32
-    normal: np.ndarray  # (n, 3) float32, toward the lit side
-    object_id: np.ndarray  # (n,) int32
-    origin: np.ndarray  # (n, 3) float32, offset off the surface for visibility rays
-    normal_dot_position: np.ndarray  # (n,) float64, so facing a camera is one mat-vec
-
-
-def _claim_pixels(tracer, camera: Camera, c: int, dst: _Buffers, new: _NewPoints) -> dict:
-    """Give camera ``c``'s free pixels to the new points that it sees.
-
-    Returns:
-        The new observations, as arrays for :meth:`_Collected.add`.
-    """
-    xy, depth = camera.project(new.position)
-    inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < camera.width)
-    inside &= (xy[:, 1] >= 0) & (xy[:, 1] < camera.height)
-    cand = np.flatnonzero(inside)
-    facing = new.normal[cand] @ camera.center > new.normal_dot_position[cand]
-    cand = cand[facing]
-    column, row = np.floor(xy[cand, 0]).astype(np.int64), np.floor(xy[cand, 1]).astype(np.int64)
-    q = row * camera.width + column
-    free = (dst.owner[q] < 0) & dst.valid[q] & (dst.object_id[q] == new.object_id[cand])
-    cand, q = cand[free], q[free]
-    if cand.size:
-        # Unnormalised directions to the camera centre: the segment ends at t = 1.
-        seg = camera.center.astype(np.float32) - new.origin[cand]
-        tmax = np.full(cand.size, 1.0 - SHADOW_SHORTEN, np.float32)
-        visible = ~tracer.occluded(new.origin[cand], seg, tmax, kind="visibility")
-        cand, q = cand[visible], q[visible]
-    if cand.size:
-        # Two points on one free pixel: the one nearest the pixel centre wins, then the lower
-        # id (a stable sort of candidates already in id order). Only clashing pixels are sorted.
-        clash = np.bincount(q, minlength=camera.width * camera.height)[q] > 1
-        if clash.any():
-            idx = np.flatnonzero(clash)
-            centre = np.stack([q[idx] % camera.width, q[idx] // camera.width], axis=-1) + 0.5
-            off_centre = np.sum((xy[cand[idx]] - centre) ** 2, axis=1)  # < 0.5: key stays in q
-            order = idx[np.argsort(q[idx] + off_centre, kind="stable")]
-            first = np.ones(order.size, bool)
-            first[1:] = q[order][1:] != q[order][:-1]
-            keep = np.sort(np.concatenate([np.flatnonzero(~clash), order[first]]))
-            cand, q = cand[keep], q[keep]
-        dst.owner[q] = new.ids[cand]
-    return {
-        "point": new.ids[cand],
-        "camera": np.full(cand.size, c, np.int32),
-        "pixel": xy[cand].astype(np.float32),
-        "radiance": dst.radiance[q],
-    }
 
 
 def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> DRPoints:

@@ -62,7 +62,8 @@ class LightSamplingConfig:
             value = getattr(self, name)
             k = math.isqrt(value) if value > 0 else 0
             if k * k != value or (value == 0 and name == "area_samples"):
-                raise ValueError(f"{name} must be a perfect square >= 1, got {value}")
+                least = "1" if name == "area_samples" else "0"
+                raise ValueError(f"{name} must be a perfect square >= {least}, got {value}")
         if self.penumbra_outline_samples < 0:
             raise ValueError(
                 f"penumbra_outline_samples must be >= 0, got {self.penumbra_outline_samples}"

@@ -1,0 +1,83 @@
+"""Multi-view visibility (SPEC step 2): which other cameras see a newly formed point.
+
+A point is offered to every camera but the one it was formed from. The camera takes it when
+point, light and camera are on one side of the surface (the point's normal already faces its
+light and first camera), the point projects inside the image, the segment to the camera centre
+is unoccluded, and the pixel it lands on is free, valid and sees the same object with its own
+centre ray. That pixel then holds the point: every pixel serves at most one point. Two new
+points landing on one free pixel: the one nearest the pixel centre wins, then the lower id.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cameras import Camera
+from .lighting import SHADOW_SHORTEN
+from .raytracing import RayTracer
+
+
+@dataclass
+class NewPoints:
+    """The points a camera just formed, gathered once for every camera they are offered to."""
+
+    ids: np.ndarray  # (n,) int64
+    position: np.ndarray  # (n, 3) float32
+    normal: np.ndarray  # (n, 3) float32, toward the lit side
+    object_id: np.ndarray  # (n,) int32
+    origin: np.ndarray  # (n, 3) float32, offset off the surface for visibility rays
+    normal_dot_position: np.ndarray  # (n,) float64, so facing a camera is one mat-vec
+
+
+def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints) -> dict:
+    """Give camera ``c``'s free pixels to the new points that it sees.
+
+    Args:
+        tracer: the scene's ray tracer.
+        camera: the camera the points are offered to, index ``c``.
+        dst: that camera's flat hit buffers (``owner``, ``valid``, ``object_id``,
+            ``radiance``); ``dst.owner`` is updated in place.
+        new: the points just formed from another camera.
+
+    Returns:
+        The new observations: ``point (k,) int64``, ``camera (k,) int32``,
+        ``pixel (k, 2) float32`` (continuous coordinates), ``radiance (k, 3) float32``.
+    """
+    xy, depth = camera.project(new.position)
+    inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < camera.width)
+    inside &= (xy[:, 1] >= 0) & (xy[:, 1] < camera.height)
+    cand = np.flatnonzero(inside)
+    facing = new.normal[cand] @ camera.center > new.normal_dot_position[cand]
+    cand = cand[facing]
+    column, row = np.floor(xy[cand, 0]).astype(np.int64), np.floor(xy[cand, 1]).astype(np.int64)
+    q = row * camera.width + column
+    free = (dst.owner[q] < 0) & dst.valid[q] & (dst.object_id[q] == new.object_id[cand])
+    cand, q = cand[free], q[free]
+    if cand.size:
+        # Unnormalised directions to the camera centre: the segment ends at t = 1.
+        seg = camera.center.astype(np.float32) - new.origin[cand]
+        tmax = np.full(cand.size, 1.0 - SHADOW_SHORTEN, np.float32)
+        visible = ~tracer.occluded(new.origin[cand], seg, tmax, kind="visibility")
+        cand, q = cand[visible], q[visible]
+    if cand.size:
+        # Two points on one free pixel: the one nearest the pixel centre wins, then the lower
+        # id (a stable sort of candidates already in id order). Only clashing pixels are sorted.
+        clash = np.bincount(q, minlength=camera.width * camera.height)[q] > 1
+        if clash.any():
+            idx = np.flatnonzero(clash)
+            centre = np.stack([q[idx] % camera.width, q[idx] // camera.width], axis=-1) + 0.5
+            off_centre = np.sum((xy[cand[idx]] - centre) ** 2, axis=1)  # < 0.5: key stays in q
+            order = idx[np.argsort(q[idx] + off_centre, kind="stable")]
+            first = np.ones(order.size, bool)
+            first[1:] = q[order][1:] != q[order][:-1]
+            keep = np.sort(np.concatenate([np.flatnonzero(~clash), order[first]]))
+            cand, q = cand[keep], q[keep]
+        dst.owner[q] = new.ids[cand]
+    return {
+        "point": new.ids[cand],
+        "camera": np.full(cand.size, c, np.int32),
+        "pixel": xy[cand].astype(np.float32),
+        "radiance": dst.radiance[q],
+    }

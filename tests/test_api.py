@@ -1,0 +1,36 @@
+"""The public names a user imports: removing one is a breaking change, so it is pinned."""
+
+import drprep_torch
+
+PUBLIC = {
+    "AreaLight",
+    "Camera",
+    "CameraView",
+    "DRPoints",
+    "FormPoints",
+    "FormationConfig",
+    "InputError",
+    "LightSamplingConfig",
+    "PointLight",
+    "PreprocessConfig",
+    "RayTracer",
+    "Scene",
+    "SceneObject",
+    "TriangleMesh",
+    "__version__",
+    "form_points",
+    "load_scene",
+    "preprocess",
+}
+
+
+def test_public_api_is_pinned():
+    assert set(drprep_torch.__all__) == PUBLIC
+    for name in PUBLIC:
+        assert hasattr(drprep_torch, name), name
+
+
+def test_input_error_is_a_value_error_naming_file_and_field():
+    error = drprep_torch.InputError("scene.yaml", "lights", "no lights")
+    assert isinstance(error, ValueError)
+    assert str(error) == "scene.yaml: lights: no lights"

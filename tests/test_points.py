@@ -1,0 +1,117 @@
+"""DRPoints: one file, lossless, tied to its scene; moves between devices."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from drprep_torch import DRPoints, InputError
+from drprep_torch.points import FORMAT_VERSION
+
+
+def _assert_same(a: DRPoints, b: DRPoints) -> None:
+    for field in dataclasses.fields(DRPoints):
+        x, y = getattr(a, field.name), getattr(b, field.name)
+        if isinstance(x, torch.Tensor):
+            assert x.dtype == y.dtype and torch.equal(x, y), field.name
+        elif field.name == "views":
+            for u, v in zip(x, y, strict=True):
+                for key, t in u.state().items():
+                    assert torch.equal(t, getattr(v, key)), key
+        else:
+            assert x == y, field.name
+
+
+def test_fields_have_the_spec_shapes_and_dtypes(cornell_points):
+    p = cornell_points
+    n, m, lights = p.num_points, p.num_observations, len(p.light_names)
+    expected = {
+        "position": ((n, 3), torch.float32),
+        "normal": ((n, 3), torch.float32),
+        "object_id": ((n,), torch.int32),
+        "primitive_id": ((n,), torch.int32),
+        "light_visibility": ((n, lights), torch.float32),
+        "irradiance": ((n, lights, 3), torch.float32),
+        "obs_offsets": ((n + 1,), torch.int64),
+        "obs_camera": ((m,), torch.int32),
+        "obs_pixel": ((m, 2), torch.float32),
+        "obs_radiance": ((m, 3), torch.float32),
+        "obs_noisy": ((m,), torch.bool),
+        "obs_highlight": ((m,), torch.uint8),
+        "obs_mixed": ((m,), torch.bool),
+        "obs_denoised": ((m, 3), torch.float32),
+        "score": ((n,), torch.float32),
+        "selected": ((n,), torch.bool),
+    }
+    for name, (shape, dtype) in expected.items():
+        tensor = getattr(p, name)
+        assert tuple(tensor.shape) == shape and tensor.dtype == dtype, name
+    norms = torch.linalg.norm(p.normal, dim=1)
+    torch.testing.assert_close(norms, torch.ones_like(norms), atol=1e-5, rtol=0)
+    assert "62" in repr(p)[:20] or "points" in repr(p)
+
+
+def test_save_load_roundtrip_is_lossless(cornell_scene, cornell_points, tmp_path):
+    path = cornell_points.save(tmp_path / "points.pt")
+    loaded = DRPoints.load(path, scene_hash=cornell_scene.content_hash)
+    _assert_same(cornell_points, loaded)
+
+
+def test_load_refuses_a_file_from_another_scene(cornell_points, tmp_path):
+    path = cornell_points.save(tmp_path / "points.pt")
+    with pytest.raises(InputError, match="made from another scene") as info:
+        DRPoints.load(path, scene_hash="0" * 64)
+    assert str(path) in str(info.value) and "scene_hash" in str(info.value)
+
+
+def test_load_refuses_an_older_format(cornell_points, tmp_path):
+    path = cornell_points.save(tmp_path / "points.pt")
+    payload = torch.load(path, weights_only=True)
+    payload["version"] = FORMAT_VERSION - 1
+    torch.save(payload, path)
+    with pytest.raises(InputError, match=f"format version {FORMAT_VERSION - 1}"):
+        DRPoints.load(path)
+
+
+@pytest.mark.parametrize("content", [b"not a torch file", None])
+def test_load_refuses_what_is_not_a_points_file(tmp_path, content):
+    path = tmp_path / "points.pt"
+    if content is None:
+        torch.save({"hello": torch.zeros(1)}, path)
+    else:
+        path.write_bytes(content)
+    with pytest.raises(InputError, match="not a DRPoints file"):
+        DRPoints.load(path)
+
+
+def test_save_is_atomic(cornell_points, tmp_path, monkeypatch):
+    path = tmp_path / "points.pt"
+    path.write_bytes(b"previous")
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", fail)
+    with pytest.raises(OSError):
+        cornell_points.save(path)
+    assert path.read_bytes() == b"previous"
+    assert [p.name for p in tmp_path.iterdir()] == ["points.pt"]
+
+
+def test_obs_point_and_count_follow_the_offsets(cornell_points):
+    counts = cornell_points.obs_count
+    assert int(counts.sum()) == cornell_points.num_observations
+    obs_point = cornell_points.obs_point
+    assert torch.equal(torch.bincount(obs_point, minlength=cornell_points.num_points), counts)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_to_cuda_moves_every_tensor(cornell_points):
+    moved = cornell_points.to("cuda")
+    assert moved.device.type == "cuda"
+    assert all(v.point.is_cuda and v.radiance.is_cuda for v in moved.views)
+    assert moved.obs_offsets.is_cuda and moved.camera_to_world.is_cuda
+    _assert_same(cornell_points, moved.to("cpu"))
