@@ -3,8 +3,8 @@
 1. A ray through every pixel centre of every camera gives each camera's hit buffers.
 2. Cameras are visited in order. Each pixel of the visited camera that hits an object, holds a
    valid radiance and is not yet held by a point gets shadow rays to every light; where any
-   light reaches it (:mod:`drprep_torch.lighting`), it becomes a new point. Pixels on a shadow
-   boundary are sampled a second time, with samples along the light's outline too.
+   light reaches it (:mod:`drprep_torch.lighting`), it becomes a new point. Unlit pixels next to
+   lit ones are sampled a second time, with samples along the light's outline too.
 3. Each new point is offered to every other camera (:mod:`drprep_torch.visibility`); a camera
    that sees it gives it the free pixel it lands on, and that pixel holds the observation.
 
@@ -195,9 +195,13 @@ def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[_Buffers]:
 def _shadow_boundary(
     camera: Camera, owner: np.ndarray, candidates: np.ndarray, visibility: np.ndarray
 ) -> np.ndarray:
-    """Candidates on a shadow boundary: partly lit, or unlit with a lit 8-neighbour.
+    """Candidates just outside a lit region: unlit, with a lit 8-neighbour in the image.
+
+    That is where a few samples miss a sliver of visible light; partly lit points are lit
+    already and are not sampled again.
 
     Args:
+        camera: the camera whose pixels the candidates are.
         owner: ``(H * W,)`` the camera's pixel owners; held pixels hold lit points.
         candidates: ``(n,)`` flat pixel indices of the camera's candidate pixels.
         visibility: ``(n, L)`` their light visibility from the first pass.
@@ -209,8 +213,7 @@ def _shadow_boundary(
     lit[candidates] = (visibility > 0).any(axis=1)
     lit_image = torch.from_numpy(lit.reshape(1, 1, camera.height, camera.width))
     near_lit = kornia.morphology.dilation(lit_image, torch.ones(3, 3)).numpy().reshape(-1)
-    partial = ((visibility > 0) & (visibility < 1)).any(axis=1)
-    return partial | ((lit[candidates] == 0) & (near_lit[candidates] > 0))
+    return (lit[candidates] == 0) & (near_lit[candidates] > 0)
 
 
 def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None:

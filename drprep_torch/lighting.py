@@ -10,6 +10,11 @@ integrand-weighted unoccluded fraction ``sum(w V) / sum(w)``: exact wherever the
 visible, and the samples only decide the shadows (the "analytic direct illumination with
 stochastic shadows" ratio estimator of Heitz et al., 2018).
 
+Unlit points next to lit ones are sampled again by point formation, with extra samples along
+the light's outline (``outline_samples``), where a sliver of visible light always lies; for
+those points the weighted fraction mixes area and outline samples, a slight bias accepted on
+the edge of a shadow.
+
 A sample counts only where it passes the paper's rules: the cosine between the receiver's normal
 (turned toward its camera) and the light direction exceeds ``cos_min`` (grazing light excluded,
 light on the camera's side) and the emitter faces the receiver.
@@ -27,8 +32,8 @@ from .light_geometry import LightGeometry
 from .raytracing import RayTracer
 from .scene import AreaLight, Light, PointLight
 
-#: Shadow segments stop this fraction short of the light, so the light's own surface (or the
-#: light sample's offset point) is never reported as the occluder.
+#: Shadow segments stop this fraction short of their end (which is already lifted a few ulps
+#: off the light), so the surface at the end is never reported as the occluder.
 SHADOW_SHORTEN = 1e-5
 
 
@@ -40,9 +45,9 @@ class LightSamplingConfig:
         area_samples: shadow rays per area light and point, a perfect square (stratified
             ``k x k`` over the light's area, jittered per point). They decide visibility and
             shadowing only (unshadowed irradiance is exact).
-        penumbra_samples: area samples for points on a shadow boundary (partly lit, or unlit
-            next to a lit pixel), which point formation samples again: a sliver of visible
-            light is what a few samples miss. A perfect square; 0 disables the second pass.
+        penumbra_samples: area samples for points on a shadow boundary (unlit, next to a lit
+            pixel), which point formation samples again: a sliver of visible light is what a
+            few samples miss. A perfect square or 0.
         penumbra_outline_samples: samples along the light's outline in that second pass; a
             sliver of visible light always touches the outline (unless a gap between two
             occluders lets it through the middle).
@@ -72,9 +77,12 @@ class LightSamplingConfig:
             raise ValueError(f"cos_min must be in [-1, 1), got {self.cos_min}")
 
 
-#: Points per block of light sampling: each block has its own random stream (so results do
-#: not depend on thread count or chunk size) and runs on one thread.
-LIGHT_BLOCK_POINTS = 4096
+#: Shadow rays per block of light sampling (65536: the arrays stay in cache). Each block of
+#: points has its own random stream, so results do not depend on thread count or chunk size,
+#: and runs on one thread.
+LIGHT_BLOCK_RAYS = 1 << 16
+#: Calls with few points are still cut into this many blocks.
+MIN_BLOCKS = 4
 
 
 def direct_illumination(
@@ -107,13 +115,17 @@ def direct_illumination(
     visibility = np.zeros((n_points, len(lights)), np.float32)
     irradiance = np.zeros((n_points, len(lights), 3), np.float32)
     tables = {i: LightGeometry.of(x) for i, x in enumerate(lights) if isinstance(x, AreaLight)}
+    per_point = config.area_samples + outline_samples if tables else 1
+    # Small calls still split into a few blocks, so every thread gets work; the split depends
+    # on the number of points only, never on the machine.
+    block_points = max(1, min(LIGHT_BLOCK_RAYS // per_point, -(-n_points // MIN_BLOCKS)))
 
     def block(start: int) -> None:
-        end = min(start + LIGHT_BLOCK_POINTS, n_points)
+        end = min(start + block_points, n_points)
         p, n = positions[start:end], normals[start:end]
         for index, light in enumerate(lights):
             if isinstance(light, AreaLight):
-                key = [config.seed, stream, index, start // LIGHT_BLOCK_POINTS]
+                key = [config.seed, stream, index, start // block_points]
                 rng = np.random.default_rng(key)
                 vis, irr = _area_light(
                     tracer, p, n, light, tables[index], config, rng, outline_samples
@@ -123,7 +135,7 @@ def direct_illumination(
             visibility[start:end, index] = vis
             irradiance[start:end, index] = irr
 
-    tracer.map(block, range(0, n_points, LIGHT_BLOCK_POINTS))
+    tracer.map(block, range(0, n_points, block_points))
     return visibility, irradiance
 
 
@@ -159,8 +171,9 @@ def _area_light(
     k = math.isqrt(count)
     cells = np.arange(count)
     row, col = (cells // k).astype(np.float32), (cells % k).astype(np.float32)
-    u0 = (row + rng.random((n, count), dtype=np.float32)) * np.float32(1 / k)
-    u1 = (col + rng.random((n, count), dtype=np.float32)) * np.float32(1 / k)
+    jitter = rng.random((2, n, count), dtype=np.float32)
+    u0 = (row + jitter[0]) * np.float32(1 / k)
+    u1 = (col + jitter[1]) * np.float32(1 / k)
     samples, light_normals = tris.sample(u0, u1)
     if outline:
         # Shadow-boundary pass: a sliver of visible light touches the light's outline, so
@@ -197,12 +210,14 @@ def _area_light(
             np.repeat(origins, count, axis=0), np.stack(ray, axis=-1).reshape(-1, 3), tmax, "shadow"
         )
         vis = ok & ~blocked.reshape(n, count)
-    weight = np.where(ok, cos_r * cos_e * (inv_dist * inv_dist), np.float32(0))
-    total = weight.sum(axis=1, dtype=np.float64)
+    weight = cos_r * cos_e * inv_dist * inv_dist
+    total = np.where(ok, weight, np.float32(0)).sum(axis=1, dtype=np.float64)
     seen = np.where(vis, weight, np.float32(0)).sum(axis=1, dtype=np.float64)
-    unshadowed = np.divide(seen, total, out=np.zeros(n), where=total > 0)
-    exact = polygon_irradiance(
-        positions, normals, tris.polygons, tris.polygon_normals, light.two_sided
-    ).sum(axis=1)
-    irr = (exact * unshadowed)[:, None] * light.radiance
-    return vis.mean(axis=1, dtype=np.float32), irr
+    irr = np.zeros((n, 3))
+    lit = np.flatnonzero(seen > 0)  # the closed form only where some light arrives
+    if lit.size:
+        exact = polygon_irradiance(
+            positions[lit], normals[lit], tris.polygons, tris.polygon_normals, light.two_sided
+        ).sum(axis=1)
+        irr[lit] = (exact * (seen[lit] / total[lit]))[:, None] * light.radiance
+    return np.count_nonzero(vis, axis=1).astype(np.float32) / np.float32(count), irr
