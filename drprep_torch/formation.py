@@ -25,7 +25,7 @@ import torch
 from tqdm.auto import tqdm
 
 from .cameras import Camera
-from .lighting import LightSamplingConfig, direct_illumination
+from .lighting import LightSamplingConfig, direct_illumination, light_geometries
 from .points import CameraView, DRPoints
 from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer
 from .scene import Scene
@@ -121,9 +121,10 @@ def form_points(
         timings["primary"] += time.perf_counter() - start
         bar.update(len(scene.cameras))
         collected = _Collected()
+        geometry = light_geometries(scene.lights)
         for k, camera in enumerate(scene.cameras):
             bar.set_postfix_str(camera.name)
-            _spawn_points(tracer, scene, k, buffers, collected, config, timings)
+            _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timings)
             bar.update()
         start = time.perf_counter()
         points = _assemble(scene, buffers, collected)
@@ -216,7 +217,7 @@ def _shadow_boundary(
     return (lit[candidates] == 0) & (near_lit[candidates] > 0)
 
 
-def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None:
+def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timings) -> None:
     """Form the new points of camera ``k`` and offer them to every other camera."""
     src = buffers[k]
     camera = scene.cameras[k]
@@ -225,7 +226,7 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None
     position, normal = src.position[candidates], src.normal[candidates]
     lighting = config.lighting
     visibility, irradiance = direct_illumination(
-        tracer, position, normal, scene.lights, lighting, stream=k
+        tracer, position, normal, scene.lights, lighting, stream=k, geometry=geometry
     )
     if lighting.penumbra_samples + lighting.penumbra_outline_samples > lighting.area_samples:
         band = _shadow_boundary(camera, src.owner, candidates, visibility)
@@ -238,6 +239,7 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, timings) -> None
             refine,
             stream=len(scene.cameras) + k,
             outline_samples=lighting.penumbra_outline_samples,
+            geometry=geometry,
         )
     timings["direct_light"] += time.perf_counter() - start
     lit = (visibility > 0).any(axis=1)

@@ -2,13 +2,14 @@
 
 Point lights: ``E = I cos(theta) / r^2`` when unoccluded.
 
-Area lights: ``S`` stratified, jittered samples uniform in area, each weighted by the
-integrand ``w = L cos(theta) cos(theta') / r^2``. The plain estimate ``A / S * sum(w V)`` needs
-hundreds of samples for 1% where the integrand varies over the light, so the irradiance is the
-closed-form unoccluded irradiance (:mod:`drprep_torch.form_factors`) times the sampled,
-integrand-weighted unoccluded fraction ``sum(w V) / sum(w)``: exact wherever the light is fully
-visible, and the samples only decide the shadows (the "analytic direct illumination with
-stochastic shadows" ratio estimator of Heitz et al., 2018).
+Area lights: ``S`` stratified samples uniform in area (one per stratum, randomly shifted),
+each weighted by the integrand ``w = L cos(theta) cos(theta') / r^2``. The plain estimate
+``A / S * sum(w V)`` needs hundreds of samples for 1% where the integrand varies over the
+light, so the irradiance is the closed-form unoccluded irradiance
+(:mod:`drprep_torch.form_factors`) times the sampled, integrand-weighted unoccluded fraction
+``sum(w V) / sum(w)``: exact wherever the light is fully visible, and the samples only decide
+the shadows (the "analytic direct illumination with stochastic shadows" ratio estimator of
+Heitz et al., 2018).
 
 Unlit points next to lit ones are sampled again by point formation, with extra samples along
 the light's outline (``outline_samples``), where a sliver of visible light always lies; for
@@ -42,9 +43,9 @@ class LightSamplingConfig:
     """How direct light is estimated.
 
     Attributes:
-        area_samples: shadow rays per area light and point, a perfect square (stratified
-            ``k x k`` over the light's area, jittered per point). They decide visibility and
-            shadowing only (unshadowed irradiance is exact).
+        area_samples: shadow rays per area light and point, a perfect square (a ``k x k``
+            grid of strata over the light's area, shifted at random per point). They decide
+            visibility and shadowing only (unshadowed irradiance is exact).
         penumbra_samples: area samples for points on a shadow boundary (unlit, next to a lit
             pixel), which point formation samples again: a sliver of visible light is what a
             few samples miss. A perfect square or 0.
@@ -85,6 +86,11 @@ LIGHT_BLOCK_RAYS = 1 << 16
 MIN_BLOCKS = 4
 
 
+def light_geometries(lights: list[Light]) -> dict[int, LightGeometry]:
+    """The sampling layout of every area light, by light index."""
+    return {i: LightGeometry.of(x) for i, x in enumerate(lights) if isinstance(x, AreaLight)}
+
+
 def direct_illumination(
     tracer: RayTracer,
     positions: np.ndarray,
@@ -93,6 +99,7 @@ def direct_illumination(
     config: LightSamplingConfig,
     stream: int = 0,
     outline_samples: int = 0,
+    geometry: dict[int, LightGeometry] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Visibility and irradiance of every light at every point.
 
@@ -106,6 +113,7 @@ def direct_illumination(
             own jitter from ``config.seed``.
         outline_samples: extra samples per area light spread along its outline, counted with
             the area samples (for shadow boundaries, where a sliver of light hides).
+        geometry: :func:`light_geometries` of ``lights``, when the caller makes many calls.
 
     Returns:
         ``visibility: (N, L) float32``, the fraction of a light's samples that illuminate the
@@ -114,7 +122,7 @@ def direct_illumination(
     n_points = len(positions)
     visibility = np.zeros((n_points, len(lights)), np.float32)
     irradiance = np.zeros((n_points, len(lights), 3), np.float32)
-    tables = {i: LightGeometry.of(x) for i, x in enumerate(lights) if isinstance(x, AreaLight)}
+    tables = geometry if geometry is not None else light_geometries(lights)
     per_point = config.area_samples + outline_samples if tables else 1
     # Small calls still split into a few blocks, so every thread gets work; the split depends
     # on the number of points only, never on the machine.
@@ -169,16 +177,17 @@ def _area_light(
     """
     n, count = len(positions), config.area_samples
     k = math.isqrt(count)
+    # A k x k grid of strata shifted by one random offset per point (a Cranley-Patterson
+    # rotation): one sample in every stratum, unbiased, two random numbers per point.
     cells = np.arange(count)
-    row, col = (cells // k).astype(np.float32), (cells % k).astype(np.float32)
-    jitter = rng.random((2, n, count), dtype=np.float32)
-    u0 = (row + jitter[0]) * np.float32(1 / k)
-    u1 = (col + jitter[1]) * np.float32(1 / k)
+    grid = np.stack([cells // k, cells % k]).astype(np.float32) * np.float32(1 / k)
+    shift = rng.random((2, n, 1), dtype=np.float32) * np.float32(1 / k)
+    u0, u1 = grid[0] + shift[0], grid[1] + shift[1]
     samples, light_normals = tris.sample(u0, u1)
     if outline:
         # Shadow-boundary pass: a sliver of visible light touches the light's outline, so
         # samples along it find light that area samples miss.
-        t = (np.arange(outline, dtype=np.float32) + rng.random((n, outline), np.float32)) / outline
+        t = (np.arange(outline, dtype=np.float32) + rng.random((n, 1), np.float32)) / outline
         edge_points, edge_normals = tris.sample_outline(t)
         samples = [
             np.concatenate([a, b], axis=1) for a, b in zip(samples, edge_points, strict=True)
