@@ -135,9 +135,13 @@ def direct_illumination(
             if isinstance(light, AreaLight):
                 key = [config.seed, stream, index, start // block_points]
                 rng = np.random.default_rng(key)
-                vis, irr = _area_light(
-                    tracer, p, n, light, tables[index], config, rng, outline_samples
-                )
+                geometry_i = tables[index]
+                if geometry_i.parallelogram is not None and not outline_samples:
+                    vis, irr = _parallelogram_light(tracer, p, n, light, geometry_i, config, rng)
+                else:
+                    vis, irr = _area_light(
+                        tracer, p, n, light, geometry_i, config, rng, outline_samples
+                    )
             else:
                 vis, irr = _point_light(tracer, p, n, light, config)
             visibility[start:end, index] = vis
@@ -220,6 +224,59 @@ def _area_light(
         )
         vis = ok & ~blocked.reshape(n, count)
     weight = cos_r * cos_e * inv_dist * inv_dist
+    return _ratio_estimate(positions, normals, light, tris, ok, vis, weight)
+
+
+def _parallelogram_light(tracer, positions, normals, light: AreaLight, tris, config, rng):
+    """:func:`_area_light` for a light that is one parallelogram, without outline samples.
+
+    Every point's samples are one shared grid of offsets ``G`` (``(S, 3)``, in the light's
+    plane) added to a per-point base ``D`` (the randomly shifted corner minus the ray origin),
+    so distances and cosines come from two small matrix products instead of per-sample
+    arithmetic on three axes, and the distance to the light's plane is one number per point.
+    """
+    n, count = len(positions), config.area_samples
+    k = math.isqrt(count)
+    corner, edge_a, edge_b, light_normal = tris.parallelogram
+    cells = np.arange(count)
+    g0 = (cells // k).astype(np.float32)[:, None] * np.float32(1 / k)
+    g1 = (cells % k).astype(np.float32)[:, None] * np.float32(1 / k)
+    grid = g0 * edge_a + g1 * edge_b  # (S, 3)
+    shift = rng.random((2, n, 1), dtype=np.float32) * np.float32(1 / k)
+    nrm = normals.astype(np.float32)
+    origins = tracer.offset(positions, nrm)
+    base = corner + shift[0] * edge_a + shift[1] * edge_b - origins  # (n, 3)
+    height = -(base @ light_normal)  # receiver's signed distance to the light's plane
+    dist2 = np.einsum("ij,ij->i", base, base)[:, None] + 2.0 * (base @ grid.T)
+    dist2 += np.einsum("ij,ij->i", grid, grid)[None, :]
+    inv_dist = 1.0 / np.sqrt(dist2)
+    cos_r = (np.einsum("ij,ij->i", nrm, base)[:, None] + nrm @ grid.T) * inv_dist
+    cos_e = (np.abs(height) if light.two_sided else height)[:, None] * inv_dist
+    ok = (cos_r > config.cos_min) & (cos_e > 0)
+    vis = ok
+    if ok.any():
+        side = np.sign(height) if light.two_sided else np.float32(1)
+        lifted = base + (np.float32(tris.lift) * side)[..., None] * light_normal
+        directions = np.empty((n, count, 3), np.float32)
+        for a in range(3):
+            np.add(lifted[:, a, None], grid[None, :, a], out=directions[:, :, a])
+        tmax = np.where(ok, np.float32(1.0 - SHADOW_SHORTEN), np.float32(-1.0)).reshape(-1)
+        blocked = tracer.occluded(
+            np.repeat(origins, count, axis=0), directions.reshape(-1, 3), tmax, "shadow"
+        )
+        vis = ok & ~blocked.reshape(n, count)
+    weight = cos_r * cos_e * inv_dist * inv_dist
+    return _ratio_estimate(positions, normals, light, tris, ok, vis, weight)
+
+
+def _ratio_estimate(positions, normals, light, tris, ok, vis, weight):
+    """Visibility fraction and irradiance: the closed form shadowed by ``sum(w V) / sum(w)``.
+
+    Args:
+        ok, vis: ``(n, S) bool`` samples that pass the cosine rules, and those also unoccluded.
+        weight: ``(n, S) float32`` the integrand ``cos cos' / r^2`` of each sample.
+    """
+    n, count = ok.shape
     total = np.where(ok, weight, np.float32(0)).sum(axis=1, dtype=np.float64)
     seen = np.where(vis, weight, np.float32(0)).sum(axis=1, dtype=np.float64)
     irr = np.zeros((n, 3))

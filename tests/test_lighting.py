@@ -144,3 +144,36 @@ def test_same_seed_same_bits_and_independent_of_threads(rng):
     np.testing.assert_array_equal(results[0][1], results[1][1])
     np.testing.assert_array_equal(results[0][0], results[1][0])
     assert not np.array_equal(results[0][1], results[2][1])
+
+
+def test_parallelogram_fast_path_matches_the_general_triangle_path(rng):
+    """Rectangular lights take a fast path; the general one (any triangle mesh) is its reference."""
+    import dataclasses
+
+    from drprep_torch.light_geometry import LightGeometry
+
+    panel = area_light(quad([0, 1, 0], -UP, 1.0, up=(0, 0, 1)), [2.0, 1.0, 0.5])
+    blocker = quad([0.4, 0.6, 0.1], UP, 0.5, up=(0, 0, 1))
+    scene = memory_scene({"floor": quad([0, 0, 0], UP, 6.0, up=(0, 0, 1)), "b": blocker}, [panel])
+    points = _floor_points(rng, n=3000, extent=1.5)
+    normals = np.tile(UP, (len(points), 1))
+    fast = LightGeometry.of(panel)
+    assert fast.parallelogram is not None
+    general = dataclasses.replace(fast, parallelogram=None)
+    config = LightSamplingConfig(area_samples=64)
+    with RayTracer(scene) as tracer:
+        results = [
+            direct_illumination(tracer, points, normals, scene.lights, config, geometry={0: g})
+            for g in (fast, general)
+        ]
+    (vis_fast, irr_fast), (vis_general, irr_general) = results
+    full = (vis_fast[:, 0] == 1) & (vis_general[:, 0] == 1)
+    assert full.mean() > 0.3
+    # Unshadowed, both are the closed form.
+    np.testing.assert_allclose(irr_fast[full, 0], irr_general[full, 0], rtol=1e-5)
+    # In the blocker's shadow both estimate one visible fraction from different samples:
+    # per point they differ by sampling noise, on average not at all.
+    difference = vis_fast[:, 0] - vis_general[:, 0]
+    assert abs(difference.mean()) < 0.005 and np.abs(difference).mean() < 0.05
+    assert abs(irr_fast.sum() / irr_general.sum() - 1) < 0.01
+    assert ((vis_fast[:, 0] > 0) == (vis_general[:, 0] > 0)).mean() > 0.99
