@@ -251,8 +251,11 @@ class RayTracer:
         if len(origins) == 0:
             return np.zeros(0, bool)
         results = self._run(kind, origins, directions, query="OCCLUDED", dists=tmax)
-        inactive = int(np.count_nonzero(np.asarray(tmax) < 0))
-        if inactive:
+        blocked = np.concatenate(results) != -1
+        # Embree marks an occluded ray with a negative tfar, so skipped rays read as blocked.
+        skipped = np.asarray(tmax) < 0
+        if skipped.any():
+            blocked &= ~skipped
             with self._lock:
-                self.rays[kind] -= inactive
-        return np.concatenate(results) != -1
+                self.rays[kind] -= int(np.count_nonzero(skipped))
+        return blocked
