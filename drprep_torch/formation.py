@@ -274,7 +274,7 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
         normal,
         src.object_id[pix],
         tracer.offset(position, normal),
-        np.einsum("ij,ij->i", normal.astype(np.float64), position),
+        np.einsum("ij,ij->i", normal, position),
     )
 
     # Cameras are independent (each writes only its own buffers), so they run in parallel.

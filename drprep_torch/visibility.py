@@ -28,7 +28,7 @@ class NewPoints:
     normal: np.ndarray  # (n, 3) float32, toward the lit side
     object_id: np.ndarray  # (n,) int32
     origin: np.ndarray  # (n, 3) float32, offset off the surface for visibility rays
-    normal_dot_position: np.ndarray  # (n,) float64, so facing a camera is one mat-vec
+    normal_dot_position: np.ndarray  # (n,) float32, so facing a camera is one mat-vec
 
 
 def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints) -> dict:
@@ -48,9 +48,8 @@ def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints)
     xy, depth = camera.project(new.position)
     inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < camera.width)
     inside &= (xy[:, 1] >= 0) & (xy[:, 1] < camera.height)
-    cand = np.flatnonzero(inside)
-    facing = new.normal[cand] @ camera.center > new.normal_dot_position[cand]
-    cand = cand[facing]
+    facing = new.normal @ camera.center.astype(np.float32) > new.normal_dot_position
+    cand = np.flatnonzero(inside & facing)
     column, row = np.floor(xy[cand, 0]).astype(np.int64), np.floor(xy[cand, 1]).astype(np.int64)
     q = row * camera.width + column
     free = (dst.owner[q] < 0) & dst.valid[q] & (dst.object_id[q] == new.object_id[cand])
