@@ -55,7 +55,7 @@ def _edge_term(a, b, n) -> np.ndarray:
     cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
     along = cx * n[0] + cy * n[1] + cz * n[2]
     # theta / sin(theta) -> 1 as the edge shrinks to a point.
-    ratio = np.divide(np.arctan2(sin, cos), sin, out=np.ones_like(sin), where=sin > 1e-12)
+    ratio = np.divide(np.arctan2(sin, cos), sin, out=np.ones_like(sin), where=sin > 1e-30)
     return ratio * along
 
 
@@ -80,11 +80,13 @@ def polygon_irradiance(
         two_sided: the polygons emit on both sides.
 
     Returns:
-        ``(N, F) float64``; multiply by the radiance for irradiance. Zero where the receiver
+        ``(N, F) float32``; multiply by the radiance for irradiance. Zero where the receiver
         is behind a one-sided polygon.
     """
-    points = np.asarray(points, np.float64)
-    normals = np.asarray(normals, np.float64)
+    # float32 keeps the closed form within ~1e-6 relative, and halves the memory traffic.
+    points = np.asarray(points, np.float32)
+    normals = np.asarray(normals, np.float32)
+    polygons = np.asarray(polygons, np.float32)
     v = polygons.shape[1]
     # Per-axis (N, F, V) arrays: polygon corner minus receiver.
     rel = [polygons[None, :, :, a] - points[:, a, None, None] for a in range(3)]
@@ -100,10 +102,11 @@ def polygon_irradiance(
     total = np.where(whole, dense, 0.0)
     i, f = np.nonzero(above.any(axis=-1) & ~whole)
     if i.size:
-        vertices, count = _clip_below_plane(np.stack([r[i, f] for r in rel], -1), heights[i, f])
+        corners = np.stack([r[i, f] for r in rel], -1).astype(np.float64)
+        vertices, count = _clip_below_plane(corners, heights[i, f].astype(np.float64))
         unit = vertices / np.linalg.norm(vertices, axis=-1, keepdims=True).clip(1e-300)
         n_part = _components(normals[i])
-        part = np.zeros(i.size)
+        part = np.zeros(i.size, np.float32)
         for k in range(v + 1):
             # Edge k runs to vertex k + 1, or back to vertex 0 from the polygon's last vertex.
             nxt = np.where(count == k + 1, 0, min(k + 1, v))

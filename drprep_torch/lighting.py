@@ -277,8 +277,8 @@ def _ratio_estimate(positions, normals, light, tris, ok, vis, weight):
         weight: ``(n, S) float32`` the integrand ``cos cos' / r^2`` of each sample.
     """
     n, count = ok.shape
-    total = np.where(ok, weight, np.float32(0)).sum(axis=1, dtype=np.float64)
-    seen = np.where(vis, weight, np.float32(0)).sum(axis=1, dtype=np.float64)
+    total = weight.sum(axis=1, where=ok, dtype=np.float64)
+    seen = weight.sum(axis=1, where=vis, dtype=np.float64)
     irr = np.zeros((n, 3))
     lit = np.flatnonzero(seen > 0)  # the closed form only where some light arrives
     if lit.size:
