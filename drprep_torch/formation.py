@@ -228,9 +228,9 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
     visibility, irradiance = direct_illumination(
         tracer, position, normal, scene.lights, lighting, stream=k, geometry=geometry
     )
-    if lighting.penumbra_samples + lighting.penumbra_outline_samples > lighting.area_samples:
+    if lighting.penumbra_samples:
         band = _shadow_boundary(camera, src.owner, candidates, visibility)
-        refine = dataclasses.replace(lighting, area_samples=max(1, lighting.penumbra_samples))
+        refine = dataclasses.replace(lighting, area_samples=lighting.penumbra_samples)
         visibility[band], irradiance[band] = direct_illumination(
             tracer,
             position[band],
@@ -249,10 +249,11 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
     ids = collected.count + np.arange(pix.size, dtype=np.int64)
     collected.count += pix.size
     src.owner[pix] = ids
+    position, normal = src.position[pix], src.normal[pix]
     collected.add(
         collected.points,
-        position=src.position[pix],
-        normal=src.normal[pix],
+        position=position,
+        normal=normal,
         object_id=src.object_id[pix],
         primitive_id=src.primitive_id[pix],
         visibility=visibility[lit],
@@ -267,7 +268,6 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
         radiance=src.radiance[pix],
     )
     start = time.perf_counter()
-    position, normal = src.position[pix], src.normal[pix]
     new = NewPoints(
         ids,
         position,

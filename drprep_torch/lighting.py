@@ -48,7 +48,7 @@ class LightSamplingConfig:
             visibility and shadowing only (unshadowed irradiance is exact).
         penumbra_samples: area samples for points on a shadow boundary (unlit, next to a lit
             pixel), which point formation samples again: a sliver of visible light is what a
-            few samples miss. A perfect square or 0.
+            few samples miss. A perfect square; 0 turns the second pass off.
         penumbra_outline_samples: samples along the light's outline in that second pass; a
             sliver of visible light always touches the outline (unless a gap between two
             occluders lets it through the middle).
