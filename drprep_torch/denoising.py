@@ -1,0 +1,114 @@
+"""Multi-view denoising (SPEC step 5): a geometry-weighted average over every camera's pixels.
+
+A direct-lit point's denoised radiance is the weighted mean of the radiance of its
+neighbourhood (:mod:`drprep_torch.neighbourhoods`) in every camera that sees it. Weights fall
+exponentially with the world distance to the point, with the angle between the neighbour's
+normal and its view direction (grazing views are least reliable) and with the angle between
+the neighbour's and the point's normals (so creases stay sharp). The weights depend on geometry
+only, and each colour channel is averaged with the same weights, so the mean colour is kept.
+Radiance is unbounded: nothing is clipped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+
+from .colour import luminance
+from .mixed_pixels import MixedPixelConfig
+from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods
+from .points import DRPoints
+
+
+@dataclass(frozen=True)
+class DenoiseConfig:
+    """Weights of the multi-view average.
+
+    Attributes:
+        neighbourhood: which pixels are averaged.
+        mixed: which pixels blend two surfaces (left out of every average).
+        distance_scale: weight ``exp(-d / (distance_scale * radius))`` in the distance ``d``
+            from the point.
+        view_angle_scale: weight ``exp(-theta_view / scale)``, radians; theta_view is the angle
+            between a neighbour's normal and the direction to its camera.
+        normal_angle_scale: weight ``exp(-theta_normal / scale)``, radians, between the
+            neighbour's and the point's normals.
+        irradiance_scale: weight ``exp(-|log(E_q / E_n)| / scale)`` in the ratio of the direct
+            irradiance of the neighbour's point to the point's own, so a penumbra or a light
+            fall-off is not averaged across.
+    """
+
+    neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
+    mixed: MixedPixelConfig = field(default_factory=MixedPixelConfig)
+    distance_scale: float = 1.0
+    view_angle_scale: float = math.radians(30.0)
+    normal_angle_scale: float = math.radians(10.0)
+    irradiance_scale: float = 0.1
+
+
+def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
+    """Fill ``obs_denoised`` with the multi-view weighted average of each point.
+
+    Args:
+        points: DRPoints with their camera views.
+        config: weights (defaults documented on :class:`DenoiseConfig`).
+
+    Returns:
+        A copy of ``points`` with ``obs_denoised: (M, 3) float32``. A mixed observation (its
+        pixel blends two surfaces, as does a clean render of it) keeps its observed radiance,
+        and so does one whose point has no neighbour of positive weight.
+    """
+    config = config or DenoiseConfig()
+    table = PixelTable.of(points, config.mixed)
+    numerator = torch.zeros(points.num_points, 3, dtype=torch.float64)
+    denominator = torch.zeros(points.num_points, dtype=torch.float64)
+    centres = points.camera_to_world[:, :3, 3]
+    # Direct irradiance (luminance of the sum over lights) of each point: the edge-stopping key.
+    log_irradiance = torch.log(luminance(points.irradiance.sum(dim=1)).clamp(min=1e-30))
+    for nb in neighbourhoods(points, table, config.neighbourhood):
+        camera = points.obs_camera[nb.observation].long()
+        position, normal = table.position[nb.pixel], table.normal[nb.pixel]
+        to_camera = centres[camera][:, None] - position
+        cos_view = (normal * to_camera).sum(-1) / torch.linalg.norm(to_camera, dim=-1)
+        cos_normal = (normal * points.normal[nb.point][:, None]).sum(-1)
+        weight = torch.exp(-nb.distance / config.distance_scale)
+        weight *= torch.exp(-torch.arccos(cos_view.clamp(-1, 1)) / config.view_angle_scale)
+        weight *= torch.exp(-torch.arccos(cos_normal.clamp(-1, 1)) / config.normal_angle_scale)
+        owner = table.owner[nb.pixel].clamp(min=0)
+        ratio = (log_irradiance[owner] - log_irradiance[nb.point][:, None]).abs()
+        weight *= torch.exp(-ratio / config.irradiance_scale)
+        weight = torch.where(nb.mask, weight, 0.0).double()
+        target = nb.point[:, None].expand_as(weight).reshape(-1)
+        radiance = table.radiance[nb.pixel].double().reshape(-1, 3)
+        numerator.index_add_(0, target, radiance * weight.reshape(-1, 1))
+        denominator.index_add_(0, target, weight.reshape(-1))
+    value = (numerator / denominator.clamp(min=1e-300)[:, None]).float()
+    averaged = (denominator > 0)[points.obs_point] & ~points.obs_mixed
+    denoised = torch.where(averaged[:, None], value[points.obs_point], points.obs_radiance)
+    return points.replace(obs_denoised=denoised)
+
+
+def denoised_images(points: DRPoints) -> list[torch.Tensor]:
+    """``(H, W, 3) float32`` per camera: a pixel holding an observation shows its denoised
+    radiance, every other pixel its observed radiance."""
+    images = [view.radiance.clone() for view in points.views]
+    for c, image in enumerate(images):
+        mine = points.obs_camera == c
+        xy = points.obs_pixel[mine].floor().long()
+        image[xy[:, 1], xy[:, 0]] = points.obs_denoised[mine]
+    return images
+
+
+class Denoise:
+    """Transform: :func:`denoise` with a fixed configuration."""
+
+    def __init__(self, config: DenoiseConfig | None = None) -> None:
+        self.config = config or DenoiseConfig()
+
+    def __call__(self, points: DRPoints) -> DRPoints:
+        return denoise(points, self.config)
+
+    def __repr__(self) -> str:
+        return f"Denoise({self.config})"

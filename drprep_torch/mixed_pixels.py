@@ -1,0 +1,75 @@
+"""Mixed pixels (issue 3, part 5): pixels whose footprint straddles two surfaces.
+
+Such a pixel's radiance blends an object with another (or with the background), or two faces
+across a crease; averaged with one side's neighbours it biases them, and it is a poor training
+target. It is found from the hit buffers alone: a pixel is mixed when one of its 8 neighbours
+hits another object (a light or nothing counts as another object), or when the normal turns
+by more than ``crease_angle`` between them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .points import CameraView, DRPoints
+
+
+@dataclass(frozen=True)
+class MixedPixelConfig:
+    """Attributes:
+    crease_angle: radians; normals of neighbouring pixels that differ by more mark a crease.
+    """
+
+    crease_angle: float = math.radians(30.0)
+
+
+def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -> torch.Tensor:
+    """``(H, W) bool``: the pixel's 3x3 neighbourhood holds another object or a crease."""
+    config = config or MixedPixelConfig()
+    objects = view.object_id.long()
+    normals = view.normal
+    h, w = objects.shape
+    padded_objects = torch.nn.functional.pad(
+        objects[None, None].float(), (1, 1, 1, 1), mode="replicate"
+    )[0, 0]
+    padded_normals = torch.nn.functional.pad(
+        normals.permute(2, 0, 1)[None], (1, 1, 1, 1), mode="replicate"
+    )[0]
+    mixed = torch.zeros(h, w, dtype=torch.bool)
+    cos_crease = math.cos(config.crease_angle)
+    for dy in range(3):
+        for dx in range(3):
+            if dy == dx == 1:
+                continue
+            other = padded_objects[dy : dy + h, dx : dx + w]
+            mixed |= other != objects
+            cos = (padded_normals[:, dy : dy + h, dx : dx + w] * normals.permute(2, 0, 1)).sum(0)
+            mixed |= cos < cos_crease
+    return mixed & (objects >= 0)
+
+
+def detect_mixed(points: DRPoints, config: MixedPixelConfig | None = None) -> DRPoints:
+    """Flag ``obs_mixed``: the observation's pixel is mixed."""
+    flags = torch.zeros(points.num_observations, dtype=torch.bool)
+    for c, view in enumerate(points.views):
+        mask = mixed_pixel_mask(view, config)
+        mine = torch.nonzero(points.obs_camera == c).squeeze(1)
+        xy = points.obs_pixel[mine].floor().long()
+        flags[mine] = mask[xy[:, 1], xy[:, 0]]
+    return points.replace(obs_mixed=flags)
+
+
+class DetectMixedPixels:
+    """Transform: :func:`detect_mixed` with a fixed configuration."""
+
+    def __init__(self, config: MixedPixelConfig | None = None) -> None:
+        self.config = config or MixedPixelConfig()
+
+    def __call__(self, points: DRPoints) -> DRPoints:
+        return detect_mixed(points, self.config)
+
+    def __repr__(self) -> str:
+        return f"DetectMixedPixels({self.config})"

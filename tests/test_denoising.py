@@ -1,0 +1,117 @@
+"""Multi-view denoising and mixed pixels on tiny scenes with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from drprep_torch import form_points, load_scene
+from drprep_torch.denoising import DenoiseConfig, denoise, denoised_images
+from drprep_torch.imageio import write_exr
+from drprep_torch.mixed_pixels import detect_mixed, mixed_pixel_mask
+from drprep_torch.neighbourhoods import PixelTable, neighbourhoods
+from drprep_torch.points import CameraView
+
+from .scenes import look_at, quad, write_scene
+
+CAMERAS = [
+    {"name": "a", "to_world": look_at([0, 2.0, 1.2], [0, 0, 0]), "fov_y": 50.0},
+    {"name": "b", "to_world": look_at([1.2, 2.0, -0.6], [0, 0, 0]), "fov_y": 50.0},
+    {"name": "c", "to_world": look_at([-1.2, 2.0, -0.4], [0, 0, 0]), "fov_y": 50.0},
+]
+LIGHT = [{"name": "bulb", "type": "point", "position": [0, 3.0, 0], "intensity": [5, 5, 5]}]
+
+
+def test_noise_falls_with_the_number_of_samples_and_the_mean_stays(tmp_path, rng):
+    path = write_scene(
+        tmp_path, {"floor": quad([0, 0, 0], [0, 1, 0], 4.0, up=(0, 0, 1))}, LIGHT, CAMERAS, (64, 48)
+    )
+    sigma, level = 0.1, 1.0
+    for cam in CAMERAS:
+        noisy = level + sigma * rng.standard_normal((48, 64, 3))
+        write_exr(tmp_path / "images" / f"{cam['name']}.exr", noisy.astype(np.float32))
+    points = detect_mixed(form_points(load_scene(path), progress=False))
+    config = DenoiseConfig()
+    clean = denoise(points, config)
+    table = PixelTable.of(points, config.mixed)
+    counts = torch.zeros(points.num_points)
+    for nb in neighbourhoods(points, table, config.neighbourhood):
+        counts.index_add_(0, nb.point, nb.mask.sum(dim=1).float())
+    inner = ~clean.obs_mixed
+    before = points.obs_radiance[inner].std(dim=0)
+    after = clean.obs_denoised[inner].std(dim=0)
+    averaged = counts[clean.obs_point[inner]].median()
+    assert averaged >= 20
+    assert (before / after >= torch.sqrt(averaged / 2)).all(), (before / after, averaged)
+    torch.testing.assert_close(
+        clean.obs_denoised[inner].mean(dim=0), torch.full((3,), level), atol=3e-3, rtol=0
+    )
+
+
+def test_nothing_bleeds_across_an_edge_between_two_objects(tmp_path):
+    bright, dark = 1000.0, 1.0
+    objects = {
+        "left": quad([-0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
+        "right": quad([0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
+    }
+    path = write_scene(tmp_path, objects, LIGHT, CAMERAS, (64, 48))
+    scene = load_scene(path)
+    points = form_points(scene, progress=False)
+    # Each camera sees the left quad at `bright`, the right one at `dark`.
+    for view in points.views:
+        left = (view.object_id == 0)[..., None]
+        view.radiance[:] = torch.where(left, bright, dark)
+    mine = points.obs_point
+    points = points.replace(
+        obs_radiance=torch.where((points.object_id[mine] == 0)[:, None], bright, dark).expand(-1, 3)
+    )
+    clean = denoise(detect_mixed(points))
+    for c, image in enumerate(denoised_images(clean)):
+        objects_here = points.views[c].object_id
+        near_edge = mixed_pixel_mask(points.views[c]) | torch.roll(
+            mixed_pixel_mask(points.views[c]), 1, 1
+        )
+        held = points.views[c].point >= 0
+        for index, value in ((0, bright), (1, dark)):
+            region = held & (objects_here == index) & ~near_edge
+            assert region.sum() > 50
+            torch.testing.assert_close(
+                image[region], torch.full_like(image[region], value), rtol=0.01, atol=0
+            )
+
+
+def test_nan_and_inf_pixels_never_reach_any_output(tmp_path, rng):
+    path = write_scene(
+        tmp_path, {"floor": quad([0, 0, 0], [0, 1, 0], 4.0, up=(0, 0, 1))}, LIGHT, CAMERAS, (64, 48)
+    )
+    image = (1.0 + 0.1 * rng.standard_normal((48, 64, 3))).astype(np.float32)
+    image[::7, ::5] = np.nan
+    image[3::11, 2::9, 1] = np.inf
+    write_exr(tmp_path / "images" / "a.exr", image)
+    points = denoise(detect_mixed(form_points(load_scene(path), progress=False)))
+    assert torch.isfinite(points.obs_denoised).all()
+    for image in denoised_images(points):
+        assert torch.isfinite(image).all()
+
+
+def test_mixed_pixels_are_found_at_object_boundaries_and_creases():
+    h, w = 6, 8
+    object_id = torch.zeros(h, w, dtype=torch.int32)
+    object_id[:, 5:] = 1
+    normal = torch.zeros(h, w, 3)
+    normal[..., 1] = 1.0
+    normal[:2, :5] = torch.tensor([1.0, 0.0, 0.0])  # a crease inside object 0 at row 2
+    zeros = torch.zeros(h, w, dtype=torch.int32)
+    view = CameraView(
+        object_id,
+        zeros,
+        torch.zeros(h, w, 3),
+        normal,
+        zeros - 1,
+        torch.zeros(h, w, 3),
+        torch.ones(h, w, dtype=torch.bool),
+    )
+    mask = mixed_pixel_mask(view)
+    assert mask[:, 4:6].all()  # the object boundary, both sides
+    assert mask[1:3, :4].all()  # the crease, both sides
+    assert not mask[4:, :3].any() and not mask[4:, 7].any()

@@ -1,0 +1,43 @@
+"""Region statistics and colour on hand-made numbers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from drprep_torch.colour import chromaticity, luminance
+from drprep_torch.region_stats import region_statistics
+
+
+def test_region_statistics_on_hand_made_numbers():
+    rgb = torch.tensor([[1.0, 1.0, 1.0], [3.0, 3.0, 3.0]])
+    reference = torch.tensor([[1.0, 1.0, 1.0], [2.0, 2.0, 2.0]])
+    stats = region_statistics(rgb, reference, luminance_scale=2.0)
+    assert stats["pixels"] == 2
+    assert stats["max"] == pytest.approx(6.0) and stats["min"] == pytest.approx(2.0)
+    assert stats["mean"] == pytest.approx(4.0) and stats["rmse"] == pytest.approx(2.0)
+    assert (stats["x"], stats["y"]) == pytest.approx((0.3127, 0.3290), abs=1e-4)  # D65 white
+    # relMSE: errors 0 and (6 - 4)^2 / (4^2 + eps); PSNR: peak 4, MSE (0 + 4) / 2.
+    assert stats["relmse"] == pytest.approx(0.5 * 4.0 / (16.0 + 1e-4))
+    assert stats["psnr"] == pytest.approx(10 * math.log10(16.0 / 2.0))
+
+
+def test_empty_region_and_bad_shapes():
+    stats = region_statistics(torch.zeros(0, 3))
+    assert stats["pixels"] == 0 and math.isnan(stats["mean"])
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        region_statistics(torch.zeros(4))
+
+
+def test_luminance_and_chromaticity_of_the_rec709_primaries():
+    primaries = torch.eye(3, dtype=torch.float64)
+    assert luminance(primaries, 10.0).tolist() == pytest.approx([2.126, 7.152, 0.722])
+    xy = chromaticity(primaries)
+    expected = [[0.64, 0.33], [0.30, 0.60], [0.15, 0.06]]
+    assert xy.tolist() == [pytest.approx(e, abs=1e-3) for e in expected]
+    # Unbounded radiance keeps its chromaticity.
+    assert chromaticity(torch.tensor([5e4, 2e4, 1e4])).tolist() == pytest.approx(
+        chromaticity(torch.tensor([5.0, 2.0, 1.0])).tolist(), abs=1e-6
+    )
