@@ -38,6 +38,11 @@ class DenoiseConfig:
         irradiance_scale: weight ``exp(-|log(E_q / E_n)| / scale)`` in the ratio of the direct
             irradiance of the neighbour's point to the point's own, so a penumbra or a light
             fall-off is not averaged across.
+        noisy_weight: factor on the weight of a pixel whose observation was flagged noisy
+            (:mod:`drprep_torch.noise`). 1 keeps the average unbiased for Monte-Carlo noise,
+            whose fireflies carry energy (0.1 darkens the Cornell box's walls by about 1 %);
+            lower it for measured images with true outliers. A highlight observation's pixel
+            always gets weight 0.
     """
 
     neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
@@ -46,6 +51,7 @@ class DenoiseConfig:
     view_angle_scale: float = math.radians(30.0)
     normal_angle_scale: float = math.radians(10.0)
     irradiance_scale: float = 0.1
+    noisy_weight: float = 1.0
 
 
 def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
@@ -57,11 +63,13 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
 
     Returns:
         A copy of ``points`` with ``obs_denoised: (M, 3) float32``. A mixed observation (its
-        pixel blends two surfaces, as does a clean render of it) keeps its observed radiance,
-        and so does one whose point has no neighbour of positive weight.
+        pixel blends two surfaces, as does a clean render of it) and a highlight observation
+        keep their observed radiance, and so does one whose point has no neighbour of
+        positive weight.
     """
     config = config or DenoiseConfig()
     table = PixelTable.of(points, config.mixed)
+    pixel_weight = _outlier_weights(points, table, config)
     numerator = torch.zeros(points.num_points, 3, dtype=torch.float64)
     denominator = torch.zeros(points.num_points, dtype=torch.float64)
     centres = points.camera_to_world[:, :3, 3]
@@ -78,16 +86,29 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
         weight *= torch.exp(-torch.arccos(cos_normal.clamp(-1, 1)) / config.normal_angle_scale)
         owner = table.owner[nb.pixel].clamp(min=0)
         ratio = (log_irradiance[owner] - log_irradiance[nb.point][:, None]).abs()
-        weight *= torch.exp(-ratio / config.irradiance_scale)
+        weight *= torch.exp(-ratio / config.irradiance_scale) * pixel_weight[nb.pixel]
         weight = torch.where(nb.mask, weight, 0.0).double()
         target = nb.point[:, None].expand_as(weight).reshape(-1)
         radiance = table.radiance[nb.pixel].double().reshape(-1, 3)
         numerator.index_add_(0, target, radiance * weight.reshape(-1, 1))
         denominator.index_add_(0, target, weight.reshape(-1))
     value = (numerator / denominator.clamp(min=1e-300)[:, None]).float()
-    averaged = (denominator > 0)[points.obs_point] & ~points.obs_mixed
+    kept = points.obs_mixed | (points.obs_highlight > 0)
+    averaged = (denominator > 0)[points.obs_point] & ~kept
     denoised = torch.where(averaged[:, None], value[points.obs_point], points.obs_radiance)
     return points.replace(obs_denoised=denoised)
+
+
+def _outlier_weights(points: DRPoints, table: PixelTable, config: DenoiseConfig) -> torch.Tensor:
+    """``(P,) float32`` weight factor of each pixel as a neighbour: noisy or highlight
+    observations' pixels count less or not at all."""
+    weight = torch.ones(table.owner.shape[0])
+    xy = points.obs_pixel.floor().long()
+    camera = points.obs_camera.long()
+    pixel = table.offset[camera] + xy[:, 1] * table.width[camera] + xy[:, 0]
+    weight[pixel[points.obs_noisy]] = config.noisy_weight
+    weight[pixel[points.obs_highlight > 0]] = 0.0
+    return weight
 
 
 def denoised_images(points: DRPoints) -> list[torch.Tensor]:

@@ -1,0 +1,185 @@
+"""Noise and highlight detection (SPEC steps 3-4) from the multi-view statistics of a point.
+
+For every point, the luminance of its neighbourhood in every camera that sees it
+(:mod:`drprep_torch.neighbourhoods`) is summarised robustly: the interquartile range (IQR)
+gives fences ``[Q1 - k IQR, Q3 + k IQR]``, the values inside are the "good" ones, and their
+median and mean give the centre. An observation is an outlier when its luminance lies farther
+from the median than ``k IQR_good + |mean_good - median_good|`` (a skewed neighbourhood widens
+the band). The point's variation across cameras is its observations' standard deviation over
+the median.
+
+An outlier of a point that varies across cameras is either noise or a camera that sees a
+specular highlight. The view direction reflected about the normal is tested against each light
+enlarged by 5° (code 2: a bright highlight, the light seen in the mirror direction) and 20°
+(code 1: an ordinary Phong-like highlight); a point light is a sphere of that angular size. A
+highlight observation is flagged, not called noise, and denoising leaves it as observed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+
+from .colour import luminance
+from .light_geometry import LightGeometry
+from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods
+from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
+from .scene import AreaLight, Light, PointLight
+
+#: Points along a light's outline against which a reflected ray's angular distance is taken.
+OUTLINE_POINTS = 64
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Parameters of noise and highlight detection, with the paper's choices as defaults.
+
+    Attributes:
+        neighbourhood: the pixels whose luminance is summarised.
+        fence: ``k`` of the IQR fences (1.5, Tukey's).
+        threshold: ``k`` of the outlier band around the median of the good values; 3 IQRs
+            are about 4 standard deviations of Gaussian noise, so clean pixels are rarely
+            flagged while fireflies always are.
+        variation: cross-camera variation (std over median of the point's observations)
+            above which an outlier is tested for a highlight.
+        mirror_angle: the light's enlargement for a bright highlight (5°, in radians).
+        phong_angle: the enlargement for an ordinary highlight (20°, in radians).
+        min_neighbours: fewer good values than this and the point is not judged.
+    """
+
+    neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
+    fence: float = 1.5
+    threshold: float = 3.0
+    variation: float = 0.1
+    mirror_angle: float = math.radians(5.0)
+    phong_angle: float = math.radians(20.0)
+    min_neighbours: int = 8
+
+
+def neighbourhood_luminance(points: DRPoints, config: NoiseConfig) -> torch.Tensor:
+    """``(N, C * K) float32`` each point's neighbourhood luminance, NaN-padded (C cameras,
+    K window slots), one row per point, cameras side by side."""
+    table = PixelTable.of(points)
+    y_table = luminance(table.radiance)
+    slots = (2 * config.neighbourhood.window + 1) ** 2
+    cameras = len(points.views)
+    values = torch.full((points.num_points, cameras * slots), float("nan"))
+    for nb in neighbourhoods(points, table, config.neighbourhood):
+        camera = points.obs_camera[nb.observation].long()
+        y = torch.where(nb.mask, y_table[nb.pixel], float("nan"))
+        rows = nb.point[:, None]
+        columns = camera[:, None] * slots + torch.arange(slots)[None]
+        values[rows, columns] = y
+    return values
+
+
+def detect_noise(
+    points: DRPoints, lights: list[Light], config: NoiseConfig | None = None
+) -> DRPoints:
+    """Fill ``obs_noisy`` and ``obs_highlight``.
+
+    Args:
+        points: DRPoints with their camera views.
+        lights: the scene's lights, in the order of ``points.light_names``.
+        config: thresholds (defaults: the paper's).
+    """
+    config = config or NoiseConfig()
+    values = neighbourhood_luminance(points, config)
+    q1, q3 = torch.nanquantile(values, 0.25, dim=1), torch.nanquantile(values, 0.75, dim=1)
+    iqr = q3 - q1
+    low, high = q1 - config.fence * iqr, q3 + config.fence * iqr
+    good = (values >= low[:, None]) & (values <= high[:, None])
+    good_values = torch.where(good, values, float("nan"))
+    median = torch.nanmedian(good_values, dim=1).values
+    mean = torch.nanmean(good_values, dim=1)
+    good_q1 = torch.nanquantile(good_values, 0.25, dim=1)
+    good_q3 = torch.nanquantile(good_values, 0.75, dim=1)
+    band = config.threshold * (good_q3 - good_q1) + (mean - median).abs()
+    judged = good.sum(dim=1) >= config.min_neighbours
+
+    point = points.obs_point
+    y_obs = luminance(points.obs_radiance)
+    outlier = judged[point] & ((y_obs - median[point]).abs() > band[point])
+    # Variation of the point's luminance across its cameras.
+    count = points.obs_count.clamp(min=1).float()
+    mean_obs = torch.zeros(points.num_points).index_add_(0, point, y_obs) / count
+    var_obs = torch.zeros(points.num_points).index_add_(0, point, (y_obs - mean_obs[point]) ** 2)
+    variation = torch.sqrt(var_obs / count) / median.clamp(min=1e-30)
+    varies = (variation > config.variation)[point]
+
+    codes = highlight_codes(points, lights, config)
+    highlight = torch.where(outlier & varies, codes, HIGHLIGHT_NONE).to(torch.uint8)
+    noisy = outlier & (highlight == HIGHLIGHT_NONE)
+    return points.replace(obs_noisy=noisy, obs_highlight=highlight)
+
+
+def highlight_codes(points: DRPoints, lights: list[Light], config: NoiseConfig) -> torch.Tensor:
+    """``(M,) uint8`` the highlight code each observation would have: 2 when its reflected
+    view ray passes within ``mirror_angle`` of a light, 1 within ``phong_angle``, else 0."""
+    point = points.obs_point
+    position, normal = points.position[point], points.normal[point]
+    centres = points.camera_to_world[points.obs_camera.long(), :3, 3]
+    view = torch.nn.functional.normalize(centres - position, dim=1)
+    reflected = 2.0 * (normal * view).sum(dim=1, keepdim=True) * normal - view
+    angle = torch.full((points.num_observations,), math.pi)
+    for light in lights:
+        angle = torch.minimum(angle, _angle_to_light(position, reflected, light))
+    codes = torch.full((points.num_observations,), HIGHLIGHT_NONE, dtype=torch.uint8)
+    codes[angle <= config.phong_angle] = HIGHLIGHT_PHONG
+    codes[angle <= config.mirror_angle] = HIGHLIGHT_MIRROR
+    return codes
+
+
+def _angle_to_light(origin: torch.Tensor, direction: torch.Tensor, light: Light) -> torch.Tensor:
+    """``(M,)`` angle between each ray and the nearest direction toward the light (0 when the
+    ray hits it)."""
+    if isinstance(light, PointLight):
+        to_light = torch.as_tensor(light.position, dtype=origin.dtype) - origin
+        cos = (torch.nn.functional.normalize(to_light, dim=1) * direction).sum(dim=1)
+        return torch.arccos(cos.clamp(-1, 1))
+    assert isinstance(light, AreaLight)
+    geometry = LightGeometry.of(light)
+    t = (torch.arange(OUTLINE_POINTS, dtype=torch.float32) + 0.5) / OUTLINE_POINTS
+    outline, _ = geometry.sample_outline(t.numpy())
+    boundary = torch.stack([torch.as_tensor(c) for c in outline], dim=-1)  # (P, 3)
+    to_boundary = torch.nn.functional.normalize(boundary[None] - origin[:, None], dim=-1)
+    cos = (to_boundary * direction[:, None]).sum(dim=-1).amax(dim=1)
+    angle = torch.arccos(cos.clamp(-1, 1))
+    return torch.where(_hits(origin, direction, light), 0.0, angle)
+
+
+def _hits(origin: torch.Tensor, direction: torch.Tensor, light: AreaLight) -> torch.Tensor:
+    """``(M,) bool`` the ray (either side of the light) crosses one of its triangles."""
+    triangles = torch.as_tensor(light.mesh.triangles, dtype=origin.dtype)
+    v0, e1, e2 = (
+        triangles[:, 0],
+        triangles[:, 1] - triangles[:, 0],
+        triangles[:, 2] - triangles[:, 0],
+    )
+    # Möller-Trumbore for every ray against every triangle: lights have few triangles.
+    p = torch.cross(direction[:, None], e2[None].expand(len(origin), -1, -1), dim=-1)
+    det = (e1[None] * p).sum(-1)
+    inv = 1.0 / torch.where(det.abs() > 1e-12, det, torch.ones_like(det))
+    s = origin[:, None] - v0[None]
+    u = (s * p).sum(-1) * inv
+    q = torch.cross(s, e1[None].expand_as(s), dim=-1)
+    v = (direction[:, None] * q).sum(-1) * inv
+    t = (e2[None] * q).sum(-1) * inv
+    hit = (det.abs() > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return hit.any(dim=1)
+
+
+class DetectNoise:
+    """Transform: :func:`detect_noise` for a scene's lights."""
+
+    def __init__(self, lights: list[Light], config: NoiseConfig | None = None) -> None:
+        self.lights = lights
+        self.config = config or NoiseConfig()
+
+    def __call__(self, points: DRPoints) -> DRPoints:
+        return detect_noise(points, self.lights, self.config)
+
+    def __repr__(self) -> str:
+        return f"DetectNoise({len(self.lights)} lights, {self.config})"
