@@ -70,29 +70,28 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
     config = config or DenoiseConfig()
     table = PixelTable.of(points, config.mixed)
     pixel_weight = _outlier_weights(points, table, config)
-    numerator = torch.zeros(points.num_points, 3, dtype=torch.float64)
-    denominator = torch.zeros(points.num_points, dtype=torch.float64)
+    numerator = torch.zeros(points.num_points, 3)
+    denominator = torch.zeros(points.num_points)
     centres = points.camera_to_world[:, :3, 3]
     # Direct irradiance (luminance of the sum over lights) of each point: the edge-stopping key.
     log_irradiance = torch.log(luminance(points.irradiance.sum(dim=1)).clamp(min=1e-30))
     for nb in neighbourhoods(points, table, config.neighbourhood):
-        camera = points.obs_camera[nb.observation].long()
-        position, normal = table.position[nb.pixel], table.normal[nb.pixel]
-        to_camera = centres[camera][:, None] - position
-        cos_view = (normal * to_camera).sum(-1) / torch.linalg.norm(to_camera, dim=-1)
-        cos_normal = (normal * points.normal[nb.point][:, None]).sum(-1)
-        weight = torch.exp(-nb.distance / config.distance_scale)
-        weight *= torch.exp(-torch.arccos(cos_view.clamp(-1, 1)) / config.view_angle_scale)
-        weight *= torch.exp(-torch.arccos(cos_normal.clamp(-1, 1)) / config.normal_angle_scale)
-        owner = table.owner[nb.pixel].clamp(min=0)
-        ratio = (log_irradiance[owner] - log_irradiance[nb.point][:, None]).abs()
-        weight *= torch.exp(-ratio / config.irradiance_scale) * pixel_weight[nb.pixel]
-        weight = torch.where(nb.mask, weight, 0.0).double()
-        target = nb.point[:, None].expand_as(weight).reshape(-1)
-        radiance = table.radiance[nb.pixel].double().reshape(-1, 3)
-        numerator.index_add_(0, target, radiance * weight.reshape(-1, 1))
-        denominator.index_add_(0, target, weight.reshape(-1))
-    value = (numerator / denominator.clamp(min=1e-300)[:, None]).float()
+        rows, slots = torch.nonzero(nb.mask, as_tuple=True)  # only real neighbours
+        pixel, point = nb.pixel[rows, slots], nb.point[rows]
+        camera = points.obs_camera[nb.observation[rows]].long()
+        normal = table.normal[pixel]
+        to_camera = centres[camera] - table.position[pixel]
+        cos_view = (normal * to_camera).sum(-1) * torch.rsqrt((to_camera**2).sum(-1))
+        cos_normal = (normal * points.normal[point]).sum(-1)
+        owner = table.owner[pixel]
+        exponent = nb.distance[rows, slots] / config.distance_scale
+        exponent += torch.arccos(cos_view.clamp(-1, 1)) / config.view_angle_scale
+        exponent += torch.arccos(cos_normal.clamp(-1, 1)) / config.normal_angle_scale
+        exponent += (log_irradiance[owner] - log_irradiance[point]).abs() / config.irradiance_scale
+        weight = torch.exp(-exponent) * pixel_weight[pixel]
+        numerator.index_add_(0, point, table.radiance[pixel] * weight[:, None])
+        denominator.index_add_(0, point, weight)
+    value = numerator / denominator.clamp(min=1e-30)[:, None]
     kept = points.obs_mixed | (points.obs_highlight > 0)
     averaged = (denominator > 0)[points.obs_point] & ~kept
     denoised = torch.where(averaged[:, None], value[points.obs_point], points.obs_radiance)

@@ -87,17 +87,9 @@ def detect_noise(
     """
     config = config or NoiseConfig()
     values = neighbourhood_luminance(points, config)
-    q1, q3 = torch.nanquantile(values, 0.25, dim=1), torch.nanquantile(values, 0.75, dim=1)
-    iqr = q3 - q1
-    low, high = q1 - config.fence * iqr, q3 + config.fence * iqr
-    good = (values >= low[:, None]) & (values <= high[:, None])
-    good_values = torch.where(good, values, float("nan"))
-    median = torch.nanmedian(good_values, dim=1).values
-    mean = torch.nanmean(good_values, dim=1)
-    good_q1 = torch.nanquantile(good_values, 0.25, dim=1)
-    good_q3 = torch.nanquantile(good_values, 0.75, dim=1)
-    band = config.threshold * (good_q3 - good_q1) + (mean - median).abs()
-    judged = good.sum(dim=1) >= config.min_neighbours
+    median, mean, good_iqr, good_count = _robust_summary(values, config.fence)
+    band = config.threshold * good_iqr + (mean - median).abs()
+    judged = good_count >= config.min_neighbours
 
     point = points.obs_point
     y_obs = luminance(points.obs_radiance)
@@ -113,6 +105,46 @@ def detect_noise(
     highlight = torch.where(outlier & varies, codes, HIGHLIGHT_NONE).to(torch.uint8)
     noisy = outlier & (highlight == HIGHLIGHT_NONE)
     return points.replace(obs_noisy=noisy, obs_highlight=highlight)
+
+
+def _quantile(sorted_values: torch.Tensor, lo: torch.Tensor, n: torch.Tensor, q: float):
+    """Linear-interpolation quantile ``q`` of each row's slice ``[lo, lo + n)`` of sorted
+    values (rows with ``n == 0`` give NaN)."""
+    position = lo.double() + q * (n - 1).clamp(min=0).double()
+    below = position.floor().long().clamp(max=sorted_values.shape[1] - 1)
+    above = (below + 1).clamp(max=sorted_values.shape[1] - 1)
+    frac = (position - below.double()).float()
+    a = sorted_values.gather(1, below[:, None])[:, 0]
+    b = sorted_values.gather(1, above[:, None])[:, 0]
+    value = a + frac * (torch.where(above > below, b, a) - a)
+    return torch.where(n > 0, value, float("nan"))
+
+
+def _robust_summary(values: torch.Tensor, fence: float):
+    """Per row of NaN-padded values: median, mean and IQR of the values inside the IQR
+    fences, and how many there are. One sort per row; the fenced values are a contiguous
+    slice of it, so their statistics come from indices and a prefix sum."""
+    sorted_values = torch.sort(values, dim=1).values  # NaN sort last
+    count = (~torch.isnan(values)).sum(dim=1)
+    zero = torch.zeros_like(count)
+    q1, q3 = (
+        _quantile(sorted_values, zero, count, 0.25),
+        _quantile(sorted_values, zero, count, 0.75),
+    )
+    iqr = q3 - q1
+    low, high = q1 - fence * iqr, q3 + fence * iqr
+    finite = torch.nan_to_num(sorted_values, nan=float("inf"))
+    first = torch.searchsorted(finite, low[:, None].contiguous(), side="left")[:, 0]
+    last = torch.searchsorted(finite, high[:, None].contiguous(), side="right")[:, 0]
+    good = (last - first).clamp(min=0)
+    prefix = torch.nn.functional.pad(torch.nan_to_num(sorted_values).double().cumsum(dim=1), (1, 0))
+    total = prefix.gather(1, last[:, None])[:, 0] - prefix.gather(1, first[:, None])[:, 0]
+    mean = (total / good.clamp(min=1)).float()
+    median = _quantile(sorted_values, first, good, 0.5)
+    good_iqr = _quantile(sorted_values, first, good, 0.75) - _quantile(
+        sorted_values, first, good, 0.25
+    )
+    return median, torch.where(good > 0, mean, float("nan")), good_iqr, good
 
 
 def highlight_codes(points: DRPoints, lights: list[Light], config: NoiseConfig) -> torch.Tensor:
