@@ -15,9 +15,10 @@ import time
 from pathlib import Path
 
 from ._atomic import atomic_directory
+from .denoising import denoised_images, observation_masks
 from .errors import InputError
 from .formation import FormationConfig
-from .imageio import write_mask_png
+from .imageio import write_exr, write_mask_png
 from .lighting import LightSamplingConfig
 from .pipeline import PreprocessConfig, preprocess
 from .raytracing import DEFAULT_CHUNK_RAYS
@@ -45,13 +46,28 @@ def run_preprocess(
     processed = time.perf_counter()
     with atomic_directory(out) as tmp:
         points.save(tmp / POINTS_FILE)
-        for name, view in zip(scene.camera_names, points.views, strict=True):
-            write_mask_png(tmp / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
+        multi_view = config is None or config.multi_view
+        images = denoised_images(points) if multi_view else None
+        _write_images(tmp, scene, points, images)
         written = time.perf_counter()
         timings = {"load": loaded - start, "write": written - processed, "total": written - start}
-        report = build_report(scene, points, timings)
+        report = build_report(scene, points, timings, images)
         write_report(tmp / "report.json", report)
     return report
+
+
+def _write_images(folder: Path, scene, points, images) -> None:
+    """Masks per camera (direct light; noise and highlights after denoising) and the
+    denoised radiance images (``images``, None when the multi-view stages did not run)."""
+    for c, (name, view) in enumerate(zip(scene.camera_names, points.views, strict=True)):
+        write_mask_png(folder / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
+        if images is None:
+            continue
+        noisy, highlight = observation_masks(points, c)
+        # As the paper's Fig. 9: direct-lit pixels white, noisy ones black.
+        write_mask_png(folder / "masks" / f"noisy_{name}.png", (view.direct & ~noisy).numpy())
+        write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())
+        write_exr(folder / "denoised" / f"{name}.exr", images[c].cpu().numpy())
 
 
 def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
@@ -63,7 +79,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         seed=args.seed,
     )
     formation = FormationConfig(lighting=lighting, chunk_rays=args.chunk_rays, threads=args.threads)
-    return PreprocessConfig(formation=formation)
+    return PreprocessConfig(formation=formation, multi_view=not args.no_denoise)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -103,6 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--seed", type=int, default=defaults.seed, help="light-sampling seed")
     pre.add_argument("--chunk-rays", type=int, default=DEFAULT_CHUNK_RAYS, help="rays per batch")
     pre.add_argument("--threads", type=int, default=None, help="threads (default: all cores)")
+    pre.add_argument(
+        "--no-denoise",
+        action="store_true",
+        help="stop after point formation (no noise, highlight or denoising stages)",
+    )
     pre.add_argument("--no-progress", action="store_true", help="never show progress bars")
     return parser
 

@@ -121,6 +121,19 @@ def denoised_images(points: DRPoints) -> list[torch.Tensor]:
     return images
 
 
+def observation_masks(points: DRPoints, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(H, W) bool`` masks of one camera: pixels whose observation is noisy, and pixels whose
+    observation is a highlight (either code)."""
+    h, w = points.views[camera].shape
+    noisy = torch.zeros(h, w, dtype=torch.bool)
+    highlight = torch.zeros(h, w, dtype=torch.bool)
+    mine = points.obs_camera == camera
+    xy = points.obs_pixel[mine].floor().long()
+    noisy[xy[:, 1], xy[:, 0]] = points.obs_noisy[mine]
+    highlight[xy[:, 1], xy[:, 0]] = points.obs_highlight[mine] > 0
+    return noisy, highlight
+
+
 class Denoise:
     """Transform: :func:`denoise` with a fixed configuration."""
 

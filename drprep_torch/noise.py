@@ -24,6 +24,7 @@ import torch
 
 from .colour import luminance
 from .light_geometry import LightGeometry
+from .mixed_pixels import MixedPixelConfig
 from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods
 from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
 from .scene import AreaLight, Light, PointLight
@@ -38,6 +39,7 @@ class NoiseConfig:
 
     Attributes:
         neighbourhood: the pixels whose luminance is summarised.
+        mixed: which pixels blend two surfaces (left out of the summary).
         fence: ``k`` of the IQR fences (1.5, Tukey's).
         threshold: ``k`` of the outlier band around the median of the good values; 3 IQRs
             are about 4 standard deviations of Gaussian noise, so clean pixels are rarely
@@ -50,6 +52,7 @@ class NoiseConfig:
     """
 
     neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
+    mixed: MixedPixelConfig = field(default_factory=MixedPixelConfig)
     fence: float = 1.5
     threshold: float = 3.0
     variation: float = 0.1
@@ -61,7 +64,7 @@ class NoiseConfig:
 def neighbourhood_luminance(points: DRPoints, config: NoiseConfig) -> torch.Tensor:
     """``(N, C * K) float32`` each point's neighbourhood luminance, NaN-padded (C cameras,
     K window slots), one row per point, cameras side by side."""
-    table = PixelTable.of(points)
+    table = PixelTable.of(points, config.mixed)
     y_table = luminance(table.radiance)
     slots = (2 * config.neighbourhood.window + 1) ** 2
     cameras = len(points.views)

@@ -1,15 +1,20 @@
 """``preprocess``: the stages in order, from a Scene to DRPoints.
 
 Each stage is a callable transform (a config dataclass plus ``__call__``), in the spirit of
-torchvision's transforms; this module only chains them. Today the chain is point formation;
-the noise, denoising and selection stages append to it.
+torchvision's transforms; this module only chains them: point formation (SPEC steps 1-2), then,
+unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection (steps 3-4) and
+multi-view denoising (step 5).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 
+from .denoising import Denoise, DenoiseConfig
 from .formation import FormationConfig, FormPoints
+from .mixed_pixels import DetectMixedPixels, MixedPixelConfig
+from .noise import DetectNoise, NoiseConfig
 from .points import DRPoints
 from .scene import Scene
 
@@ -20,9 +25,19 @@ class PreprocessConfig:
 
     Attributes:
         formation: point formation (light samples, cosine cut-off, chunking, seed).
+        mixed: which pixels blend two surfaces; used by every stage after formation (it
+            replaces the ``mixed`` of ``noise`` and ``denoise``).
+        noise: noise and highlight thresholds.
+        denoise: weights of the multi-view average.
+        multi_view: run mixed-pixel, noise and highlight detection and denoising after
+            point formation; off, ``obs_denoised`` is a copy of ``obs_radiance``.
     """
 
     formation: FormationConfig = field(default_factory=FormationConfig)
+    mixed: MixedPixelConfig = field(default_factory=MixedPixelConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
+    multi_view: bool = True
 
 
 def preprocess(
@@ -36,7 +51,20 @@ def preprocess(
         progress: show progress bars (``None``: only on a terminal).
 
     Returns:
-        The scene's DRPoints.
+        The scene's DRPoints; ``info["seconds"]`` holds every stage's wall time.
     """
     config = config or PreprocessConfig()
-    return FormPoints(config.formation, progress=progress)(scene)
+    points = FormPoints(config.formation, progress=progress)(scene)
+    if not config.multi_view:
+        return points
+    seconds = dict(points.info.get("seconds", {}))
+    stages = {
+        "mixed": DetectMixedPixels(config.mixed),
+        "noise": DetectNoise(scene.lights, replace(config.noise, mixed=config.mixed)),
+        "denoise": Denoise(replace(config.denoise, mixed=config.mixed)),
+    }
+    for name, stage in stages.items():
+        start = time.perf_counter()
+        points = stage(points)
+        seconds[name] = time.perf_counter() - start
+    return points.replace(info={**points.info, "seconds": seconds})

@@ -14,18 +14,26 @@ import numpy as np
 import torch
 
 from ._atomic import atomic_file
+from .imageio import read_exr
 from .points import DRPoints
 from .raytracing import HIT_LIGHT
+from .region_stats import region_statistics
 from .scene import Scene
 
 
-def build_report(scene: Scene, points: DRPoints, timings: dict[str, float] | None = None) -> dict:
+def build_report(
+    scene: Scene,
+    points: DRPoints,
+    timings: dict[str, float] | None = None,
+    denoised: list[torch.Tensor] | None = None,
+) -> dict:
     """Summarise a preprocessing run.
 
     Args:
         scene: the scene the points were made from.
         points: the result.
         timings: extra wall times in seconds (loading, writing) to record beside the stages'.
+        denoised: ``(H, W, 3)`` denoised images per camera, for the region statistics.
 
     Returns:
         A JSON-serialisable dict.
@@ -63,7 +71,7 @@ def build_report(scene: Scene, points: DRPoints, timings: dict[str, float] | Non
     info = points.info
     seconds = _rounded({**info.get("seconds", {}), **(timings or {})})
     histogram = np.bincount(obs_count, minlength=len(scene.cameras) + 1)
-    return {
+    report = {
         "scene": str(scene.path) if scene.path else None,
         "scene_hash": scene.content_hash,
         "counts": {
@@ -86,6 +94,40 @@ def build_report(scene: Scene, points: DRPoints, timings: dict[str, float] | Non
             "numpy": np.__version__,
         },
     }
+    report["counts"].update(
+        noisy_observations=int(points.obs_noisy.sum()),
+        highlight_observations=int((points.obs_highlight > 0).sum()),
+        mixed_observations=int(points.obs_mixed.sum()),
+    )
+    if denoised is not None:
+        report["regions"] = region_report(scene, points, denoised)
+    return report
+
+
+def region_report(scene: Scene, points: DRPoints, denoised: list[torch.Tensor]) -> dict:
+    """Per camera, per object (its direct-lit pixels) and over all direct-lit pixels: the
+    statistics of the noisy, denoised and reference images (:func:`region_statistics`)."""
+    out = {}
+    for c, (camera, view) in enumerate(zip(scene.cameras, points.views, strict=True)):
+        noisy = torch.from_numpy(scene.images[c])
+        reference = None
+        if camera.reference is not None:
+            reference = torch.from_numpy(read_exr(camera.reference, "reference"))
+        regions = {
+            name: view.direct & (view.object_id == i) for i, name in enumerate(scene.object_names)
+        }
+        regions["direct"] = view.direct
+        out[camera.name] = {}
+        for name, mask in regions.items():
+            ref = reference[mask] if reference is not None else None
+            entry = {
+                "noisy": region_statistics(noisy[mask], ref, scene.luminance_scale),
+                "denoised": region_statistics(denoised[c][mask], ref, scene.luminance_scale),
+            }
+            if ref is not None:
+                entry["reference"] = region_statistics(ref, None, scene.luminance_scale)
+            out[camera.name][name] = entry
+    return out
 
 
 def write_report(path: str | Path, report: dict) -> None:

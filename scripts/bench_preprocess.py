@@ -3,6 +3,9 @@
     python scripts/bench_preprocess.py            # both cases, JSON on stdout
     python scripts/bench_preprocess.py --case fixture --repeat 5
 
+Point formation is timed alone (``PreprocessConfig(multi_view=False)``: issue 2's targets);
+the later stages run once more and their seconds are reported beside it.
+
 Cases: ``fixture`` (the shipped Cornell box, 3 x 256 x 256) and ``large`` (the same geometry
 seen by 4 cameras at 512 x 512, with synthetic images). Each case runs in a fresh process so
 its peak memory (max RSS) is its own.
@@ -131,6 +134,7 @@ def raw_embreex(scene, rays: dict[str, int], repeat: int) -> dict:
 
 def run_case(case: str, repeat: int) -> dict:
     from drprep_torch.cli import run_preprocess
+    from drprep_torch.pipeline import PreprocessConfig
     from drprep_torch.scene_yaml import load_scene
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -138,17 +142,26 @@ def run_case(case: str, repeat: int) -> dict:
         config = (
             ROOT / "configs" / "cornell_box.yaml" if case == "fixture" else write_large_scene(tmp)
         )
-        reports = [run_preprocess(config, tmp / "out", progress=False) for _ in range(repeat)]
+        formation_only = PreprocessConfig(multi_view=False)
+        reports = [
+            run_preprocess(config, tmp / "out", formation_only, progress=False)
+            for _ in range(repeat)
+        ]
         scene = load_scene(config)
-    formation = [
-        sum(r["seconds"][k] for k in ("primary", "direct_light", "visibility", "assemble"))
-        for r in reports
-    ]
-    median_run = reports[int(np.argsort(formation)[len(formation) // 2])]
-    rays = median_run["rays"]
+        formation_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        formation = [
+            sum(r["seconds"][k] for k in ("primary", "direct_light", "visibility", "assemble"))
+            for r in reports
+        ]
+        median_run = reports[int(np.argsort(formation)[len(formation) // 2])]
+        rays = median_run["rays"]
+        raw = raw_embreex(scene, rays, repeat)
+        # The multi-view stages (noise, highlights, denoising) once, for their cost; measured
+        # last, so the peak memory above is point formation's own.
+        full = run_preprocess(config, tmp / "out", progress=False)["seconds"]
+        full_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     total_rays = sum(rays.values())
     formation_s = statistics.median(formation)
-    raw = raw_embreex(scene, rays, repeat)
     return {
         "case": case,
         "cameras": {n: c["size"] for n, c in median_run["cameras"].items()},
@@ -162,7 +175,10 @@ def run_case(case: str, repeat: int) -> dict:
         "raw_embreex": raw,
         "ratio_to_raw_embreex": (total_rays / formation_s) / raw["single_thread_rays_per_s"],
         "ratio_to_two_thread_embreex": (total_rays / formation_s) / raw["two_thread_rays_per_s"],
-        "peak_memory_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "multi_view_stage_seconds": {k: full[k] for k in ("mixed", "noise", "denoise")},
+        "end_to_end_with_multi_view_seconds": full["total"],
+        "peak_memory_gb": formation_peak,
+        "peak_memory_with_multi_view_gb": full_peak,
         "repeat": repeat,
     }
 

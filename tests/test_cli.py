@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 import pytest
+import torch
 import trimesh
 import yaml
 from PIL import Image
@@ -222,3 +223,40 @@ def test_degenerate_triangles_are_dropped_with_a_warning(scene_path, tmp_path):
     assert report["objects"]["floor"]["triangles"] == 2
     points = DRPoints.load(out / "points.pt")
     assert set(points.primitive_id.unique().tolist()) <= {0, 1}
+
+
+def test_preprocess_writes_denoised_images_noise_masks_and_region_statistics(scene_path, tmp_path):
+    from drprep_torch.imageio import read_exr
+
+    out = tmp_path / "out"
+    assert main(["preprocess", str(scene_path), "--out", str(out), "--no-progress"]) == 0
+    points = DRPoints.load(out / "points.pt")
+    report = json.loads((out / "report.json").read_text())
+    for c, name in enumerate(points.camera_names):
+        denoised = read_exr(out / "denoised" / f"{name}.exr")
+        view = points.views[c]
+        # Pixels that hold no observation keep their observed radiance.
+        untouched = ~view.direct.numpy()
+        np.testing.assert_array_equal(denoised[untouched], view.radiance.numpy()[untouched])
+        noisy = np.array(Image.open(out / "masks" / f"noisy_{name}.png")) == 255
+        assert not (noisy & ~view.direct.numpy()).any()
+        assert (out / "masks" / f"highlight_{name}.png").is_file()
+        region = report["regions"][name]["floor"]
+        assert region["noisy"]["pixels"] == region["denoised"]["pixels"] == int(view.direct.sum())
+        assert "reference" not in region  # this scene has no reference images
+    counts = report["counts"]
+    assert counts["noisy_observations"] == int(points.obs_noisy.sum())
+    assert counts["mixed_observations"] == int(points.obs_mixed.sum()) > 0
+
+
+def test_no_denoise_stops_after_point_formation(scene_path, tmp_path):
+    out = tmp_path / "out"
+    assert (
+        main(["preprocess", str(scene_path), "--out", str(out), "--no-progress", "--no-denoise"])
+        == 0
+    )
+    points = DRPoints.load(out / "points.pt")
+    assert not (out / "denoised").exists() and "regions" not in json.loads(
+        (out / "report.json").read_text()
+    )
+    assert torch.equal(points.obs_denoised, points.obs_radiance)
