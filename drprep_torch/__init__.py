@@ -6,12 +6,17 @@ the stages and SPEC.md for the method.
 """
 
 from .cameras import Camera
+from .denoising import Denoise, DenoiseConfig, denoise, denoised_images
 from .errors import InputError
 from .formation import FormationConfig, FormPoints, form_points
 from .lighting import LightSamplingConfig
+from .mixed_pixels import DetectMixedPixels, MixedPixelConfig, detect_mixed
+from .neighbourhoods import NeighbourhoodConfig
+from .noise import DetectNoise, NoiseConfig, detect_noise
 from .pipeline import PreprocessConfig, preprocess
 from .points import CameraView, DRPoints
 from .raytracing import RayTracer
+from .region_stats import region_statistics
 from .scene import AreaLight, PointLight, Scene, SceneObject, TriangleMesh
 from .scene_yaml import load_scene
 
@@ -22,10 +27,17 @@ __all__ = [
     "Camera",
     "CameraView",
     "DRPoints",
+    "Denoise",
+    "DenoiseConfig",
+    "DetectMixedPixels",
+    "DetectNoise",
     "FormPoints",
     "FormationConfig",
     "InputError",
     "LightSamplingConfig",
+    "MixedPixelConfig",
+    "NeighbourhoodConfig",
+    "NoiseConfig",
     "PointLight",
     "PreprocessConfig",
     "RayTracer",
@@ -33,7 +45,12 @@ __all__ = [
     "SceneObject",
     "TriangleMesh",
     "__version__",
+    "denoise",
+    "denoised_images",
+    "detect_mixed",
+    "detect_noise",
     "form_points",
     "load_scene",
     "preprocess",
+    "region_statistics",
 ]

@@ -1,6 +1,7 @@
 """The ``drprep`` command line.
 
     drprep preprocess configs/cornell_box.yaml --out out/cornell_box
+    drprep report out/cornell_box
 
 Bad input (a scene field, a mesh, an image) is reported as one line naming the file and the
 field, with exit status 2; the output folder is written under a temporary name and renamed only
@@ -10,6 +11,7 @@ when complete, so a failed run leaves nothing half-written.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -82,6 +84,42 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
     return PreprocessConfig(formation=formation, multi_view=not args.no_denoise)
 
 
+def format_report(report: dict) -> str:
+    """The region statistics of a ``report.json`` as a table: a row per camera, region and
+    image (noisy, denoised, reference)."""
+    header = f"{'camera':8} {'region':12} {'image':9} {'pixels':>7} {'max':>9} {'min':>9} "
+    header += f"{'mean':>9} {'RMSE':>9} {'x':>7} {'y':>7} {'relMSE':>8} {'PSNR':>6}"
+    lines = [header, "-" * len(header)]
+    for camera, regions in report.get("regions", {}).items():
+        for region, images in regions.items():
+            for image, st in images.items():
+                if not st["pixels"]:
+                    continue
+                row = f"{camera:8} {region:12} {image:9} {st['pixels']:7d} {st['max']:9.4g} "
+                row += f"{st['min']:9.4g} {st['mean']:9.4g} {st['rmse']:9.4g} "
+                row += f"{st['x']:7.4f} {st['y']:7.4f}"
+                if "relmse" in st:
+                    row += f" {st['relmse']:8.4f} {st['psnr']:6.2f}"
+                lines.append(row)
+    counts = report["counts"]
+    lines.append(
+        f"{counts['points']} points, {counts['observations']} observations; "
+        f"noisy {counts.get('noisy_observations', 0)}, highlight "
+        f"{counts.get('highlight_observations', 0)}, mixed {counts.get('mixed_observations', 0)}"
+    )
+    return "\n".join(lines)
+
+
+def _read_report(folder: Path) -> dict:
+    path = Path(folder) / "report.json"
+    if not path.is_file():
+        raise InputError(path, "", "no report.json here: run `drprep preprocess` first")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(path, "", f"not valid JSON: {exc}") from exc
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="drprep", description="Image preprocessing for differentiable rendering."
@@ -125,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after point formation (no noise, highlight or denoising stages)",
     )
     pre.add_argument("--no-progress", action="store_true", help="never show progress bars")
+    rep = commands.add_parser("report", help="print the statistics of a preprocessing output")
+    rep.add_argument("folder", type=Path, help="a `drprep preprocess --out` folder")
     return parser
 
 
@@ -132,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command == "preprocess":
+        if args.command == "report":
+            print(format_report(_read_report(args.folder)))
+        elif args.command == "preprocess":
             config = _preprocess_config(args)
             progress = False if args.no_progress else None
             report = run_preprocess(args.config, args.out, config, progress=progress)

@@ -260,3 +260,22 @@ def test_no_denoise_stops_after_point_formation(scene_path, tmp_path):
         (out / "report.json").read_text()
     )
     assert torch.equal(points.obs_denoised, points.obs_radiance)
+
+
+def test_report_command_prints_a_table_of_the_region_statistics(tmp_path, capsys):
+    from .conftest import CORNELL_BOX
+
+    out = tmp_path / "out"
+    assert main(["preprocess", str(CORNELL_BOX), "--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split()[:4] == ["camera", "region", "image", "pixels"]
+    rows = [line.split() for line in table[2:-1]]
+    assert {r[2] for r in rows} == {"noisy", "denoised", "reference"}
+    red = {r[2]: r for r in rows if r[0] == "cam0" and r[1] == "red_wall"}
+    report = json.loads((out / "report.json").read_text())
+    assert float(red["reference"][6]) == pytest.approx(
+        report["regions"]["cam0"]["red_wall"]["reference"]["mean"], rel=1e-3
+    )
+    assert main(["report", str(tmp_path / "missing")]) == 2
