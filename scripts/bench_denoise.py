@@ -1,0 +1,138 @@
+"""Benchmark the multi-view denoiser against Intel Open Image Denoise and a bilateral filter.
+
+    python scripts/bench_denoise.py [configs/cornell_box.yaml]
+
+On the same noisy fixture images it runs: this package's stages (mixed pixels, noise and
+highlights, multi-view denoising), OIDN (pyoidn, HDR mode) on colour alone and with albedo
+and normal buffers from the hit buffers, and kornia's bilateral filter. Every result is
+compared with the reference images over the direct-lit pixels (relMSE, PSNR) and per wall and
+floor (mean bias, RMSE ratio to the reference's, chromaticity error). Prints JSON; seconds are
+per image, the median of ``--repeat`` runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+REGIONS = ("floor", "back_wall", "green_wall", "red_wall")
+
+
+def timed(fn, repeat: int):
+    times, result = [], None
+    for _ in range(repeat):
+        start = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - start)
+    return result, statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("config", nargs="?", default=str(ROOT / "configs" / "cornell_box.yaml"))
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+
+    import kornia
+    import pyoidn
+
+    from drprep_torch import PreprocessConfig, load_scene, preprocess
+    from drprep_torch.denoising import denoise, denoised_images
+    from drprep_torch.imageio import read_exr
+    from drprep_torch.mixed_pixels import detect_mixed
+    from drprep_torch.noise import detect_noise
+    from drprep_torch.region_stats import region_statistics
+
+    scene = load_scene(args.config)
+    formed = preprocess(scene, PreprocessConfig(multi_view=False), progress=False)
+    cameras = len(scene.cameras)
+    noisy = [torch.from_numpy(image) for image in scene.images]
+    references = [torch.from_numpy(read_exr(c.reference)) for c in scene.cameras]
+
+    def ours():
+        return denoised_images(denoise(detect_noise(detect_mixed(formed), scene.lights)))
+
+    def oidn(aux: bool):
+        out = []
+        for c, image in enumerate(scene.images):
+            view = formed.views[c]
+            if not aux:
+                out.append(torch.from_numpy(pyoidn.denoise(image, hdr=True)))
+                continue
+            # Albedo from the hit buffers: each object's mean colour, normalised (the scene's
+            # reflectances are unknown to a preprocessor); normals straight from the buffers.
+            albedo = np.zeros_like(image)
+            objects = view.object_id.numpy()
+            for o in range(len(scene.objects)):
+                mask = objects == o
+                if mask.any():
+                    colour = image[mask].mean(axis=0)
+                    albedo[mask] = colour / max(colour.max(), 1e-12)
+            normal = view.normal.numpy().astype(np.float32)
+            out.append(
+                torch.from_numpy(pyoidn.denoise(image, albedo, normal, hdr=True, clean_aux=True))
+            )
+        return out
+
+    def bilateral():
+        out = []
+        for image in noisy:
+            scale = float(image.mean())
+            tensor = (image / scale).permute(2, 0, 1)[None]
+            blurred = kornia.filters.bilateral_blur(tensor, (5, 5), 0.5, (1.5, 1.5))
+            out.append(blurred[0].permute(1, 2, 0) * scale)
+        return out
+
+    methods = {
+        "drprep_multi_view": ours,
+        "oidn_colour": lambda: oidn(False),
+        "oidn_albedo_normal": lambda: oidn(True),
+        "kornia_bilateral": bilateral,
+        "noisy_input": lambda: noisy,
+    }
+    results = {}
+    for name, fn in methods.items():
+        images, seconds = timed(fn, args.repeat)
+        per_camera, per_region = [], {}
+        for c, camera in enumerate(scene.cameras):
+            view = formed.views[c]
+            direct = view.direct
+            stats = region_statistics(images[c][direct], references[c][direct])
+            per_camera.append(
+                {"camera": camera.name, "relmse": stats["relmse"], "psnr": stats["psnr"]}
+            )
+            for region in REGIONS:
+                mask = direct & (view.object_id == scene.object_names.index(region))
+                got = region_statistics(images[c][mask], references[c][mask])
+                ref = region_statistics(references[c][mask])
+                per_region[f"{camera.name}/{region}"] = {
+                    "mean_bias": got["mean"] / ref["mean"] - 1.0,
+                    "rmse_ratio": got["rmse"] / ref["rmse"],
+                    "xy_error": max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])),
+                    "relmse": got["relmse"],
+                }
+        results[name] = {
+            "seconds_per_image": seconds / cameras,
+            "relmse_direct": statistics.median(p["relmse"] for p in per_camera),
+            "psnr_direct": statistics.median(p["psnr"] for p in per_camera),
+            "worst_abs_mean_bias": max(abs(r["mean_bias"]) for r in per_region.values()),
+            "worst_rmse_ratio_error": max(abs(r["rmse_ratio"] - 1) for r in per_region.values()),
+            "worst_xy_error": max(r["xy_error"] for r in per_region.values()),
+            "per_camera": per_camera,
+            "per_region": per_region,
+        }
+    print(json.dumps({"scene": args.config, "methods": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
