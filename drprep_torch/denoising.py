@@ -115,9 +115,8 @@ def denoised_images(points: DRPoints) -> list[torch.Tensor]:
     radiance, every other pixel its observed radiance."""
     images = [view.radiance.clone() for view in points.views]
     for c, image in enumerate(images):
-        mine = points.obs_camera == c
-        xy = points.obs_pixel[mine].floor().long()
-        image[xy[:, 1], xy[:, 0]] = points.obs_denoised[mine]
+        index, row, column = points.observations_in(c)
+        image[row, column] = points.obs_denoised[index]
     return images
 
 
@@ -127,10 +126,9 @@ def observation_masks(points: DRPoints, camera: int) -> tuple[torch.Tensor, torc
     h, w = points.views[camera].shape
     noisy = torch.zeros(h, w, dtype=torch.bool)
     highlight = torch.zeros(h, w, dtype=torch.bool)
-    mine = points.obs_camera == camera
-    xy = points.obs_pixel[mine].floor().long()
-    noisy[xy[:, 1], xy[:, 0]] = points.obs_noisy[mine]
-    highlight[xy[:, 1], xy[:, 0]] = points.obs_highlight[mine] > 0
+    index, row, column = points.observations_in(camera)
+    noisy[row, column] = points.obs_noisy[index]
+    highlight[row, column] = points.obs_highlight[index] > 0
     return noisy, highlight
 
 

@@ -55,10 +55,8 @@ def detect_mixed(points: DRPoints, config: MixedPixelConfig | None = None) -> DR
     """Flag ``obs_mixed``: the observation's pixel is mixed."""
     flags = torch.zeros(points.num_observations, dtype=torch.bool)
     for c, view in enumerate(points.views):
-        mask = mixed_pixel_mask(view, config)
-        mine = torch.nonzero(points.obs_camera == c).squeeze(1)
-        xy = points.obs_pixel[mine].floor().long()
-        flags[mine] = mask[xy[:, 1], xy[:, 0]]
+        index, row, column = points.observations_in(c)
+        flags[index] = mixed_pixel_mask(view, config)[row, column]
     return points.replace(obs_mixed=flags)
 
 

@@ -162,6 +162,13 @@ class DRPoints:
         idx = torch.arange(self.num_points, device=self.obs_offsets.device)
         return torch.repeat_interleave(idx, self.obs_count)
 
+    def observations_in(self, camera: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The observations of one camera: ``(index, row, column)``, each ``(k,) int64``, with
+        the pixel that holds each."""
+        index = torch.nonzero(self.obs_camera == camera).squeeze(1)
+        xy = self.obs_pixel[index].floor().long()
+        return index, xy[:, 1], xy[:, 0]
+
     def replace(self, **changes: object) -> DRPoints:
         """A shallow copy with some fields replaced (stages return new DRPoints this way)."""
         return dataclasses.replace(self, **changes)
