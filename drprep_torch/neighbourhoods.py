@@ -130,16 +130,22 @@ class Neighbours:
 
 
 def neighbourhoods(
-    points: DRPoints, table: PixelTable, config: NeighbourhoodConfig
+    points: DRPoints,
+    table: PixelTable,
+    config: NeighbourhoodConfig,
+    observations: tuple[int, int] | None = None,
+    radius: torch.Tensor | None = None,
 ) -> Iterator[Neighbours]:
-    """The neighbourhoods of all observations, chunk by chunk."""
-    radius = point_radius(points, config)
+    """The neighbourhoods of all observations (or of ``observations = (first, stop)``), chunk
+    by chunk; ``radius`` is :func:`point_radius`, when the caller already has it."""
+    radius = point_radius(points, config) if radius is None else radius
     w = config.window
     dy, dx = torch.meshgrid(torch.arange(-w, w + 1), torch.arange(-w, w + 1), indexing="ij")
     dx, dy = dx.reshape(1, -1), dy.reshape(1, -1)
     obs_point = points.obs_point
-    for start in range(0, points.num_observations, config.chunk_observations):
-        obs = torch.arange(start, min(start + config.chunk_observations, points.num_observations))
+    first, stop = observations or (0, points.num_observations)
+    for start in range(first, stop, config.chunk_observations):
+        obs = torch.arange(start, min(start + config.chunk_observations, stop))
         camera = points.obs_camera[obs].long()
         point = obs_point[obs]
         xy = points.obs_pixel[obs].floor().long()

@@ -25,7 +25,7 @@ import torch
 from .colour import luminance
 from .light_geometry import LightGeometry
 from .mixed_pixels import MixedPixelConfig
-from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods
+from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods, point_radius
 from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
 from .scene import AreaLight, Light, PointLight
 
@@ -61,20 +61,29 @@ class NoiseConfig:
     min_neighbours: int = 8
 
 
-def neighbourhood_luminance(points: DRPoints, config: NoiseConfig) -> torch.Tensor:
-    """``(N, C * K) float32`` each point's neighbourhood luminance, NaN-padded (C cameras,
-    K window slots), one row per point, cameras side by side."""
-    table = PixelTable.of(points, config.mixed)
+#: Points whose neighbourhoods are summarised at once: bounds the (points, C * K) matrix.
+CHUNK_POINTS = 1 << 14
+
+
+def neighbourhood_luminance(
+    points: DRPoints,
+    table: PixelTable,
+    config: NoiseConfig,
+    first: int,
+    stop: int,
+    radius: torch.Tensor,
+) -> torch.Tensor:
+    """``(stop - first, C * K) float32`` the neighbourhood luminance of points
+    ``first:stop``, NaN-padded (C cameras side by side, K window slots each)."""
     y_table = luminance(table.radiance)
     slots = (2 * config.neighbourhood.window + 1) ** 2
-    cameras = len(points.views)
-    values = torch.full((points.num_points, cameras * slots), float("nan"))
-    for nb in neighbourhoods(points, table, config.neighbourhood):
+    values = torch.full((stop - first, len(points.views) * slots), float("nan"))
+    span = (int(points.obs_offsets[first]), int(points.obs_offsets[stop]))
+    for nb in neighbourhoods(points, table, config.neighbourhood, span, radius):
         camera = points.obs_camera[nb.observation].long()
         y = torch.where(nb.mask, y_table[nb.pixel], float("nan"))
-        rows = nb.point[:, None]
         columns = camera[:, None] * slots + torch.arange(slots)[None]
-        values[rows, columns] = y
+        values[(nb.point - first)[:, None], columns] = y
     return values
 
 
@@ -89,10 +98,18 @@ def detect_noise(
         config: thresholds (defaults: the paper's).
     """
     config = config or NoiseConfig()
-    values = neighbourhood_luminance(points, config)
-    median, mean, good_iqr, good_count = _robust_summary(values, config.fence)
-    band = config.threshold * good_iqr + (mean - median).abs()
-    judged = good_count >= config.min_neighbours
+    table = PixelTable.of(points, config.mixed)
+    radius = point_radius(points, config.neighbourhood)
+    n = points.num_points
+    median, band = torch.zeros(n), torch.zeros(n)
+    judged = torch.zeros(n, dtype=torch.bool)
+    for first in range(0, n, CHUNK_POINTS):
+        stop = min(first + CHUNK_POINTS, n)
+        values = neighbourhood_luminance(points, table, config, first, stop, radius)
+        centre, mean, good_iqr, good_count = _robust_summary(values, config.fence)
+        median[first:stop] = centre
+        band[first:stop] = config.threshold * good_iqr + (mean - centre).abs()
+        judged[first:stop] = good_count >= config.min_neighbours
 
     point = points.obs_point
     y_obs = luminance(points.obs_radiance)
