@@ -61,6 +61,13 @@ class PixelTable:
     valid: torch.Tensor  # (P,) bool
     mixed: torch.Tensor  # (P,) bool, see drprep_torch.mixed_pixels
 
+    @property
+    def eligible_object(self) -> torch.Tensor:
+        """``(P,) int32`` the object a pixel can lend its radiance to as a neighbour (valid,
+        unmixed, direct-lit), -1 if none: one gather answers four questions."""
+        usable = self.valid & ~self.mixed & (self.owner >= 0)
+        return torch.where(usable, self.object_id, -1)
+
     @classmethod
     def of(cls, points: DRPoints, mixed: MixedPixelConfig | None = None) -> PixelTable:
         views = points.views
@@ -143,6 +150,7 @@ def neighbourhoods(
     dy, dx = torch.meshgrid(torch.arange(-w, w + 1), torch.arange(-w, w + 1), indexing="ij")
     dx, dy = dx.reshape(1, -1), dy.reshape(1, -1)
     obs_point = points.obs_point
+    eligible = table.eligible_object
     first, stop = observations or (0, points.num_observations)
     for start in range(first, stop, config.chunk_observations):
         obs = torch.arange(start, min(start + config.chunk_observations, stop))
@@ -155,7 +163,5 @@ def neighbourhoods(
         pixel = torch.where(inside, table.offset[camera][:, None] + y * width + x, 0)
         offset = table.position[pixel] - points.position[point][:, None]
         distance = torch.linalg.norm(offset, dim=-1) / radius[point][:, None]
-        mask = inside & table.valid[pixel] & ~table.mixed[pixel] & (table.owner[pixel] >= 0)
-        mask &= table.object_id[pixel] == points.object_id[point][:, None]
-        mask &= distance <= 1.0
+        mask = inside & (eligible[pixel] == points.object_id[point][:, None]) & (distance <= 1.0)
         yield Neighbours(obs, point, pixel, mask, distance)

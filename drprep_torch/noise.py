@@ -121,8 +121,9 @@ def detect_noise(
     variation = torch.sqrt(var_obs / count) / median.clamp(min=1e-30)
     varies = (variation > config.variation)[point]
 
-    codes = highlight_codes(points, lights, config)
-    highlight = torch.where(outlier & varies, codes, HIGHLIGHT_NONE).to(torch.uint8)
+    suspects = torch.nonzero(outlier & varies).squeeze(1)  # only these can be highlights
+    highlight = torch.full((points.num_observations,), HIGHLIGHT_NONE, dtype=torch.uint8)
+    highlight[suspects] = highlight_codes(points, lights, config, suspects)
     noisy = outlier & (highlight == HIGHLIGHT_NONE)
     return points.replace(obs_noisy=noisy, obs_highlight=highlight)
 
@@ -167,18 +168,26 @@ def _robust_summary(values: torch.Tensor, fence: float):
     return median, torch.where(good > 0, mean, float("nan")), good_iqr, good
 
 
-def highlight_codes(points: DRPoints, lights: list[Light], config: NoiseConfig) -> torch.Tensor:
-    """``(M,) uint8`` the highlight code each observation would have: 2 when its reflected
-    view ray passes within ``mirror_angle`` of a light, 1 within ``phong_angle``, else 0."""
-    point = points.obs_point
+def highlight_codes(
+    points: DRPoints,
+    lights: list[Light],
+    config: NoiseConfig,
+    observations: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``(M,) uint8`` the highlight code each observation (or each of ``observations``) would
+    have: 2 when its reflected view ray passes within ``mirror_angle`` of a light, 1 within
+    ``phong_angle``, else 0."""
+    if observations is None:
+        observations = torch.arange(points.num_observations)
+    point = points.obs_point[observations]
     position, normal = points.position[point], points.normal[point]
-    centres = points.camera_to_world[points.obs_camera.long(), :3, 3]
+    centres = points.camera_to_world[points.obs_camera[observations].long(), :3, 3]
     view = torch.nn.functional.normalize(centres - position, dim=1)
     reflected = 2.0 * (normal * view).sum(dim=1, keepdim=True) * normal - view
-    angle = torch.full((points.num_observations,), math.pi)
+    angle = torch.full((len(observations),), math.pi)
     for light in lights:
         angle = torch.minimum(angle, _angle_to_light(position, reflected, light))
-    codes = torch.full((points.num_observations,), HIGHLIGHT_NONE, dtype=torch.uint8)
+    codes = torch.full((len(observations),), HIGHLIGHT_NONE, dtype=torch.uint8)
     codes[angle <= config.phong_angle] = HIGHLIGHT_PHONG
     codes[angle <= config.mirror_angle] = HIGHLIGHT_MIRROR
     return codes
