@@ -62,10 +62,11 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
         config: weights (defaults documented on :class:`DenoiseConfig`).
 
     Returns:
-        A copy of ``points`` with ``obs_denoised: (M, 3) float32``. A mixed observation (its
-        pixel blends two surfaces, as does a clean render of it) and a highlight observation
-        keep their observed radiance, and so does one whose point has no neighbour of
-        positive weight.
+        A copy of ``points`` with ``obs_denoised: (M, 3) float32``. A highlight observation
+        keeps its observed radiance, and so does one whose point has no neighbour of positive
+        weight. A mixed observation gets its point's value, the pure surface;
+        :func:`drprep_torch.mixed_reconstruction.reconstruct_mixed` then blends it with the
+        other surfaces its pixel covers, as a clean render of that pixel does.
     """
     config = config or DenoiseConfig()
     table = PixelTable.of(points, config.mixed)
@@ -92,8 +93,7 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
         numerator.index_add_(0, point, table.radiance[pixel] * weight[:, None])
         denominator.index_add_(0, point, weight)
     value = numerator / denominator.clamp(min=1e-30)[:, None]
-    kept = points.obs_mixed | (points.obs_highlight > 0)
-    averaged = (denominator > 0)[points.obs_point] & ~kept
+    averaged = (denominator > 0)[points.obs_point] & (points.obs_highlight == 0)
     denoised = torch.where(averaged[:, None], value[points.obs_point], points.obs_radiance)
     return points.replace(obs_denoised=denoised)
 

@@ -2,8 +2,8 @@
 
 Each stage is a callable transform (a config dataclass plus ``__call__``), in the spirit of
 torchvision's transforms; this module only chains them: point formation (SPEC steps 1-2), then,
-unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection (steps 3-4) and
-multi-view denoising (step 5).
+unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection (steps 3-4),
+multi-view denoising (step 5) and the blend of surfaces in mixed pixels.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from .denoising import Denoise, DenoiseConfig
 from .formation import FormationConfig, FormPoints
 from .mixed_pixels import DetectMixedPixels, MixedPixelConfig
+from .mixed_reconstruction import ReconstructMixed
 from .noise import DetectNoise, NoiseConfig
 from .points import DRPoints
 from .scene import Scene
@@ -62,6 +63,7 @@ def preprocess(
         "mixed": DetectMixedPixels(config.mixed),
         "noise": DetectNoise(scene.lights, replace(config.noise, mixed=config.mixed)),
         "denoise": Denoise(replace(config.denoise, mixed=config.mixed)),
+        "mixed_reconstruction": ReconstructMixed(scene),
     }
     for name, stage in stages.items():
         start = time.perf_counter()
