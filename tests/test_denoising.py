@@ -115,3 +115,40 @@ def test_mixed_pixels_are_found_at_object_boundaries_and_creases():
     assert mask[:, 4:6].all()  # the object boundary, both sides
     assert mask[1:3, :4].all()  # the crease, both sides
     assert not mask[4:, :3].any() and not mask[4:, 7].any()
+
+
+def test_mixed_pixels_blend_the_surfaces_their_footprint_covers(tmp_path):
+    """Constant radiance per object: a mixed pixel's value is the coverage-weighted blend."""
+    from drprep_torch.mixed_reconstruction import SUBPIXELS, reconstruct_mixed
+    from drprep_torch.raytracing import RayTracer
+
+    bright, dark = 1000.0, 1.0
+    objects = {
+        "left": quad([-0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
+        "right": quad([0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
+    }
+    path = write_scene(tmp_path, objects, LIGHT, CAMERAS, (64, 48))
+    scene = load_scene(path)
+    points = form_points(scene, progress=False)
+    for view in points.views:
+        view.radiance[:] = torch.where((view.object_id == 0)[..., None], bright, dark)
+    constant = torch.where((points.object_id[points.obs_point] == 0)[:, None], bright, dark)
+    points = points.replace(obs_radiance=constant.expand(-1, 3).contiguous())
+    blended = reconstruct_mixed(denoise(detect_mixed(points)), scene)
+    offsets = (np.arange(SUBPIXELS) + 0.5) / SUBPIXELS
+    sub = np.stack(np.meshgrid(offsets, offsets, indexing="xy"), -1).reshape(-1, 2)
+    checked = 0
+    with RayTracer(scene) as tracer:
+        for c, camera in enumerate(scene.cameras):
+            index, _, _ = blended.observations_in(c)
+            mixed = index[blended.obs_mixed[index]]
+            xy = blended.obs_pixel[mixed].floor().numpy()
+            origins, directions = camera.rays((xy[:, None] + sub[None]).reshape(-1, 2))
+            objects_hit = tracer.intersect(origins, directions).object_id.reshape(len(xy), -1)
+            coverage = (objects_hit == 0).mean(axis=1)
+            both = (coverage > 0) & (coverage < 1) & (objects_hit >= 0).all(axis=1)
+            expected = coverage * bright + (1 - coverage) * dark
+            got = blended.obs_denoised[mixed][:, 0].numpy()
+            np.testing.assert_allclose(got[both], expected[both], rtol=1e-4)
+            checked += int(both.sum())
+    assert checked > 20
