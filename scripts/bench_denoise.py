@@ -3,7 +3,7 @@
     python scripts/bench_denoise.py [configs/cornell_box.yaml]
 
 On the same noisy fixture images it runs: this package's stages (mixed pixels, noise and
-highlights, multi-view denoising), OIDN (pyoidn, HDR mode) on colour alone and with albedo
+highlights, multi-view denoising, the blend of mixed pixels), OIDN (pyoidn, HDR mode) on colour alone and with albedo
 and normal buffers from the hit buffers, and kornia's bilateral filter. Every result is
 compared with the reference images over the direct-lit pixels (relMSE, PSNR) and per wall and
 floor (mean bias, RMSE ratio to the reference's, chromaticity error). Prints JSON; seconds are
@@ -50,6 +50,7 @@ def main() -> None:
     from drprep_torch.denoising import denoise, denoised_images
     from drprep_torch.imageio import read_exr
     from drprep_torch.mixed_pixels import detect_mixed
+    from drprep_torch.mixed_reconstruction import reconstruct_mixed
     from drprep_torch.noise import detect_noise
     from drprep_torch.region_stats import region_statistics
 
@@ -60,7 +61,8 @@ def main() -> None:
     references = [torch.from_numpy(read_exr(c.reference)) for c in scene.cameras]
 
     def ours():
-        return denoised_images(denoise(detect_noise(detect_mixed(formed), scene.lights)))
+        denoised = denoise(detect_noise(detect_mixed(formed), scene.lights))
+        return denoised_images(reconstruct_mixed(denoised, scene))
 
     def oidn(aux: bool):
         out = []
