@@ -3,11 +3,11 @@
     python scripts/bench_denoise.py [configs/cornell_box.yaml]
 
 On the same noisy fixture images it runs: this package's stages (mixed pixels, noise and
-highlights, multi-view denoising, the blend of mixed pixels), OIDN (pyoidn, HDR mode) on colour alone and with albedo
-and normal buffers from the hit buffers, and kornia's bilateral filter. Every result is
-compared with the reference images over the direct-lit pixels (relMSE, PSNR) and per wall and
-floor (mean bias, RMSE ratio to the reference's, chromaticity error). Prints JSON; seconds are
-per image, the median of ``--repeat`` runs.
+highlights, multi-view denoising, the blend of mixed pixels), OIDN (pyoidn, HDR mode) on colour
+alone and with albedo and normal buffers from the hit buffers, and kornia's bilateral filter.
+Every result is compared with the reference images over the direct-lit pixels (relMSE, PSNR)
+and per wall and floor (mean bias, RMSE ratio to the reference's, chromaticity error). Prints
+JSON; seconds are per image, the median of ``--repeat`` runs.
 """
 
 from __future__ import annotations
