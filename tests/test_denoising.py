@@ -48,23 +48,27 @@ def test_noise_falls_with_the_number_of_samples_and_the_mean_stays(tmp_path, rng
     )
 
 
-def test_nothing_bleeds_across_an_edge_between_two_objects(tmp_path):
-    bright, dark = 1000.0, 1.0
+BRIGHT, DARK = 1000.0, 1.0
+
+
+def _two_quads(folder):
+    """Two quads meeting at x = 0, every camera seeing the left one at BRIGHT and the right
+    one at DARK, noise-free: returns the scene and its formed points."""
     objects = {
         "left": quad([-0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
         "right": quad([0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
     }
-    path = write_scene(tmp_path, objects, LIGHT, CAMERAS, (64, 48))
-    scene = load_scene(path)
+    scene = load_scene(write_scene(folder, objects, LIGHT, CAMERAS, (64, 48)))
     points = form_points(scene, progress=False)
-    # Each camera sees the left quad at `bright`, the right one at `dark`.
     for view in points.views:
-        left = (view.object_id == 0)[..., None]
-        view.radiance[:] = torch.where(left, bright, dark)
-    mine = points.obs_point
-    points = points.replace(
-        obs_radiance=torch.where((points.object_id[mine] == 0)[:, None], bright, dark).expand(-1, 3)
-    )
+        view.radiance[:] = torch.where((view.object_id == 0)[..., None], BRIGHT, DARK)
+    constant = torch.where((points.object_id[points.obs_point] == 0)[:, None], BRIGHT, DARK)
+    return scene, points.replace(obs_radiance=constant.expand(-1, 3).contiguous())
+
+
+def test_nothing_bleeds_across_an_edge_between_two_objects(tmp_path):
+    bright, dark = BRIGHT, DARK
+    _, points = _two_quads(tmp_path)
     clean = denoise(detect_mixed(points))
     for c, image in enumerate(denoised_images(clean)):
         objects_here = points.views[c].object_id
@@ -122,18 +126,8 @@ def test_mixed_pixels_blend_the_surfaces_their_footprint_covers(tmp_path):
     from drprep_torch.mixed_reconstruction import SUBPIXELS, reconstruct_mixed
     from drprep_torch.raytracing import RayTracer
 
-    bright, dark = 1000.0, 1.0
-    objects = {
-        "left": quad([-0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
-        "right": quad([0.75, 0, 0], [0, 1, 0], 1.5, up=(0, 0, 1)),
-    }
-    path = write_scene(tmp_path, objects, LIGHT, CAMERAS, (64, 48))
-    scene = load_scene(path)
-    points = form_points(scene, progress=False)
-    for view in points.views:
-        view.radiance[:] = torch.where((view.object_id == 0)[..., None], bright, dark)
-    constant = torch.where((points.object_id[points.obs_point] == 0)[:, None], bright, dark)
-    points = points.replace(obs_radiance=constant.expand(-1, 3).contiguous())
+    bright, dark = BRIGHT, DARK
+    scene, points = _two_quads(tmp_path)
     blended = reconstruct_mixed(denoise(detect_mixed(points)), scene)
     offsets = (np.arange(SUBPIXELS) + 0.5) / SUBPIXELS
     sub = np.stack(np.meshgrid(offsets, offsets, indexing="xy"), -1).reshape(-1, 2)
