@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 import torch
 
 from .colour import luminance
-from .mixed_pixels import MixedPixelConfig
 from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods
 from .points import DRPoints
 
@@ -28,7 +27,6 @@ class DenoiseConfig:
 
     Attributes:
         neighbourhood: which pixels are averaged.
-        mixed: which pixels blend two surfaces (left out of every average).
         distance_scale: weight ``exp(-d / (distance_scale * radius))`` in the distance ``d``
             from the point.
         view_angle_scale: weight ``exp(-theta_view / scale)``, radians; theta_view is the angle
@@ -46,7 +44,6 @@ class DenoiseConfig:
     """
 
     neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
-    mixed: MixedPixelConfig = field(default_factory=MixedPixelConfig)
     distance_scale: float = 1.0
     view_angle_scale: float = math.radians(30.0)
     normal_angle_scale: float = math.radians(10.0)
@@ -58,7 +55,8 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
     """Fill ``obs_denoised`` with the multi-view weighted average of each point.
 
     Args:
-        points: DRPoints with their camera views.
+        points: DRPoints with their camera views, ``obs_mixed`` set (mixed observations'
+            pixels are left out of every average) and, optionally, the noise flags.
         config: weights (defaults documented on :class:`DenoiseConfig`).
 
     Returns:
@@ -69,7 +67,7 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
         other surfaces its pixel covers, as a clean render of that pixel does.
     """
     config = config or DenoiseConfig()
-    table = PixelTable.of(points, config.mixed)
+    table = PixelTable.of(points)
     pixel_weight = _outlier_weights(points, table, config)
     numerator = torch.zeros(points.num_points, 3)
     denominator = torch.zeros(points.num_points)
@@ -102,11 +100,8 @@ def _outlier_weights(points: DRPoints, table: PixelTable, config: DenoiseConfig)
     """``(P,) float32`` weight factor of each pixel as a neighbour: noisy or highlight
     observations' pixels count less or not at all."""
     weight = torch.ones(table.owner.shape[0])
-    xy = points.obs_pixel.floor().long()
-    camera = points.obs_camera.long()
-    pixel = table.offset[camera] + xy[:, 1] * table.width[camera] + xy[:, 0]
-    weight[pixel[points.obs_noisy]] = config.noisy_weight
-    weight[pixel[points.obs_highlight > 0]] = 0.0
+    weight[table.observation[points.obs_noisy]] = config.noisy_weight
+    weight[table.observation[points.obs_highlight > 0]] = 0.0
     return weight
 
 

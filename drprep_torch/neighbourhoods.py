@@ -2,7 +2,8 @@
 
 For an observation of point ``n`` at pixel ``p`` of camera ``c``, the neighbourhood is the
 ``(2w + 1)^2`` window around ``p`` in ``c``, kept where a pixel hits the same object, holds a
-direct-lit point, has a valid radiance, is not a mixed pixel (:mod:`drprep_torch.mixed_pixels`)
+direct-lit point, has a valid radiance, does not hold a mixed observation (``obs_mixed``, set by
+:mod:`drprep_torch.mixed_pixels`)
 and lies within a world radius of the point. A point's
 neighbourhood is the union over its observations, so it spans every camera that sees it.
 
@@ -17,7 +18,6 @@ from dataclasses import dataclass
 
 import torch
 
-from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
 from .points import DRPoints
 
 #: Oblique views widen a pixel's footprint by 1 / cos(view angle), capped at this factor.
@@ -59,7 +59,8 @@ class PixelTable:
     owner: torch.Tensor  # (P,) int64
     radiance: torch.Tensor  # (P, 3) float32
     valid: torch.Tensor  # (P,) bool
-    mixed: torch.Tensor  # (P,) bool, see drprep_torch.mixed_pixels
+    mixed: torch.Tensor  # (P,) bool, the pixel holds a mixed observation
+    observation: torch.Tensor  # (M,) int64, the pixel holding each observation
 
     @property
     def eligible_object(self) -> torch.Tensor:
@@ -69,7 +70,7 @@ class PixelTable:
         return torch.where(usable, self.object_id, -1)
 
     @classmethod
-    def of(cls, points: DRPoints, mixed: MixedPixelConfig | None = None) -> PixelTable:
+    def of(cls, points: DRPoints) -> PixelTable:
         views = points.views
         sizes = torch.tensor([v.object_id.numel() for v in views])
         offset = torch.zeros(len(views) + 1, dtype=torch.int64)
@@ -82,9 +83,17 @@ class PixelTable:
             ]
             return torch.cat(parts)
 
+        width = torch.tensor([v.shape[1] for v in views])
+        camera = points.obs_camera.long()
+        xy = points.obs_pixel.floor().long()
+        observation = offset[camera] + xy[:, 1] * width[camera] + xy[:, 0]
+        # Only pixels holding an observation can be neighbours, so the observations' flags
+        # are all the pixel mask needed.
+        mixed = torch.zeros(int(offset[-1]), dtype=torch.bool)
+        mixed[observation] = points.obs_mixed
         return cls(
             offset=offset,
-            width=torch.tensor([v.shape[1] for v in views]),
+            width=width,
             height=torch.tensor([v.shape[0] for v in views]),
             object_id=cat("object_id"),
             position=cat("position", 3),
@@ -92,7 +101,8 @@ class PixelTable:
             owner=cat("point").long(),
             radiance=cat("radiance", 3),
             valid=cat("valid"),
-            mixed=torch.cat([mixed_pixel_mask(v, mixed).reshape(-1) for v in views]),
+            mixed=mixed,
+            observation=observation,
         )
 
 

@@ -24,7 +24,6 @@ import torch
 
 from .colour import luminance
 from .light_geometry import LightGeometry
-from .mixed_pixels import MixedPixelConfig
 from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods, point_radius
 from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
 from .scene import AreaLight, Light, PointLight
@@ -39,7 +38,6 @@ class NoiseConfig:
 
     Attributes:
         neighbourhood: the pixels whose luminance is summarised.
-        mixed: which pixels blend two surfaces (left out of the summary).
         fence: ``k`` of the IQR fences (1.5, Tukey's).
         threshold: ``k`` of the outlier band around the median of the good values; 3 IQRs
             are about 4 standard deviations of Gaussian noise, so clean pixels are rarely
@@ -52,7 +50,6 @@ class NoiseConfig:
     """
 
     neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
-    mixed: MixedPixelConfig = field(default_factory=MixedPixelConfig)
     fence: float = 1.5
     threshold: float = 3.0
     variation: float = 0.1
@@ -93,12 +90,14 @@ def detect_noise(
     """Fill ``obs_noisy`` and ``obs_highlight``.
 
     Args:
-        points: DRPoints with their camera views.
+        points: DRPoints with their camera views and ``obs_mixed`` set
+            (:func:`drprep_torch.mixed_pixels.detect_mixed`): mixed observations' pixels are
+            left out of the neighbourhoods.
         lights: the scene's lights, in the order of ``points.light_names``.
         config: thresholds (defaults: the paper's).
     """
     config = config or NoiseConfig()
-    table = PixelTable.of(points, config.mixed)
+    table = PixelTable.of(points)
     radius = point_radius(points, config.neighbourhood)
     n = points.num_points
     median, band = torch.zeros(n), torch.zeros(n)

@@ -9,7 +9,7 @@ multi-view denoising (step 5) and the blend of surfaces in mixed pixels.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from .denoising import Denoise, DenoiseConfig
 from .formation import FormationConfig, FormPoints
@@ -26,8 +26,7 @@ class PreprocessConfig:
 
     Attributes:
         formation: point formation (light samples, cosine cut-off, chunking, seed).
-        mixed: which pixels blend two surfaces; used by every stage after formation (it
-            replaces the ``mixed`` of ``noise`` and ``denoise``).
+        mixed: which pixels blend two surfaces; the later stages read the flags it sets.
         noise: noise and highlight thresholds.
         denoise: weights of the multi-view average.
         multi_view: run mixed-pixel, noise and highlight detection and denoising after
@@ -61,8 +60,8 @@ def preprocess(
     seconds = dict(points.info.get("seconds", {}))
     stages = {
         "mixed": DetectMixedPixels(config.mixed),
-        "noise": DetectNoise(scene.lights, replace(config.noise, mixed=config.mixed)),
-        "denoise": Denoise(replace(config.denoise, mixed=config.mixed)),
+        "noise": DetectNoise(scene.lights, config.noise),
+        "denoise": Denoise(config.denoise),
         "mixed_reconstruction": ReconstructMixed(scene),
     }
     for name, stage in stages.items():

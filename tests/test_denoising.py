@@ -33,7 +33,7 @@ def test_noise_falls_with_the_number_of_samples_and_the_mean_stays(tmp_path, rng
     points = detect_mixed(form_points(load_scene(path), progress=False))
     config = DenoiseConfig()
     clean = denoise(points, config)
-    table = PixelTable.of(points, config.mixed)
+    table = PixelTable.of(points)
     counts = torch.zeros(points.num_points)
     for nb in neighbourhoods(points, table, config.neighbourhood):
         counts.index_add_(0, nb.point, nb.mask.sum(dim=1).float())
