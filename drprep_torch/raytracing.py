@@ -70,7 +70,6 @@ class Hits:
     Attributes:
         object_id: ``(N,) int32`` object index, :data:`HIT_NONE` or :data:`HIT_LIGHT`.
         light_id: ``(N,) int32`` area-light index where ``object_id == HIT_LIGHT``, else -1.
-        face: ``(N,) int32`` index into the hit mesh's (kept) faces, -1 on a miss.
         primitive_id: ``(N,) int32`` the face's index in the user's mesh file, -1 on a miss.
         t: ``(N,) float32`` hit distance (ray directions are unit), ``inf`` on a miss.
         position: ``(N, 3) float32`` hit point re-evaluated from barycentrics (more accurate
@@ -80,7 +79,6 @@ class Hits:
 
     object_id: np.ndarray
     light_id: np.ndarray
-    face: np.ndarray
     primitive_id: np.ndarray
     t: np.ndarray
     position: np.ndarray
@@ -226,7 +224,6 @@ class RayTracer:
         return Hits(
             object_id=self._geom_object[geom_index],
             light_id=self._geom_light[geom_index],
-            face=np.where(hit, prim, -1).astype(np.int32),
             primitive_id=self._face_id[row],
             t=np.where(hit, tfar, np.inf).astype(RAY_DTYPE),
             position=np.where(hit[:, None], position, RAY_DTYPE(0)),
