@@ -16,32 +16,51 @@ import numpy as np
 import torch
 
 from .denoising import denoised_images
+from .mixed_pixels import mixed_pixel_mask
 from .points import DRPoints
 from .raytracing import HIT_LIGHT, HIT_NONE, RayTracer
 from .scene import AreaLight, Scene
 
-#: Sub-pixel rays per axis for a mixed pixel (4: 16 rays).
-SUBPIXELS = 4
+#: Sub-pixel rays per mixed pixel.
+SUBPIXEL_SAMPLES = 16
 #: A mixed window pixel is chosen only when no unmixed one sees the sub-sample's object.
 _MIXED_PENALTY = 10.0
+#: Normals closer than the mixed-pixel crease angle (30 deg) are on the same face.
+_SAME_FACE_COS = float(np.cos(np.radians(30.0)))
 
 
-def reconstruct_mixed(points: DRPoints, scene: Scene, subpixels: int = SUBPIXELS) -> DRPoints:
+def subpixel_pattern(samples: int = SUBPIXEL_SAMPLES) -> np.ndarray:
+    """``(samples, 2)`` offsets in ``[0, 1)^2`` of a pixel: the Hammersley set.
+
+    Every row and every column of ``samples`` strata holds one sample. A square grid would put
+    only ``sqrt(samples)`` distinct positions across an axis-aligned edge, and every pixel along
+    such an edge would then round its coverage the same way (a bias, not noise).
+    """
+    i = np.arange(samples, dtype=np.uint64)
+    bits = np.zeros(samples, dtype=np.float64)
+    scale, rest = 0.5, i.copy()
+    while rest.any():
+        bits += scale * (rest & 1)
+        rest >>= np.uint64(1)
+        scale *= 0.5
+    return np.stack([(i + 0.5) / samples, bits + 0.5 / samples], axis=1)
+
+
+def reconstruct_mixed(points: DRPoints, scene: Scene, samples: int = SUBPIXEL_SAMPLES) -> DRPoints:
     """Replace ``obs_denoised`` of mixed observations (highlights excepted) by the blend of
     their surfaces' denoised values.
 
     Args:
         points: denoised DRPoints with ``obs_mixed`` set.
         scene: the scene they were made from (its geometry is traced again).
-        subpixels: sub-pixel rays per axis.
+        samples: sub-pixel rays per mixed pixel (:func:`subpixel_pattern`).
     """
     targets = torch.nonzero(points.obs_mixed & (points.obs_highlight == 0)).squeeze(1)
     if targets.numel() == 0:
         return points
     denoised = points.obs_denoised.clone()
     images = denoised_images(points)
-    offsets = (np.arange(subpixels) + 0.5) / subpixels
-    sub = np.stack(np.meshgrid(offsets, offsets, indexing="xy"), -1).reshape(-1, 2)  # (S, 2)
+    sub = subpixel_pattern(samples)  # (S, 2)
     with RayTracer(scene) as tracer:
         for c, camera in enumerate(scene.cameras):
             index, _, _ = points.observations_in(c)
@@ -71,21 +90,26 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed)
     dy, dx = np.meshgrid([-1, 0, 1], [-1, 0, 1], indexing="ij")
     col = np.clip(xy[:, 0:1].astype(int) + dx.reshape(1, -1), 0, w - 1)  # (n, 9)
     row = np.clip(xy[:, 1:2].astype(int) + dy.reshape(1, -1), 0, h - 1)
-    window_object = view.object_id.numpy()[row, col]
     index, r, k = points.observations_in(c)
-    mixed_image = np.zeros((h, w), bool)
+    mixed_image = mixed_pixel_mask(view).numpy()
     mixed_image[r.numpy(), k.numpy()] = points.obs_mixed[index].numpy()
-    window_mixed = mixed_image[row, col]
     window_value = image.numpy()[row, col]  # (n, 9, 3)
     sub_object = hits.object_id.reshape(n, s)
     # Distance of each sub-sample to each window pixel's centre, in pixels.
     sub_xy = sub[None, :, :] - 0.5  # relative to the pixel centre
     centre = np.stack([dx.reshape(-1), dy.reshape(-1)], -1)  # (9, 2)
     distance = np.linalg.norm(sub_xy[:, :, None, :] - centre[None, None], axis=-1)  # (1, s, 9)
-    score = distance + _MIXED_PENALTY * window_mixed[:, None, :]
-    # Only pixels that hold a point have a denoised value to lend.
-    window_held = view.point.numpy()[row, col] >= 0
-    match = (window_object[:, None, :] == sub_object[:, :, None]) & window_held[:, None, :]
+    score = distance + _MIXED_PENALTY * mixed_image[row, col][:, None, :]
+    # A window pixel lends its value to a sub-sample on the same face: same object, and a
+    # normal within the crease angle (the two faces of a box edge differ in light). Pixels
+    # without a point are unlit and lend their observed radiance, which is what they output.
+    cos = np.einsum("nsd,nwd->nsw", hits.normal.reshape(n, s, 3), view.normal.numpy()[row, col])
+    same_face = np.abs(cos) > _SAME_FACE_COS
+    match = (
+        (view.object_id.numpy()[row, col][:, None, :] == sub_object[:, :, None])
+        & view.valid.numpy()[row, col][:, None, :]
+        & same_face
+    )
     score = np.where(match, score, np.inf)
     chosen = score.argmin(axis=2)  # (n, s)
     found = np.isfinite(score.min(axis=2))
@@ -107,7 +131,7 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed)
 
 def _other_camera_values(points, scene, c, images, hits):
     """``(R, 3)`` the view-cosine-weighted mean of the denoised pixels of other cameras that
-    see each hit's surface spot (held pixel, same object, surface within two of its pixel
+    see each hit's surface spot (held pixel, same face, surface within two of its pixel
     footprints), and ``(R,) bool`` where at least one does."""
     position = hits.position.astype(np.float64)
     total = np.zeros((len(position), 3))
@@ -126,6 +150,7 @@ def _other_camera_values(points, scene, c, images, hits):
         surface = view.position.numpy()[row, col]
         near = np.linalg.norm(surface - position, axis=1) < 2.0 * np.maximum(depth, 0) / camera.fx
         normal = view.normal.numpy()[row, col]
+        same &= np.abs(np.sum(normal * hits.normal, axis=1)) > _SAME_FACE_COS
         to_camera = camera.center - position
         cos = np.sum(normal * to_camera, axis=1) / np.linalg.norm(to_camera, axis=1)
         ok = inside & (owner >= 0) & same & near & (hits.object_id >= 0) & (cos > 0)
@@ -139,12 +164,12 @@ def _other_camera_values(points, scene, c, images, hits):
 class ReconstructMixed:
     """Transform: :func:`reconstruct_mixed` for a scene."""
 
-    def __init__(self, scene: Scene, subpixels: int = SUBPIXELS) -> None:
+    def __init__(self, scene: Scene, samples: int = SUBPIXEL_SAMPLES) -> None:
         self.scene = scene
-        self.subpixels = subpixels
+        self.samples = samples
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return reconstruct_mixed(points, self.scene, self.subpixels)
+        return reconstruct_mixed(points, self.scene, self.samples)
 
     def __repr__(self) -> str:
-        return f"ReconstructMixed(subpixels={self.subpixels})"
+        return f"ReconstructMixed(samples={self.samples})"

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from drprep_torch import form_points, load_scene
 from drprep_torch.denoising import DenoiseConfig, denoise, denoised_images
-from drprep_torch.imageio import write_exr
+from drprep_torch.imageio import read_exr, write_exr
 from drprep_torch.mixed_pixels import detect_mixed, mixed_pixel_mask
 from drprep_torch.neighbourhoods import PixelTable, neighbourhoods
 from drprep_torch.points import CameraView
+from drprep_torch.region_stats import region_statistics
 
 from .scenes import look_at, quad, write_scene
 
@@ -122,16 +124,17 @@ def test_mixed_pixels_are_found_at_object_boundaries_and_creases():
 
 
 def test_mixed_pixels_blend_the_surfaces_their_footprint_covers(tmp_path):
-    """Constant radiance per object: a mixed pixel's value is the coverage-weighted blend."""
-    from drprep_torch.mixed_reconstruction import SUBPIXELS, reconstruct_mixed
+    """Constant radiance per object: a mixed pixel's value is the blend of the two radiances by
+    the share of its footprint each covers, measured here with 32x32 rays per pixel."""
+    from drprep_torch.mixed_reconstruction import reconstruct_mixed
     from drprep_torch.raytracing import RayTracer
 
     bright, dark = BRIGHT, DARK
     scene, points = _two_quads(tmp_path)
     blended = reconstruct_mixed(denoise(detect_mixed(points)), scene)
-    offsets = (np.arange(SUBPIXELS) + 0.5) / SUBPIXELS
-    sub = np.stack(np.meshgrid(offsets, offsets, indexing="xy"), -1).reshape(-1, 2)
-    checked = 0
+    fine = (np.arange(32) + 0.5) / 32
+    sub = np.stack(np.meshgrid(fine, fine, indexing="xy"), -1).reshape(-1, 2)
+    errors = []
     with RayTracer(scene) as tracer:
         for c, camera in enumerate(scene.cameras):
             index, _, _ = blended.observations_in(c)
@@ -143,6 +146,45 @@ def test_mixed_pixels_blend_the_surfaces_their_footprint_covers(tmp_path):
             both = (coverage > 0) & (coverage < 1) & (objects_hit >= 0).all(axis=1)
             expected = coverage * bright + (1 - coverage) * dark
             got = blended.obs_denoised[mixed][:, 0].numpy()
-            np.testing.assert_allclose(got[both], expected[both], rtol=1e-4)
-            checked += int(both.sum())
-    assert checked > 20
+            errors.append((got[both] - expected[both]) / (bright - dark))
+    errors = np.concatenate(errors)
+    assert len(errors) > 20
+    # 16 Hammersley rays: each pixel's coverage to 1/8, and no bias along the edge.
+    assert np.abs(errors).max() < 0.125
+    assert abs(errors.mean()) < 0.01
+
+
+REGIONS = ("floor", "back_wall", "green_wall", "red_wall")
+
+
+@pytest.fixture(scope="module")
+def cornell_regions(cornell_scene, cornell_points):
+    """Per camera and wall: region statistics of the denoised, noisy and reference pixels."""
+    images = denoised_images(cornell_points)
+    rows = {}
+    for c, camera in enumerate(cornell_scene.cameras):
+        view = cornell_points.views[c]
+        reference = torch.from_numpy(read_exr(camera.reference))
+        noisy = view.radiance
+        for region in REGIONS:
+            mask = view.direct & (view.object_id == cornell_scene.object_names.index(region))
+            rows[camera.name, region] = (
+                region_statistics(images[c][mask], reference[mask]),
+                region_statistics(noisy[mask], reference[mask]),
+                region_statistics(reference[mask]),
+            )
+    return rows
+
+
+def test_cornell_box_denoised_walls_keep_the_reference_mean_noise_level_and_colour(
+    cornell_regions,
+):
+    """Against Mitsuba's 1024 spp references (SPEC step 5 acceptance): mean within 0.5 %,
+    RMSE within 15 % of the reference's, CIE xy within 5e-4, relMSE 4x lower than the input's."""
+    for (camera, region), (got, noisy, ref) in cornell_regions.items():
+        where = f"{camera}/{region}"
+        assert got["pixels"] > 1000, where
+        assert abs(got["mean"] / ref["mean"] - 1) < 0.005, where
+        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
+        assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
+        assert got["relmse"] * 4 < noisy["relmse"], where
