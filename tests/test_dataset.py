@@ -1,0 +1,179 @@
+"""DRPointDataset, its batch sampler and torch's loaders (workers, DistributedSampler)."""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from drprep_torch import DRPoints
+from drprep_torch.dataset import DRPointDataset, SampleWeights
+from drprep_torch.sampling import DRPointBatchSampler, batch_loader
+
+
+@pytest.fixture(scope="module")
+def dataset(cornell_points):
+    return DRPointDataset(cornell_points, fraction=0.1)
+
+
+def _observations(loader) -> torch.Tensor:
+    return torch.cat([batch["observation"] for batch in loader])
+
+
+def test_samples_are_the_selected_observations_with_their_rays(cornell_scene, cornell_points):
+    flags = cornell_points.replace(
+        obs_noisy=torch.arange(cornell_points.num_observations) % 5 == 0,
+        obs_mixed=torch.arange(cornell_points.num_observations) % 7 == 0,
+    )
+    ds = DRPointDataset(flags, fraction=0.3, weights=SampleWeights(mixed=0.0, noisy=0.25))
+    selected = ds.selected_points[cornell_points.obs_point]
+    assert len(ds) == int(selected.sum()) > 0
+    batch = ds[torch.arange(len(ds))]
+    obs = batch["observation"]
+    assert torch.equal(obs, torch.nonzero(selected).squeeze(1))
+    point = cornell_points.obs_point[obs]
+    assert torch.equal(batch["point"], point)
+    assert torch.equal(batch["object"], cornell_points.object_id[point].long())
+    assert torch.equal(batch["camera"], cornell_points.obs_camera[obs].long())
+    assert torch.equal(batch["pixel"], cornell_points.obs_pixel[obs])
+    assert torch.equal(batch["radiance"], cornell_points.obs_denoised[obs])
+    expected_weight = torch.ones(len(obs))
+    expected_weight[flags.obs_noisy[obs]] = 0.25
+    expected_weight[flags.obs_mixed[obs]] = 0.0
+    assert torch.equal(batch["weight"], expected_weight)
+    for c, camera in enumerate(cornell_scene.cameras):
+        mine = batch["camera"] == c
+        origins, directions = camera.rays(batch["pixel"][mine].double().numpy())
+        np.testing.assert_allclose(batch["direction"][mine].numpy(), directions, atol=1e-6)
+        np.testing.assert_allclose(batch["origin"][mine].numpy(), origins, atol=1e-6)
+    # Each ray reaches its point: the point lies on the ray, in front of the camera.
+    to_point = cornell_points.position[point] - batch["origin"]
+    along = (to_point * batch["direction"]).sum(1)
+    off_ray = (to_point - along[:, None] * batch["direction"]).norm(dim=1)
+    assert (along > 0).all()
+    assert float(off_ray.max()) < 1e-4 * float(along.max())
+
+
+def test_one_sample_matches_its_row_in_a_batch(dataset):
+    batch = dataset[[3, 17, len(dataset) - 1]]
+    sample = dataset[17]
+    for name, value in sample.items():
+        assert torch.equal(value, batch[name][1]), name
+    assert torch.equal(dataset[-1]["observation"], batch["observation"][2])
+    with pytest.raises(IndexError):
+        dataset[len(dataset)]
+
+
+def test_default_dataloader_collates_the_same_batches_as_the_fast_path(dataset):
+    slow = torch.utils.data.DataLoader(dataset, batch_size=512, shuffle=False)
+    fast = batch_loader(dataset, batch_size=512, shuffle=False)
+    assert len(slow) == len(fast)
+    for a, b in zip(slow, fast, strict=True):
+        assert a.keys() == b.keys()
+        for name in a:
+            assert torch.equal(a[name], b[name]), name
+
+
+def test_workers_cover_every_sample_once_per_epoch(dataset):
+    loader = batch_loader(dataset, batch_size=1000, num_workers=2, persistent_workers=True)
+    everything = torch.arange(len(dataset))
+    first = _observations(loader)
+    second = _observations(loader)
+    expected = dataset[everything]["observation"]
+    assert torch.equal(first.sort().values, expected.sort().values)
+    assert torch.equal(second.sort().values, expected.sort().values)
+    assert not torch.equal(first, second)  # a new permutation every epoch
+
+
+def test_reselection_reaches_persistent_workers(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    loader = torch.utils.data.DataLoader(
+        ds, batch_size=2048, shuffle=True, num_workers=2, persistent_workers=True
+    )
+    before = _observations(loader)
+    brightness = ds.observation_values([view.radiance for view in cornell_points.views])
+    assert brightness.shape == (cornell_points.num_observations,)
+    changed = ds.reselect(-brightness)  # the dimmest points now
+    assert changed > 0.9
+    after = _observations(loader)
+    point = cornell_points.obs_point
+    assert ds.selected_points[point[after]].all()
+    assert not ds.selected_points[point[before]].all()
+    assert torch.equal(after.sort().values, ds[torch.arange(len(ds))]["observation"].sort().values)
+
+
+def test_per_camera_batches_split_the_set(dataset):
+    seen = []
+    for camera, batch in dataset.per_camera():
+        assert (batch["camera"] == camera).all()
+        seen.append(batch["observation"])
+    everything = dataset[torch.arange(len(dataset))]["observation"]
+    assert torch.equal(torch.cat(seen).sort().values, everything.sort().values)
+
+
+def test_bytes_per_observation(dataset, cornell_points):
+    assert dataset.nbytes() / cornell_points.num_observations <= 100
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rank(rank: int, world: int, port: int, path: str, out: str) -> None:
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    try:
+        ds = DRPointDataset(DRPoints.load(path), fraction=0.1)
+        torch_sampler = torch.utils.data.DistributedSampler(ds, shuffle=True, seed=3)
+        plain = torch.utils.data.DataLoader(ds, batch_size=256, sampler=torch_sampler)
+        ours = batch_loader(ds, batch_size=256, num_workers=1)  # rank and world from the group
+        torch.save(
+            {"torch": _observations(plain), "ours": _observations(ours), "count": len(ds)},
+            os.path.join(out, f"rank{rank}.pt"),
+        )
+        dist.barrier()
+    finally:
+        dist.destroy_process_group()
+
+
+def test_two_gloo_ranks_get_disjoint_shards_that_cover_the_set(cornell_points, tmp_path):
+    path = cornell_points.save(tmp_path / "points.pt")
+    mp.spawn(_rank, args=(2, _free_port(), str(path), str(tmp_path)), nprocs=2, join=True)
+    shards = [torch.load(tmp_path / f"rank{r}.pt") for r in range(2)]
+    count = shards[0]["count"]
+    reference = DRPointDataset(cornell_points, fraction=0.1)
+    everything = set(reference[torch.arange(len(reference))]["observation"].tolist())
+    assert count == len(everything)
+    for kind in ("torch", "ours"):
+        a, b = (set(s[kind].tolist()) for s in shards)
+        padding = (-count) % 2
+        assert len(a & b) <= padding, kind  # disjoint but for the padding
+        assert a | b == everything, kind
+        assert len(shards[0][kind]) == len(shards[1][kind]), kind
+
+
+def test_batch_sampler_rereads_the_length_every_epoch():
+    data = list(range(10))
+    sampler = DRPointBatchSampler(data, batch_size=4, shuffle=False)
+    assert [b.tolist() for b in sampler] == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9]]
+    data.extend(range(10, 13))
+    assert len(sampler) == 4 and sum(len(b) for b in sampler) == 13
+    dropped = DRPointBatchSampler(data, batch_size=4, drop_last=True, shuffle=False)
+    assert len(dropped) == 3 and all(len(b) == 4 for b in dropped)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_batches_are_gathered_on_the_requested_device(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.1, device="cuda")
+    batch = ds[torch.arange(64)]
+    assert all(value.device.type == "cuda" for value in batch.values())
+    cpu = DRPointDataset(cornell_points, fraction=0.1)[torch.arange(64)]
+    for name in batch:
+        torch.testing.assert_close(batch[name].cpu(), cpu[name])
