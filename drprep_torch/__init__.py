@@ -6,6 +6,7 @@ the stages and SPEC.md for the method.
 """
 
 from .cameras import Camera
+from .dataset import DRPointDataset, SampleWeights
 from .denoising import Denoise, DenoiseConfig, denoise, denoised_images
 from .errors import InputError
 from .formation import FormationConfig, FormPoints, form_points
@@ -17,8 +18,11 @@ from .pipeline import PreprocessConfig, preprocess
 from .points import CameraView, DRPoints
 from .raytracing import RayTracer
 from .region_stats import region_statistics
+from .reselection import Reselection, ReselectOnPlateau
+from .sampling import DRPointBatchSampler, batch_loader
 from .scene import AreaLight, PointLight, Scene, SceneObject, TriangleMesh
 from .scene_yaml import load_scene
+from .selection import Select, SelectionConfig, select
 
 __version__ = "0.1.0"
 
@@ -26,6 +30,8 @@ __all__ = [
     "AreaLight",
     "Camera",
     "CameraView",
+    "DRPointBatchSampler",
+    "DRPointDataset",
     "DRPoints",
     "Denoise",
     "DenoiseConfig",
@@ -41,10 +47,16 @@ __all__ = [
     "PointLight",
     "PreprocessConfig",
     "RayTracer",
+    "ReselectOnPlateau",
+    "Reselection",
+    "SampleWeights",
     "Scene",
     "SceneObject",
+    "Select",
+    "SelectionConfig",
     "TriangleMesh",
     "__version__",
+    "batch_loader",
     "denoise",
     "denoised_images",
     "detect_mixed",
@@ -53,4 +65,5 @@ __all__ = [
     "load_scene",
     "preprocess",
     "region_statistics",
+    "select",
 ]

@@ -26,6 +26,7 @@ from .pipeline import PreprocessConfig, preprocess
 from .raytracing import DEFAULT_CHUNK_RAYS
 from .report import build_report, write_report
 from .scene_yaml import load_scene
+from .selection import SelectionConfig, selected_mask
 
 POINTS_FILE = "points.pt"
 
@@ -63,6 +64,10 @@ def _write_images(folder: Path, scene, points, images) -> None:
     denoised radiance images (``images``, None when the multi-view stages did not run)."""
     for c, (name, view) in enumerate(zip(scene.camera_names, points.views, strict=True)):
         write_mask_png(folder / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
+        if "selection" in points.info:
+            write_mask_png(
+                folder / "masks" / f"selected_{name}.png", selected_mask(points, c).numpy()
+            )
         if images is None:
             continue
         noisy, highlight = observation_masks(points, c)
@@ -81,7 +86,10 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         seed=args.seed,
     )
     formation = FormationConfig(lighting=lighting, chunk_rays=args.chunk_rays, threads=args.threads)
-    return PreprocessConfig(formation=formation, multi_view=not args.no_denoise)
+    selection = None if args.fraction is None else SelectionConfig(fraction=args.fraction)
+    return PreprocessConfig(
+        formation=formation, multi_view=not args.no_denoise, selection=selection
+    )
 
 
 def format_report(report: dict) -> str:
@@ -107,6 +115,14 @@ def format_report(report: dict) -> str:
         f"noisy {counts.get('noisy_observations', 0)}, highlight "
         f"{counts.get('highlight_observations', 0)}, mixed {counts.get('mixed_observations', 0)}"
     )
+    selection = report.get("selection")
+    if selection:
+        lines.append(f"selected (fraction {selection['fraction']}):")
+        for name, c in selection["objects"].items():
+            lines.append(
+                f"  {name:12} {c['selected_points']:7d} of {c['points']:7d} points, "
+                f"{c['selected_observations']:7d} observations"
+            )
     return "\n".join(lines)
 
 
@@ -161,6 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-denoise",
         action="store_true",
         help="stop after point formation (no noise, highlight or denoising stages)",
+    )
+    pre.add_argument(
+        "--fraction",
+        type=float,
+        default=None,
+        help="select the brightest fraction of each object's points, e.g. 0.1 (default: all)",
     )
     pre.add_argument("--no-progress", action="store_true", help="never show progress bars")
     rep = commands.add_parser("report", help="print the statistics of a preprocessing output")

@@ -63,7 +63,11 @@ def _sample_table(points: DRPoints, weights: SampleWeights) -> tuple[torch.Tenso
     cam = points.obs_camera.long()
     pixel = points.obs_pixel.double()
     local = torch.stack(
-        [(pixel[:, 0] - cx[cam]) / fx[cam], (pixel[:, 1] - cy[cam]) / fy[cam], torch.ones_like(pixel[:, 0])],
+        [
+            (pixel[:, 0] - cx[cam]) / fx[cam],
+            (pixel[:, 1] - cy[cam]) / fy[cam],
+            torch.ones_like(pixel[:, 0]),
+        ],
         dim=1,
     )
     direction = torch.einsum("mij,mj->mi", rotation[cam], local)
@@ -192,6 +196,11 @@ class DRPointDataset(torch.utils.data.Dataset):
             y = pixel[mine, 1].clamp(0, h - 1)
             out[mine] = image[y, x, :3]
         return out
+
+    def observation_targets(self) -> torch.Tensor:
+        """``(M, 3) float32`` the target RGB of every observation (selected or not)."""
+        a, b = _FLOATS["radiance"]
+        return self._floats[:, a:b]
 
     def reselect(self, observation_values: torch.Tensor, fraction: float | None = None) -> float:
         """Select again, ranking points by ``observation_values: (M,)`` (with the camera

@@ -3,13 +3,14 @@
 Each stage is a callable transform (a config dataclass plus ``__call__``), in the spirit of
 torchvision's transforms; this module only chains them: point formation (SPEC steps 1-2), then,
 unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection (steps 3-4),
-multi-view denoising (step 5) and the blend of surfaces in mixed pixels.
+multi-view denoising (step 5) and the blend of surfaces in mixed pixels, and, when a selection
+is configured, the top p% of each object's points (step 6).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 from .denoising import Denoise, DenoiseConfig
 from .formation import FormationConfig, FormPoints
@@ -18,6 +19,7 @@ from .mixed_reconstruction import ReconstructMixed
 from .noise import DetectNoise, NoiseConfig
 from .points import DRPoints
 from .scene import Scene
+from .selection import Select, SelectionConfig
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,8 @@ class PreprocessConfig:
         denoise: weights of the multi-view average.
         multi_view: run mixed-pixel, noise and highlight detection and denoising after
             point formation; off, ``obs_denoised`` is a copy of ``obs_radiance``.
+        selection: select the top ``fraction`` of each object's points last; ``None`` leaves
+            every point selected.
     """
 
     formation: FormationConfig = field(default_factory=FormationConfig)
@@ -38,6 +42,7 @@ class PreprocessConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
     multi_view: bool = True
+    selection: SelectionConfig | None = None
 
 
 def preprocess(
@@ -55,17 +60,22 @@ def preprocess(
     """
     config = config or PreprocessConfig()
     points = FormPoints(config.formation, progress=progress)(scene)
-    if not config.multi_view:
-        return points
     seconds = dict(points.info.get("seconds", {}))
-    stages = {
-        "mixed": DetectMixedPixels(config.mixed),
-        "noise": DetectNoise(scene.lights, config.noise),
-        "denoise": Denoise(config.denoise),
-        "mixed_reconstruction": ReconstructMixed(scene),
-    }
+    stages = {}
+    if config.multi_view:
+        stages.update(
+            mixed=DetectMixedPixels(config.mixed),
+            noise=DetectNoise(scene.lights, config.noise),
+            denoise=Denoise(config.denoise),
+            mixed_reconstruction=ReconstructMixed(scene),
+        )
+    if config.selection is not None:
+        stages["selection"] = Select(config.selection)
     for name, stage in stages.items():
         start = time.perf_counter()
         points = stage(points)
         seconds[name] = time.perf_counter() - start
-    return points.replace(info={**points.info, "seconds": seconds})
+    info = {**points.info, "seconds": seconds}
+    if config.selection is not None:
+        info["selection"] = asdict(config.selection)
+    return points.replace(info=info)

@@ -19,6 +19,7 @@ from .points import DRPoints
 from .raytracing import HIT_LIGHT
 from .region_stats import region_statistics
 from .scene import Scene
+from .selection import selected_counts
 
 
 def build_report(
@@ -99,6 +100,8 @@ def build_report(
         highlight_observations=int((points.obs_highlight > 0).sum()),
         mixed_observations=int(points.obs_mixed.sum()),
     )
+    if "selection" in info:
+        report["selection"] = {**info["selection"], "objects": selected_counts(points)}
     if denoised is not None:
         report["regions"] = region_report(scene, points, denoised)
     return report

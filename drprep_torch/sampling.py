@@ -42,7 +42,9 @@ class DRPointBatchSampler(torch.utils.data.Sampler):
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if num_replicas is None:
-            num_replicas = dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+            num_replicas = (
+                dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+            )
         if rank is None:
             rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
         if not 0 <= rank < num_replicas:
@@ -98,7 +100,5 @@ def batch_loader(
     """A DataLoader whose batches are gathered in one call each (``batch_size=None`` with a
     :class:`DRPointBatchSampler`); ``loader_kwargs`` go to the DataLoader (``num_workers``,
     ``persistent_workers``, ``pin_memory``, ...)."""
-    sampler = DRPointBatchSampler(
-        dataset, batch_size, shuffle, drop_last, seed, num_replicas, rank
-    )
+    sampler = DRPointBatchSampler(dataset, batch_size, shuffle, drop_last, seed, num_replicas, rank)
     return torch.utils.data.DataLoader(dataset, batch_size=None, sampler=sampler, **loader_kwargs)

@@ -84,7 +84,10 @@ def selection_scores(
             f"got {tuple(observation_values.shape)}"
         )
     return camera_weighted_scores(
-        observation_values, points.obs_point, points.num_points, len(points.views),
+        observation_values,
+        points.obs_point,
+        points.num_points,
+        len(points.views),
         config.camera_weight,
     )
 
@@ -142,6 +145,16 @@ def selected_counts(points: DRPoints) -> dict[str, dict[str, int]]:
     }
 
 
+def selected_mask(points: DRPoints, camera: int) -> torch.Tensor:
+    """``(H, W) bool`` pixels of one camera that hold an observation of a selected point (the
+    paper's Figs. 10-12)."""
+    view = points.views[camera]
+    mask = torch.zeros(view.shape, dtype=torch.bool)
+    index, row, column = points.observations_in(camera)
+    mask[row, column] = points.selected[points.obs_point[index]].cpu()
+    return mask
+
+
 class Select:
     """Transform: :func:`select` with a fixed configuration."""
 
@@ -153,4 +166,3 @@ class Select:
 
     def __repr__(self) -> str:
         return f"Select({self.config})"
-

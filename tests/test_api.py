@@ -6,6 +6,8 @@ PUBLIC = {
     "AreaLight",
     "Camera",
     "CameraView",
+    "DRPointBatchSampler",
+    "DRPointDataset",
     "DRPoints",
     "Denoise",
     "DenoiseConfig",
@@ -21,10 +23,16 @@ PUBLIC = {
     "PointLight",
     "PreprocessConfig",
     "RayTracer",
+    "ReselectOnPlateau",
+    "Reselection",
+    "SampleWeights",
     "Scene",
     "SceneObject",
+    "Select",
+    "SelectionConfig",
     "TriangleMesh",
     "__version__",
+    "batch_loader",
     "denoise",
     "denoised_images",
     "detect_mixed",
@@ -33,6 +41,7 @@ PUBLIC = {
     "load_scene",
     "preprocess",
     "region_statistics",
+    "select",
 }
 
 

@@ -279,3 +279,40 @@ def test_report_command_prints_a_table_of_the_region_statistics(tmp_path, capsys
         report["regions"]["cam0"]["red_wall"]["reference"]["mean"], rel=1e-3
     )
     assert main(["report", str(tmp_path / "missing")]) == 2
+
+
+def test_fraction_selects_writes_selected_masks_and_counts(scene_path, tmp_path, capsys):
+    from drprep_torch import DRPointDataset
+
+    out = tmp_path / "out"
+    args = ["preprocess", str(scene_path), "--out", str(out), "--no-progress", "--fraction", "0.1"]
+    assert main(args) == 0
+    points = DRPoints.load(out / "points.pt")
+    report = json.loads((out / "report.json").read_text())
+    floor = report["selection"]["objects"]["floor"]
+    assert report["selection"]["fraction"] == 0.1
+    assert floor["points"] == points.num_points
+    assert floor["selected_points"] == int(points.selected.sum()) == -(-points.num_points // 10)
+    obs_selected = points.selected[points.obs_point]
+    assert floor["selected_observations"] == int(obs_selected.sum())
+    for c, name in enumerate(points.camera_names):
+        mask = np.array(Image.open(out / "masks" / f"selected_{name}.png")) == 255
+        index, row, column = points.observations_in(c)
+        expected = np.zeros_like(mask)
+        expected[row.numpy(), column.numpy()] = obs_selected[index].numpy()
+        np.testing.assert_array_equal(mask, expected)
+    # The saved selection is what a Dataset serves when it is given no fraction.
+    assert len(DRPointDataset(points)) == int(obs_selected.sum())
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    assert "selected (fraction 0.1)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("fraction", ["0", "1.5"])
+def test_bad_fraction_exits_2(scene_path, tmp_path, capsys, fraction):
+    out = tmp_path / "out"
+    args = ["preprocess", str(scene_path), "--out", str(out), "--fraction", fraction]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fraction" in err[0]
+    assert not out.exists()

@@ -128,7 +128,9 @@ def _free_port() -> int:
 def _rank(rank: int, world: int, port: int, path: str, out: str) -> None:
     import torch.distributed as dist
 
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    dist.init_process_group(
+        "gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world
+    )
     try:
         ds = DRPointDataset(DRPoints.load(path), fraction=0.1)
         torch_sampler = torch.utils.data.DistributedSampler(ds, shuffle=True, seed=3)

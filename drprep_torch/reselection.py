@@ -1,0 +1,134 @@
+"""Reselection when the optimisation stalls (SPEC step 7).
+
+The loss on the selected points can converge while full images still differ from the
+originals: the optimisation sits in a local minimum fitted to the wrong points. The hook
+watches the full-image loss like ``ReduceLROnPlateau`` watches a metric; after ``patience``
+steps without an improvement of ``min_delta`` it renders full images with the current
+parameters and reselects, by the render's luminance (the paper) or by the render's error
+against the targets (where the model is most wrong).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+
+import torch
+
+from .colour import luminance
+from .dataset import DRPointDataset
+
+RANK_BY = ("luminance", "error")
+
+
+@dataclass(frozen=True)
+class Reselection:
+    """One reselection: the step it happened at, why, the loss then, and how much changed
+    (``changed``: share of the newly selected points that were not selected before)."""
+
+    step: int
+    reason: str
+    loss: float
+    best_loss: float
+    changed: float
+    samples: int
+
+
+class ReselectOnPlateau:
+    """Calls ``render_fn`` and reselects ``dataset`` when the full-image loss plateaus.
+
+    Args:
+        dataset: the :class:`DRPointDataset` a loader reads (its workers see the new
+            selection at their next batch).
+        render_fn: ``() -> sequence of (H, W, 3) tensors``, one full render per camera with
+            the current parameters.
+        patience: steps without improvement before reselecting.
+        min_delta: an improvement is a loss below ``best - min_delta``.
+        rank_by: ``"luminance"`` (rank points by the render's luminance, the paper) or
+            ``"error"`` (by the luminance of ``|render - target|``).
+        fraction: share per object to keep (default: the dataset's).
+        cooldown: steps after a reselection during which no plateau is counted.
+    """
+
+    def __init__(
+        self,
+        dataset: DRPointDataset,
+        render_fn: Callable[[], Sequence[torch.Tensor]],
+        patience: int = 5,
+        min_delta: float = 0.0,
+        rank_by: str = "luminance",
+        fraction: float | None = None,
+        cooldown: int = 0,
+    ) -> None:
+        if rank_by not in RANK_BY:
+            raise ValueError(f"rank_by must be one of {RANK_BY}, got {rank_by!r}")
+        if patience < 1:
+            raise ValueError(f"patience must be >= 1, got {patience}")
+        if min_delta < 0:
+            raise ValueError(f"min_delta must be >= 0, got {min_delta}")
+        self.dataset = dataset
+        self.render_fn = render_fn
+        self.patience = patience
+        self.min_delta = min_delta
+        self.rank_by = rank_by
+        self.fraction = fraction
+        self.cooldown = cooldown
+        self.best = math.inf
+        self.bad_steps = 0
+        self.cooldown_left = 0
+        self.steps = 0
+        self.history: list[Reselection] = []
+
+    def step(self, loss: float | torch.Tensor) -> bool:
+        """Record one full-image loss; returns True when it reselected."""
+        loss = float(loss)
+        if not math.isfinite(loss):
+            raise ValueError(f"ReselectOnPlateau.step got a non-finite loss {loss}")
+        self.steps += 1
+        if loss < self.best - self.min_delta:
+            self.best = loss
+            self.bad_steps = 0
+        elif self.cooldown_left > 0:
+            self.cooldown_left -= 1
+        else:
+            self.bad_steps += 1
+        if self.bad_steps < self.patience:
+            return False
+        reason = (
+            f"full-image loss has not improved by {self.min_delta:g} on {self.best:.6g} "
+            f"for {self.patience} steps"
+        )
+        self.reselect(reason, loss)
+        return True
+
+    def reselect(self, reason: str = "requested", loss: float = math.nan) -> Reselection:
+        """Render, rank and reselect now."""
+        renders = self.render_fn()
+        rendered = self.dataset.render_at_observations(renders)
+        if self.rank_by == "error":
+            rendered = (rendered - self.dataset.observation_targets()).abs()
+        values = luminance(rendered, self.dataset.selection.luminance_scale)
+        changed = self.dataset.reselect(values, self.fraction)
+        record = Reselection(self.steps, reason, loss, self.best, changed, len(self.dataset))
+        self.history.append(record)
+        self.bad_steps = 0
+        self.cooldown_left = self.cooldown
+        return record
+
+    def state_dict(self) -> dict:
+        """The counters and history (the dataset and render function are not included)."""
+        return {
+            "best": self.best,
+            "bad_steps": self.bad_steps,
+            "cooldown_left": self.cooldown_left,
+            "steps": self.steps,
+            "history": [asdict(r) for r in self.history],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.best = state["best"]
+        self.bad_steps = state["bad_steps"]
+        self.cooldown_left = state["cooldown_left"]
+        self.steps = state["steps"]
+        self.history = [Reselection(**r) for r in state["history"]]

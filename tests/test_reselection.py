@@ -1,0 +1,90 @@
+"""ReselectOnPlateau: a stalled full-image loss re-renders and reselects (SPEC step 7)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from drprep_torch.dataset import DRPointDataset
+from drprep_torch.reselection import ReselectOnPlateau
+from drprep_torch.selection import SelectionConfig, select
+
+
+class CountingRender:
+    def __init__(self, images):
+        self.images = images
+        self.calls = 0
+
+    def __call__(self):
+        self.calls += 1
+        return self.images
+
+
+def _column_images(points):
+    """Renders whose luminance at a pixel is its column: rank by x."""
+    images = []
+    for view in points.views:
+        h, w = view.shape
+        images.append(torch.arange(w, dtype=torch.float32)[None, :, None].expand(h, w, 3))
+    return images
+
+
+def test_fires_after_patience_steps_without_improvement(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    render = CountingRender(_column_images(cornell_points))
+    hook = ReselectOnPlateau(ds, render, patience=3, min_delta=1e-3)
+    fired = [hook.step(loss) for loss in [5.0, 4.0, 3.9995, 3.9991, 3.9990, 2.0, 2.0]]
+    assert fired == [False, False, False, False, True, False, False]
+    assert render.calls == 1
+    (record,) = hook.history
+    assert record.step == 5 and record.loss == pytest.approx(3.999) and record.best_loss == 4.0
+    assert "3 steps" in record.reason
+    assert 0 < record.changed <= 1 and record.samples == len(ds)
+
+
+def test_reselects_by_the_render_luminance_like_the_selection_stage(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.2)
+    hook = ReselectOnPlateau(ds, lambda: _column_images(cornell_points), patience=1)
+    hook.reselect()
+    column = cornell_points.obs_pixel[:, 0].floor()
+    expected = select(cornell_points, SelectionConfig(fraction=0.2), observation_values=column)
+    assert torch.equal(ds.selected_points, expected.selected)
+
+
+def test_reselects_where_the_render_is_most_wrong(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.01)
+    wrong = cornell_points.object_id == cornell_points.object_names.index("red_wall")
+    target_images = [view.radiance.clone() for view in cornell_points.views]
+    renders = []
+    for c, image in enumerate(target_images):
+        index, row, column = cornell_points.observations_in(c)
+        image[row, column] = cornell_points.obs_denoised[index]
+        bad = wrong[cornell_points.obs_point[index]]
+        image[row[bad], column[bad]] += 1.0  # the model is wrong on the red wall only
+        renders.append(image)
+    hook = ReselectOnPlateau(ds, lambda: renders, patience=1, rank_by="error", fraction=0.5)
+    hook.reselect()
+    red = ds.selected_points & wrong
+    assert int(red.sum()) == -(-int(wrong.sum()) // 2)  # half the red wall, by error
+    # Elsewhere the error is zero: the rest of each object's half is chosen by index order.
+    assert ds.selected_points.sum() > red.sum()
+
+
+def test_state_round_trips(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    hook = ReselectOnPlateau(ds, lambda: _column_images(cornell_points), patience=2)
+    for loss in [3.0, 3.0, 3.0]:
+        hook.step(loss)
+    other = ReselectOnPlateau(ds, lambda: [], patience=2)
+    other.load_state_dict(hook.state_dict())
+    assert other.history == hook.history and other.best == 3.0 and other.steps == 3
+
+
+def test_bad_arguments_are_refused(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    with pytest.raises(ValueError, match="rank_by"):
+        ReselectOnPlateau(ds, list, rank_by="brightness")
+    with pytest.raises(ValueError, match="non-finite"):
+        ReselectOnPlateau(ds, list).step(float("nan"))
+    with pytest.raises(ValueError, match="renders"):
+        ReselectOnPlateau(ds, lambda: []).reselect()
