@@ -21,6 +21,7 @@ Two ways to batch:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -135,9 +136,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         points = points.to("cpu")
         self.selection = selection or SelectionConfig()
         if fraction is not None:
-            self.selection = SelectionConfig(
-                fraction, self.selection.camera_weight, self.selection.luminance_scale
-            )
+            self.selection = dataclasses.replace(self.selection, fraction=fraction)
             points = select(points, self.selection)
         self.weights = weights or SampleWeights()
         self.device = torch.device(device)
@@ -149,6 +148,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         self._floats = floats.to(self.device)
         self._ints = ints.to(self.device)
         self._point_object = points.object_id.long().to(self.device)
+        self._counted = None if self.selection.count_mixed else ~points.obs_mixed.to(self.device)
         m = points.num_observations
         # Fixed-size tables in shared memory: the first `_count` entries of `_order` are the
         # selected observations, `_point_selected` the selected points.
@@ -215,6 +215,7 @@ class DRPointDataset(torch.utils.data.Dataset):
             self.num_points,
             self.num_cameras,
             self.selection.camera_weight,
+            self._counted,
         )
         return self._apply_selection(top_fraction_per_object(scores, self._point_object, fraction))
 
@@ -278,7 +279,9 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     def nbytes(self) -> int:
         """Bytes of the tables the Dataset holds."""
-        tables = (self._floats, self._ints, self._order, self._point_selected, self._point_object)
+        tables = [self._floats, self._ints, self._order, self._point_selected, self._point_object]
+        if self._counted is not None:
+            tables.append(self._counted)
         return sum(t.numel() * t.element_size() for t in tables)
 
     def __repr__(self) -> str:

@@ -2,9 +2,11 @@
 
 A point's score is the mean luminance of its observations (the denoised radiance, or any
 per-observation values such as a render's) times ``(cameras seeing it / cameras)`` raised to
-``camera_weight``, so a point every camera sees ranks highest. Per object the top
-``ceil(fraction * points)`` points are kept; ties go to the lower point index, so a selection
-is reproducible.
+``camera_weight``, so a point every camera sees ranks highest. Mixed-pixel observations do not
+count (their pixel blends surfaces, so they are no training target): a point seen only through
+mixed pixels scores 0, as otherwise an object's brightest edge could fill its whole share.
+Per object the top ``ceil(fraction * points)`` points are kept; ties go to the lower point
+index, so a selection is reproducible.
 """
 
 from __future__ import annotations
@@ -25,11 +27,14 @@ class SelectionConfig:
     camera_weight: exponent of the camera-coverage factor ``(n_cameras / C)``; 0 ranks by
         luminance alone, 1 (default) scales linearly with how many cameras see the point.
     luminance_scale: factor from ``Y`` to the scene's luminance unit (ranking ignores it).
+    count_mixed: let mixed-pixel observations count towards the score (the paper's rule
+        has no mixed pixels; off by default).
     """
 
     fraction: float = 0.1
     camera_weight: float = 1.0
     luminance_scale: float = 1.0
+    count_mixed: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 < self.fraction <= 1.0:
@@ -44,19 +49,24 @@ def camera_weighted_scores(
     num_points: int,
     num_cameras: int,
     camera_weight: float = 1.0,
+    counted: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """``(N,) float32``: per point the mean of its observations' values times
-    ``(observations / num_cameras) ** camera_weight``.
+    """``(N,) float32``: per point the mean of its counted observations' values times
+    ``(counted observations / num_cameras) ** camera_weight``.
 
     Args:
         observation_values: ``(M,)`` values; NaN and Inf count as 0.
         obs_point: ``(M,) int64`` the point of each observation.
         num_points: N. num_cameras: C. camera_weight: the coverage exponent.
+        counted: ``(M,) bool`` the observations that count (default: all).
     """
     values = torch.nan_to_num(observation_values.to(torch.float64), 0.0, 0.0, 0.0)
+    if counted is None:
+        counted = torch.ones_like(obs_point, dtype=torch.bool)
+    values = torch.where(counted, values, 0.0)
     total = torch.zeros(num_points, dtype=torch.float64, device=values.device)
     total.index_add_(0, obs_point, values)
-    count = torch.bincount(obs_point, minlength=num_points).to(torch.float64)
+    count = torch.bincount(obs_point, counted.to(torch.float64), minlength=num_points)
     mean = total / count.clamp(min=1)
     coverage = count / max(num_cameras, 1)
     return (mean * coverage.pow(camera_weight)).to(torch.float32)
@@ -89,6 +99,7 @@ def selection_scores(
         points.num_points,
         len(points.views),
         config.camera_weight,
+        None if config.count_mixed else ~points.obs_mixed,
     )
 
 

@@ -28,8 +28,11 @@ def test_each_object_keeps_its_brightest_fraction(cornell_points, fraction, rng)
     points = select(_with_luminance(cornell_points, values), SelectionConfig(fraction=fraction))
     cameras = len(points.views)
     obs_point = points.obs_point.numpy()
-    mean = np.bincount(obs_point, values.numpy()) / np.bincount(obs_point)
-    expected_score = mean * points.obs_count.numpy() / cameras
+    counted = ~points.obs_mixed.numpy()  # mixed pixels are no target and do not count
+    n = points.num_points
+    seen = np.bincount(obs_point, counted, minlength=n)
+    total = np.bincount(obs_point, values.numpy() * counted, minlength=n)
+    expected_score = total / np.maximum(seen, 1) * seen / cameras
     np.testing.assert_allclose(points.score.numpy(), expected_score, rtol=1e-5)
     objects = points.object_id.numpy()
     for o in np.unique(objects):
@@ -44,6 +47,7 @@ def test_each_object_keeps_its_brightest_fraction(cornell_points, fraction, rng)
 
 def test_points_seen_by_every_camera_rank_above_equally_bright_ones(cornell_points):
     points = _with_luminance(cornell_points, torch.ones(cornell_points.num_observations))
+    points = points.replace(obs_mixed=torch.zeros_like(points.obs_mixed))
     scores = selection_scores(points)
     counts = points.obs_count
     assert counts.max() > counts.min()
@@ -84,3 +88,17 @@ def test_nan_values_never_win_a_place(cornell_points):
 def test_bad_fractions_are_refused(fraction):
     with pytest.raises(ValueError, match="fraction"):
         SelectionConfig(fraction=fraction)
+
+
+def test_points_seen_only_through_mixed_pixels_score_zero(cornell_points):
+    bright = torch.full((cornell_points.num_observations,), 100.0)
+    scores = selection_scores(_with_luminance(cornell_points, bright))
+    unmixed = torch.bincount(
+        cornell_points.obs_point, (~cornell_points.obs_mixed).double(), cornell_points.num_points
+    )
+    mixed_only = unmixed == 0
+    assert mixed_only.any() and (scores[mixed_only] == 0).all() and (scores[~mixed_only] > 0).all()
+    counted = selection_scores(
+        _with_luminance(cornell_points, bright), SelectionConfig(count_mixed=True)
+    )
+    assert (counted > 0).all()
