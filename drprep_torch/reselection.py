@@ -49,6 +49,9 @@ class ReselectOnPlateau:
             ``"error"`` (by the luminance of ``|render - target|``).
         fraction: share per object to keep (default: the dataset's).
         cooldown: steps after a reselection during which no plateau is counted.
+        max_reselections: stop reselecting after this many (``None``: never stop). Once the
+            fit has converged every plateau would re-render for a change of a few percent
+            (the render's own noise), which a training loop rarely wants.
     """
 
     def __init__(
@@ -60,6 +63,7 @@ class ReselectOnPlateau:
         rank_by: str = "luminance",
         fraction: float | None = None,
         cooldown: int = 0,
+        max_reselections: int | None = None,
     ) -> None:
         if rank_by not in RANK_BY:
             raise ValueError(f"rank_by must be one of {RANK_BY}, got {rank_by!r}")
@@ -74,6 +78,7 @@ class ReselectOnPlateau:
         self.rank_by = rank_by
         self.fraction = fraction
         self.cooldown = cooldown
+        self.max_reselections = max_reselections
         self.best = math.inf
         self.bad_steps = 0
         self.cooldown_left = 0
@@ -93,7 +98,7 @@ class ReselectOnPlateau:
             self.cooldown_left -= 1
         else:
             self.bad_steps += 1
-        if self.bad_steps < self.patience:
+        if self.bad_steps < self.patience or self.exhausted:
             return False
         reason = (
             f"full-image loss has not improved by {self.min_delta:g} on {self.best:.6g} "
@@ -101,6 +106,11 @@ class ReselectOnPlateau:
         )
         self.reselect(reason, loss)
         return True
+
+    @property
+    def exhausted(self) -> bool:
+        """True once ``max_reselections`` reselections have happened."""
+        return self.max_reselections is not None and len(self.history) >= self.max_reselections
 
     def reselect(self, reason: str = "requested", loss: float = math.nan) -> Reselection:
         """Render, rank and reselect now."""

@@ -70,6 +70,15 @@ def test_reselects_where_the_render_is_most_wrong(cornell_points):
     assert ds.selected_points.sum() > red.sum()
 
 
+def test_stops_after_max_reselections(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    render = CountingRender(_column_images(cornell_points))
+    hook = ReselectOnPlateau(ds, render, patience=1, max_reselections=2)
+    fired = [hook.step(1.0) for _ in range(6)]
+    assert fired == [False, True, True, False, False, False] and render.calls == 2
+    assert hook.exhausted
+
+
 def test_state_round_trips(cornell_points):
     ds = DRPointDataset(cornell_points, fraction=0.1)
     hook = ReselectOnPlateau(ds, lambda: _column_images(cornell_points), patience=2)

@@ -1,0 +1,158 @@
+"""Full images of a scene with given Lambertian albedos, rendered by Mitsuba 3 (``render``
+extra), for :class:`~drprep_torch.reselection.ReselectOnPlateau`'s ``render_fn``.
+
+    renderer = MitsubaRenderer(scene, spp=64)
+    hook = ReselectOnPlateau(ds, render_fn=lambda: renderer.render(model.albedo.detach()))
+
+The Mitsuba scene is built once from the drprep Scene (its meshes, area and point lights,
+and pinhole cameras with a box pixel filter, so a pixel is the radiance through its
+footprint); a render only updates the objects' reflectances.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .scene import AreaLight, PointLight, Scene
+
+#: OpenCV camera axes (x right, y down, z forward) to Mitsuba's (x left, y up, z forward).
+_OPENCV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def import_mitsuba(variant: str = "llvm_ad_rgb"):
+    """Mitsuba 3 with ``variant`` set; the llvm variants need a recent libLLVM, found on the
+    usual Debian paths when ``DRJIT_LIBLLVM_PATH`` is not set."""
+    if variant.startswith("llvm") and not os.environ.get("DRJIT_LIBLLVM_PATH"):
+        found = sorted(glob.glob("/usr/lib/*/libLLVM.so.1[6-9]*"))
+        if found:
+            os.environ["DRJIT_LIBLLVM_PATH"] = found[-1]
+    try:
+        import mitsuba as mi
+    except ImportError as exc:
+        raise ImportError(
+            "MitsubaRenderer needs Mitsuba 3: pip install 'drprep_torch[render]'"
+        ) from exc
+    mi.set_variant(variant)
+    return mi
+
+
+class MitsubaRenderer:
+    """Renders every camera of ``scene`` with per-object diffuse albedos.
+
+    Args:
+        scene: the drprep Scene (pinhole cameras with square pixels and a centred principal
+            point, as Mitsuba's ``perspective`` sensor models them).
+        spp: samples per pixel of each render.
+        integrator: a Mitsuba integrator dict (default: ``direct``, one emitter and one BSDF
+            sample per sample, as the fixture's direct-only images).
+        variant: the Mitsuba variant.
+        seed: base seed; every call to :meth:`render` uses the next one.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        spp: int = 64,
+        integrator: dict | None = None,
+        variant: str = "llvm_ad_rgb",
+        seed: int = 0,
+    ) -> None:
+        self.mi = import_mitsuba(variant)
+        self.object_names = list(scene.object_names)
+        self.spp = spp
+        self.seed = seed
+        self._meshes = tempfile.TemporaryDirectory(prefix="drprep_render_")
+        integrator = integrator or {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
+        self._scene = self.mi.load_dict(self._scene_dict(scene, integrator))
+
+    def _mesh(self, name: str, mesh, source: Path | None) -> dict:
+        if source is not None and Path(source).suffix.lower() in (".ply", ".obj"):
+            path = Path(source)
+        else:
+            import trimesh
+
+            path = Path(self._meshes.name) / f"{name}.ply"
+            trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(path)
+        return {"type": path.suffix.lower()[1:], "filename": str(path), "face_normals": True}
+
+    def _scene_dict(self, scene: Scene, integrator: dict) -> dict:
+        out: dict = {"type": "scene", "integrator": integrator}
+        self._bsdfs = []
+        for obj in scene.objects:
+            # Each object gets its own BSDF instance: the loader merges identical nested
+            # dicts into one object, which would tie the albedos together.
+            bsdf = self.mi.load_dict(
+                {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5] * 3}}
+            )
+            self._bsdfs.append(self.mi.traverse(bsdf))
+            out[obj.name] = {**self._mesh(obj.name, obj.mesh, obj.source), "bsdf": bsdf}
+        for light in scene.lights:
+            if isinstance(light, AreaLight):
+                emitter = {
+                    "type": "area",
+                    "radiance": {"type": "rgb", "value": list(map(float, light.radiance))},
+                }
+                out[light.name] = {
+                    **self._mesh(light.name, light.mesh, light.source),
+                    "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0] * 3}},
+                    "emitter": emitter,
+                }
+            elif isinstance(light, PointLight):
+                out[light.name] = {
+                    "type": "point",
+                    "position": list(map(float, light.position)),
+                    "intensity": {"type": "rgb", "value": list(map(float, light.intensity))},
+                }
+        for camera in scene.cameras:
+            if not (
+                math.isclose(camera.fx, camera.fy, rel_tol=1e-6)
+                and math.isclose(camera.cx, camera.width / 2, abs_tol=1e-6)
+                and math.isclose(camera.cy, camera.height / 2, abs_tol=1e-6)
+            ):
+                raise ValueError(
+                    f"camera {camera.name}: MitsubaRenderer needs square pixels and a centred "
+                    "principal point"
+                )
+            fov_y = math.degrees(2 * math.atan(camera.height / (2 * camera.fy)))
+            to_world = camera.to_world @ _OPENCV_TO_MITSUBA
+            out[camera.name] = {
+                "type": "perspective",
+                "fov": fov_y,
+                "fov_axis": "y",
+                "to_world": self.mi.ScalarTransform4f(to_world.tolist()),
+                "film": {
+                    "type": "hdrfilm",
+                    "width": camera.width,
+                    "height": camera.height,
+                    "pixel_format": "rgb",
+                    "component_format": "float32",
+                    "rfilter": {"type": "box"},
+                },
+                "sampler": {"type": "independent"},
+            }
+        return out
+
+    def render(self, albedo: torch.Tensor | Sequence[Sequence[float]]) -> list[torch.Tensor]:
+        """``(H, W, 3) float32`` per camera, with ``albedo: (objects, 3)`` in object order."""
+        albedo = torch.as_tensor(albedo, dtype=torch.float32).detach().cpu()
+        if albedo.shape != (len(self.object_names), 3):
+            raise ValueError(
+                f"albedo must have shape ({len(self.object_names)}, 3), got {tuple(albedo.shape)}"
+            )
+        for params, value in zip(self._bsdfs, albedo.tolist(), strict=True):
+            params["reflectance.value"] = self.mi.Color3f(*value)
+            params.update()
+        images = []
+        for c in range(len(self._scene.sensors())):
+            image = self.mi.render(self._scene, sensor=c, spp=self.spp, seed=self.seed)
+            images.append(torch.from_numpy(np.array(image, dtype=np.float32)[..., :3].copy()))
+        self.seed += 1
+        return images
