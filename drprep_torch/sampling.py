@@ -87,18 +87,66 @@ class DRPointBatchSampler(torch.utils.data.Sampler):
         return n // self.batch_size if self.drop_last else -(-n // self.batch_size)
 
 
-def batch_loader(
-    dataset,
-    batch_size: int = 4096,
-    shuffle: bool = True,
-    drop_last: bool = False,
-    seed: int = 0,
-    num_replicas: int | None = None,
-    rank: int | None = None,
-    **loader_kwargs,
-) -> torch.utils.data.DataLoader:
-    """A DataLoader whose batches are gathered in one call each (``batch_size=None`` with a
-    :class:`DRPointBatchSampler`); ``loader_kwargs`` go to the DataLoader (``num_workers``,
-    ``persistent_workers``, ``pin_memory``, ...)."""
-    sampler = DRPointBatchSampler(dataset, batch_size, shuffle, drop_last, seed, num_replicas, rank)
-    return torch.utils.data.DataLoader(dataset, batch_size=None, sampler=sampler, **loader_kwargs)
+class BatchLoader:
+    """Iterates ``(B, ...)`` batch dicts of a Dataset whose ``ds[indices]`` gathers a batch.
+
+    A :class:`torch.utils.data.DataLoader` (``batch_size=None``) with a
+    :class:`DRPointBatchSampler` underneath; with workers each worker gathers
+    ``batches_per_fetch`` batches (default 16) at once and they are split here: handing a tensor
+    from a worker to the main process costs about the same for 4096 samples as for 32768 (the
+    shared-memory hand-over, not the gather, limits small batches). The batches and their order
+    are those of the sampler with ``batch_size``.
+
+    Attributes:
+        loader: the underlying DataLoader. sampler: its :class:`DRPointBatchSampler`.
+    """
+
+    def __init__(
+        self,
+        dataset,
+        batch_size: int = 4096,
+        shuffle: bool = True,
+        drop_last: bool = False,
+        seed: int = 0,
+        num_replicas: int | None = None,
+        rank: int | None = None,
+        batches_per_fetch: int | None = None,
+        **loader_kwargs,
+    ) -> None:
+        workers = loader_kwargs.get("num_workers", 0)
+        if batches_per_fetch is None:
+            batches_per_fetch = 16 if workers else 1
+        if batches_per_fetch < 1:
+            raise ValueError(f"batches_per_fetch must be >= 1, got {batches_per_fetch}")
+        self.batch_size = batch_size
+        self.drop_last = drop_last
+        self.batches_per_fetch = batches_per_fetch
+        self.sampler = DRPointBatchSampler(
+            dataset, batch_size * batches_per_fetch, shuffle, False, seed, num_replicas, rank
+        )
+        self.loader = torch.utils.data.DataLoader(
+            dataset, batch_size=None, sampler=self.sampler, **loader_kwargs
+        )
+
+    def set_epoch(self, epoch: int) -> None:
+        self.sampler.set_epoch(epoch)
+
+    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
+        b = self.batch_size
+        for fetched in self.loader:
+            n = len(next(iter(fetched.values())))
+            for start in range(0, n, b):
+                if self.drop_last and start + b > n:
+                    break
+                yield {name: value[start : start + b] for name, value in fetched.items()}
+
+    def __len__(self) -> int:
+        per_rank = -(-len(self.sampler.dataset) // self.sampler.num_replicas)
+        return per_rank // self.batch_size if self.drop_last else -(-per_rank // self.batch_size)
+
+
+def batch_loader(dataset, batch_size: int = 4096, **kwargs) -> BatchLoader:
+    """Batches gathered in one call each: see :class:`BatchLoader` (``kwargs``: ``shuffle``,
+    ``drop_last``, ``seed``, ``num_replicas``, ``rank``, ``batches_per_fetch`` and any
+    DataLoader argument such as ``num_workers``, ``persistent_workers``, ``pin_memory``)."""
+    return BatchLoader(dataset, batch_size, **kwargs)

@@ -89,6 +89,21 @@ def test_workers_cover_every_sample_once_per_epoch(dataset):
     assert not torch.equal(first, second)  # a new permutation every epoch
 
 
+@pytest.mark.parametrize("drop_last", [False, True])
+def test_workers_fetching_several_batches_at_once_yield_the_same_batches(dataset, drop_last):
+    plain = batch_loader(dataset, batch_size=1000, seed=7, drop_last=drop_last)
+    workers = batch_loader(
+        dataset, batch_size=1000, seed=7, drop_last=drop_last, num_workers=2, batches_per_fetch=3
+    )
+    a, b = list(plain), list(workers)
+    assert len(a) == len(b) == len(plain) == len(workers)
+    assert all(len(batch["observation"]) == 1000 for batch in a[:-1])
+    assert (len(a[-1]["observation"]) == 1000) or not drop_last
+    for x, y in zip(a, b, strict=True):
+        assert torch.equal(x["observation"], y["observation"])
+        assert torch.equal(x["radiance"], y["radiance"])
+
+
 def test_reselection_reaches_persistent_workers(cornell_points):
     ds = DRPointDataset(cornell_points, fraction=0.1)
     loader = torch.utils.data.DataLoader(
