@@ -104,11 +104,15 @@ def test_workers_fetching_several_batches_at_once_yield_the_same_batches(dataset
         assert torch.equal(x["radiance"], y["radiance"])
 
 
-def test_reselection_reaches_persistent_workers(cornell_points):
+@pytest.mark.parametrize("fast", [False, True])
+def test_reselection_reaches_persistent_workers(cornell_points, fast):
     ds = DRPointDataset(cornell_points, fraction=0.1)
-    loader = torch.utils.data.DataLoader(
-        ds, batch_size=2048, shuffle=True, num_workers=2, persistent_workers=True
-    )
+    if fast:
+        loader = batch_loader(ds, batch_size=2048, num_workers=2, persistent_workers=True)
+    else:
+        loader = torch.utils.data.DataLoader(
+            ds, batch_size=2048, shuffle=True, num_workers=2, persistent_workers=True
+        )
     before = _observations(loader)
     brightness = ds.observation_values([view.radiance for view in cornell_points.views])
     assert brightness.shape == (cornell_points.num_observations,)
