@@ -143,6 +143,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.num_points = points.num_points
         self.num_cameras = len(points.views)
         self.camera_names = list(points.camera_names)
+        self.image_shapes = [tuple(view.shape) for view in points.views]
         self.object_names = list(points.object_names)
         floats, ints = _sample_table(points, self.weights)
         self._floats = floats.to(self.device)
@@ -190,11 +191,13 @@ class DRPointDataset(torch.utils.data.Dataset):
         out = torch.zeros(len(camera), 3, device=self.device)
         for c, image in enumerate(renders):
             image = torch.as_tensor(image, device=self.device, dtype=torch.float32)
+            if image.ndim != 3 or tuple(image.shape[:2]) != self.image_shapes[c]:
+                raise ValueError(
+                    f"render of camera {self.camera_names[c]} has shape {tuple(image.shape)}, "
+                    f"expected {self.image_shapes[c]} + (3,)"
+                )
             mine = torch.nonzero(camera == c).squeeze(1)
-            h, w = image.shape[:2]
-            x = pixel[mine, 0].clamp(0, w - 1)
-            y = pixel[mine, 1].clamp(0, h - 1)
-            out[mine] = image[y, x, :3]
+            out[mine] = image[pixel[mine, 1], pixel[mine, 0], :3]
         return out
 
     def observation_targets(self) -> torch.Tensor:

@@ -97,3 +97,6 @@ def test_bad_arguments_are_refused(cornell_points):
         ReselectOnPlateau(ds, list).step(float("nan"))
     with pytest.raises(ValueError, match="renders"):
         ReselectOnPlateau(ds, lambda: []).reselect()
+    small = [torch.zeros(8, 8, 3) for _ in cornell_points.views]
+    with pytest.raises(ValueError, match="render of camera cam0 has shape"):
+        ReselectOnPlateau(ds, lambda: small).reselect()
