@@ -147,6 +147,9 @@ def albedo_table(points: DRPoints, ds: DRPointDataset, model, materials: dict) -
     )
     for o, name in enumerate(points.object_names):
         row = {"albedo": [round(v, 5) for v in model.albedo[o].tolist()]}
+        if model.specular:
+            row["specular"] = round(float(torch.nn.functional.softplus(model.raw_ks[o])), 6)
+            row["shininess"] = round(float(model.log_shininess[o].exp()), 3)
         row["samples"] = int(selected[o])
         reference = materials.get(name, {}).get("reflectance")
         if reference is not None and row["samples"]:
