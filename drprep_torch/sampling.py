@@ -5,6 +5,10 @@ batch to ``ds[indices]``, which gathers the whole batch at once. The sampler rea
 Dataset's length at every epoch, so a reselection that changes the number of samples is
 picked up at the next epoch; across processes it shards like ``DistributedSampler`` (every
 rank the same number of batches, the shards disjoint and together covering the set).
+
+:class:`BatchLoader` (``batch_loader(ds, 4096, num_workers=2)``) is that DataLoader with one
+more step: with workers, each gathers several batches per hand-over to the main process,
+which splits them again.
 """
 
 from __future__ import annotations
@@ -146,7 +150,7 @@ class BatchLoader:
 
 
 def batch_loader(dataset, batch_size: int = 4096, **kwargs) -> BatchLoader:
-    """Batches gathered in one call each: see :class:`BatchLoader` (``kwargs``: ``shuffle``,
+    """A :class:`BatchLoader`: batched gathers, no per-sample collation (``kwargs``: ``shuffle``,
     ``drop_last``, ``seed``, ``num_replicas``, ``rank``, ``batches_per_fetch`` and any
     DataLoader argument such as ``num_workers``, ``persistent_workers``, ``pin_memory``)."""
     return BatchLoader(dataset, batch_size, **kwargs)
