@@ -4,10 +4,11 @@ Each sample is one observation of a selected point: the ray a differentiable ren
 (camera centre, unit direction through the observed continuous pixel coordinates), the pixel,
 the camera, the target RGB (the denoised radiance), the point and its object, and a weight.
 
-The Dataset holds every observation in two packed tensors (a float table and an int table),
-so a batch is two row gathers. The current selection is an index table in shared memory:
-:meth:`DRPointDataset.reselect` rewrites it in place and DataLoader workers, persistent ones
-included, read the new selection at their next batch.
+The Dataset holds every observation in one packed table, a row of twelve float32 columns and
+three int64 ones (72 bytes), so a batch is one row gather and views into it. The current
+selection is an index table in shared memory: :meth:`DRPointDataset.reselect` rewrites it in
+place and DataLoader workers, persistent ones included, read the new selection at their next
+batch.
 
 Two ways to batch:
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 
 import torch
 
@@ -31,11 +33,19 @@ from .colour import luminance
 from .points import DRPoints
 from .selection import SelectionConfig, camera_weighted_scores, select, top_fraction_per_object
 
-#: Columns of the float table: name -> (start, stop).
-_FLOATS = {"origin": (0, 3), "direction": (3, 6), "pixel": (6, 8), "radiance": (8, 11)}
-_WEIGHT = 11
-#: Columns of the int table.
-_INTS = {"camera": 0, "point": 1, "object": 2, "observation": 3}
+#: Float columns of a sample row: name -> width (weight is the last, a scalar).
+_FLOATS = {"origin": 3, "direction": 3, "pixel": 2, "radiance": 3, "weight": 1}
+_FLOAT_BYTES = 4 * sum(_FLOATS.values())
+
+
+def _column_slices(widths: dict[str, int]) -> dict[str, slice]:
+    ends = list(accumulate(widths.values()))
+    return {name: slice(end - w, end) for (name, w), end in zip(widths.items(), ends, strict=True)}
+
+
+_FLOAT_SLICES = _column_slices(_FLOATS)
+#: Int64 columns of a sample row, after the floats.
+_INTS = {"camera": 0, "point": 1, "object": 2}
 
 
 @dataclass(frozen=True)
@@ -55,9 +65,10 @@ class SampleWeights:
     clean: float = 1.0
 
 
-def _sample_table(points: DRPoints, weights: SampleWeights) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(M, 12) float32`` origin, direction, pixel, target RGB, weight and
-    ``(M, 4) int32`` camera, point, object, observation index."""
+def _sample_table(points: DRPoints, weights: SampleWeights) -> torch.Tensor:
+    """``(M, 72) uint8`` rows: the bytes of twelve float32 (origin, direction, pixel, target
+    RGB, weight), then of three int64 (camera, point, object): one record per row, whatever
+    the column types."""
     rotation = points.camera_to_world[:, :3, :3].double()
     centre = points.camera_to_world[:, :3, 3].double()
     fx, fy, cx, cy = points.intrinsics.double().unbind(1)
@@ -90,18 +101,9 @@ def _sample_table(points: DRPoints, weights: SampleWeights) -> tuple[torch.Tenso
         dim=1,
     )
     obs_point = points.obs_point
-    ints = torch.stack(
-        [
-            cam,
-            obs_point,
-            points.object_id.long()[obs_point],
-            torch.arange(points.num_observations),
-        ],
-        dim=1,
-    )
-    if points.num_observations >= 2**31:
-        raise ValueError("more than 2^31 observations do not fit the int32 sample table")
-    return floats.contiguous(), ints.to(torch.int32).contiguous()
+    ints = torch.stack([cam, obs_point, points.object_id.long()[obs_point]], dim=1)
+    table = torch.cat([floats.contiguous().view(torch.uint8), ints.view(torch.uint8)], dim=1)
+    return table.contiguous()
 
 
 class DRPointDataset(torch.utils.data.Dataset):
@@ -145,14 +147,16 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.camera_names = list(points.camera_names)
         self.image_shapes = [tuple(view.shape) for view in points.views]
         self.object_names = list(points.object_names)
-        floats, ints = _sample_table(points, self.weights)
-        self._floats = floats.to(self.device)
-        self._ints = ints.to(self.device)
+        self._table = _sample_table(points, self.weights).to(self.device)
+        # Views of the one table, no copies.
+        self._floats = self._table[:, :_FLOAT_BYTES].view(torch.float32)
+        self._ints = self._table[:, _FLOAT_BYTES:].view(torch.int64)
         self._point_object = points.object_id.long().to(self.device)
         self._counted = None if self.selection.count_mixed else ~points.obs_mixed.to(self.device)
-        m = points.num_observations
+        m = self.num_observations = points.num_observations
         # Fixed-size tables in shared memory: the first `_count` entries of `_order` are the
-        # selected observations, `_point_selected` the selected points.
+        # selected observations, repeated cyclically to the end (so any index below M reads
+        # entry `index % count` with no check); `_point_selected` the selected points.
         self._order = torch.zeros(m, dtype=torch.int64, device=self.device)
         self._count = torch.zeros(1, dtype=torch.int64)
         self._point_selected = torch.zeros(points.num_points, dtype=torch.bool, device=self.device)
@@ -165,8 +169,10 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     def _apply_selection(self, selected_points: torch.Tensor) -> float:
         previous = self._point_selected.clone()
-        chosen = torch.nonzero(selected_points[self._ints[:, _INTS["point"]].long()]).squeeze(1)
-        self._order[: chosen.numel()] = chosen
+        chosen = torch.nonzero(selected_points[self._ints[:, _INTS["point"]]]).squeeze(1)
+        if chosen.numel():
+            m = self._order.numel()
+            self._order.copy_(chosen.repeat(-(-m // chosen.numel()))[:m])
         self._point_selected.copy_(selected_points)
         self._count[0] = chosen.numel()
         kept = (previous & selected_points).sum()
@@ -186,8 +192,8 @@ class DRPointDataset(torch.utils.data.Dataset):
         """``(M, 3) float32``: the RGB of per-camera images at every observation's pixel."""
         if len(renders) != self.num_cameras:
             raise ValueError(f"expected {self.num_cameras} renders, got {len(renders)}")
-        pixel = self._floats[:, 6:8].floor().long()
-        camera = self._ints[:, _INTS["camera"]].long()
+        pixel = self._floats[:, _FLOAT_SLICES["pixel"]].floor().long()
+        camera = self._ints[:, _INTS["camera"]]
         out = torch.zeros(len(camera), 3, device=self.device)
         for c, image in enumerate(renders):
             image = torch.as_tensor(image, device=self.device, dtype=torch.float32)
@@ -202,8 +208,7 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     def observation_targets(self) -> torch.Tensor:
         """``(M, 3) float32`` the target RGB of every observation (selected or not)."""
-        a, b = _FLOATS["radiance"]
-        return self._floats[:, a:b]
+        return self._floats[:, _FLOAT_SLICES["radiance"]]
 
     def reselect(self, observation_values: torch.Tensor, fraction: float | None = None) -> float:
         """Select again, ranking points by ``observation_values: (M,)`` (with the camera
@@ -214,7 +219,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         fraction = self.selection.fraction if fraction is None else fraction
         scores = camera_weighted_scores(
             observation_values.to(self.device),
-            self._ints[:, _INTS["point"]].long(),
+            self._ints[:, _INTS["point"]],
             self.num_points,
             self.num_cameras,
             self.selection.camera_weight,
@@ -233,20 +238,20 @@ class DRPointDataset(torch.utils.data.Dataset):
         Indices wrap around (negative ones count from the end, and a batch drawn just before
         a reselection that shrank the set still gets valid samples).
         """
-        count = self._count[0].item()
+        count = self._count.item()
         if count == 0:
             raise IndexError("DRPointDataset has no selected observations")
         indices = torch.as_tensor(indices, dtype=torch.int64, device=self.device)
-        if indices.numel():
-            low, high = torch.aminmax(indices)
-            if int(high) >= count or int(low) < 0:
-                indices = indices.remainder(count)
-        rows = torch.index_select(self._order, 0, indices)
-        floats = torch.index_select(self._floats, 0, rows)
-        ints = torch.index_select(self._ints, 0, rows).long()
-        batch = {name: floats[:, a:b] for name, (a, b) in _FLOATS.items()}
-        batch["weight"] = floats[:, _WEIGHT]
-        batch.update({name: ints[:, column] for name, column in _INTS.items()})
+        try:
+            rows = torch.index_select(self._order, 0, indices)
+        except IndexError:  # negative or past the table: wrap explicitly
+            rows = torch.index_select(self._order, 0, indices.remainder(count))
+        packed = torch.index_select(self._table, 0, rows)
+        floats = packed[:, :_FLOAT_BYTES].view(torch.float32).split(list(_FLOATS.values()), 1)
+        batch = dict(zip(_FLOATS, floats, strict=True))
+        batch["weight"] = batch["weight"].squeeze(1)
+        batch.update(zip(_INTS, packed[:, _FLOAT_BYTES:].view(torch.int64).unbind(1), strict=True))
+        batch["observation"] = rows
         return batch
 
     def __getitem__(self, index):
@@ -282,7 +287,7 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     def nbytes(self) -> int:
         """Bytes of the tables the Dataset holds."""
-        tables = [self._floats, self._ints, self._order, self._point_selected, self._point_object]
+        tables = [self._table, self._order, self._point_selected, self._point_object]
         if self._counted is not None:
             tables.append(self._counted)
         return sum(t.numel() * t.element_size() for t in tables)

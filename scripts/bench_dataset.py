@@ -3,7 +3,8 @@
     python scripts/bench_dataset.py [configs/cornell_box.yaml] [--batch-size 4096]
 
 On the fixture's DRPoints (all observations selected, so the tables are the largest) it times:
-the batched fetch in-process (``ds[indices]`` over a shuffled epoch), the same batches through
+the batched fetch in-process (``ds[indices]`` over a shuffled epoch; with torch's default
+threads and with one, as each loader worker has), the same batches through
 ``batch_loader`` with two persistent workers, torch's default ``DataLoader(ds, batch_size=B)``
 (``__getitems__`` plus ``default_collate``), and, as the floor, a bare ``index_select`` of the
 same number of rows from one packed float tensor. Prints JSON with the medians of
@@ -52,7 +53,6 @@ def main() -> None:
         preprocess,
     )
 
-    torch.set_num_threads(1)  # what a loader worker gets; keeps the in-process figure honest
     points = preprocess(load_scene(args.config), progress=False)
     ds = DRPointDataset(points, fraction=1.0)
     n, b = len(ds), args.batch_size
@@ -85,12 +85,19 @@ def main() -> None:
             for indices in batches:
                 torch.index_select(table, 0, indices)
 
+    threads = torch.get_num_threads()
+    in_process_rate = rate(in_process, epoch_samples, args.repeat)
+    torch.set_num_threads(1)  # what each loader worker gets
+    one_thread_rate = rate(in_process, epoch_samples, args.repeat)
+    torch.set_num_threads(threads)
     result = {
         "scene": args.config,
         "observations": points.num_observations,
         "batch_size": b,
+        "threads": threads,
         "samples_per_second": {
-            "batched_in_process": rate(in_process, epoch_samples, args.repeat),
+            "batched_in_process": in_process_rate,
+            "batched_in_process_1_thread": one_thread_rate,
             "batch_loader_2_workers": rate(two_workers, epoch_samples, args.repeat),
             "default_dataloader_collate": rate(default_collate, n, max(1, args.repeat // 2)),
             "baseline_bare_index_select": rate(bare_gather, epoch_samples, args.repeat),

@@ -66,6 +66,11 @@ def test_one_sample_matches_its_row_in_a_batch(dataset):
     assert torch.equal(dataset[-1]["observation"], batch["observation"][2])
     with pytest.raises(IndexError):
         dataset[len(dataset)]
+    # Batches wrap (a batch drawn before a reselection shrank the set stays valid).
+    n, m = len(dataset), dataset.num_observations
+    wrapped = dataset[[n + 3, m + 5, -2]]["observation"]
+    expected = dataset[[3, (m + 5) % n, n - 2]]["observation"]
+    assert torch.equal(wrapped, expected)
 
 
 def test_default_dataloader_collates_the_same_batches_as_the_fast_path(dataset):
