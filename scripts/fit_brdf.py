@@ -8,9 +8,10 @@ direct irradiance ``E`` (plus, with ``--specular``, a normalised Blinn-Phong lob
 light's centre), is fitted with Adam to the Dataset's targets on the direct-only images of
 ``scripts/render_cornell_box.py --integrator direct``. One iteration gathers every selected
 sample from the Dataset, predicts, and takes one Adam step on the weighted mean squared error,
-as a differentiable renderer would render every selected ray once per step. Prints JSON: per
-fraction, seconds per iteration (median), iterations to converge and each object's albedo
-against Mitsuba's reflectance (``materials.json`` beside the images).
+as a differentiable renderer would render every selected ray once per step. Prints a table
+(standard error) and JSON (standard output): per fraction, seconds per iteration (median),
+iterations to converge and each object's albedo against Mitsuba's reflectance
+(``materials.json`` beside the images).
 
 ``--bad-start`` starts from a deliberately bad selection (each object's dimmest points) and
 lets :class:`~drprep_torch.ReselectOnPlateau` watch the loss over every observation: when it
@@ -249,7 +250,30 @@ def main() -> None:
             r["speedup_per_iteration_vs_100"] = (
                 full["seconds_per_iteration"] / r["seconds_per_iteration"]
             )
+    print(format_table(results), file=sys.stderr)
     print(json.dumps({"scene": args.config, "fits": results}, indent=2))
+
+
+def format_table(results: list[dict]) -> str:
+    """A row per fraction and object: samples, time per iteration, iterations, the fitted
+    albedo, Mitsuba's and the relative error per channel."""
+    lines = [
+        f"{'fraction':>8} {'object':11} {'samples':>7} {'ms/iter':>8} {'iters':>5} "
+        f"{'albedo (R, G, B)':>24} {'mitsuba':>24} {'error %':>20}"
+    ]
+    for r in results:
+        for name, row in r["objects"].items():
+            if not row["samples"]:
+                continue
+            albedo = ", ".join(f"{v:.4f}" for v in row["albedo"])
+            reference = ", ".join(f"{v:.4f}" for v in row.get("mitsuba", []))
+            error = ", ".join(f"{100 * v:+.2f}" for v in row.get("relative_error", []))
+            lines.append(
+                f"{r['fraction']:8.2f} {name:11} {row['samples']:7d} "
+                f"{1e3 * r['seconds_per_iteration']:8.2f} {r['iterations']:5d} "
+                f"{albedo:>24} {reference:>24} {error:>20}"
+            )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
