@@ -217,6 +217,8 @@ class DRPointDataset(torch.utils.data.Dataset):
         Returns the share of the newly selected points that were not selected before.
         """
         fraction = self.selection.fraction if fraction is None else fraction
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"fraction must be in (0, 1], got {fraction}")
         scores = camera_weighted_scores(
             observation_values.to(self.device),
             self._ints[:, _INTS["point"]],

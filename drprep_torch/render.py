@@ -31,7 +31,9 @@ def import_mitsuba(variant: str = "llvm_ad_rgb"):
     """Mitsuba 3 with ``variant`` set; the llvm variants need a recent libLLVM, found on the
     usual Debian paths when ``DRJIT_LIBLLVM_PATH`` is not set."""
     if variant.startswith("llvm") and not os.environ.get("DRJIT_LIBLLVM_PATH"):
-        found = sorted(glob.glob("/usr/lib/*/libLLVM.so.1[6-9]*"))
+        found = sorted(
+            glob.glob("/usr/lib/*/libLLVM.so.1[6-9]*") + glob.glob("/usr/lib/*/libLLVM-1[6-9]*.so*")
+        )
         if found:
             os.environ["DRJIT_LIBLLVM_PATH"] = found[-1]
     try:

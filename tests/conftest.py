@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import glob
 import os
 from pathlib import Path
 
@@ -37,16 +36,10 @@ def mi():
     Skipped where Mitsuba is not installed; under CI (``CI=true``) a missing Mitsuba or
     libLLVM fails instead, so the external-truth tests cannot vanish silently.
     """
-    if not os.environ.get("DRJIT_LIBLLVM_PATH"):
-        found = sorted(
-            glob.glob("/usr/lib/*/libLLVM.so.1[6-9]*") + glob.glob("/usr/lib/*/libLLVM-1[6-9]*.so*")
-        )
-        if found:
-            os.environ["DRJIT_LIBLLVM_PATH"] = found[-1]
-    try:
-        import mitsuba
+    from drprep_torch.render import import_mitsuba
 
-        mitsuba.set_variant("llvm_ad_rgb")
+    try:
+        mitsuba = import_mitsuba("llvm_ad_rgb")
     except Exception as exc:  # ImportError, or drjit failing to load libLLVM
         if os.environ.get("CI"):
             pytest.fail(f"Mitsuba llvm_ad_rgb is required in CI: {exc}")

@@ -93,6 +93,10 @@ def test_bad_arguments_are_refused(cornell_points):
     ds = DRPointDataset(cornell_points, fraction=0.1)
     with pytest.raises(ValueError, match="rank_by"):
         ReselectOnPlateau(ds, list, rank_by="brightness")
+    with pytest.raises(ValueError, match="fraction"):
+        ReselectOnPlateau(ds, list, fraction=0.0)
+    with pytest.raises(ValueError, match="fraction"):
+        ds.reselect(torch.ones(cornell_points.num_observations), fraction=2.0)
     with pytest.raises(ValueError, match="non-finite"):
         ReselectOnPlateau(ds, list).step(float("nan"))
     with pytest.raises(ValueError, match="renders"):
