@@ -108,23 +108,16 @@ def _outlier_weights(points: DRPoints, table: PixelTable, config: DenoiseConfig)
 def denoised_images(points: DRPoints) -> list[torch.Tensor]:
     """``(H, W, 3) float32`` per camera: a pixel holding an observation shows its denoised
     radiance, every other pixel its observed radiance."""
-    images = [view.radiance.clone() for view in points.views]
-    for c, image in enumerate(images):
-        index, row, column = points.observations_in(c)
-        image[row, column] = points.obs_denoised[index]
-    return images
+    return [
+        points.paint(c, points.obs_denoised, view.radiance.clone())
+        for c, view in enumerate(points.views)
+    ]
 
 
 def observation_masks(points: DRPoints, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``(H, W) bool`` masks of one camera: pixels whose observation is noisy, and pixels whose
     observation is a highlight (either code)."""
-    h, w = points.views[camera].shape
-    noisy = torch.zeros(h, w, dtype=torch.bool)
-    highlight = torch.zeros(h, w, dtype=torch.bool)
-    index, row, column = points.observations_in(camera)
-    noisy[row, column] = points.obs_noisy[index]
-    highlight[row, column] = points.obs_highlight[index] > 0
-    return noisy, highlight
+    return points.paint(camera, points.obs_noisy), points.paint(camera, points.obs_highlight > 0)
 
 
 class Denoise:

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from .denoising import denoised_images
-from .mixed_pixels import mixed_pixel_mask
+from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
 from .points import DRPoints
 from .raytracing import HIT_LIGHT, HIT_NONE, RayTracer
 from .scene import AreaLight, Scene
@@ -46,7 +46,12 @@ def subpixel_pattern(samples: int = SUBPIXEL_SAMPLES) -> np.ndarray:
     return np.stack([(i + 0.5) / samples, bits + 0.5 / samples], axis=1)
 
 
-def reconstruct_mixed(points: DRPoints, scene: Scene, samples: int = SUBPIXEL_SAMPLES) -> DRPoints:
+def reconstruct_mixed(
+    points: DRPoints,
+    scene: Scene,
+    samples: int = SUBPIXEL_SAMPLES,
+    mixed_config: MixedPixelConfig | None = None,
+) -> DRPoints:
     """Replace ``obs_denoised`` of mixed observations (highlights excepted) by the blend of
     their surfaces' denoised values.
 
@@ -54,6 +59,8 @@ def reconstruct_mixed(points: DRPoints, scene: Scene, samples: int = SUBPIXEL_SA
         points: denoised DRPoints with ``obs_mixed`` set.
         scene: the scene they were made from (its geometry is traced again).
         samples: sub-pixel rays per mixed pixel (:func:`subpixel_pattern`).
+        mixed_config: the mixed-pixel test ``obs_mixed`` was made with; it also judges the
+            window pixels that hold no observation.
     """
     targets = torch.nonzero(points.obs_mixed & (points.obs_highlight == 0)).squeeze(1)
     if targets.numel() == 0:
@@ -72,7 +79,16 @@ def reconstruct_mixed(points: DRPoints, scene: Scene, samples: int = SUBPIXEL_SA
             origins, directions = camera.rays(pixels)
             hits = tracer.intersect(origins, directions, kind="mixed")
             values = _window_values(
-                points, scene, c, images[c], xy, sub, hits, directions, points.obs_radiance[mine]
+                points,
+                scene,
+                c,
+                images[c],
+                xy,
+                sub,
+                hits,
+                directions,
+                points.obs_radiance[mine],
+                mixed_config,
             )
             # Where another camera sees a sub-sample's surface spot, its denoised pixel there
             # is the better value: at grazing angles this camera's window cannot resolve the
@@ -83,16 +99,15 @@ def reconstruct_mixed(points: DRPoints, scene: Scene, samples: int = SUBPIXEL_SA
     return points.replace(obs_denoised=denoised)
 
 
-def _window_values(points, scene, c, image, xy, sub, hits, directions, observed):
+def _window_values(points, scene, c, image, xy, sub, hits, directions, observed, mixed_config):
     view = points.views[c]
     h, w = view.shape
     n, s = len(xy), len(sub)
     dy, dx = np.meshgrid([-1, 0, 1], [-1, 0, 1], indexing="ij")
     col = np.clip(xy[:, 0:1].astype(int) + dx.reshape(1, -1), 0, w - 1)  # (n, 9)
     row = np.clip(xy[:, 1:2].astype(int) + dy.reshape(1, -1), 0, h - 1)
-    index, r, k = points.observations_in(c)
-    mixed_image = mixed_pixel_mask(view).numpy()
-    mixed_image[r.numpy(), k.numpy()] = points.obs_mixed[index].numpy()
+    # Pixels without an observation have no obs_mixed flag: the geometric test decides there.
+    mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed_config)).numpy()
     window_value = image.numpy()[row, col]  # (n, 9, 3)
     sub_object = hits.object_id.reshape(n, s)
     # Distance of each sub-sample to each window pixel's centre, in pixels.
@@ -164,12 +179,18 @@ def _other_camera_values(points, scene, c, images, hits):
 class ReconstructMixed:
     """Transform: :func:`reconstruct_mixed` for a scene."""
 
-    def __init__(self, scene: Scene, samples: int = SUBPIXEL_SAMPLES) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        samples: int = SUBPIXEL_SAMPLES,
+        mixed_config: MixedPixelConfig | None = None,
+    ) -> None:
         self.scene = scene
         self.samples = samples
+        self.mixed_config = mixed_config
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return reconstruct_mixed(points, self.scene, self.samples)
+        return reconstruct_mixed(points, self.scene, self.samples, self.mixed_config)
 
     def __repr__(self) -> str:
         return f"ReconstructMixed(samples={self.samples})"

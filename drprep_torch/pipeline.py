@@ -67,7 +67,7 @@ def preprocess(
             mixed=DetectMixedPixels(config.mixed),
             noise=DetectNoise(scene.lights, config.noise),
             denoise=Denoise(config.denoise),
-            mixed_reconstruction=ReconstructMixed(scene),
+            mixed_reconstruction=ReconstructMixed(scene, mixed_config=config.mixed),
         )
     if config.selection is not None:
         stages["selection"] = Select(config.selection)

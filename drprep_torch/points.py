@@ -169,6 +169,22 @@ class DRPoints:
         xy = self.obs_pixel[index].floor().long()
         return index, xy[:, 1], xy[:, 0]
 
+    def paint(
+        self, camera: int, values: torch.Tensor, image: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Per-observation ``values: (M, ...)`` written into one camera's image, at the pixel
+        that holds each observation of that camera.
+
+        Args:
+            image: ``(H, W, ...)`` written in place; default zeros of ``values``' dtype.
+        """
+        if image is None:
+            shape = (*self.views[camera].shape, *values.shape[1:])
+            image = torch.zeros(shape, dtype=values.dtype, device=values.device)
+        index, row, column = self.observations_in(camera)
+        image[row, column] = values[index].to(image.device)
+        return image
+
     def replace(self, **changes: object) -> DRPoints:
         """A shallow copy with some fields replaced (stages return new DRPoints this way)."""
         return dataclasses.replace(self, **changes)

@@ -86,8 +86,13 @@ class DRPointBatchSampler(torch.utils.data.Sampler):
         for start in range(0, stop, self.batch_size):
             yield shard[start : start + self.batch_size]
 
+    @property
+    def num_samples(self) -> int:
+        """Samples each rank gets this epoch (the set padded to a multiple of the ranks)."""
+        return -(-len(self.dataset) // self.num_replicas)
+
     def __len__(self) -> int:
-        n = -(-len(self.dataset) // self.num_replicas)
+        n = self.num_samples
         return n // self.batch_size if self.drop_last else -(-n // self.batch_size)
 
 
@@ -145,8 +150,8 @@ class BatchLoader:
                 yield {name: value[start : start + b] for name, value in fetched.items()}
 
     def __len__(self) -> int:
-        per_rank = -(-len(self.sampler.dataset) // self.sampler.num_replicas)
-        return per_rank // self.batch_size if self.drop_last else -(-per_rank // self.batch_size)
+        n = self.sampler.num_samples
+        return n // self.batch_size if self.drop_last else -(-n // self.batch_size)
 
 
 def batch_loader(dataset, batch_size: int = 4096, **kwargs) -> BatchLoader:

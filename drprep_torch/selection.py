@@ -159,11 +159,7 @@ def selected_counts(points: DRPoints) -> dict[str, dict[str, int]]:
 def selected_mask(points: DRPoints, camera: int) -> torch.Tensor:
     """``(H, W) bool`` pixels of one camera that hold an observation of a selected point (the
     paper's Figs. 10-12)."""
-    view = points.views[camera]
-    mask = torch.zeros(view.shape, dtype=torch.bool)
-    index, row, column = points.observations_in(camera)
-    mask[row, column] = points.selected[points.obs_point[index]].cpu()
-    return mask
+    return points.paint(camera, points.selected[points.obs_point]).cpu()
 
 
 class Select:
