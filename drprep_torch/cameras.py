@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, shown
 
 #: Right-multiplying a camera-to-world matrix given in a convention by this flip gives the
 #: OpenCV camera-to-world matrix (same centre, axes renamed).
@@ -25,6 +25,16 @@ CONVENTION_TO_OPENCV: dict[str, np.ndarray] = {
 
 #: Tolerance on ``R^T R = I``, ``det R = 1`` and the last row for a rigid ``to_world``.
 RIGID_TOLERANCE = 1e-4
+
+#: Largest coordinate (world units) a camera centre or mesh vertex may have: rays and
+#: distances are float32, and squared distances must not overflow it (3.4e38).
+MAX_COORDINATE = 1e18
+
+#: Smallest angle (radians) between the rays of neighbouring pixels, at the image centre and at
+#: its edge: about 16 float32 ulps of a unit direction's components. A narrower field of view
+#: (a longer focal length), or a wider one near 180 degrees that squeezes the edge pixels
+#: together, would give neighbouring pixels the same float32 ray.
+MIN_PIXEL_ANGLE = 2.0**-20
 
 
 @dataclass(frozen=True)
@@ -118,17 +128,35 @@ def check_rigid(matrix: object, file: str | Path | None, field_name: str) -> np.
         ``(4, 4) float64`` with its rotation snapped to the nearest orthonormal matrix.
 
     Raises:
-        InputError: wrong shape, non-finite values, scale/shear, a reflection, or a last row
-            other than ``[0, 0, 0, 1]``; the message shows the offending numbers.
+        InputError: wrong shape, non-numbers, non-finite or too large values, scale/shear, a
+            reflection, or a last row other than ``[0, 0, 0, 1]``; the message shows the
+            offending numbers.
     """
-    try:
-        m = np.asarray(matrix, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(file, field_name, f"must be a 4x4 list of numbers ({exc})") from exc
-    if m.shape != (4, 4):
-        raise InputError(file, field_name, f"must be a 4x4 matrix, got shape {m.shape}")
+    # The shape is checked on the nested lists before numpy sees them: a YAML alias can make a
+    # row stand for gigabytes of nested lists, which np.asarray would expand.
+    rows = matrix.tolist() if isinstance(matrix, np.ndarray) else matrix
+    if not (
+        isinstance(rows, list | tuple)
+        and len(rows) == 4
+        and all(isinstance(row, list | tuple) and len(row) == 4 for row in rows)
+    ):
+        raise InputError(file, field_name, f"must be a 4x4 list of numbers, got {shown(matrix)}")
+    for i, row in enumerate(rows):
+        for j, value in enumerate(row):
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise InputError(
+                    file, f"{field_name}[{i}][{j}]", f"must be a number, got {shown(value)}"
+                )
+    m = np.array(rows, dtype=np.float64)
     if not np.isfinite(m).all():
         raise InputError(file, field_name, "contains NaN or Inf")
+    if np.abs(m[:3, 3]).max() > MAX_COORDINATE:
+        raise InputError(
+            file,
+            field_name,
+            f"translation {shown(m[:3, 3].tolist())} is beyond {MAX_COORDINATE:g}: too large to "
+            "trace in float32",
+        )
     if not np.allclose(m[3], [0, 0, 0, 1], atol=RIGID_TOLERANCE):
         raise InputError(file, field_name, f"last row must be [0, 0, 0, 1], got {m[3].tolist()}")
     r = m[:3, :3]
@@ -164,7 +192,8 @@ def focal_from_fov(fov_degrees: float, size_pixels: int) -> float:
 def check_intrinsics(
     fx: float, fy: float, cx: float, cy: float, width: int, height: int, file, field_name: str
 ) -> None:
-    """Require positive finite focal lengths and a principal point inside the image."""
+    """Require positive finite focal lengths, a principal point inside the image, and a field
+    of view that float32 rays can resolve (:data:`MIN_PIXEL_ANGLE`)."""
     values = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
     for key, value in values.items():
         if not math.isfinite(value):
@@ -179,3 +208,17 @@ def check_intrinsics(
             f"principal point ({cx}, {cy}) lies outside the {width}x{height} image "
             "the EXR has: intrinsics and image size disagree",
         )
+    for key, focal, reach in (("fx", fx, max(cx, width - cx)), ("fy", fy, max(cy, height - cy))):
+        # d(angle)/d(pixel) is 1/f on the axis and f / (f^2 + x^2) at x pixels off it.
+        step = min(1.0 / focal, focal / (focal * focal + reach * reach))
+        if step < MIN_PIXEL_ANGLE:
+            narrow = focal >= reach  # a long focal length: the centre's step is the smaller
+            kind, where = ("narrow", "centre") if narrow else ("wide", "edge")
+            raise InputError(
+                file,
+                field_name,
+                f"field of view too {kind} to trace in float32 ({key} = {focal:.6g} px): "
+                f"neighbouring pixels' rays at the image {where} differ by "
+                f"{step:.2g} rad, less than float32 resolves "
+                f"({MIN_PIXEL_ANGLE:.2g} rad)",
+            )

@@ -3,25 +3,33 @@
     drprep preprocess configs/cornell_box.yaml --out out/cornell_box
     drprep report out/cornell_box
 
-Bad input (a scene field, a mesh, an image) is reported as one line naming the file and the
-field, with exit status 2; the output folder is written under a temporary name and renamed only
-when complete, so a failed run leaves nothing half-written.
+Bad input (an option, a scene field, a mesh, an image, ``--out``) is reported as one line
+naming the file and the field, with exit status 2, before any ray is traced. ``--out`` replaces
+only a previous drprep output (:mod:`drprep_torch.output_folder`); the new one is written under
+a temporary name and renamed only when complete. SIGINT and SIGTERM remove the temporary folder
+and exit with 130 and 143, without a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
+import os
+import signal
 import sys
+import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from ._atomic import atomic_directory
 from .denoising import denoised_images, observation_masks
-from .errors import InputError
+from .errors import InputError, resolved, shown
 from .formation import FormationConfig
 from .imageio import write_exr, write_mask_png
 from .lighting import LightSamplingConfig
+from .output_folder import check_output_folder, output_folder, sweep_stale
 from .pipeline import PreprocessConfig, preprocess
 from .raytracing import DEFAULT_CHUNK_RAYS
 from .report import build_report, write_report
@@ -29,6 +37,8 @@ from .scene_yaml import load_scene
 from .selection import SelectionConfig, selected_mask
 
 POINTS_FILE = "points.pt"
+#: Longest error message printed for an unexpected ValueError (its text may hold arrays).
+MAX_MESSAGE = 500
 
 
 def run_preprocess(
@@ -39,15 +49,21 @@ def run_preprocess(
 ) -> dict:
     """Load a scene, preprocess it and write ``out/`` (points, masks, report).
 
+    ``out`` is checked against the scene's inputs before any ray is traced, and temporaries
+    that killed runs left beside it are swept.
+
     Returns:
         The report that was written to ``out/report.json``.
     """
     start = time.perf_counter()
+    check_output_folder(out, [resolved(config_path, None, "")])  # before reading any image
     scene = load_scene(config_path)
+    check_output_folder(out, scene.files)
+    sweep_stale(out)
     loaded = time.perf_counter()
     points = preprocess(scene, config, progress=progress)
     processed = time.perf_counter()
-    with atomic_directory(out) as tmp:
+    with output_folder(out) as tmp:
         points.save(tmp / POINTS_FILE)
         multi_view = config is None or config.multi_view
         images = denoised_images(points) if multi_view else None
@@ -92,9 +108,18 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
     )
 
 
+# -- drprep report ---------------------------------------------------------------------------
+
+_STAT_KEYS = ("pixels", "max", "min", "mean", "rmse", "x", "y")
+
+
+def _number(value: object) -> str:
+    return "-" if value is None else f"{value:.4g}"
+
+
 def format_report(report: dict) -> str:
-    """The region statistics of a ``report.json`` as a table: a row per camera, region and
-    image (noisy, denoised, reference)."""
+    """The region statistics of a ``report.json`` (checked by :func:`check_report`) as a
+    table: a row per camera, region and image (noisy, denoised, reference)."""
     header = f"{'camera':8} {'region':12} {'image':9} {'pixels':>7} {'max':>9} {'min':>9} "
     header += f"{'mean':>9} {'RMSE':>9} {'x':>7} {'y':>7} {'relMSE':>8} {'PSNR':>6}"
     lines = [header, "-" * len(header)]
@@ -103,11 +128,11 @@ def format_report(report: dict) -> str:
             for image, st in images.items():
                 if not st["pixels"]:
                     continue
-                row = f"{camera:8} {region:12} {image:9} {st['pixels']:7d} {st['max']:9.4g} "
-                row += f"{st['min']:9.4g} {st['mean']:9.4g} {st['rmse']:9.4g} "
-                row += f"{st['x']:7.4f} {st['y']:7.4f}"
+                row = f"{camera:8} {region:12} {image:9} {st['pixels']:7d} "
+                row += " ".join(f"{_number(st[k]):>9}" for k in ("max", "min", "mean", "rmse"))
+                row += " " + " ".join(f"{_number(st[k]):>7}" for k in ("x", "y"))
                 if "relmse" in st:
-                    row += f" {st['relmse']:8.4f} {st['psnr']:6.2f}"
+                    row += f" {_number(st['relmse']):>8} {_number(st.get('psnr')):>6}"
                 lines.append(row)
     counts = report["counts"]
     lines.append(
@@ -126,53 +151,152 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
+def check_report(report: object, path: Path) -> dict:
+    """Require the fields :func:`format_report` reads, with their types.
+
+    Raises:
+        InputError: naming ``path`` and the first field that is missing or of the wrong type.
+    """
+
+    def need(value: object, kind: type | tuple, where: str, what: str) -> None:
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise InputError(path, where, f"must be {what}, got {shown(value)}")
+
+    def count(value: object, where: str) -> None:
+        need(value, int, where, "a count")
+        if value < 0:
+            raise InputError(path, where, f"must be a count >= 0, got {value}")
+
+    need(report, dict, "", "a JSON object (a drprep report)")
+    need(report.get("counts"), dict, "counts", "an object")
+    for key in ("points", "observations"):
+        count(report["counts"].get(key), f"counts.{key}")
+    for key in ("noisy_observations", "highlight_observations", "mixed_observations"):
+        if key in report["counts"]:
+            count(report["counts"][key], f"counts.{key}")
+    need(report.get("regions", {}), dict, "regions", "an object")
+    for camera, regions in report.get("regions", {}).items():
+        need(regions, dict, f"regions.{camera}", "an object")
+        for region, images in regions.items():
+            need(images, dict, f"regions.{camera}.{region}", "an object")
+            for image, st in images.items():
+                where = f"regions.{camera}.{region}.{image}"
+                need(st, dict, where, "an object")
+                count(st.get("pixels"), f"{where}.pixels")
+                keys = _STAT_KEYS[1:] + (("relmse",) if "relmse" in st else ())
+                for key in keys:
+                    if st["pixels"] and st.get(key) is not None:
+                        need(st.get(key), int | float, f"{where}.{key}", "a number or null")
+    selection = report.get("selection")
+    if selection:
+        need(selection, dict, "selection", "an object")
+        need(selection.get("fraction"), int | float, "selection.fraction", "a number")
+        need(selection.get("objects"), dict, "selection.objects", "an object")
+        for name, c in selection["objects"].items():
+            need(c, dict, f"selection.objects.{name}", "an object")
+            for key in ("points", "selected_points", "selected_observations"):
+                count(c.get(key), f"selection.objects.{name}.{key}")
+    return report
+
+
 def _read_report(folder: Path) -> dict:
     path = Path(folder) / "report.json"
     if not path.is_file():
         raise InputError(path, "", "no report.json here: run `drprep preprocess` first")
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(path, "", f"not valid JSON: {exc}") from exc
+        return check_report(json.loads(path.read_text()), path)
+    except RecursionError as exc:
+        raise InputError(path, "", "not valid JSON: nested too deeply") from exc
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(path, "", f"not valid JSON: {shown(str(exc))}") from exc
+
+
+# -- options ---------------------------------------------------------------------------------
+
+
+def _checked(kind: Callable, rule: Callable[[float], bool], what: str) -> Callable[[str], object]:
+    """An argparse ``type``: ``kind(text)``, refused unless ``rule`` holds."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {shown(text)}") from None
+        if not rule(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {shown(text)}")
+        return value
+
+    return parse
+
+
+_SQUARE = _checked(int, lambda v: v >= 1 and math.isqrt(v) ** 2 == v, "a perfect square >= 1")
+_SQUARE_OR_ZERO = _checked(
+    int, lambda v: v >= 0 and math.isqrt(v) ** 2 == v, "0 or a perfect square"
+)
+_COUNT = _checked(int, lambda v: v >= 0, "an integer >= 0")
+_POSITIVE = _checked(int, lambda v: v >= 1, "an integer >= 1")
+_COSINE = _checked(float, lambda v: -1.0 <= v < 1.0, "a number in [-1, 1)")
+_FRACTION = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors as one line (no usage block) and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"drprep: error: {message} (see drprep {self._command()}--help)\n")
+
+    def _command(self) -> str:
+        words = self.prog.split()[1:]
+        return "".join(f"{w} " for w in words)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="drprep", description="Image preprocessing for differentiable rendering."
-    )
-    commands = parser.add_subparsers(dest="command", required=True)
+    from . import __version__
+
+    parser = _Parser(prog="drprep", description="Image preprocessing for differentiable rendering.")
+    parser.add_argument("--version", action="version", version=f"drprep_torch {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     pre = commands.add_parser("preprocess", help="form DRPoints from a scene and its images")
     pre.add_argument("config", type=Path, help="scene YAML")
-    pre.add_argument("--out", type=Path, required=True, help="output folder")
+    pre.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output folder: a new path, an empty folder or a previous drprep output",
+    )
     defaults = LightSamplingConfig()
     pre.add_argument(
         "--light-samples",
-        type=int,
+        type=_SQUARE,
         default=defaults.area_samples,
         help="shadow rays per area light and point, a perfect square (default %(default)s)",
     )
     pre.add_argument(
         "--penumbra-samples",
-        type=int,
+        type=_SQUARE_OR_ZERO,
         default=defaults.penumbra_samples,
         help="area samples again for shadow-boundary points, a perfect square or 0 "
         "(default %(default)s)",
     )
     pre.add_argument(
         "--penumbra-outline-samples",
-        type=int,
+        type=_COUNT,
         default=defaults.penumbra_outline_samples,
         help="samples along the light's outline for shadow-boundary points (default %(default)s)",
     )
     pre.add_argument(
         "--cos-min",
-        type=float,
+        type=_COSINE,
         default=defaults.cos_min,
         help="grazing cut-off on cos(normal, light) (default %(default)s, the paper's)",
     )
-    pre.add_argument("--seed", type=int, default=defaults.seed, help="light-sampling seed")
-    pre.add_argument("--chunk-rays", type=int, default=DEFAULT_CHUNK_RAYS, help="rays per batch")
-    pre.add_argument("--threads", type=int, default=None, help="threads (default: all cores)")
+    pre.add_argument("--seed", type=_COUNT, default=defaults.seed, help="light-sampling seed")
+    pre.add_argument(
+        "--chunk-rays", type=_POSITIVE, default=DEFAULT_CHUNK_RAYS, help="rays per batch"
+    )
+    pre.add_argument("--threads", type=_POSITIVE, default=None, help="threads (default: all cores)")
     pre.add_argument(
         "--no-denoise",
         action="store_true",
@@ -180,38 +304,88 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pre.add_argument(
         "--fraction",
-        type=float,
+        type=_FRACTION,
         default=None,
         help="select the brightest fraction of each object's points, e.g. 0.1 (default: all)",
     )
-    pre.add_argument("--no-progress", action="store_true", help="never show progress bars")
+    shown_bars = pre.add_mutually_exclusive_group()
+    shown_bars.add_argument(
+        "--progress", action="store_true", help="show progress bars even when not on a terminal"
+    )
+    shown_bars.add_argument("--no-progress", action="store_true", help="never show progress bars")
     rep = commands.add_parser("report", help="print the statistics of a preprocessing output")
     rep.add_argument("folder", type=Path, help="a `drprep preprocess --out` folder")
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+# -- signals and the entry point -------------------------------------------------------------
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived; a BaseException so no ``except Exception`` swallows it."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """SIGINT and SIGTERM raise :class:`Interrupted` in the block (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise Interrupted(signum)
+
+    held = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, interrupt) for s in held}
     try:
-        if args.command == "report":
-            print(format_report(_read_report(args.folder)))
-        elif args.command == "preprocess":
-            config = _preprocess_config(args)
-            progress = False if args.no_progress else None
-            report = run_preprocess(args.config, args.out, config, progress=progress)
-            counts = report["counts"]
-            print(
-                f"{counts['points']} points, {counts['observations']} observations from "
-                f"{len(report['cameras'])} cameras in {report['seconds']['total']:.2f} s "
-                f"-> {args.out}"
-            )
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _run(args: argparse.Namespace) -> None:
+    if args.command == "report":
+        print(format_report(_read_report(args.folder)))
+        return
+    config = _preprocess_config(args)
+    progress = True if args.progress else False if args.no_progress else None
+    report = run_preprocess(args.config, args.out, config, progress=progress)
+    counts = report["counts"]
+    print(
+        f"{counts['points']} points, {counts['observations']} observations from "
+        f"{len(report['cameras'])} cameras in {report['seconds']['total']:.2f} s -> {args.out}"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``drprep``; returns the exit status (0, 2 for bad input, 130/143 interrupted)."""
+    try:
+        with _signals_interrupt():
+            args = build_parser().parse_args(argv)
+            _run(args)
+            sys.stdout.flush()
+    except SystemExit as exc:  # argparse: --help, --version and option errors
+        return exc.code if isinstance(exc.code, int) else 2
     except InputError as exc:
         print(f"drprep: error: {exc}", file=sys.stderr)
         return 2
-    except ValueError as exc:  # bad option values caught by the config dataclasses
-        print(f"drprep: error: {exc}", file=sys.stderr)
+    except ValueError as exc:  # a bad value the option checks cannot see
+        message = " ".join(str(exc).split())
+        print(f"drprep: error: {message[:MAX_MESSAGE]}", file=sys.stderr)
         return 2
+    except Interrupted as exc:
+        name = signal.Signals(exc.signum).name
+        print(f"drprep: interrupted by {name}", file=sys.stderr)
+        return 128 + exc.signum
+    except BrokenPipeError:  # `drprep report out | head`: the reader left, which is fine
+        # Python flushes stdout again at exit, which would fail once more: point it nowhere.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     return 0
 
 

@@ -27,9 +27,11 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from itertools import accumulate
 
+import numpy as np
 import torch
 
 from .colour import luminance
+from .errors import is_count, is_real, require, shown
 from .points import DRPoints
 from .selection import SelectionConfig, camera_weighted_scores, select, top_fraction_per_object
 
@@ -63,6 +65,11 @@ class SampleWeights:
     mixed: float = 0.0
     noisy: float = 0.5
     clean: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("mixed", "noisy", "clean"):
+            value = getattr(self, name)
+            require(is_real(value) and value >= 0, name, "a finite weight >= 0", value)
 
 
 def _sample_table(points: DRPoints, weights: SampleWeights) -> torch.Tensor:
@@ -189,21 +196,44 @@ class DRPointDataset(torch.utils.data.Dataset):
         return luminance(self.render_at_observations(renders), self.selection.luminance_scale)
 
     def render_at_observations(self, renders: Sequence[torch.Tensor]) -> torch.Tensor:
-        """``(M, 3) float32``: the RGB of per-camera images at every observation's pixel."""
+        """``(M, 3) float32``: the RGB of per-camera images at every observation's pixel.
+
+        Args:
+            renders: one ``(H, W, 3)`` (or ``(H, W, 4)``, alpha ignored) linear RGB image per
+                camera, each of its camera's size.
+
+        Raises:
+            ValueError: a wrong count, shape or size, or NaN, Inf or negative radiance.
+        """
         if len(renders) != self.num_cameras:
             raise ValueError(f"expected {self.num_cameras} renders, got {len(renders)}")
+        images = []
+        for c, image in enumerate(renders):
+            image = torch.as_tensor(image, device=self.device, dtype=torch.float32)
+            name, expected = self.camera_names[c], self.image_shapes[c]
+            if (
+                image.ndim != 3
+                or tuple(image.shape[:2]) != expected
+                or image.shape[2] not in (3, 4)
+            ):
+                raise ValueError(
+                    f"render of camera {name} has shape {tuple(image.shape)}, expected "
+                    f"{expected} + (3,): one linear RGB image per camera"
+                )
+            rgb = image[..., :3]
+            if not bool(torch.isfinite(rgb).all()) or bool((rgb < 0).any()):
+                bad = int((~torch.isfinite(rgb) | (rgb < 0)).any(dim=2).sum())
+                raise ValueError(
+                    f"render of camera {name} has {bad} pixels with NaN, Inf or negative "
+                    "radiance: a render must be finite and >= 0"
+                )
+            images.append(rgb)
         pixel = self._floats[:, _FLOAT_SLICES["pixel"]].floor().long()
         camera = self._ints[:, _INTS["camera"]]
         out = torch.zeros(len(camera), 3, device=self.device)
-        for c, image in enumerate(renders):
-            image = torch.as_tensor(image, device=self.device, dtype=torch.float32)
-            if image.ndim != 3 or tuple(image.shape[:2]) != self.image_shapes[c]:
-                raise ValueError(
-                    f"render of camera {self.camera_names[c]} has shape {tuple(image.shape)}, "
-                    f"expected {self.image_shapes[c]} + (3,)"
-                )
+        for c, rgb in enumerate(images):
             mine = torch.nonzero(camera == c).squeeze(1)
-            out[mine] = image[pixel[mine, 1], pixel[mine, 0], :3]
+            out[mine] = rgb[pixel[mine, 1], pixel[mine, 0]]
         return out
 
     def observation_targets(self) -> torch.Tensor:
@@ -215,12 +245,23 @@ class DRPointDataset(torch.utils.data.Dataset):
         weighting of the selection config) and keeping the top ``fraction`` per object.
 
         Returns the share of the newly selected points that were not selected before.
+
+        Raises:
+            ValueError: values of another shape than ``(M,)``, non-finite values, or a
+                fraction outside ``(0, 1]``; the selection stays as it was.
         """
         fraction = self.selection.fraction if fraction is None else fraction
-        if not 0.0 < fraction <= 1.0:
-            raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+        require(is_real(fraction) and 0.0 < fraction <= 1.0, "fraction", "in (0, 1]", fraction)
+        values = torch.as_tensor(observation_values)
+        if tuple(values.shape) != (self.num_observations,):
+            raise ValueError(
+                f"observation_values must have shape ({self.num_observations},), one per "
+                f"observation, got {tuple(values.shape)}"
+            )
+        if values.dtype == torch.bool or not bool(torch.isfinite(values.double()).all()):
+            raise ValueError("observation_values must be finite numbers (no NaN or Inf)")
         scores = camera_weighted_scores(
-            observation_values.to(self.device),
+            values.to(self.device),
             self._ints[:, _INTS["point"]],
             self.num_points,
             self.num_cameras,
@@ -234,16 +275,35 @@ class DRPointDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return int(self._count[0])
 
+    def _index_tensor(self, indices) -> torch.Tensor:
+        """``(B,) int64`` on the Dataset's device from a list, array or tensor of integers;
+        floats, NaN and bools are refused, not truncated or read as a mask."""
+        tensor = indices if torch.is_tensor(indices) else torch.as_tensor(indices)
+        if tensor.dtype == torch.bool or tensor.is_floating_point() or tensor.is_complex():
+            raise TypeError(
+                f"DRPointDataset indices must be integers, got a {tensor.dtype} batch "
+                f"({shown(indices)}): use ds[list_of_ints] or an int64 tensor"
+            )
+        if tensor.ndim != 1:
+            raise IndexError(
+                f"DRPointDataset takes an int or a 1-D batch of indices, got shape "
+                f"{tuple(tensor.shape)}"
+            )
+        return tensor.to(device=self.device, dtype=torch.int64)
+
     def fetch(self, indices: torch.Tensor) -> dict[str, torch.Tensor]:
         """The batch of samples ``indices: (B,) int64`` as one dict of ``(B, ...)`` tensors.
 
         Indices wrap around (negative ones count from the end, and a batch drawn just before
         a reselection that shrank the set still gets valid samples).
+
+        Raises:
+            TypeError: float or bool indices. IndexError: not 1-D, or nothing is selected.
         """
         count = self._count.item()
         if count == 0:
             raise IndexError("DRPointDataset has no selected observations")
-        indices = torch.as_tensor(indices, dtype=torch.int64, device=self.device)
+        indices = self._index_tensor(indices)
         try:
             rows = torch.index_select(self._order, 0, indices)
         except IndexError:  # negative or past the table: wrap explicitly
@@ -257,25 +317,41 @@ class DRPointDataset(torch.utils.data.Dataset):
         return batch
 
     def __getitem__(self, index):
-        if isinstance(index, int) or (torch.is_tensor(index) and index.ndim == 0):
+        if isinstance(index, bool | float) or (torch.is_tensor(index) and index.ndim == 0):
+            if torch.is_tensor(index) and not (
+                index.is_floating_point() or index.dtype == torch.bool
+            ):
+                index = int(index)
+            else:
+                raise TypeError(f"DRPointDataset indices must be integers, got {shown(index)}")
+        if isinstance(index, int | np.integer):
             index = int(index)
             if not -len(self) <= index < len(self):
                 raise IndexError(f"index {index} out of range for {len(self)} samples")
             batch = self.fetch(torch.tensor([index % len(self)]))
             return {name: value[0] for name, value in batch.items()}
-        return self.fetch(torch.as_tensor(index))
+        return self.fetch(index)
 
     def __getitems__(self, indices: list[int]) -> list[dict[str, torch.Tensor]]:
         """What ``DataLoader(ds, batch_size=B)`` calls: one gather, then a list of samples
         for ``default_collate``."""
-        batch = self.fetch(torch.as_tensor(indices))
+        batch = self.fetch(indices)
         names = list(batch)
         columns = [batch[name].unbind(0) for name in names]
         return [dict(zip(names, sample, strict=True)) for sample in zip(*columns, strict=True)]
 
     def camera_samples(self, camera: int) -> dict[str, torch.Tensor]:
         """Every selected sample of one camera, as one batch (a renderer that renders one
-        sensor at a time trains on these together)."""
+        sensor at a time trains on these together).
+
+        Raises:
+            IndexError: ``camera`` is not in ``range(num_cameras)``.
+        """
+        if not is_count(camera) or not 0 <= camera < self.num_cameras:
+            raise IndexError(
+                f"camera must be an index in [0, {self.num_cameras}) (cameras "
+                f"{shown(self.camera_names)}), got {shown(camera)}"
+            )
         rows = self._order[: len(self)]
         mine = torch.nonzero(self._ints[rows, _INTS["camera"]] == camera).squeeze(1)
         return self.fetch(mine)

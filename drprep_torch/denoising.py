@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .colour import luminance
+from .errors import is_real, require
 from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods
 from .points import DRPoints
 
@@ -49,6 +50,18 @@ class DenoiseConfig:
     normal_angle_scale: float = math.radians(10.0)
     irradiance_scale: float = 0.1
     noisy_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "distance_scale",
+            "view_angle_scale",
+            "normal_angle_scale",
+            "irradiance_scale",
+        ):
+            value = getattr(self, name)
+            require(is_real(value) and value > 0, name, "> 0", value)
+        weight = self.noisy_weight
+        require(is_real(weight) and weight >= 0, "noisy_weight", ">= 0", weight)
 
 
 def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:

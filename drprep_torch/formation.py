@@ -25,6 +25,7 @@ import torch
 from tqdm.auto import tqdm
 
 from .cameras import Camera
+from .errors import is_count, require
 from .lighting import LightSamplingConfig, direct_illumination, light_geometries
 from .points import CameraView, DRPoints
 from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer
@@ -45,6 +46,12 @@ class FormationConfig:
     lighting: LightSamplingConfig = field(default_factory=LightSamplingConfig)
     chunk_rays: int = DEFAULT_CHUNK_RAYS
     threads: int | None = None
+
+    def __post_init__(self) -> None:
+        chunk, threads = self.chunk_rays, self.threads
+        require(is_count(chunk) and chunk >= 1, "chunk_rays", "an integer >= 1", chunk)
+        ok = threads is None or (is_count(threads) and threads >= 1)
+        require(ok, "threads", "None or an integer >= 1", threads)
 
 
 @dataclass

@@ -7,6 +7,11 @@ invalid by :func:`invalid_pixel_mask` and counted.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,9 +20,82 @@ import OpenEXR
 from PIL import Image
 
 from ._atomic import atomic_file
-from .errors import InputError
+from .errors import InputError, shown
 
 RGB_CHANNELS = ("R", "G", "B")
+
+
+@contextlib.contextmanager
+def _library_output() -> Iterator[list[str]]:
+    """Collect what the OpenEXR library writes to the process's stdout and stderr during the
+    block (it reports corrupt files there as well as by raising), instead of letting it reach
+    the user beside drprep's own one-line error. Yields a list that holds those lines after."""
+    lines: list[str] = []
+    try:
+        fds = [stream.fileno() for stream in (sys.stdout, sys.stderr)]
+    except (AttributeError, OSError, ValueError):  # no real streams (an embedding host)
+        yield lines
+        return
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = [os.dup(fd) for fd in fds]
+    with tempfile.TemporaryFile() as sink:
+        for fd in fds:
+            os.dup2(sink.fileno(), fd)
+        try:
+            yield lines
+        finally:
+            for fd, copy in zip(fds, saved, strict=True):
+                os.dup2(copy, fd)
+                os.close(copy)
+            sink.seek(0)
+            lines.extend(sink.read(4096).decode(errors="replace").splitlines())
+
+
+def _exr_error(path: Path, field: str, exc: Exception, said: list[str]) -> InputError:
+    detail = str(exc) or (said[-1] if said else type(exc).__name__)
+    return InputError(path, field, f"not a readable OpenEXR file ({shown(detail)[1:-1]})")
+
+
+def _open_exr(path: Path, field: str, header_only: bool):
+    """The opened EXR and its channel names, or InputError naming what is wrong."""
+    if not path.is_file():
+        what = "is a folder, not an EXR file" if path.is_dir() else "file not found"
+        raise InputError(path, field, what)
+    with _library_output() as said:
+        try:
+            exr = OpenEXR.File(str(path), separate_channels=True, header_only=header_only)
+            header = exr.header()
+            names = [c.name for c in header["channels"]]
+        except Exception as exc:  # OpenEXR raises bare RuntimeError/Exception for corrupt files
+            error = exc
+        else:
+            error = None
+    if error is not None:
+        raise _exr_error(path, field, error, said) from error
+    missing = [c for c in RGB_CHANNELS if c not in names]
+    if missing:
+        raise InputError(
+            path,
+            field,
+            f"EXR has no {', '.join(missing)} channel(s); channels present: {shown(sorted(names))}",
+        )
+    subsampled = [
+        c.name
+        for c in header["channels"]
+        if c.name in RGB_CHANNELS and (c.xSampling, c.ySampling) != (1, 1)
+    ]
+    if subsampled:
+        raise InputError(
+            path,
+            field,
+            f"channel(s) {', '.join(subsampled)} are subsampled: need full-size R, G, B",
+        )
+    low, high = header["dataWindow"]
+    width, height = int(high[0] - low[0] + 1), int(high[1] - low[1] + 1)
+    if width < 1 or height < 1:
+        raise InputError(path, field, f"EXR has an empty data window ({width}x{height})")
+    return exr, (width, height)
 
 
 def read_exr(path: str | Path, field: str = "image") -> np.ndarray:
@@ -31,25 +109,37 @@ def read_exr(path: str | Path, field: str = "image") -> np.ndarray:
         ``(H, W, 3) float32``, linear RGB as stored (half promoted to float).
 
     Raises:
-        InputError: missing or unreadable file, or no R, G, B channels.
+        InputError: missing or unreadable file, or no full-size R, G, B channels.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, field, "file not found")
-    try:
-        exr = OpenEXR.File(str(path), separate_channels=True)
-        channels = exr.channels()
-    except Exception as exc:  # OpenEXR raises bare RuntimeError/Exception for corrupt files
-        raise InputError(path, field, f"not a readable OpenEXR file ({exc})") from exc
-    missing = [c for c in RGB_CHANNELS if c not in channels]
-    if missing:
+    exr, (width, height) = _open_exr(path, field, header_only=False)
+    with _library_output() as said:
+        try:
+            channels = exr.channels()
+            planes = [np.asarray(channels[c].pixels, dtype=np.float32) for c in RGB_CHANNELS]
+        except Exception as exc:  # a header that reads but pixel data that does not
+            error = exc
+        else:
+            error = None
+    if error is not None:
+        raise _exr_error(path, field, error, said) from error
+    if any(plane.shape != (height, width) for plane in planes):
         raise InputError(
             path,
             field,
-            f"EXR has no {', '.join(missing)} channel(s); channels present: {sorted(channels)}",
+            f"R, G, B planes of shapes {[p.shape for p in planes]} do not fill the "
+            f"{width}x{height} data window",
         )
-    planes = [np.asarray(channels[c].pixels, dtype=np.float32) for c in RGB_CHANNELS]
     return np.ascontiguousarray(np.stack(planes, axis=-1))
+
+
+def exr_size(path: str | Path, field: str = "image") -> tuple[int, int]:
+    """``(width, height)`` of an RGB OpenEXR file, from its header alone (no pixels read).
+
+    Raises:
+        InputError: as :func:`read_exr`, for what the header shows.
+    """
+    return _open_exr(Path(path), field, header_only=True)[1]
 
 
 def write_exr(path: str | Path, rgb: np.ndarray, half: bool = False) -> None:

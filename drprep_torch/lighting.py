@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import is_count, require
 from .form_factors import polygon_irradiance
 from .light_geometry import LightGeometry
 from .raytracing import RayTracer
@@ -64,18 +65,14 @@ class LightSamplingConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("area_samples", "penumbra_samples"):
+        for name, least in (("area_samples", 1), ("penumbra_samples", 0)):
             value = getattr(self, name)
-            k = math.isqrt(value) if value > 0 else 0
-            if k * k != value or (value == 0 and name == "area_samples"):
-                least = "1" if name == "area_samples" else "0"
-                raise ValueError(f"{name} must be a perfect square >= {least}, got {value}")
-        if self.penumbra_outline_samples < 0:
-            raise ValueError(
-                f"penumbra_outline_samples must be >= 0, got {self.penumbra_outline_samples}"
-            )
-        if not -1.0 <= self.cos_min < 1.0:
-            raise ValueError(f"cos_min must be in [-1, 1), got {self.cos_min}")
+            square = is_count(value) and value >= least and math.isqrt(value) ** 2 == value
+            require(square, name, f"a perfect square >= {least}", value)
+        outline = self.penumbra_outline_samples
+        require(is_count(outline) and outline >= 0, "penumbra_outline_samples", ">= 0", outline)
+        require(-1.0 <= self.cos_min < 1.0, "cos_min", "in [-1, 1)", self.cos_min)
+        require(is_count(self.seed) and self.seed >= 0, "seed", "an integer >= 0", self.seed)
 
 
 #: Shadow rays per block of light sampling (65536: the arrays stay in cache). Each block of

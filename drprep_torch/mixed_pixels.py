@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .errors import is_real, require
 from .points import CameraView, DRPoints
 
 
@@ -24,6 +25,12 @@ class MixedPixelConfig:
     """
 
     crease_angle: float = math.radians(30.0)
+
+    def __post_init__(self) -> None:
+        angle = self.crease_angle
+        require(
+            is_real(angle) and 0 < angle <= math.pi, "crease_angle", "in (0, pi] radians", angle
+        )
 
 
 def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -> torch.Tensor:

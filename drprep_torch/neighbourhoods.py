@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .errors import is_count, is_real, require
 from .points import DRPoints
 
 #: Oblique views widen a pixel's footprint by 1 / cos(view angle), capped at this factor.
@@ -40,10 +41,11 @@ class NeighbourhoodConfig:
     chunk_observations: int = 1 << 15
 
     def __post_init__(self) -> None:
-        if self.window < 0:
-            raise ValueError(f"window must be >= 0, got {self.window}")
-        if not self.radius_footprints > 0:
-            raise ValueError(f"radius_footprints must be > 0, got {self.radius_footprints}")
+        require(is_count(self.window) and self.window >= 0, "window", ">= 0", self.window)
+        radius = self.radius_footprints
+        require(is_real(radius) and radius > 0, "radius_footprints", "> 0", radius)
+        chunk = self.chunk_observations
+        require(is_count(chunk) and chunk >= 1, "chunk_observations", "an integer >= 1", chunk)
 
 
 @dataclass

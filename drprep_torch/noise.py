@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .colour import luminance
+from .errors import is_count, is_real, require
 from .light_geometry import LightGeometry
 from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods, point_radius
 from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
@@ -56,6 +57,23 @@ class NoiseConfig:
     mirror_angle: float = math.radians(5.0)
     phong_angle: float = math.radians(20.0)
     min_neighbours: int = 8
+
+    def __post_init__(self) -> None:
+        for name in ("fence", "threshold"):
+            require(
+                is_real(getattr(self, name)) and getattr(self, name) > 0,
+                name,
+                "> 0",
+                getattr(self, name),
+            )
+        require(
+            is_real(self.variation) and self.variation >= 0, "variation", ">= 0", self.variation
+        )
+        for name in ("mirror_angle", "phong_angle"):
+            angle = getattr(self, name)
+            require(is_real(angle) and 0 <= angle <= math.pi, name, "in [0, pi] radians", angle)
+        count = self.min_neighbours
+        require(is_count(count) and count >= 0, "min_neighbours", "an integer >= 0", count)
 
 
 #: Points whose neighbourhoods are summarised at once: bounds the (points, C * K) matrix.

@@ -13,6 +13,7 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from .denoising import Denoise, DenoiseConfig
+from .errors import InputError
 from .formation import FormationConfig, FormPoints
 from .mixed_pixels import DetectMixedPixels, MixedPixelConfig
 from .mixed_reconstruction import ReconstructMixed
@@ -45,6 +46,24 @@ class PreprocessConfig:
     selection: SelectionConfig | None = None
 
 
+def _why_no_point(points: DRPoints) -> str:
+    pixels = sum(v.object_id.numel() for v in points.views)
+    seen = sum(int(((v.object_id >= 0) & v.valid).sum()) for v in points.views)
+    if seen == 0:
+        return (
+            f"no direct-lit point: none of the {pixels} pixels of the {len(points.views)} "
+            "cameras sees an object with a valid radiance; check the cameras' to_world and "
+            "convention (they may look away from the objects) and the images (NaN, Inf and "
+            "negative pixels are not used)"
+        )
+    return (
+        f"no direct-lit point: {seen} of the {pixels} camera pixels see an object, but no "
+        f"light reaches any of them; check the lights ({', '.join(points.light_names)}): an "
+        "area light emits on the side its normals face, a light inside or behind an object is "
+        "shadowed, and light and camera must be on the same side of a surface"
+    )
+
+
 def preprocess(
     scene: Scene, config: PreprocessConfig | None = None, progress: bool | None = None
 ) -> DRPoints:
@@ -57,9 +76,14 @@ def preprocess(
 
     Returns:
         The scene's DRPoints; ``info["seconds"]`` holds every stage's wall time.
+
+    Raises:
+        InputError: no direct-lit point was formed (the message says what to check).
     """
     config = config or PreprocessConfig()
     points = FormPoints(config.formation, progress=progress)(scene)
+    if points.num_points == 0:
+        raise InputError(scene.path, "", _why_no_point(points))
     seconds = dict(points.info.get("seconds", {}))
     stages = {}
     if config.multi_view:

@@ -13,12 +13,7 @@ from pathlib import Path
 
 import torch
 
-from ._atomic import atomic_file
-from .errors import InputError
-
-#: Bumped whenever the saved layout changes; older files are refused, not misread.
-FORMAT_VERSION = 1
-_FORMAT_NAME = "drprep_torch.DRPoints"
+from .points_file import load_points, save_points
 
 #: obs_highlight codes.
 HIGHLIGHT_NONE, HIGHLIGHT_PHONG, HIGHLIGHT_MIRROR = 0, 1, 2
@@ -212,30 +207,25 @@ class DRPoints:
     # ---------------------------------------------------------------------------------------
 
     def save(self, path: str | Path) -> Path:
-        """Write everything to one file (``torch.save``), atomically.
+        """Write everything to one file, atomically (:mod:`drprep_torch.points_file`).
 
-        The file records the format version and the scene's content hash, so :meth:`load`
-        detects a stale or foreign file.
+        The file records the format version, the scene's content hash and a checksum, so
+        :meth:`load` detects a stale, foreign or damaged file.
         """
-        tensors = {name: getattr(self, name).cpu() for name in _POINT_FIELDS + _OBS_FIELDS}
-        tensors["obs_offsets"] = self.obs_offsets.cpu()
-        tensors["camera_to_world"] = self.camera_to_world.cpu()
-        tensors["intrinsics"] = self.intrinsics.cpu()
-        payload = {
-            "format": _FORMAT_NAME,
-            "version": FORMAT_VERSION,
+        tensors = {name: getattr(self, name) for name in _POINT_FIELDS + _OBS_FIELDS}
+        tensors.update(
+            obs_offsets=self.obs_offsets,
+            camera_to_world=self.camera_to_world,
+            intrinsics=self.intrinsics,
+        )
+        meta = {
             "scene_hash": self.scene_hash,
             "object_names": list(self.object_names),
             "camera_names": list(self.camera_names),
             "light_names": list(self.light_names),
-            "tensors": tensors,
-            "views": [{k: t.cpu() for k, t in v.state().items()} for v in self.views],
             "info": self.info,
         }
-        path = Path(path)
-        with atomic_file(path) as tmp:
-            torch.save(payload, tmp)
-        return path
+        return save_points(Path(path), tensors, [v.state() for v in self.views], meta)
 
     @classmethod
     def load(
@@ -244,7 +234,7 @@ class DRPoints:
         scene_hash: str | None = None,
         map_location: torch.device | str = "cpu",
     ) -> DRPoints:
-        """Read a file written by :meth:`save`.
+        """Read a file written by :meth:`save`, checking it whole first.
 
         Args:
             path: the file.
@@ -253,37 +243,8 @@ class DRPoints:
             map_location: device for the tensors.
 
         Raises:
-            InputError: not a DRPoints file, another format version, or another scene.
+            InputError: not a DRPoints file, another format version, another scene, missing
+                or inconsistent tensors, or a checksum that does not match.
         """
-        path = Path(path)
-        if not path.is_file():
-            raise InputError(path, "", "points file not found")
-        try:
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-        except Exception as exc:  # torch raises pickle/zip errors of many types
-            raise InputError(path, "", f"not a DRPoints file ({exc})") from exc
-        if not isinstance(payload, dict) or payload.get("format") != _FORMAT_NAME:
-            raise InputError(path, "format", "not a DRPoints file")
-        if payload.get("version") != FORMAT_VERSION:
-            raise InputError(
-                path,
-                "version",
-                f"written in format version {payload.get('version')}, this drprep_torch reads "
-                f"version {FORMAT_VERSION}: run `drprep preprocess` again",
-            )
-        if scene_hash is not None and payload["scene_hash"] != scene_hash:
-            raise InputError(
-                path,
-                "scene_hash",
-                f"made from another scene (hash {payload['scene_hash'][:12]}…, this scene is "
-                f"{scene_hash[:12]}…): the cache is stale, run `drprep preprocess` again",
-            )
-        return cls(
-            **payload["tensors"],
-            views=[CameraView(**v) for v in payload["views"]],
-            object_names=payload["object_names"],
-            camera_names=payload["camera_names"],
-            light_names=payload["light_names"],
-            scene_hash=payload["scene_hash"],
-            info=payload.get("info", {}),
-        )
+        tensors, views, meta = load_points(Path(path), scene_hash, map_location)
+        return cls(**tensors, views=[CameraView(**v) for v in views], **meta)

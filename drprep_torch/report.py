@@ -1,12 +1,14 @@
 """``report.json``: what preprocessing found and what it cost.
 
 Counts per camera and per object, excluded pixels by reason, rays by kind, Embree time and
-stage timings. Everything is plain JSON types so the file reads anywhere.
+stage timings. Everything is plain, strict JSON (a statistic that has no value, such as the
+mean of an empty region, is ``null``), so the file reads anywhere.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import platform
 from pathlib import Path
 
@@ -133,10 +135,23 @@ def region_report(scene: Scene, points: DRPoints, denoised: list[torch.Tensor]) 
     return out
 
 
+def strict_json(value: object) -> object:
+    """``value`` with every NaN and ±Inf float replaced by ``None``, so that it is strict JSON
+    (``null``) that any parser reads, not Python's ``NaN`` extension."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict_json(v) for v in value]
+    return value
+
+
 def write_report(path: str | Path, report: dict) -> None:
-    """Write ``report`` as indented JSON, atomically."""
+    """Write ``report`` as indented strict JSON (non-finite numbers as ``null``), atomically."""
+    text = json.dumps(strict_json(report), indent=2, allow_nan=False)
     with atomic_file(path) as tmp:
-        tmp.write_text(json.dumps(report, indent=2) + "\n")
+        tmp.write_text(text + "\n")
 
 
 def _rounded(seconds: dict) -> dict[str, float]:

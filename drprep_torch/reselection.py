@@ -18,6 +18,7 @@ import torch
 
 from .colour import luminance
 from .dataset import DRPointDataset
+from .errors import is_count, is_real, require, shown
 
 RANK_BY = ("luminance", "error")
 
@@ -66,15 +67,18 @@ class ReselectOnPlateau:
         max_reselections: int | None = None,
     ) -> None:
         if rank_by not in RANK_BY:
-            raise ValueError(f"rank_by must be one of {RANK_BY}, got {rank_by!r}")
-        if patience < 1:
-            raise ValueError(f"patience must be >= 1, got {patience}")
-        if min_delta < 0:
-            raise ValueError(f"min_delta must be >= 0, got {min_delta}")
-        if cooldown < 0:
-            raise ValueError(f"cooldown must be >= 0, got {cooldown}")
-        if fraction is not None and not 0.0 < fraction <= 1.0:
-            raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+            raise ValueError(f"rank_by must be one of {RANK_BY}, got {shown(rank_by)}")
+        require(is_count(patience) and patience >= 1, "patience", "an integer >= 1", patience)
+        require(
+            is_real(min_delta) and min_delta >= 0, "min_delta", "a finite number >= 0", min_delta
+        )
+        require(is_count(cooldown) and cooldown >= 0, "cooldown", "an integer >= 0", cooldown)
+        ok = fraction is None or (is_real(fraction) and 0.0 < fraction <= 1.0)
+        require(ok, "fraction", "None or in (0, 1]", fraction)
+        ok = max_reselections is None or (is_count(max_reselections) and max_reselections >= 0)
+        require(ok, "max_reselections", "None or an integer >= 0", max_reselections)
+        if not callable(render_fn):
+            raise TypeError(f"render_fn must be callable, got {shown(render_fn)}")
         self.dataset = dataset
         self.render_fn = render_fn
         self.patience = patience

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .cameras import Camera
-from .errors import InputError
+from .cameras import MAX_COORDINATE, Camera
+from .errors import InputError, shown
 from .imageio import InvalidPixelCounts
 
 #: A triangle whose area is below this fraction of the squared bounding-box diagonal of its
@@ -111,6 +111,8 @@ class Scene:
         invalid_counts: why pixels were excluded, per camera.
         luminance_scale: factor from ``Y`` of linear RGB to the reported luminance unit.
         path: the YAML file, if loaded from one.
+        files: every file the scene was read from (the YAML, camera files, meshes, images,
+            references), resolved: what an output folder must never replace.
     """
 
     objects: list[SceneObject]
@@ -121,6 +123,7 @@ class Scene:
     invalid_counts: list[InvalidPixelCounts] = field(default_factory=list)
     luminance_scale: float = 1.0
     path: Path | None = None
+    files: list[Path] = field(default_factory=list)
     _hash: str | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
@@ -197,21 +200,40 @@ def load_mesh(path: Path, file: Path | None = None, field_name: str = "mesh") ->
         file, field_name: where the path came from, for error messages.
 
     Raises:
-        InputError: missing or unreadable file, no faces, or non-finite vertices.
+        InputError: missing or unreadable file, no faces, faces that index no vertex,
+            non-finite vertices or vertices too far out to trace in float32.
     """
     where = file if file is not None else path
     if not path.is_file():
-        raise InputError(where, field_name, f"mesh file not found: {path}")
+        what = "is a folder, not a mesh file" if path.is_dir() else "mesh file not found"
+        raise InputError(where, field_name, f"{what}: {path}")
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
+        faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
+        vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        faces, vertices = faces.reshape(-1, 3), vertices.reshape(-1, 3)
     except Exception as exc:  # trimesh raises many types for malformed files
-        raise InputError(where, field_name, f"cannot read mesh {path}: {exc}") from exc
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        raise InputError(where, field_name, f"cannot read mesh {path}: {shown(str(exc))}") from exc
     if len(faces) == 0:
         raise InputError(where, field_name, f"mesh {path} has no faces")
+    bad = np.flatnonzero((faces < 0).any(axis=1) | (faces >= len(vertices)).any(axis=1))
+    if bad.size:
+        raise InputError(
+            where,
+            field_name,
+            f"mesh {path}: face {int(bad[0])} has vertex indices {faces[bad[0]].tolist()}, but "
+            f"the mesh has {len(vertices)} vertices (indices 0 to {len(vertices) - 1}); "
+            f"{bad.size} face(s) index no vertex",
+        )
     if not np.isfinite(vertices).all():
         raise InputError(where, field_name, f"mesh {path} has NaN or Inf vertex positions")
+    if np.abs(vertices).max() > MAX_COORDINATE:
+        raise InputError(
+            where,
+            field_name,
+            f"mesh {path} has vertices beyond {MAX_COORDINATE:g} (largest "
+            f"{np.abs(vertices).max():.3g}): too large to trace in float32",
+        )
     t = vertices[faces]
     areas = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
     diagonal2 = float(np.sum((vertices.max(0) - vertices.min(0)) ** 2))

@@ -1,8 +1,10 @@
 """Loading a :class:`~drprep_torch.scene.Scene` from YAML (and NeRF ``transforms.json``).
 
-The YAML is plain data (``yaml.safe_load``); every mapping is checked against the keys it may
-hold, so a typo is an error that names the valid keys. Relative paths resolve against the YAML
-file's folder. See ``SPEC.md`` ("Scene description") for the format.
+The YAML is plain data (a safe loader that also refuses duplicate keys and deep nesting);
+every mapping is checked against the keys it may hold, so a typo is an error that names the
+valid keys. Relative paths resolve against the YAML file's folder. Everything is checked before
+any image is read, and every file is checked before any ray is cast: the images are read, the
+references' headers too. See ``SPEC.md`` ("Scene description") for the format.
 """
 
 from __future__ import annotations
@@ -22,9 +24,62 @@ from .cameras import (
     focal_from_fov,
     to_opencv,
 )
-from .errors import InputError
-from .imageio import invalid_pixel_mask, read_exr
+from .errors import InputError, resolved, shown
+from .imageio import exr_size, invalid_pixel_mask, read_exr
 from .scene import AreaLight, Light, PointLight, Scene, SceneObject, load_mesh
+
+#: Deepest nesting of lists and mappings a scene or transforms file may have (a scene needs 5).
+MAX_DEPTH = 32
+#: Longest camera name: it becomes part of output file names.
+MAX_NAME_LENGTH = 128
+
+
+class _SceneLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses duplicate keys (the last would silently win) and
+    nesting deeper than :data:`MAX_DEPTH` (the composer recurses per level)."""
+
+    _depth = 0
+
+    def compose_node(self, parent, index):
+        if self._depth >= MAX_DEPTH:
+            raise yaml.composer.ComposerError(
+                None, None, f"nested deeper than {MAX_DEPTH} levels", self.peek_event().start_mark
+            )
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            first: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue  # merged keys may be overridden: that is what a merge is for
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    seen = first.setdefault(key, key_node.start_mark)
+                except TypeError:
+                    continue  # unhashable: the base constructor reports it
+                if seen is not key_node.start_mark:
+                    raise yaml.constructor.ConstructorError(
+                        "while reading a mapping",
+                        node.start_mark,
+                        f"duplicate key {shown(key)} (first at line {seen.line + 1})",
+                        key_node.start_mark,
+                    )
+        return super().construct_mapping(node, deep)
+
+
+def _json_object(pairs: list[tuple[str, object]]) -> dict:
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"duplicate key {shown(key)}")
+        out[key] = value
+    return out
+
 
 # --------------------------------------------------------------------------------------------
 
@@ -49,11 +104,14 @@ class _Reader:
 
     def mapping(self, value: object, where: str, allowed: set[str], required=()) -> dict:
         if not isinstance(value, dict):
-            raise self.error(where, f"must be a mapping, got {type(value).__name__}")
-        unknown = sorted(set(value) - allowed)
+            raise self.error(where, f"must be a mapping, got {_kind(value)}")
+        unknown = sorted(
+            shown(k) if not isinstance(k, str) else k for k in value if k not in allowed
+        )
         if unknown:
+            key = unknown[0] if len(unknown[0]) <= MAX_NAME_LENGTH else shown(unknown[0])
             raise self.error(
-                f"{where}.{unknown[0]}" if where else unknown[0],
+                f"{where}.{key}" if where else key,
                 f"unknown key; valid keys are: {', '.join(sorted(allowed))}",
             )
         for key in required:
@@ -63,33 +121,61 @@ class _Reader:
 
     def number(self, value: object, where: str) -> float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(where, f"must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise self.error(where, f"must be finite, got {value!r}")
-        return float(value)
+            raise self.error(where, f"must be a number, got {shown(value)}")
+        try:
+            out = float(value)
+        except OverflowError:  # an integer beyond float range
+            out = math.inf
+        if not math.isfinite(out):
+            raise self.error(where, f"must be finite, got {shown(value)}")
+        return out
 
-    def vector(self, value: object, where: str, nonnegative: bool = False) -> np.ndarray:
+    def vector(self, value: object, where: str) -> np.ndarray:
         if not isinstance(value, list | tuple) or len(value) != 3:
-            raise self.error(where, f"must be a list of 3 numbers, got {value!r}")
-        out = np.array([self.number(v, f"{where}[{i}]") for i, v in enumerate(value)])
-        if nonnegative and (out < 0).any():
-            raise self.error(where, f"must be >= 0, got {value!r}")
+            raise self.error(where, f"must be a list of 3 numbers, got {shown(value)}")
+        return np.array([self.number(v, f"{where}[{i}]") for i, v in enumerate(value)])
+
+    def emission(self, value: object, where: str) -> np.ndarray:
+        """An RGB radiance or intensity: no channel negative, at least one positive."""
+        out = self.vector(value, where)
+        if (out < 0).any() or not (out > 0).any():
+            raise self.error(
+                where,
+                f"must be >= 0 in every channel and > 0 in at least one (a light that emits "
+                f"nothing lights nothing), got {out.tolist()}",
+            )
         return out
 
     def boolean(self, value: object, where: str) -> bool:
         if not isinstance(value, bool):
-            raise self.error(where, f"must be true or false, got {value!r}")
+            raise self.error(where, f"must be true or false, got {shown(value)}")
         return value
 
     def name(self, value: object, where: str) -> str:
         if not isinstance(value, str) or not value:
-            raise self.error(where, f"must be a non-empty string, got {value!r}")
+            raise self.error(where, f"must be a non-empty string, got {shown(value)}")
         return value
+
+    def file_name(self, value: object, where: str) -> str:
+        """A name that becomes part of output file names: no path separators or control
+        characters, at most :data:`MAX_NAME_LENGTH` characters."""
+        name = self.name(value, where)
+        if len(name) > MAX_NAME_LENGTH or any(c in "/\\" or not c.isprintable() for c in name):
+            raise self.error(
+                where,
+                f"{shown(name)} cannot name output files: use at most {MAX_NAME_LENGTH} "
+                "printable characters and no / or \\",
+            )
+        return name
 
     def path(self, value: object, where: str) -> Path:
         if not isinstance(value, str) or not value:
-            raise self.error(where, f"must be a file path, got {value!r}")
-        return (self.base / value).resolve()
+            raise self.error(where, f"must be a file path, got {shown(value)}")
+        return resolved(self.base / value, self.file, where)
+
+
+def _kind(value: object) -> str:
+    return "nothing (null)" if value is None else type(value).__name__
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -104,18 +190,8 @@ def load_scene(path: str | Path) -> Scene:
     Raises:
         InputError: any problem, naming the file and the field.
     """
-    path = Path(path).resolve()
-    if not path.is_file():
-        raise InputError(path, "", "scene file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise InputError(path, "", f"YAML syntax error{where}: {problem}") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, "", f"cannot read scene file: {exc}") from exc
+    path = resolved(Path(path), None, "")
+    data = _read_yaml(path)
     r = _Reader(path, path.parent)
     data = r.mapping(data, "", _TOP_KEYS, required=("objects", "lights", "cameras"))
     scale = r.number(data.get("luminance_scale", 1.0), "luminance_scale")
@@ -123,22 +199,48 @@ def load_scene(path: str | Path) -> Scene:
         raise r.error("luminance_scale", f"must be > 0, got {scale}")
     objects = _load_objects(r, data["objects"])
     lights = _load_lights(r, data["lights"])
-    cameras, images = _load_cameras(r, data["cameras"])
+    cameras, images, camera_files = _load_cameras(r, data["cameras"])
     valid, counts = [], []
     for i, image in enumerate(images):
         ok, count = invalid_pixel_mask(image)
         images[i] = np.where(ok[..., None], image, 0.0).astype(np.float32)
         valid.append(ok)
         counts.append(count)
-    return Scene(objects, lights, cameras, images, valid, counts, scale, path)
+    files = [path, *camera_files]
+    files += [o.source for o in objects] + [getattr(x, "source", None) for x in lights]
+    files += [c.image for c in cameras] + [c.reference for c in cameras]
+    files = list(dict.fromkeys(f for f in files if f is not None))
+    return Scene(objects, lights, cameras, images, valid, counts, scale, path, files)
 
 
-def _unique(r: _Reader, names: list[str], where: str, kind: str) -> None:
-    seen: set[str] = set()
+def _read_yaml(path: Path) -> object:
+    if not path.is_file():
+        raise InputError(
+            path, "", "is a folder, not a scene file" if path.is_dir() else "scene file not found"
+        )
+    try:
+        return yaml.load(path.read_text(), Loader=_SceneLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise InputError(path, "", f"YAML syntax error{where}: {shown(problem)[1:-1]}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, "", f"cannot read scene file: {shown(str(exc))}") from exc
+
+
+def _unique(r: _Reader, names: list[str], where: str, kind: str, fold_case=False) -> None:
+    """Names must differ (camera names, which name output files, also in letter case: two
+    files that differ only in case are one file on macOS and Windows)."""
+    seen: dict[str, str] = {}
     for i, name in enumerate(names):
-        if name in seen:
-            raise r.error(f"{where}[{i}].name", f"two {kind} are named {name!r}")
-        seen.add(name)
+        key = name.casefold() if fold_case else name
+        if key in seen:
+            also = (
+                "" if seen[key] == name else f" and {shown(seen[key])} (names differ only in case)"
+            )
+            raise r.error(f"{where}[{i}].name", f"two {kind} are named {shown(name)}{also}")
+        seen[key] = name
 
 
 def _load_objects(r: _Reader, value: object) -> list[SceneObject]:
@@ -162,7 +264,7 @@ def _load_lights(r: _Reader, value: object) -> list[Light]:
     for i, entry in enumerate(value):
         where = f"lights[{i}]"
         if not isinstance(entry, dict):
-            raise r.error(where, f"must be a mapping, got {type(entry).__name__}")
+            raise r.error(where, f"must be a mapping, got {_kind(entry)}")
         kind = entry.get("type")
         if kind == "area":
             entry = r.mapping(entry, where, _AREA_KEYS, required=("name", "mesh", "radiance"))
@@ -171,7 +273,7 @@ def _load_lights(r: _Reader, value: object) -> list[Light]:
                 AreaLight(
                     r.name(entry["name"], f"{where}.name"),
                     load_mesh(mesh_path, r.file, f"{where}.mesh"),
-                    r.vector(entry["radiance"], f"{where}.radiance", nonnegative=True),
+                    r.emission(entry["radiance"], f"{where}.radiance"),
                     r.boolean(entry.get("two_sided", False), f"{where}.two_sided"),
                     r.boolean(entry.get("occluder", True), f"{where}.occluder"),
                     mesh_path,
@@ -183,50 +285,77 @@ def _load_lights(r: _Reader, value: object) -> list[Light]:
                 PointLight(
                     r.name(entry["name"], f"{where}.name"),
                     r.vector(entry["position"], f"{where}.position"),
-                    r.vector(entry["intensity"], f"{where}.intensity", nonnegative=True),
+                    r.emission(entry["intensity"], f"{where}.intensity"),
                 )
             )
         else:
-            raise r.error(f"{where}.type", f"must be 'area' or 'point', got {kind!r}")
+            raise r.error(f"{where}.type", f"must be 'area' or 'point', got {shown(kind)}")
     _unique(r, [light.name for light in lights], "lights", "lights")
     return lights
 
 
-def _load_cameras(r: _Reader, value: object) -> tuple[list[Camera], list[np.ndarray]]:
+def _load_cameras(r: _Reader, value: object) -> tuple[list[Camera], list[np.ndarray], list[Path]]:
+    """Cameras, their images and the camera files read (``transforms.json``).
+
+    Every camera is checked from its entry and its EXR headers (image and reference) first;
+    the pixels are read only once all of them passed, so a bad last camera costs no reading.
+    """
     value = r.mapping(value, "cameras", _CAMERAS_KEYS)
     convention = value.get("convention", "opencv")
-    if convention not in CONVENTION_TO_OPENCV:
+    if not isinstance(convention, str) or convention not in CONVENTION_TO_OPENCV:
         raise r.error(
             "cameras.convention",
-            f"must be one of {', '.join(CONVENTION_TO_OPENCV)}, got {convention!r}",
+            f"must be one of {', '.join(CONVENTION_TO_OPENCV)}, got {shown(convention)}",
         )
-    cameras: list[Camera] = []
-    images: list[np.ndarray] = []
     entries = value.get("list", [])
     if not isinstance(entries, list):
-        raise r.error("cameras.list", "must be a list")
+        raise r.error("cameras.list", f"must be a list, got {_kind(entries)}")
+    cameras: list[Camera] = []
+    where_of: list[tuple[Path, str]] = []
     for i, entry in enumerate(entries):
         where = f"cameras.list[{i}]"
         entry = r.mapping(entry, where, _CAMERA_KEYS, required=("name", "image", "to_world"))
-        cam, image = _camera_from_entry(r, entry, where, convention)
-        cameras.append(cam)
-        images.append(image)
+        cameras.append(_camera_from_entry(r, entry, where, convention))
+        where_of.append((r.file, f"{where}.image"))
+    files = []
     if "transforms" in value:
         json_path = r.path(value["transforms"], "cameras.transforms")
-        for cam, image in _cameras_from_transforms(json_path):
+        files.append(json_path)
+        for i, cam in enumerate(_cameras_from_transforms(json_path)):
             cameras.append(cam)
-            images.append(image)
+            where_of.append((json_path, f"frames[{i}].file_path"))
     if not cameras:
         raise r.error("cameras", "no cameras: give cameras.list or cameras.transforms")
-    _unique(r, [c.name for c in cameras], "cameras.list", "cameras")
-    return cameras, images
+    _unique(r, [c.name for c in cameras], "cameras.list", "cameras", fold_case=True)
+    images = []
+    for cam, (file, field_name) in zip(cameras, where_of, strict=True):
+        image = read_exr(cam.image, field_name)
+        if image.shape[:2] != (cam.height, cam.width):  # the file changed since its header
+            raise InputError(file, field_name, f"{cam.image} changed while it was read")
+        images.append(image)
+    return cameras, images, files
 
 
-def _camera_from_entry(r: _Reader, entry: dict, where: str, convention: str):
-    name = r.name(entry["name"], f"{where}.name")
+def _reference(r: _Reader, entry: dict, where: str, size: tuple[int, int], image: Path):
+    """The reference EXR's path, checked now (its header: readable, RGB, the image's size)
+    although reports read it only at the end of a run."""
+    if "reference" not in entry:
+        return None
+    path = r.path(entry["reference"], f"{where}.reference")
+    actual = exr_size(path, f"{where}.reference")
+    if actual != size:
+        raise r.error(
+            f"{where}.reference",
+            f"{path.name} is {actual[0]}x{actual[1]} pixels but the image {image.name} is "
+            f"{size[0]}x{size[1]}: a reference must show the same pixels",
+        )
+    return path
+
+
+def _camera_from_entry(r: _Reader, entry: dict, where: str, convention: str) -> Camera:
+    name = r.file_name(entry["name"], f"{where}.name")
     image_path = r.path(entry["image"], f"{where}.image")
-    image = read_exr(image_path, f"{where}.image")
-    height, width = image.shape[:2]
+    width, height = exr_size(image_path, f"{where}.image")
     to_world = to_opencv(check_rigid(entry["to_world"], r.file, f"{where}.to_world"), convention)
     if ("fov_y" in entry) == ("intrinsics" in entry):
         raise r.error(where, "give exactly one of fov_y and intrinsics")
@@ -236,36 +365,39 @@ def _camera_from_entry(r: _Reader, entry: dict, where: str, convention: str):
             raise r.error(f"{where}.fov_y", f"must be in (0, 180) degrees, got {fov}")
         fy = focal_from_fov(fov, height)
         fx, cx, cy = fy, width / 2.0, height / 2.0
+        check_intrinsics(fx, fy, cx, cy, width, height, r.file, f"{where}.fov_y")
     else:
         k = r.mapping(
             entry["intrinsics"], f"{where}.intrinsics", _INTRINSICS_KEYS, ("fx", "fy", "cx", "cy")
         )
         fx, fy, cx, cy = (r.number(k[c], f"{where}.intrinsics.{c}") for c in "fx fy cx cy".split())
         for key, actual in (("width", width), ("height", height)):
-            if key in k and k[key] != actual:
+            if key in k and (isinstance(k[key], bool) or k[key] != actual):
                 raise r.error(
                     f"{where}.intrinsics.{key}",
-                    f"is {k[key]} but {image_path.name} is {width}x{height} pixels",
+                    f"is {shown(k[key])} but {image_path.name} is {width}x{height} pixels",
                 )
         check_intrinsics(fx, fy, cx, cy, width, height, r.file, f"{where}.intrinsics")
-    reference = r.path(entry["reference"], f"{where}.reference") if "reference" in entry else None
-    cam = Camera(name, to_world, fx, fy, cx, cy, width, height, image_path, reference)
-    return cam, image
+    reference = _reference(r, entry, where, (width, height), image_path)
+    return Camera(name, to_world, fx, fy, cx, cy, width, height, image_path, reference)
 
 
-def _cameras_from_transforms(path: Path):
+def _cameras_from_transforms(path: Path) -> list[Camera]:
     """Cameras of a NeRF-style ``transforms.json`` (OpenGL convention, ``camera_angle_x`` or
     ``fl_x``/``fl_y``/``cx``/``cy``, globally or per frame; ``file_path`` without a suffix means
     ``.exr``)."""
     if not path.is_file():
         raise InputError(path, "", "transforms file not found")
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, "", f"not valid JSON: {exc}") from exc
+        data = json.loads(path.read_text(), object_pairs_hook=_json_object)
+    except RecursionError as exc:
+        raise InputError(path, "", "not valid JSON: nested too deeply") from exc
+    except (ValueError, UnicodeDecodeError, OSError) as exc:  # JSONDecodeError is a ValueError
+        raise InputError(path, "", f"not valid JSON: {shown(str(exc))}") from exc
     if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
         raise InputError(path, "frames", "must be a list of frames")
     r = _Reader(path, path.parent)
+    cameras = []
     for i, frame in enumerate(data["frames"]):
         where = f"frames[{i}]"
         if not isinstance(frame, dict) or "file_path" not in frame:
@@ -273,16 +405,16 @@ def _cameras_from_transforms(path: Path):
         image_path = r.path(frame["file_path"], f"{where}.file_path")
         if not image_path.suffix:
             image_path = image_path.with_suffix(".exr")
-        image = read_exr(image_path, f"{where}.file_path")
-        height, width = image.shape[:2]
+        width, height = exr_size(image_path, f"{where}.file_path")
 
         def get(key: str, default=None, frame=frame):
             return frame.get(key, data.get(key, default))
 
         for key, actual in (("w", width), ("h", height)):
-            if get(key) is not None and get(key) != actual:
+            if get(key) is not None and (isinstance(get(key), bool) or get(key) != actual):
                 raise r.error(
-                    f"{where}.{key}", f"is {get(key)} but {image_path.name} is {width}x{height}"
+                    f"{where}.{key}",
+                    f"is {shown(get(key))} but {image_path.name} is {width}x{height}",
                 )
         if get("fl_x") is not None:
             fx = r.number(get("fl_x"), f"{where}.fl_x")
@@ -298,7 +430,7 @@ def _cameras_from_transforms(path: Path):
         cy = r.number(get("cy", height / 2.0), f"{where}.cy")
         check_intrinsics(fx, fy, cx, cy, width, height, path, where)
         matrix = check_rigid(frame.get("transform_matrix"), path, f"{where}.transform_matrix")
-        name = frame.get("name", Path(str(frame["file_path"])).stem)
+        name = r.file_name(frame.get("name", Path(str(frame["file_path"])).stem), f"{where}.name")
         to_world = to_opencv(matrix, "opengl")
-        cam = Camera(str(name), to_world, fx, fy, cx, cy, width, height, image_path)
-        yield cam, image
+        cameras.append(Camera(name, to_world, fx, fy, cx, cy, width, height, image_path))
+    return cameras

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from .colour import luminance
+from .errors import is_real, require
 from .points import DRPoints
 
 
@@ -37,10 +38,16 @@ class SelectionConfig:
     count_mixed: bool = False
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.fraction <= 1.0:
-            raise ValueError(f"fraction must be in (0, 1], got {self.fraction}")
-        if not self.camera_weight >= 0.0:
-            raise ValueError(f"camera_weight must be >= 0, got {self.camera_weight}")
+        require(
+            is_real(self.fraction) and 0.0 < self.fraction <= 1.0,
+            "fraction",
+            "in (0, 1]",
+            self.fraction,
+        )
+        weight = self.camera_weight
+        require(is_real(weight) and weight >= 0.0, "camera_weight", ">= 0", weight)
+        scale = self.luminance_scale
+        require(is_real(scale) and scale > 0, "luminance_scale", "> 0", scale)
 
 
 def camera_weighted_scores(

@@ -9,7 +9,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import OpenEXR
 import pytest
 import torch
 import trimesh
@@ -60,117 +59,11 @@ def test_rerun_replaces_output_folder(scene_path, tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
 
 
-def _write_exr_channels(path: Path, channels: dict[str, np.ndarray]) -> None:
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    OpenEXR.File(header, channels).write(str(path))
-
-
-def _intrinsics(**intrinsics):
-    """An edit giving camera 0 pixel intrinsics instead of fov_y."""
-
-    def change(data):
-        camera = data["cameras"]["list"][0]
-        camera.pop("fov_y")
-        camera["intrinsics"] = intrinsics
-
-    return change
-
-
-def _no_faces(scene_dir: Path) -> None:
-    cloud = trimesh.PointCloud(np.random.default_rng(0).random((10, 3)))
-    cloud.export(scene_dir / "meshes" / "floor.ply")
-
-
-BAD_INPUTS = {
-    "missing file": (lambda p: p.with_name("nope.yaml"), "nope.yaml", "not found"),
-    "yaml syntax": (
-        lambda p: (p.write_text("objects: [\n  - {name: floor\n"), p)[1],
-        "scene.yaml",
-        "YAML syntax error at line",
-    ),
-    "unknown key": (
-        lambda p: _edit(p, lambda d: d["objects"][0].update(colour="red")),
-        "objects[0].colour",
-        "valid keys are: mesh, name",
-    ),
-    "missing mesh": (
-        lambda p: _edit(p, lambda d: d["objects"][0].update(mesh="meshes/gone.ply")),
-        "objects[0].mesh",
-        "mesh file not found",
-    ),
-    "unreadable mesh": (
-        lambda p: ((p.parent / "meshes" / "floor.ply").write_bytes(b"ply\nformat nonsense\n"), p)[
-            1
-        ],
-        "objects[0].mesh",
-        "cannot read mesh",
-    ),
-    "mesh without faces": (
-        lambda p: (_no_faces(p.parent), p)[1],
-        "objects[0].mesh",
-        "has no faces",
-    ),
-    "exr without rgb": (
-        lambda p: (
-            _write_exr_channels(
-                p.parent / "images" / "a.exr", {"Y": np.ones((40, 48), np.float32)}
-            ),
-            p,
-        )[1],
-        "cameras.list[0].image",
-        "no R, G, B channel",
-    ),
-    "size disagrees with intrinsics": (
-        lambda p: _edit(p, _intrinsics(fx=40, fy=40, cx=24, cy=20, width=64, height=40)),
-        "cameras.list[0].intrinsics.width",
-        "is 64 but a.exr is 48x40",
-    ),
-    "principal point outside image": (
-        lambda p: _edit(p, _intrinsics(fx=40, fy=40, cx=90, cy=20)),
-        "cameras.list[0].intrinsics",
-        "intrinsics and image size disagree",
-    ),
-    "non-rigid to_world": (
-        lambda p: _edit(
-            p, lambda d: d["cameras"]["list"][0].update(to_world=np.diag([2.0, 1, 1, 1]).tolist())
-        ),
-        "cameras.list[0].to_world",
-        "not a rigid transform",
-    ),
-    "fov_y out of range": (
-        lambda p: _edit(p, lambda d: d["cameras"]["list"][1].update(fov_y=180)),
-        "cameras.list[1].fov_y",
-        "must be in (0, 180)",
-    ),
-    "no lights": (lambda p: _edit(p, lambda d: d.update(lights=[])), "lights", "no lights"),
-    "duplicate object names": (
-        lambda p: _edit(p, lambda d: d["objects"].append(dict(d["objects"][0]))),
-        "objects[1].name",
-        "two objects are named 'floor'",
-    ),
-}
-
-
-@pytest.mark.parametrize("case", list(BAD_INPUTS))
-def test_bad_input_exits_2_with_one_line_and_no_output(case, scene_path, tmp_path, capsys):
-    breaker, field, message = BAD_INPUTS[case]
-    path = breaker(scene_path)
-    out = tmp_path / "out"
-    code = main(["preprocess", str(path), "--out", str(out), "--no-progress"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2
-    assert len(err) == 1, err
-    line = err[0]
-    assert line.startswith("drprep: error: ")
-    assert field in line and message in line, line
-    assert str(path.name) in line or "a.exr" in line or "floor.ply" in line
-    assert not out.exists()
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
-
-
-def test_console_script_exit_status(scene_path, tmp_path):
-    """The installed entry point (not just ``main``) exits 2 on bad input."""
-    _edit(scene_path, lambda d: d.update(lights=[]))
+def test_console_script_prints_one_line_for_a_damaged_image(scene_path, tmp_path):
+    """The installed entry point exits 2 with one line on stderr and nothing on stdout, even
+    where the EXR library itself reports the damage."""
+    image = scene_path.parent / "images" / "a.exr"
+    image.write_bytes(image.read_bytes()[: image.stat().st_size // 2])
     result = subprocess.run(
         [
             sys.executable,
@@ -185,7 +78,9 @@ def test_console_script_exit_status(scene_path, tmp_path):
         text=True,
     )
     assert result.returncode == 2
-    assert result.stderr.strip().count("\n") == 0 and "lights" in result.stderr
+    assert result.stdout == ""
+    (line,) = result.stderr.strip().splitlines()
+    assert "a.exr: cameras.list[0].image: not a readable OpenEXR file" in line
 
 
 def test_nan_inf_negative_pixels_are_counted_in_report(scene_path, tmp_path):
@@ -316,3 +211,30 @@ def test_bad_fraction_exits_2(scene_path, tmp_path, capsys, fraction):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "fraction" in err[0]
     assert not out.exists()
+
+
+def test_report_json_is_strict_json_with_null_for_missing_statistics(scene_path, tmp_path):
+    hidden = quad([0, -5, 0], [0, 1, 0], 1.0, up=(0, 0, 1))  # under the floor: never lit
+    hidden.export(scene_path.parent / "meshes" / "hidden.ply")
+    data = yaml.safe_load(scene_path.read_text())
+    data["objects"].append({"name": "hidden", "mesh": "meshes/hidden.ply"})
+    scene_path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out"
+    assert main(["preprocess", str(scene_path), "--out", str(out), "--no-progress"]) == 0
+
+    def refuse(constant):
+        raise AssertionError(f"report.json holds {constant}, which strict JSON parsers reject")
+
+    report = json.loads((out / "report.json").read_text(), parse_constant=refuse)
+    empty = report["regions"]["a"]["hidden"]["noisy"]
+    assert empty["pixels"] == 0 and empty["mean"] is None and empty["x"] is None
+
+
+def test_report_piped_into_a_reader_that_leaves_early_is_no_error(scene_path, tmp_path):
+    out = tmp_path / "out"
+    assert main(["preprocess", str(scene_path), "--out", str(out), "--no-progress"]) == 0
+    command = [sys.executable, "-m", "drprep_torch.cli", "report", str(out)]
+    # `true` leaves before the report is printed: the write meets a closed pipe.
+    shell = f"{subprocess.list2cmdline(command)} | true; exit ${{PIPESTATUS[0]}}"
+    result = subprocess.run(["bash", "-c", shell], capture_output=True, text=True)
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from drprep_torch import DRPoints, InputError
-from drprep_torch.points import FORMAT_VERSION
+from drprep_torch.points_file import FORMAT_VERSION, checksum
 
 
 def _assert_same(a: DRPoints, b: DRPoints) -> None:
@@ -82,8 +82,148 @@ def test_load_refuses_what_is_not_a_points_file(tmp_path, content):
         torch.save({"hello": torch.zeros(1)}, path)
     else:
         path.write_bytes(content)
-    with pytest.raises(InputError, match="not a DRPoints file"):
+    with pytest.raises(InputError, match=r"not a (readable )?DRPoints file"):
         DRPoints.load(path)
+
+
+def _resealed(change):
+    """Edit a saved payload, then recompute its checksum: a file a faulty writer made."""
+
+    def edit(payload):
+        change(payload)
+        meta = {k: payload[k] for k in ("scene_hash", "object_names", "camera_names")}
+        meta.update(light_names=payload["light_names"], info=payload["info"])
+        payload["checksum"] = checksum(payload["tensors"], payload["views"], meta)
+
+    return edit
+
+
+def _tensor(name, value):
+    return _resealed(lambda p: p["tensors"].__setitem__(name, value(p["tensors"][name])))
+
+
+def _add_one(t):
+    t = t.clone()
+    t.view(torch.uint8)[0] ^= 1
+    return t
+
+
+class Evil:
+    """An object whose unpickling would run code."""
+
+    def __reduce__(self):
+        return (print, ("this ran from a points file",))
+
+
+DAMAGED = {
+    "a tensor missing": (
+        _resealed(lambda p: p["tensors"].pop("obs_pixel")),
+        "tensors",
+        "missing obs_pixel",
+    ),
+    "an extra tensor": (
+        _resealed(lambda p: p["tensors"].__setitem__("colour", torch.zeros(1))),
+        "tensors",
+        "unexpected ['colour']",
+    ),
+    "a view buffer missing": (
+        _resealed(lambda p: p["views"][1].pop("normal")),
+        "views[1]",
+        "missing normal",
+    ),
+    "a view missing": (_resealed(lambda p: p["views"].pop()), "views", "one view per camera"),
+    "a wrong dtype": (
+        _tensor("obs_camera", lambda t: t.float()),
+        "tensors.obs_camera",
+        "torch.int32, got",
+    ),
+    "a wrong shape": (
+        _tensor("position", lambda t: t[:, :2]),
+        "tensors.position",
+        "must be (",
+    ),
+    "observations that disagree in length": (
+        _tensor("obs_radiance", lambda t: t[:-1]),
+        "tensors.obs_radiance",
+        "must be (",
+    ),
+    "offsets that do not end at the observations": (
+        _tensor("obs_offsets", lambda t: torch.cat([t[:-1], t[-1:] + 5])),
+        "tensors.obs_offsets",
+        "must rise from 0",
+    ),
+    "offsets that fall": (
+        _tensor("obs_offsets", lambda t: torch.cat([t[:1], t[2:3], t[1:2], t[3:]])),
+        "tensors.obs_offsets",
+        "must rise from 0",
+    ),
+    "a camera index past the cameras": (
+        _tensor("obs_camera", lambda t: torch.where(torch.arange(len(t)) == 7, 3, t).int()),
+        "tensors.obs_camera",
+        "camera indices are 0..2",
+    ),
+    "an object index past the objects": (
+        _tensor("object_id", lambda t: torch.where(torch.arange(len(t)) == 0, 7, t).int()),
+        "tensors.object_id",
+        "object indices are 0..6",
+    ),
+    "a highlight code that does not exist": (
+        _tensor(
+            "obs_highlight", lambda t: torch.where(torch.arange(len(t)) == 0, 9, t).to(t.dtype)
+        ),
+        "tensors.obs_highlight",
+        "highlight codes",
+    ),
+    "a pixel outside its image": (
+        _tensor("obs_pixel", lambda t: torch.where(torch.arange(len(t))[:, None] == 0, 1e6, t)),
+        "tensors.obs_pixel",
+        "outside their image",
+    ),
+    "a view pixel owned by no point": (
+        _resealed(lambda p: p["views"][0]["point"].view(-1).__setitem__(0, 10**8)),
+        "views[0].point",
+        "point indices",
+    ),
+    "names that are not a list": (
+        _resealed(lambda p: p.__setitem__("camera_names", "cam0")),
+        "camera_names",
+        "must be a list of names",
+    ),
+    "a changed value (checksum)": (
+        lambda p: p["tensors"].__setitem__("obs_denoised", _add_one(p["tensors"]["obs_denoised"])),
+        "checksum",
+        "the file is damaged",
+    ),
+    "an object that would run code": (
+        lambda p: p.__setitem__("info", {"evil": Evil()}),
+        "",
+        "not loaded: unpickling them could run code",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGED))
+def test_load_refuses_a_damaged_file_naming_the_field(cornell_points, tmp_path, case):
+    change, field, message = DAMAGED[case]
+    path = cornell_points.save(tmp_path / "points.pt")
+    payload = torch.load(path, weights_only=True)
+    change(payload)
+    torch.save(payload, path)
+    with pytest.raises(InputError) as info:
+        DRPoints.load(path)
+    assert f"{path}: {field}" in str(info.value) if field else str(path) in str(info.value)
+    assert message in str(info.value), str(info.value)
+
+
+def test_load_refuses_a_file_with_a_flipped_byte_anywhere(cornell_points, tmp_path):
+    path = cornell_points.save(tmp_path / "points.pt")
+    raw = path.read_bytes()
+    for position in range(97, len(raw), len(raw) // 23):
+        damaged = bytearray(raw)
+        damaged[position] ^= 0x10
+        path.write_bytes(bytes(damaged))
+        with pytest.raises(InputError, match=r"points\.pt"):
+            DRPoints.load(path)
 
 
 def test_save_is_atomic(cornell_points, tmp_path, monkeypatch):

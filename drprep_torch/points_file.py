@@ -1,0 +1,253 @@
+"""The DRPoints file: one ``torch.save`` archive, loaded with ``weights_only`` and checked whole.
+
+A file holds the format name and version, the scene's content hash, the names, every tensor and
+a SHA-256 checksum over all of them. Loading refuses, as :class:`InputError` naming the file
+and the field, anything a later stage would trip over: a missing or extra tensor, a dtype or
+shape that disagrees with the others, offsets that do not partition the observations, an index
+past its table (camera, object, point, pixel), or a checksum that does not match (a flipped
+byte). No code runs from a file: ``torch.load(weights_only=True)`` unpickles tensors and plain
+containers only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+import zipfile
+from pathlib import Path
+
+import torch
+
+from ._atomic import atomic_file
+from .errors import InputError, shown
+
+#: Bumped whenever the saved layout changes; other versions are refused, not misread.
+FORMAT_VERSION = 2
+FORMAT_NAME = "drprep_torch.DRPoints"
+
+#: Per-point tensors: name -> (dtype, trailing shape, with "L" for the number of lights).
+POINT_TENSORS = {
+    "position": (torch.float32, (3,)),
+    "normal": (torch.float32, (3,)),
+    "object_id": (torch.int32, ()),
+    "primitive_id": (torch.int32, ()),
+    "light_visibility": (torch.float32, ("L",)),
+    "irradiance": (torch.float32, ("L", 3)),
+    "score": (torch.float32, ()),
+    "selected": (torch.bool, ()),
+}
+#: Per-observation tensors, likewise.
+OBSERVATION_TENSORS = {
+    "obs_camera": (torch.int32, ()),
+    "obs_pixel": (torch.float32, (2,)),
+    "obs_radiance": (torch.float32, (3,)),
+    "obs_noisy": (torch.bool, ()),
+    "obs_highlight": (torch.uint8, ()),
+    "obs_mixed": (torch.bool, ()),
+    "obs_denoised": (torch.float32, (3,)),
+}
+#: Per-camera tensors, likewise.
+CAMERA_TENSORS = {
+    "camera_to_world": (torch.float32, (4, 4)),
+    "intrinsics": (torch.float32, (4,)),
+}
+#: Per-pixel buffers of each camera view: name -> (dtype, trailing shape after (H, W)).
+VIEW_TENSORS = {
+    "object_id": (torch.int32, ()),
+    "primitive_id": (torch.int32, ()),
+    "position": (torch.float32, (3,)),
+    "normal": (torch.float32, (3,)),
+    "point": (torch.int32, ()),
+    "radiance": (torch.float32, (3,)),
+    "valid": (torch.bool, ()),
+}
+_NAMES = ("object_names", "camera_names", "light_names")
+
+
+def checksum(tensors: dict[str, torch.Tensor], views: list[dict], meta: dict) -> str:
+    """SHA-256 over every tensor's name, dtype, shape and bytes, and the metadata."""
+    h = hashlib.sha256()
+
+    def add(name: str, t: torch.Tensor) -> None:
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
+        h.update(t.detach().cpu().contiguous().view(torch.uint8).reshape(-1).numpy())
+
+    for name in sorted(tensors):
+        add(name, tensors[name])
+    for c, view in enumerate(views):
+        for name in sorted(view):
+            add(f"views[{c}].{name}", view[name])
+    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def save_points(path: Path, tensors: dict, views: list[dict], meta: dict) -> Path:
+    """Write one DRPoints file atomically.
+
+    Args:
+        tensors: every tensor of :data:`POINT_TENSORS`, :data:`OBSERVATION_TENSORS`,
+            :data:`CAMERA_TENSORS` and ``obs_offsets``.
+        views: per camera, the tensors of :data:`VIEW_TENSORS`.
+        meta: ``scene_hash``, the three name lists and ``info``.
+    """
+    tensors = {k: t.detach().cpu().contiguous() for k, t in tensors.items()}
+    views = [{k: t.detach().cpu().contiguous() for k, t in v.items()} for v in views]
+    payload = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        **meta,
+        "tensors": tensors,
+        "views": views,
+        "checksum": checksum(tensors, views, meta),
+    }
+    path = Path(path)
+    with atomic_file(path) as tmp:
+        torch.save(payload, tmp)
+    return path
+
+
+def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict, list, dict]:
+    """Read and check a DRPoints file: ``(tensors, views, meta)`` as :func:`save_points` took.
+
+    Raises:
+        InputError: as the module says, naming ``path`` and the field.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "", "points file not found")
+    if not zipfile.is_zipfile(path):
+        raise InputError(path, "", "not a DRPoints file (not a torch archive)")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:  # what weights_only refuses
+        raise InputError(
+            path,
+            "",
+            "not a DRPoints file: it holds objects other than tensors (not loaded: "
+            "unpickling them could run code)",
+        ) from exc
+    except Exception as exc:  # torch raises zip and pickle errors of many types
+        raise InputError(path, "", f"not a readable DRPoints file ({shown(str(exc))})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT_NAME:
+        raise InputError(path, "format", "not a DRPoints file")
+    if payload.get("version") != FORMAT_VERSION:
+        raise InputError(
+            path,
+            "version",
+            f"written in format version {shown(payload.get('version'))}, this drprep_torch "
+            f"reads version {FORMAT_VERSION}: run `drprep preprocess` again",
+        )
+    meta = {"scene_hash": payload.get("scene_hash"), "info": payload.get("info", {})}
+    meta.update({name: payload.get(name) for name in _NAMES})
+    tensors, views = payload.get("tensors"), payload.get("views")
+    _check_layout(path, tensors, views, meta)
+    if payload.get("checksum") != checksum(tensors, views, meta):
+        raise InputError(
+            path,
+            "checksum",
+            "does not match the file's contents: the file is damaged (a changed byte) or was "
+            "edited; run `drprep preprocess` again",
+        )
+    _check_indices(path, tensors, views, meta)
+    if scene_hash is not None and meta["scene_hash"] != scene_hash:
+        raise InputError(
+            path,
+            "scene_hash",
+            f"made from another scene (hash {meta['scene_hash'][:12]}…, this scene is "
+            f"{scene_hash[:12]}…): the cache is stale, run `drprep preprocess` again",
+        )
+    if torch.device(map_location) != torch.device("cpu"):
+        tensors = {k: t.to(map_location) for k, t in tensors.items()}
+        views = [{k: t.to(map_location) for k, t in v.items()} for v in views]
+    return tensors, views, meta
+
+
+def _check_layout(path: Path, tensors: object, views: object, meta: dict) -> None:
+    """Every tensor present, none extra, with the dtype and shape the others imply."""
+    for name in _NAMES:
+        names = meta[name]
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise InputError(path, name, f"must be a list of names, got {shown(names)}")
+    if not isinstance(meta["scene_hash"], str):
+        raise InputError(path, "scene_hash", f"must be a string, got {shown(meta['scene_hash'])}")
+    if not isinstance(meta["info"], dict):
+        raise InputError(path, "info", f"must be a mapping, got {shown(meta['info'])}")
+    if not isinstance(tensors, dict):
+        raise InputError(path, "tensors", f"must be a mapping of tensors, got {shown(tensors)}")
+    expected = {**POINT_TENSORS, **OBSERVATION_TENSORS, **CAMERA_TENSORS}
+    expected["obs_offsets"] = (torch.int64, ())
+    _same_keys(path, "tensors", tensors, expected)
+    n = int(tensors["position"].shape[0]) if tensors["position"].ndim else 0
+    m = int(tensors["obs_camera"].shape[0]) if tensors["obs_camera"].ndim else 0
+    sizes = {"L": len(meta["light_names"])}
+    leading = {**dict.fromkeys(POINT_TENSORS, n), **dict.fromkeys(OBSERVATION_TENSORS, m)}
+    leading.update(dict.fromkeys(CAMERA_TENSORS, len(meta["camera_names"])), obs_offsets=n + 1)
+    for name, (dtype, trailing) in expected.items():
+        shape = (leading[name], *(sizes.get(d, d) for d in trailing))
+        _check_tensor(path, f"tensors.{name}", tensors[name], dtype, shape)
+    if not isinstance(views, list) or len(views) != len(meta["camera_names"]):
+        raise InputError(
+            path,
+            "views",
+            f"must hold one view per camera ({len(meta['camera_names'])}), got {shown(views)}",
+        )
+    for c, view in enumerate(views):
+        where = f"views[{c}]"
+        if not isinstance(view, dict):
+            raise InputError(path, where, f"must be a mapping of tensors, got {shown(view)}")
+        _same_keys(path, where, view, VIEW_TENSORS)
+        if not (isinstance(view["object_id"], torch.Tensor) and view["object_id"].ndim == 2):
+            raise InputError(path, f"{where}.object_id", "must be an (H, W) tensor")
+        h, w = view["object_id"].shape
+        for name, (dtype, trailing) in VIEW_TENSORS.items():
+            _check_tensor(path, f"{where}.{name}", view[name], dtype, (h, w, *trailing))
+
+
+def _same_keys(path: Path, where: str, found: dict, expected: dict) -> None:
+    missing = sorted(set(expected) - set(found))
+    extra = sorted(str(k) for k in set(found) - set(expected))
+    if missing or extra:
+        parts = [f"missing {', '.join(missing)}"] if missing else []
+        parts += [f"unexpected {shown(extra)}"] if extra else []
+        raise InputError(path, where, f"{'; '.join(parts)}: not a complete DRPoints file")
+
+
+def _check_tensor(path: Path, where: str, t: object, dtype: torch.dtype, shape: tuple) -> None:
+    if not isinstance(t, torch.Tensor):
+        raise InputError(path, where, f"must be a tensor, got {shown(t)}")
+    if t.dtype != dtype or tuple(t.shape) != shape:
+        raise InputError(path, where, f"must be {shape} {dtype}, got {tuple(t.shape)} {t.dtype}")
+
+
+def _check_indices(path: Path, tensors: dict, views: list[dict], meta: dict) -> None:
+    """Offsets partition the observations; every index lies inside the table it indexes."""
+    n, m = tensors["position"].shape[0], tensors["obs_camera"].shape[0]
+    offsets = tensors["obs_offsets"]
+    if int(offsets[0]) != 0 or int(offsets[-1]) != m or bool((offsets[1:] < offsets[:-1]).any()):
+        raise InputError(
+            path,
+            "tensors.obs_offsets",
+            f"must rise from 0 to the {m} observations, got {shown(offsets.tolist())}",
+        )
+
+    def within(where: str, t: torch.Tensor, low: int, high: int, what: str) -> None:
+        if t.numel() and (int(t.min()) < low or int(t.max()) >= high):
+            raise InputError(
+                path,
+                where,
+                f"holds {int(t.min())}..{int(t.max())}, but {what} are {low}..{high - 1}",
+            )
+
+    cameras, objects = len(meta["camera_names"]), len(meta["object_names"])
+    within("tensors.obs_camera", tensors["obs_camera"], 0, cameras, "camera indices")
+    within("tensors.object_id", tensors["object_id"], 0, objects, "object indices")
+    within("tensors.obs_highlight", tensors["obs_highlight"], 0, 3, "highlight codes")
+    camera = tensors["obs_camera"].long()
+    pixel = tensors["obs_pixel"]
+    size = torch.tensor([[v["object_id"].shape[1], v["object_id"].shape[0]] for v in views])
+    size = size.reshape(-1, 2).to(pixel.dtype)[camera]
+    if not bool(torch.isfinite(pixel).all()) or bool(((pixel < 0) | (pixel > size)).any()):
+        raise InputError(path, "tensors.obs_pixel", "holds coordinates outside their image")
+    for c, view in enumerate(views):
+        within(f"views[{c}].point", view["point"], -1, n, "point indices (or -1)")
