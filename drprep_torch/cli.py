@@ -24,19 +24,20 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from .denoising import denoised_images, observation_masks
+from .denoising import observation_masks
 from .errors import InputError, resolved, shown
 from .formation import FormationConfig
 from .imageio import write_exr, write_mask_png
 from .lighting import LightSamplingConfig
 from .output_folder import check_output_folder, output_folder, sweep_stale
 from .pipeline import PreprocessConfig, preprocess
+from .progress import progress_bar
 from .raytracing import DEFAULT_CHUNK_RAYS
-from .report import build_report, write_report
+from .report import build_report, camera_regions, write_report
 from .scene_yaml import load_scene
 from .selection import SelectionConfig, selected_mask
 
-POINTS_FILE = "points.pt"
+POINTS_FILE = "points.safetensors"
 #: Longest error message printed for an unexpected ValueError (its text may hold arrays).
 MAX_MESSAGE = 500
 
@@ -46,8 +47,12 @@ def run_preprocess(
     out: str | Path,
     config: PreprocessConfig | None = None,
     progress: bool | None = None,
+    keep_views: bool = False,
 ) -> dict:
     """Load a scene, preprocess it and write ``out/`` (points, masks, report).
+
+    ``keep_views`` also saves every camera's per-pixel buffers in the points file (needed to
+    run the multi-view stages again from the file; the Dataset needs none).
 
     ``out`` is checked against the scene's inputs before any ray is traced, and temporaries
     that killed runs left beside it are swept.
@@ -64,33 +69,39 @@ def run_preprocess(
     points = preprocess(scene, config, progress=progress)
     processed = time.perf_counter()
     with output_folder(out) as tmp:
-        points.save(tmp / POINTS_FILE)
+        points.save(tmp / POINTS_FILE, views=keep_views)
         multi_view = config is None or config.multi_view
-        images = denoised_images(points) if multi_view else None
-        _write_images(tmp, scene, points, images)
+        regions = _write_images(tmp, scene, points, multi_view, progress)
         written = time.perf_counter()
         timings = {"load": loaded - start, "write": written - processed, "total": written - start}
-        report = build_report(scene, points, timings, images)
+        report = build_report(scene, points, timings, regions)
         write_report(tmp / "report.json", report)
     return report
 
 
-def _write_images(folder: Path, scene, points, images) -> None:
-    """Masks per camera (direct light; noise and highlights after denoising) and the
-    denoised radiance images (``images``, None when the multi-view stages did not run)."""
+def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> dict | None:
+    """Masks per camera (direct light; noise and highlights after denoising) and, after the
+    multi-view stages, the denoised radiance images and their region statistics, camera by
+    camera (one image in memory at a time)."""
+    regions = {} if multi_view else None
+    bar = progress_bar(len(scene.cameras), "write", "camera", progress)
     for c, (name, view) in enumerate(zip(scene.camera_names, points.views, strict=True)):
         write_mask_png(folder / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
         if "selection" in points.info:
             write_mask_png(
                 folder / "masks" / f"selected_{name}.png", selected_mask(points, c).numpy()
             )
-        if images is None:
-            continue
-        noisy, highlight = observation_masks(points, c)
-        # As the paper's Fig. 9: direct-lit pixels white, noisy ones black.
-        write_mask_png(folder / "masks" / f"noisy_{name}.png", (view.direct & ~noisy).numpy())
-        write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())
-        write_exr(folder / "denoised" / f"{name}.exr", images[c].cpu().numpy())
+        if multi_view:
+            noisy, highlight = observation_masks(points, c)
+            # As the paper's Fig. 9: direct-lit pixels white, noisy ones black.
+            write_mask_png(folder / "masks" / f"noisy_{name}.png", (view.direct & ~noisy).numpy())
+            write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())
+            image = points.paint(c, points.obs_denoised, view.radiance.clone())
+            write_exr(folder / "denoised" / f"{name}.exr", image.cpu().numpy())
+            regions[name] = camera_regions(scene, points, c, image)
+        bar.update()
+    bar.close()
+    return regions
 
 
 def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
@@ -303,6 +314,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after point formation (no noise, highlight or denoising stages)",
     )
     pre.add_argument(
+        "--keep-views",
+        action="store_true",
+        help="also save each camera's per-pixel buffers in the points file (~37 bytes a pixel)",
+    )
+    pre.add_argument(
         "--fraction",
         type=_FRACTION,
         default=None,
@@ -354,7 +370,9 @@ def _run(args: argparse.Namespace) -> None:
         return
     config = _preprocess_config(args)
     progress = True if args.progress else False if args.no_progress else None
-    report = run_preprocess(args.config, args.out, config, progress=progress)
+    report = run_preprocess(
+        args.config, args.out, config, progress=progress, keep_views=args.keep_views
+    )
     counts = report["counts"]
     print(
         f"{counts['points']} points, {counts['observations']} observations from "

@@ -152,7 +152,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.num_points = points.num_points
         self.num_cameras = len(points.views)
         self.camera_names = list(points.camera_names)
-        self.image_shapes = [tuple(view.shape) for view in points.views]
+        self.image_shapes = [(h, w) for w, h in points.image_sizes.tolist()]
         self.object_names = list(points.object_names)
         self._table = _sample_table(points, self.weights).to(self.device)
         # Views of the one table, no copies.

@@ -14,11 +14,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
+from . import neighbour_kernels
 from .colour import luminance
 from .errors import is_real, require
-from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods
+from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
 from .points import DRPoints
 
 
@@ -80,42 +82,77 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
         other surfaces its pixel covers, as a clean render of that pixel does.
     """
     config = config or DenoiseConfig()
-    table = PixelTable.of(points)
-    pixel_weight = _outlier_weights(points, table, config)
-    numerator = torch.zeros(points.num_points, 3)
-    denominator = torch.zeros(points.num_points)
-    centres = points.camera_to_world[:, :3, 3]
+    tables = NeighbourTables.of(points, config.neighbourhood)
+    # Noisy observations count less, highlights not at all, as neighbours.
+    weight = torch.ones(points.num_observations, device=points.device)
+    weight[points.obs_noisy] = config.noisy_weight
+    weight[points.obs_highlight > 0] = 0.0
     # Direct irradiance (luminance of the sum over lights) of each point: the edge-stopping key.
     log_irradiance = torch.log(luminance(points.irradiance.sum(dim=1)).clamp(min=1e-30))
-    for nb in neighbourhoods(points, table, config.neighbourhood):
-        rows, slots = torch.nonzero(nb.mask, as_tuple=True)  # only real neighbours
-        pixel, point = nb.pixel[rows, slots], nb.point[rows]
-        camera = points.obs_camera[nb.observation[rows]].long()
-        normal = table.normal[pixel]
-        to_camera = centres[camera] - table.position[pixel]
-        cos_view = (normal * to_camera).sum(-1) * torch.rsqrt((to_camera**2).sum(-1))
-        cos_normal = (normal * points.normal[point]).sum(-1)
-        owner = table.owner[pixel]
-        exponent = nb.distance[rows, slots] / config.distance_scale
-        exponent += torch.arccos(cos_view.clamp(-1, 1)) / config.view_angle_scale
-        exponent += torch.arccos(cos_normal.clamp(-1, 1)) / config.normal_angle_scale
-        exponent += (log_irradiance[owner] - log_irradiance[point]).abs() / config.irradiance_scale
-        weight = torch.exp(-exponent) * pixel_weight[pixel]
-        numerator.index_add_(0, point, table.radiance[pixel] * weight[:, None])
-        denominator.index_add_(0, point, weight)
-    value = numerator / denominator.clamp(min=1e-30)[:, None]
+    if points.device.type == "cpu":
+        numerator, denominator = _weighted_average_kernel(
+            points, tables, config, weight, log_irradiance
+        )
+    else:
+        numerator, denominator = weighted_average_torch(
+            points, tables, config, weight, log_irradiance
+        )
+    value = (numerator / denominator.clamp(min=1e-300)[:, None]).float()
     averaged = (denominator > 0)[points.obs_point] & (points.obs_highlight == 0)
     denoised = torch.where(averaged[:, None], value[points.obs_point], points.obs_radiance)
     return points.replace(obs_denoised=denoised)
 
 
-def _outlier_weights(points: DRPoints, table: PixelTable, config: DenoiseConfig) -> torch.Tensor:
-    """``(P,) float32`` weight factor of each pixel as a neighbour: noisy or highlight
-    observations' pixels count less or not at all."""
-    weight = torch.ones(table.owner.shape[0])
-    weight[table.observation[points.obs_noisy]] = config.noisy_weight
-    weight[table.observation[points.obs_highlight > 0]] = 0.0
-    return weight
+def view_weight(points: DRPoints, config: DenoiseConfig) -> torch.Tensor:
+    """``(M,) float32`` ``exp(-theta_view / view_angle_scale)`` of each observation as a
+    neighbour: theta_view between its point's normal and the direction to its camera (a
+    neighbour pixel lies in the window of its own camera)."""
+    point = points.obs_point
+    centre = points.camera_to_world[points.obs_camera.long(), :3, 3]
+    to_camera = torch.nn.functional.normalize(centre - points.position[point], dim=1)
+    cos_view = (points.normal[point] * to_camera).sum(dim=1)
+    return torch.exp(-torch.arccos(cos_view.clamp(-1, 1)) / config.view_angle_scale)
+
+
+def _weighted_average_kernel(points, tables, config, weight, log_irradiance):
+    def array(t: torch.Tensor, dtype=np.float32) -> np.ndarray:
+        return np.ascontiguousarray(t.numpy(), dtype=dtype)
+
+    numerator, denominator = neighbour_kernels.weighted_average(
+        *tables.kernel_arguments(),
+        array(points.normal),
+        array(log_irradiance),
+        array(points.obs_radiance),
+        array(weight),
+        config.neighbourhood.window,
+        config.neighbourhood.max_neighbours,
+        1.0 / config.distance_scale,
+        1.0 / config.normal_angle_scale,
+        1.0 / config.irradiance_scale,
+    )
+    return torch.from_numpy(numerator), torch.from_numpy(denominator)
+
+
+def weighted_average_torch(points, tables, config, weight, log_irradiance):
+    """The weighted sums of :func:`denoise` in plain torch (any device), a block of points at
+    a time: ``numerator (N, 3) float64`` and ``denominator (N,) float64``; ``weight`` is the
+    per-observation factor (:func:`view_weight` times the noise flags' weight)."""
+    n, device = points.num_points, points.device
+    numerator = torch.zeros(n, 3, dtype=torch.float64, device=device)
+    denominator = torch.zeros(n, dtype=torch.float64, device=device)
+    step = config.neighbourhood.chunk_points
+    for first in range(0, n, step):
+        nb = gather(tables, config.neighbourhood, first, min(first + step, n))
+        their = points.obs_point[nb.observation]
+        cos_normal = (points.normal[their] * points.normal[nb.point]).sum(-1)
+        exponent = nb.distance / config.distance_scale
+        exponent = exponent + torch.arccos(cos_normal.clamp(-1, 1)) / config.normal_angle_scale
+        change = (log_irradiance[their] - log_irradiance[nb.point]).abs()
+        exponent = exponent + change / config.irradiance_scale
+        w = (torch.exp(-exponent.double()) * weight[nb.observation]).double()
+        numerator.index_add_(0, nb.point, points.obs_radiance[nb.observation].double() * w[:, None])
+        denominator.index_add_(0, nb.point, w)
+    return numerator, denominator
 
 
 def denoised_images(points: DRPoints) -> list[torch.Tensor]:

@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 import kornia
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from .cameras import Camera
 from .errors import is_count, require
 from .lighting import LightSamplingConfig, direct_illumination, light_geometries
 from .points import CameraView, DRPoints
+from .progress import progress_bar
 from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer
 from .scene import Scene
 from .visibility import NewPoints, claim_pixels
@@ -121,7 +121,7 @@ def form_points(
     total = 2 * len(scene.cameras)
     with (
         RayTracer(scene, config.chunk_rays, config.threads) as tracer,
-        tqdm(total=total, desc="points", unit="step", disable=_disable(progress)) as bar,
+        progress_bar(total, "points", "step", progress) as bar,
     ):
         start = time.perf_counter()
         buffers = _trace_cameras(tracer, scene)
@@ -151,10 +151,6 @@ def form_points(
             },
         }
     return points
-
-
-def _disable(progress: bool | None) -> bool | None:
-    return None if progress is None else not progress
 
 
 #: Pixels per primary-ray task: tasks of all cameras run on the tracer's threads.
@@ -348,6 +344,9 @@ def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> D
         views=views,
         camera_to_world=t(np.stack([c.to_world for c in scene.cameras]), torch.float32),
         intrinsics=t(np.array([[c.fx, c.fy, c.cx, c.cy] for c in scene.cameras]), torch.float32),
+        image_sizes=torch.tensor(
+            [[c.width, c.height] for c in scene.cameras], dtype=torch.int64
+        ).reshape(-1, 2),
         object_names=scene.object_names,
         camera_names=scene.camera_names,
         light_names=scene.light_names,

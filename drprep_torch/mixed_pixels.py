@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import torch
 
 from .errors import is_real, require
+from .neighbourhoods import observation_pixels
 from .points import CameraView, DRPoints
 
 
@@ -60,11 +61,10 @@ def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -
 
 def detect_mixed(points: DRPoints, config: MixedPixelConfig | None = None) -> DRPoints:
     """Flag ``obs_mixed``: the observation's pixel is mixed."""
-    flags = torch.zeros(points.num_observations, dtype=torch.bool)
-    for c, view in enumerate(points.views):
-        index, row, column = points.observations_in(c)
-        flags[index] = mixed_pixel_mask(view, config)[row, column]
-    return points.replace(obs_mixed=flags)
+    masks = torch.cat([mixed_pixel_mask(view, config).reshape(-1) for view in points.views])
+    offset = torch.zeros(len(points.views) + 1, dtype=torch.int64)
+    offset[1:] = torch.cumsum(points.image_sizes[:, 0] * points.image_sizes[:, 1], 0)
+    return points.replace(obs_mixed=masks[observation_pixels(points, offset)])
 
 
 class DetectMixedPixels:

@@ -12,11 +12,14 @@ The mean over the sub-samples is the mixed observation's value.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
-from .denoising import denoised_images
+from . import neighbour_kernels
 from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
+from .neighbourhoods import MAX_FOOTPRINT_STRETCH, NeighbourhoodConfig, NeighbourTables
 from .points import DRPoints
 from .raytracing import HIT_LIGHT, HIT_NONE, RayTracer
 from .scene import AreaLight, Scene
@@ -66,14 +69,15 @@ def reconstruct_mixed(
     if targets.numel() == 0:
         return points
     denoised = points.obs_denoised.clone()
-    images = denoised_images(points)
     sub = subpixel_pattern(samples)  # (S, 2)
+    lookup = _OtherCameras.of(points)
     with RayTracer(scene) as tracer:
         for c, camera in enumerate(scene.cameras):
             index, _, _ = points.observations_in(c)
             mine = index[points.obs_mixed[index] & (points.obs_highlight[index] == 0)]
             if mine.numel() == 0:
                 continue
+            image = points.paint(c, points.obs_denoised, points.views[c].radiance.clone())
             xy = points.obs_pixel[mine].floor().numpy().astype(np.float64)
             pixels = (xy[:, None, :] + sub[None]).reshape(-1, 2)
             origins, directions = camera.rays(pixels)
@@ -82,7 +86,7 @@ def reconstruct_mixed(
                 points,
                 scene,
                 c,
-                images[c],
+                image,
                 xy,
                 sub,
                 hits,
@@ -93,10 +97,85 @@ def reconstruct_mixed(
             # Where another camera sees a sub-sample's surface spot, its denoised pixel there
             # is the better value: at grazing angles this camera's window cannot resolve the
             # footprint's length along the view.
-            other, seen = _other_camera_values(points, scene, c, images, hits)
+            other, seen = lookup.values(points, c, mine, hits, len(sub))
             values = np.where(seen[..., None], other, values).reshape(len(xy), len(sub), 3)
             denoised[mine] = torch.from_numpy(values.mean(axis=1).astype(np.float32))
     return points.replace(obs_denoised=denoised)
+
+
+#: Other cameras asked for a sub-sample's value: every camera up to this many, else the ones
+#: that see the observation's point with the smallest footprint.
+MAX_OTHER_CAMERAS = 8
+
+
+@dataclass
+class _OtherCameras:
+    """The tables the other-camera lookup reads (the observation map and the cameras)."""
+
+    obs_map: np.ndarray
+    cam_offset: np.ndarray
+    rotation: np.ndarray
+    centre: np.ndarray
+    intrinsics: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    visit: torch.Tensor
+
+    @classmethod
+    def of(cls, points: DRPoints) -> _OtherCameras:
+        tables = NeighbourTables.of(points, NeighbourhoodConfig())
+        to_world = points.camera_to_world.double().numpy()
+        return cls(
+            obs_map=tables.obs_map.numpy(),
+            cam_offset=tables.cam_offset.numpy(),
+            rotation=np.ascontiguousarray(to_world[:, :3, :3]),
+            centre=np.ascontiguousarray(to_world[:, :3, 3]),
+            intrinsics=points.intrinsics.double().numpy(),
+            width=tables.cam_width.numpy(),
+            height=tables.cam_height.numpy(),
+            visit=tables.visit,
+        )
+
+    def candidates(self, points: DRPoints, observations: torch.Tensor) -> np.ndarray:
+        """``(n, K) int32`` the cameras asked for each observation's sub-samples, -1 padded."""
+        cameras = len(points.camera_names)
+        if cameras <= MAX_OTHER_CAMERAS:
+            return np.tile(np.arange(cameras, dtype=np.int32), (len(observations), 1))
+        point = points.obs_point[observations]
+        first, stop = points.obs_offsets[point], points.obs_offsets[point + 1]
+        slot = first[:, None] + torch.arange(MAX_OTHER_CAMERAS)[None]
+        inside = slot < stop[:, None]
+        camera = points.obs_camera[self.visit[torch.where(inside, slot, first[:, None])]]
+        return torch.where(inside, camera, -1).int().numpy()
+
+    def values(self, points: DRPoints, c: int, observations: torch.Tensor, hits, samples: int):
+        """``(R, 3)`` the view-cosine-weighted mean of the denoised pixels of other cameras that
+        see each hit's surface spot, and ``(R,) bool`` where at least one does."""
+        rows = np.repeat(np.arange(len(observations), dtype=np.int64), samples)
+        total, weight = neighbour_kernels.other_camera_values(
+            np.ascontiguousarray(hits.position, np.float64),
+            hits.object_id.astype(np.int32),
+            np.ascontiguousarray(hits.normal, np.float32),
+            rows,
+            self.candidates(points, observations),
+            c,
+            self.rotation,
+            self.centre,
+            self.intrinsics,
+            self.width,
+            self.height,
+            self.cam_offset,
+            self.obs_map,
+            points.obs_point.numpy(),
+            points.object_id.numpy(),
+            points.position.numpy(),
+            points.normal.numpy(),
+            points.obs_denoised.numpy(),
+            _SAME_FACE_COS,
+            MAX_FOOTPRINT_STRETCH,
+        )
+        seen = weight > 0
+        return total / np.where(seen, weight, 1.0)[:, None], seen
 
 
 def _window_values(points, scene, c, image, xy, sub, hits, directions, observed, mixed_config):
@@ -142,38 +221,6 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed,
                 fallback[light & (light_id == i) & ~lit] = 0.0
     value = np.where((found & (sub_object >= 0))[..., None], value, fallback)
     return value.reshape(n * s, 3)
-
-
-def _other_camera_values(points, scene, c, images, hits):
-    """``(R, 3)`` the view-cosine-weighted mean of the denoised pixels of other cameras that
-    see each hit's surface spot (held pixel, same face, surface within two of its pixel
-    footprints), and ``(R,) bool`` where at least one does."""
-    position = hits.position.astype(np.float64)
-    total = np.zeros((len(position), 3))
-    weight = np.zeros(len(position))
-    for k, camera in enumerate(scene.cameras):
-        if k == c:
-            continue
-        view = points.views[k]
-        xy, depth = camera.project(position)
-        h, w = view.shape
-        inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
-        col = np.clip(np.floor(xy[:, 0]).astype(int), 0, w - 1)
-        row = np.clip(np.floor(xy[:, 1]).astype(int), 0, h - 1)
-        owner = view.point.numpy()[row, col]
-        same = view.object_id.numpy()[row, col] == hits.object_id
-        surface = view.position.numpy()[row, col]
-        near = np.linalg.norm(surface - position, axis=1) < 2.0 * np.maximum(depth, 0) / camera.fx
-        normal = view.normal.numpy()[row, col]
-        same &= np.abs(np.sum(normal * hits.normal, axis=1)) > _SAME_FACE_COS
-        to_camera = camera.center - position
-        cos = np.sum(normal * to_camera, axis=1) / np.linalg.norm(to_camera, axis=1)
-        ok = inside & (owner >= 0) & same & near & (hits.object_id >= 0) & (cos > 0)
-        wk = np.where(ok, cos, 0.0)
-        total += wk[:, None] * images[k].numpy()[row, col]
-        weight += wk
-    seen = weight > 0
-    return total / np.where(seen, weight, 1.0)[:, None], seen
 
 
 class ReconstructMixed:

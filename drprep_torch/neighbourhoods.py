@@ -1,21 +1,27 @@
-"""Neighbourhoods (issue 3, part 1): the pixels around each observation, in its camera.
+"""Neighbourhoods: the pixels around each point's observations, in every camera that sees it.
 
-For an observation of point ``n`` at pixel ``p`` of camera ``c``, the neighbourhood is the
-``(2w + 1)^2`` window around ``p`` in ``c``, kept where a pixel hits the same object, holds a
-direct-lit point, has a valid radiance, does not hold a mixed observation (``obs_mixed``, set by
-:mod:`drprep_torch.mixed_pixels`)
-and lies within a world radius of the point. A point's
-neighbourhood is the union over its observations, so it spans every camera that sees it.
+For an observation of point ``n`` at pixel ``p`` of camera ``c``, the window is the
+``(2w + 1)^2`` pixels around ``p`` in ``c``; a pixel of it is a neighbour when it holds an
+observation (every pixel holds at most one) of a point of the same object, that observation is
+not mixed (``obs_mixed``, set by :mod:`drprep_torch.mixed_pixels`), and that point lies within
+the world radius of ``n``. A neighbour is therefore an observation, and what the stages read of
+it (radiance, point, position, normal, irradiance) comes from the observation and point tables:
+the only per-pixel buffer is the map from pixel to observation (4 bytes a pixel).
 
-Everything is a gather from the per-camera hit buffers, concatenated into one flat table, in
-chunks of observations: no per-pixel loop, nothing quadratic in points.
+A point's neighbourhood is the union of the windows of its observations, visited best view
+first (smallest pixel footprint) until ``max_neighbours`` are gathered: the work per point is
+bounded whatever the number of cameras.
+
+Two implementations read the same :class:`NeighbourTables`: compiled kernels on the CPU
+(:mod:`drprep_torch.neighbour_kernels`) and plain torch (:func:`gather`) on any device, the
+reference the kernels are tested against.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .errors import is_count, is_real, require
@@ -27,153 +33,189 @@ MAX_FOOTPRINT_STRETCH = 4.0
 
 @dataclass(frozen=True)
 class NeighbourhoodConfig:
-    """Which pixels around an observation count as its neighbours.
+    """Which pixels around a point's observations count as its neighbours.
 
     Attributes:
         window: half-size in pixels of the window searched around each observation.
         radius_footprints: world radius, in pixel footprints at the point (mean over the
             point's cameras): neighbours farther from the point are left out.
-        chunk_observations: observations handled at once, to bound memory.
+        max_neighbours: windows are gathered, best view first, until this many neighbours
+            are found (the last window is kept whole). 160 holds three cameras' full 7x7
+            windows, so a point seen by up to three cameras keeps its whole neighbourhood.
+        chunk_points: points handled at once by the torch implementation, to bound memory.
     """
 
     window: int = 3
     radius_footprints: float = 2.5
-    chunk_observations: int = 1 << 15
+    max_neighbours: int = 160
+    chunk_points: int = 1 << 14
 
     def __post_init__(self) -> None:
         require(is_count(self.window) and self.window >= 0, "window", ">= 0", self.window)
         radius = self.radius_footprints
         require(is_real(radius) and radius > 0, "radius_footprints", "> 0", radius)
-        chunk = self.chunk_observations
-        require(is_count(chunk) and chunk >= 1, "chunk_observations", "an integer >= 1", chunk)
-
-
-@dataclass
-class PixelTable:
-    """Every camera's hit buffers as one flat table (camera after camera, row-major)."""
-
-    offset: torch.Tensor  # (C + 1,) int64, first pixel of each camera
-    width: torch.Tensor  # (C,) int64
-    height: torch.Tensor  # (C,) int64
-    object_id: torch.Tensor  # (P,) int32
-    position: torch.Tensor  # (P, 3) float32
-    normal: torch.Tensor  # (P, 3) float32
-    owner: torch.Tensor  # (P,) int64
-    radiance: torch.Tensor  # (P, 3) float32
-    valid: torch.Tensor  # (P,) bool
-    mixed: torch.Tensor  # (P,) bool, the pixel holds a mixed observation
-    observation: torch.Tensor  # (M,) int64, the pixel holding each observation
-
-    @property
-    def eligible_object(self) -> torch.Tensor:
-        """``(P,) int32`` the object a pixel can lend its radiance to as a neighbour (valid,
-        unmixed, direct-lit), -1 if none: one gather answers four questions."""
-        usable = self.valid & ~self.mixed & (self.owner >= 0)
-        return torch.where(usable, self.object_id, -1)
-
-    @classmethod
-    def of(cls, points: DRPoints) -> PixelTable:
-        views = points.views
-        sizes = torch.tensor([v.object_id.numel() for v in views])
-        offset = torch.zeros(len(views) + 1, dtype=torch.int64)
-        offset[1:] = torch.cumsum(sizes, 0)
-
-        def cat(name: str, width: int | None = None) -> torch.Tensor:
-            parts = [
-                getattr(v, name).reshape(-1, width) if width else getattr(v, name).reshape(-1)
-                for v in views
-            ]
-            return torch.cat(parts)
-
-        width = torch.tensor([v.shape[1] for v in views])
-        camera = points.obs_camera.long()
-        xy = points.obs_pixel.floor().long()
-        observation = offset[camera] + xy[:, 1] * width[camera] + xy[:, 0]
-        # Only pixels holding an observation can be neighbours, so the observations' flags
-        # are all the pixel mask needed.
-        mixed = torch.zeros(int(offset[-1]), dtype=torch.bool)
-        mixed[observation] = points.obs_mixed
-        return cls(
-            offset=offset,
-            width=width,
-            height=torch.tensor([v.shape[0] for v in views]),
-            object_id=cat("object_id"),
-            position=cat("position", 3),
-            normal=cat("normal", 3),
-            owner=cat("point").long(),
-            radiance=cat("radiance", 3),
-            valid=cat("valid"),
-            mixed=mixed,
-            observation=observation,
-        )
+        most = self.max_neighbours
+        require(is_count(most) and most >= 1, "max_neighbours", "an integer >= 1", most)
+        chunk = self.chunk_points
+        require(is_count(chunk) and chunk >= 1, "chunk_points", "an integer >= 1", chunk)
 
 
 def footprints(points: DRPoints) -> torch.Tensor:
     """``(M,) float32`` world size of a pixel at each observation (depth / f, widened for
     oblique views)."""
     camera = points.obs_camera.long()
-    position = points.position[points.obs_point]
+    point = points.obs_point
+    position = points.position[point]
     to_world = points.camera_to_world[camera]
     centre, forward = to_world[:, :3, 3], to_world[:, :3, 2]
     to_camera = centre - position
     depth = (-to_camera * forward).sum(dim=1)
     distance = torch.linalg.norm(to_camera, dim=1)
-    normal = points.normal[points.obs_point]
+    normal = points.normal[point]
     cos_view = ((normal * to_camera).sum(dim=1) / distance).clamp(min=1.0 / MAX_FOOTPRINT_STRETCH)
     return depth / points.intrinsics[camera, 0] / cos_view
 
 
-def point_radius(points: DRPoints, config: NeighbourhoodConfig) -> torch.Tensor:
-    """``(N,) float32`` world radius of each point's neighbourhood."""
-    total = torch.zeros(points.num_points).index_add_(0, points.obs_point, footprints(points))
-    return config.radius_footprints * total / points.obs_count.clamp(min=1)
+def observation_map(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every camera's pixels, camera after camera in raster order, mapped to the observation
+    each holds: ``(P,) int32`` (-1: none) and the first pixel of each camera ``(C + 1,)``."""
+    sizes = points.image_sizes.long()
+    offset = torch.zeros(len(sizes) + 1, dtype=torch.int64, device=points.device)
+    offset[1:] = torch.cumsum(sizes[:, 0] * sizes[:, 1], 0)
+    flat = observation_pixels(points, offset)
+    mapping = torch.full((int(offset[-1]),), -1, dtype=torch.int32, device=points.device)
+    mapping[flat] = torch.arange(points.num_observations, dtype=torch.int32, device=points.device)
+    return mapping, offset
+
+
+def observation_pixels(points: DRPoints, offset: torch.Tensor) -> torch.Tensor:
+    """``(M,) int64`` flat index (as in :func:`observation_map`) of each observation's pixel."""
+    camera = points.obs_camera.long()
+    xy = points.obs_pixel.floor().long()
+    return offset[camera] + xy[:, 1] * points.image_sizes[camera, 0].long() + xy[:, 0]
+
+
+@dataclass
+class NeighbourTables:
+    """What gathering neighbourhoods reads, as flat contiguous tensors on one device.
+
+    ``visit`` lists every point's observations (``offsets[n]:offsets[n + 1]``) best view first;
+    ``obs_map`` maps each camera's pixels (from ``cam_offset``) to the observation they hold.
+    """
+
+    offsets: torch.Tensor  # (N + 1,) int64
+    visit: torch.Tensor  # (M,) int64
+    obs_camera: torch.Tensor  # (M,) int32
+    obs_x: torch.Tensor  # (M,) int32, pixel column holding the observation
+    obs_y: torch.Tensor  # (M,) int32, pixel row
+    obs_point: torch.Tensor  # (M,) int64
+    obs_usable: torch.Tensor  # (M,) bool, may be a neighbour (not mixed)
+    obs_map: torch.Tensor  # (P,) int32
+    cam_offset: torch.Tensor  # (C + 1,) int64
+    cam_width: torch.Tensor  # (C,) int64
+    cam_height: torch.Tensor  # (C,) int64
+    position: torch.Tensor  # (N, 3) float32
+    object_id: torch.Tensor  # (N,) int32
+    radius: torch.Tensor  # (N,) float32, the neighbourhood's world radius
+
+    @classmethod
+    def of(cls, points: DRPoints, config: NeighbourhoodConfig) -> NeighbourTables:
+        footprint = footprints(points)
+        point = points.obs_point
+        total = torch.zeros(points.num_points, device=points.device).index_add_(0, point, footprint)
+        radius = config.radius_footprints * total / points.obs_count.clamp(min=1)
+        # Best view first within each point: sort by footprint, then (stably) by point.
+        by_footprint = torch.sort(footprint, stable=True).indices
+        visit = by_footprint[torch.sort(point[by_footprint], stable=True).indices]
+        mapping, offset = observation_map(points)
+        xy = points.obs_pixel.floor().int()
+        sizes = points.image_sizes.long()
+        return cls(
+            offsets=points.obs_offsets,
+            visit=visit,
+            obs_camera=points.obs_camera,
+            obs_x=xy[:, 0].contiguous(),
+            obs_y=xy[:, 1].contiguous(),
+            obs_point=point,
+            obs_usable=~points.obs_mixed,
+            obs_map=mapping,
+            cam_offset=offset,
+            cam_width=sizes[:, 0].contiguous(),
+            cam_height=sizes[:, 1].contiguous(),
+            position=points.position.contiguous(),
+            object_id=points.object_id,
+            radius=radius,
+        )
+
+    def kernel_arguments(self) -> tuple[np.ndarray, ...]:
+        """The tables as numpy arrays, in the order the compiled kernels take them."""
+        names = (
+            "offsets", "visit", "obs_camera", "obs_x", "obs_y", "obs_point", "obs_usable",
+            "obs_map", "cam_offset", "cam_width", "cam_height", "position", "object_id", "radius",
+        )  # fmt: skip
+        return tuple(np.ascontiguousarray(getattr(self, name).cpu().numpy()) for name in names)
 
 
 @dataclass
 class Neighbours:
-    """The neighbourhoods of a chunk of B observations, K = (2w + 1)^2 window slots each.
+    """The neighbours of a block of points, flat: R (point, neighbour) pairs.
 
     Attributes:
-        observation: ``(B,) int64`` the observations.
-        point: ``(B,) int64`` their points.
-        pixel: ``(B, K) int64`` index into the :class:`PixelTable` (0 where ``mask`` is False).
-        mask: ``(B, K) bool`` the slot is a neighbour.
-        distance: ``(B, K) float32`` world distance from the point, over its radius (<= 1).
+        point: ``(R,) int64`` the point. observation: ``(R,) int64`` the neighbour (an
+            observation). camera: ``(R,) int64`` the camera whose window holds it.
+        distance: ``(R,) float32`` its point's world distance from the point, over the radius.
+        rank: ``(R,) int64`` its place in the point's neighbourhood (0, 1, ...).
     """
 
-    observation: torch.Tensor
     point: torch.Tensor
-    pixel: torch.Tensor
-    mask: torch.Tensor
+    observation: torch.Tensor
+    camera: torch.Tensor
     distance: torch.Tensor
+    rank: torch.Tensor
 
 
-def neighbourhoods(
-    points: DRPoints,
-    table: PixelTable,
-    config: NeighbourhoodConfig,
-    observations: tuple[int, int] | None = None,
-    radius: torch.Tensor | None = None,
-) -> Iterator[Neighbours]:
-    """The neighbourhoods of all observations (or of ``observations = (first, stop)``), chunk
-    by chunk; ``radius`` is :func:`point_radius`, when the caller already has it."""
-    radius = point_radius(points, config) if radius is None else radius
+def gather(tables: NeighbourTables, config: NeighbourhoodConfig, first: int, stop: int):
+    """The neighbours of points ``first:stop``, in plain torch (any device), in the order the
+    compiled kernels visit them."""
+    device = tables.position.device
     w = config.window
-    dy, dx = torch.meshgrid(torch.arange(-w, w + 1), torch.arange(-w, w + 1), indexing="ij")
+    dy, dx = torch.meshgrid(
+        torch.arange(-w, w + 1, device=device),
+        torch.arange(-w, w + 1, device=device),
+        indexing="ij",
+    )
     dx, dy = dx.reshape(1, -1), dy.reshape(1, -1)
-    obs_point = points.obs_point
-    eligible = table.eligible_object
-    first, stop = observations or (0, points.num_observations)
-    for start in range(first, stop, config.chunk_observations):
-        obs = torch.arange(start, min(start + config.chunk_observations, stop))
-        camera = points.obs_camera[obs].long()
-        point = obs_point[obs]
-        xy = points.obs_pixel[obs].floor().long()
-        x, y = xy[:, :1] + dx, xy[:, 1:] + dy
-        width, height = table.width[camera][:, None], table.height[camera][:, None]
-        inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
-        pixel = torch.where(inside, table.offset[camera][:, None] + y * width + x, 0)
-        offset = table.position[pixel] - points.position[point][:, None]
-        distance = torch.linalg.norm(offset, dim=-1) / radius[point][:, None]
-        mask = inside & (eligible[pixel] == points.object_id[point][:, None]) & (distance <= 1.0)
-        yield Neighbours(obs, point, pixel, mask, distance)
+    lo, hi = int(tables.offsets[first]), int(tables.offsets[stop])
+    obs = tables.visit[lo:hi]
+    point = tables.obs_point[obs]
+    camera = tables.obs_camera[obs].long()
+    x, y = tables.obs_x[obs].long()[:, None] + dx, tables.obs_y[obs].long()[:, None] + dy
+    width, height = tables.cam_width[camera][:, None], tables.cam_height[camera][:, None]
+    inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    pixel = torch.where(inside, tables.cam_offset[camera][:, None] + y * width + x, 0)
+    neighbour = tables.obs_map[pixel].long()
+    ok = inside & (neighbour >= 0)
+    neighbour = neighbour.clamp(min=0)
+    ok &= tables.obs_usable[neighbour]
+    their_point = tables.obs_point[neighbour]
+    ok &= tables.object_id[their_point] == tables.object_id[point][:, None]
+    offset = tables.position[their_point] - tables.position[point][:, None]
+    distance = torch.linalg.norm(offset, dim=-1) / tables.radius[point][:, None]
+    ok &= distance <= 1.0
+    # A window is gathered while fewer than max_neighbours were found before it.
+    found = ok.sum(dim=1)
+    before = torch.cumsum(found, 0) - found
+    segment = tables.offsets[point] - lo
+    start_of_point = (torch.cumsum(found, 0) - found)[segment]
+    ok &= ((before - start_of_point) < config.max_neighbours)[:, None]
+    rows, slots = torch.nonzero(ok, as_tuple=True)
+    rank_in_block = torch.arange(rows.numel(), device=device)
+    counts = torch.bincount(point[rows] - first, minlength=stop - first)
+    starts = torch.cumsum(counts, 0) - counts
+    return Neighbours(
+        point=point[rows],
+        observation=neighbour[rows, slots],
+        camera=camera[rows],
+        distance=distance[rows, slots],
+        rank=rank_in_block - starts[point[rows] - first],
+    )

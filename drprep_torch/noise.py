@@ -20,12 +20,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
+from . import neighbour_kernels
 from .colour import luminance
 from .errors import is_count, is_real, require
 from .light_geometry import LightGeometry
-from .neighbourhoods import NeighbourhoodConfig, PixelTable, neighbourhoods, point_radius
+from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
 from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
 from .scene import AreaLight, Light, PointLight
 
@@ -76,30 +78,43 @@ class NoiseConfig:
         require(is_count(count) and count >= 0, "min_neighbours", "an integer >= 0", count)
 
 
-#: Points whose neighbourhoods are summarised at once: bounds the (points, C * K) matrix.
-CHUNK_POINTS = 1 << 14
+def luminance_summary(
+    points: DRPoints, tables: NeighbourTables, config: NoiseConfig, y_obs: torch.Tensor
+) -> tuple[torch.Tensor, ...]:
+    """Per point, the robust summary of its neighbourhood's luminance: median, mean and IQR of
+    the values inside the IQR fences, and their count, each ``(N,)``. Compiled on the CPU,
+    plain torch elsewhere (:func:`luminance_summary_torch`, the reference)."""
+    if points.device.type != "cpu":
+        return luminance_summary_torch(points, tables, config, y_obs)
+    median, mean, iqr, good = neighbour_kernels.luminance_summary(
+        *tables.kernel_arguments(),
+        np.ascontiguousarray(y_obs.numpy(), dtype=np.float32),
+        config.neighbourhood.window,
+        config.neighbourhood.max_neighbours,
+        float(config.fence),
+    )
+    return tuple(torch.from_numpy(a) for a in (median, mean, iqr, good))
 
 
-def neighbourhood_luminance(
-    points: DRPoints,
-    table: PixelTable,
-    config: NoiseConfig,
-    first: int,
-    stop: int,
-    radius: torch.Tensor,
-) -> torch.Tensor:
-    """``(stop - first, C * K) float32`` the neighbourhood luminance of points
-    ``first:stop``, NaN-padded (C cameras side by side, K window slots each)."""
-    y_table = luminance(table.radiance)
-    slots = (2 * config.neighbourhood.window + 1) ** 2
-    values = torch.full((stop - first, len(points.views) * slots), float("nan"))
-    span = (int(points.obs_offsets[first]), int(points.obs_offsets[stop]))
-    for nb in neighbourhoods(points, table, config.neighbourhood, span, radius):
-        camera = points.obs_camera[nb.observation].long()
-        y = torch.where(nb.mask, y_table[nb.pixel], float("nan"))
-        columns = camera[:, None] * slots + torch.arange(slots)[None]
-        values[(nb.point - first)[:, None], columns] = y
-    return values
+def luminance_summary_torch(
+    points: DRPoints, tables: NeighbourTables, config: NoiseConfig, y_obs: torch.Tensor
+) -> tuple[torch.Tensor, ...]:
+    """:func:`luminance_summary` in plain torch, a block of points at a time."""
+    n, device = points.num_points, points.device
+    out = [torch.full((n,), float("nan"), device=device) for _ in range(3)]
+    good = torch.zeros(n, dtype=torch.int64, device=device)
+    step = config.neighbourhood.chunk_points
+    width = config.neighbourhood.max_neighbours + (2 * config.neighbourhood.window + 1) ** 2
+    for first in range(0, n, step):
+        stop = min(first + step, n)
+        nb = gather(tables, config.neighbourhood, first, stop)
+        values = torch.full((stop - first, width), float("nan"), device=device)
+        values[nb.point - first, nb.rank] = y_obs[nb.observation]
+        summary = _robust_summary(values, config.fence)
+        for target, value in zip(out, summary[:3], strict=True):
+            target[first:stop] = value
+        good[first:stop] = summary[3]
+    return (*out, good)
 
 
 def detect_noise(
@@ -108,39 +123,31 @@ def detect_noise(
     """Fill ``obs_noisy`` and ``obs_highlight``.
 
     Args:
-        points: DRPoints with their camera views and ``obs_mixed`` set
-            (:func:`drprep_torch.mixed_pixels.detect_mixed`): mixed observations' pixels are
-            left out of the neighbourhoods.
+        points: DRPoints with ``obs_mixed`` set (:func:`drprep_torch.mixed_pixels.detect_mixed`):
+            mixed observations are left out of the neighbourhoods.
         lights: the scene's lights, in the order of ``points.light_names``.
         config: thresholds (defaults: the paper's).
     """
     config = config or NoiseConfig()
-    table = PixelTable.of(points)
-    radius = point_radius(points, config.neighbourhood)
-    n = points.num_points
-    median, band = torch.zeros(n), torch.zeros(n)
-    judged = torch.zeros(n, dtype=torch.bool)
-    for first in range(0, n, CHUNK_POINTS):
-        stop = min(first + CHUNK_POINTS, n)
-        values = neighbourhood_luminance(points, table, config, first, stop, radius)
-        centre, mean, good_iqr, good_count = _robust_summary(values, config.fence)
-        median[first:stop] = centre
-        band[first:stop] = config.threshold * good_iqr + (mean - centre).abs()
-        judged[first:stop] = good_count >= config.min_neighbours
+    tables = NeighbourTables.of(points, config.neighbourhood)
+    y_obs = luminance(points.obs_radiance)
+    median, mean, good_iqr, good_count = luminance_summary(points, tables, config, y_obs)
+    band = config.threshold * good_iqr + (mean - median).abs()
+    judged = good_count >= config.min_neighbours
 
     point = points.obs_point
-    y_obs = luminance(points.obs_radiance)
     outlier = judged[point] & ((y_obs - median[point]).abs() > band[point])
     # Variation of the point's luminance across its cameras.
     count = points.obs_count.clamp(min=1).float()
-    mean_obs = torch.zeros(points.num_points).index_add_(0, point, y_obs) / count
-    var_obs = torch.zeros(points.num_points).index_add_(0, point, (y_obs - mean_obs[point]) ** 2)
+    zeros = torch.zeros(points.num_points, device=points.device)
+    mean_obs = zeros.index_add(0, point, y_obs) / count
+    var_obs = zeros.index_add(0, point, (y_obs - mean_obs[point]) ** 2)
     variation = torch.sqrt(var_obs / count) / median.clamp(min=1e-30)
     varies = (variation > config.variation)[point]
 
     suspects = torch.nonzero(outlier & varies).squeeze(1)  # only these can be highlights
-    highlight = torch.full((points.num_observations,), HIGHLIGHT_NONE, dtype=torch.uint8)
-    highlight[suspects] = highlight_codes(points, lights, config, suspects)
+    highlight = torch.zeros(points.num_observations, dtype=torch.uint8, device=points.device)
+    highlight[suspects] = highlight_codes(points, lights, config, suspects).to(points.device)
     noisy = outlier & (highlight == HIGHLIGHT_NONE)
     return points.replace(obs_noisy=noisy, obs_highlight=highlight)
 
@@ -150,7 +157,9 @@ def _quantile(sorted_values: torch.Tensor, lo: torch.Tensor, n: torch.Tensor, q:
     values (rows with ``n == 0`` give NaN)."""
     position = lo.double() + q * (n - 1).clamp(min=0).double()
     below = position.floor().long().clamp(max=sorted_values.shape[1] - 1)
-    above = (below + 1).clamp(max=sorted_values.shape[1] - 1)
+    # The slice's last value bounds the interpolation (past it lies padding or other values).
+    last = (lo + n - 1).clamp(min=0, max=sorted_values.shape[1] - 1)
+    above = torch.minimum(below + 1, last)
     frac = (position - below.double()).float()
     a = sorted_values.gather(1, below[:, None])[:, 0]
     b = sorted_values.gather(1, above[:, None])[:, 0]
@@ -195,16 +204,18 @@ def highlight_codes(
     have: 2 when its reflected view ray passes within ``mirror_angle`` of a light, 1 within
     ``phong_angle``, else 0."""
     if observations is None:
-        observations = torch.arange(points.num_observations)
+        observations = torch.arange(points.num_observations, device=points.device)
     point = points.obs_point[observations]
     position, normal = points.position[point], points.normal[point]
     centres = points.camera_to_world[points.obs_camera[observations].long(), :3, 3]
     view = torch.nn.functional.normalize(centres - position, dim=1)
     reflected = 2.0 * (normal * view).sum(dim=1, keepdim=True) * normal - view
-    angle = torch.full((len(observations),), math.pi)
+    angle = torch.full((len(observations),), math.pi, device=points.device)
     for light in lights:
         angle = torch.minimum(angle, _angle_to_light(position, reflected, light))
-    codes = torch.full((len(observations),), HIGHLIGHT_NONE, dtype=torch.uint8)
+    codes = torch.full(
+        (len(observations),), HIGHLIGHT_NONE, dtype=torch.uint8, device=points.device
+    )
     codes[angle <= config.phong_angle] = HIGHLIGHT_PHONG
     codes[angle <= config.mirror_angle] = HIGHLIGHT_MIRROR
     return codes
@@ -214,14 +225,16 @@ def _angle_to_light(origin: torch.Tensor, direction: torch.Tensor, light: Light)
     """``(M,)`` angle between each ray and the nearest direction toward the light (0 when the
     ray hits it)."""
     if isinstance(light, PointLight):
-        to_light = torch.as_tensor(light.position, dtype=origin.dtype) - origin
+        to_light = (
+            torch.as_tensor(light.position, dtype=origin.dtype, device=origin.device) - origin
+        )
         cos = (torch.nn.functional.normalize(to_light, dim=1) * direction).sum(dim=1)
         return torch.arccos(cos.clamp(-1, 1))
     assert isinstance(light, AreaLight)
     geometry = LightGeometry.of(light)
     t = (torch.arange(OUTLINE_POINTS, dtype=torch.float32) + 0.5) / OUTLINE_POINTS
     outline, _ = geometry.sample_outline(t.numpy())
-    boundary = torch.stack([torch.as_tensor(c) for c in outline], dim=-1)  # (P, 3)
+    boundary = torch.stack([torch.as_tensor(c) for c in outline], dim=-1).to(origin.device)
     to_boundary = torch.nn.functional.normalize(boundary[None] - origin[:, None], dim=-1)
     cos = (to_boundary * direction[:, None]).sum(dim=-1).amax(dim=1)
     angle = torch.arccos(cos.clamp(-1, 1))
@@ -230,7 +243,7 @@ def _angle_to_light(origin: torch.Tensor, direction: torch.Tensor, light: Light)
 
 def _hits(origin: torch.Tensor, direction: torch.Tensor, light: AreaLight) -> torch.Tensor:
     """``(M,) bool`` the ray (either side of the light) crosses one of its triangles."""
-    triangles = torch.as_tensor(light.mesh.triangles, dtype=origin.dtype)
+    triangles = torch.as_tensor(light.mesh.triangles, dtype=origin.dtype, device=origin.device)
     v0, e1, e2 = (
         triangles[:, 0],
         triangles[:, 1] - triangles[:, 0],

@@ -19,6 +19,7 @@ from .mixed_pixels import DetectMixedPixels, MixedPixelConfig
 from .mixed_reconstruction import ReconstructMixed
 from .noise import DetectNoise, NoiseConfig
 from .points import DRPoints
+from .progress import progress_bar
 from .scene import Scene
 from .selection import Select, SelectionConfig
 
@@ -95,10 +96,14 @@ def preprocess(
         )
     if config.selection is not None:
         stages["selection"] = Select(config.selection)
+    bar = progress_bar(len(stages), "stages", "stage", progress)
     for name, stage in stages.items():
+        bar.set_postfix_str(f"{name}: {points.num_points} points, {points.num_observations} obs")
         start = time.perf_counter()
         points = stage(points)
         seconds[name] = time.perf_counter() - start
+        bar.update()
+    bar.close()
     info = {**points.info, "seconds": seconds}
     if config.selection is not None:
         info["selection"] = asdict(config.selection)

@@ -8,6 +8,7 @@ fields are those of SPEC.md's DRPoints table; see there for their meaning.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -102,9 +103,11 @@ class DRPoints:
         denoising runs).
 
     Cameras (C) and provenance:
-        views: one :class:`CameraView` per camera.
+        views: one :class:`CameraView` per camera (empty when loaded from a file saved
+            without them).
         camera_to_world: ``(C, 4, 4) float32`` OpenCV-convention camera-to-world.
         intrinsics: ``(C, 4) float32`` ``fx, fy, cx, cy`` in pixels.
+        image_sizes: ``(C, 2) int64`` width and height of each camera's image.
         object_names, camera_names, light_names: names in index order.
         scene_hash: :attr:`Scene.content_hash` of the scene the points were made from.
     """
@@ -128,6 +131,7 @@ class DRPoints:
     views: list[CameraView]
     camera_to_world: torch.Tensor
     intrinsics: torch.Tensor
+    image_sizes: torch.Tensor
     object_names: list[str]
     camera_names: list[str]
     light_names: list[str]
@@ -157,10 +161,19 @@ class DRPoints:
         idx = torch.arange(self.num_points, device=self.obs_offsets.device)
         return torch.repeat_interleave(idx, self.obs_count)
 
+    @functools.cached_property
+    def _by_camera(self) -> tuple[torch.Tensor, list[int]]:
+        """Observations sorted by camera (stable) and where each camera's run starts: one
+        sort, so that asking for every camera's observations costs O(M), not O(C M)."""
+        order = torch.sort(self.obs_camera, stable=True).indices
+        counts = torch.bincount(self.obs_camera.long(), minlength=len(self.camera_names))
+        return order, [0, *torch.cumsum(counts, 0).tolist()]
+
     def observations_in(self, camera: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The observations of one camera: ``(index, row, column)``, each ``(k,) int64``, with
         the pixel that holds each."""
-        index = torch.nonzero(self.obs_camera == camera).squeeze(1)
+        order, starts = self._by_camera
+        index = order[starts[camera] : starts[camera + 1]]
         xy = self.obs_pixel[index].floor().long()
         return index, xy[:, 1], xy[:, 0]
 
@@ -174,7 +187,8 @@ class DRPoints:
             image: ``(H, W, ...)`` written in place; default zeros of ``values``' dtype.
         """
         if image is None:
-            shape = (*self.views[camera].shape, *values.shape[1:])
+            width, height = self.image_sizes[camera].tolist()
+            shape = (height, width, *values.shape[1:])
             image = torch.zeros(shape, dtype=values.dtype, device=values.device)
         index, row, column = self.observations_in(camera)
         image[row, column] = values[index].to(image.device)
@@ -193,6 +207,7 @@ class DRPoints:
             views=[v.to(device) for v in self.views],
             camera_to_world=self.camera_to_world.to(device),
             intrinsics=self.intrinsics.to(device),
+            image_sizes=self.image_sizes.to(device),
         )
 
     def __repr__(self) -> str:
@@ -206,8 +221,13 @@ class DRPoints:
     # Persistence
     # ---------------------------------------------------------------------------------------
 
-    def save(self, path: str | Path) -> Path:
-        """Write everything to one file, atomically (:mod:`drprep_torch.points_file`).
+    def save(self, path: str | Path, views: bool = True) -> Path:
+        """Write everything to one safetensors file, atomically (:mod:`drprep_torch.points_file`).
+
+        Args:
+            path: the file (``.safetensors``).
+            views: include the per-camera pixel buffers (about 37 bytes a pixel; the Dataset
+                and reselection need none of them, the multi-view stages do).
 
         The file records the format version, the scene's content hash and a checksum, so
         :meth:`load` detects a stale, foreign or damaged file.
@@ -217,6 +237,7 @@ class DRPoints:
             obs_offsets=self.obs_offsets,
             camera_to_world=self.camera_to_world,
             intrinsics=self.intrinsics,
+            image_sizes=self.image_sizes,
         )
         meta = {
             "scene_hash": self.scene_hash,
@@ -225,7 +246,8 @@ class DRPoints:
             "light_names": list(self.light_names),
             "info": self.info,
         }
-        return save_points(Path(path), tensors, [v.state() for v in self.views], meta)
+        buffers = [v.state() for v in self.views] if views else []
+        return save_points(Path(path), tensors, buffers, meta)
 
     @classmethod
     def load(

@@ -1,29 +1,31 @@
-"""The DRPoints file: one ``torch.save`` archive, loaded with ``weights_only`` and checked whole.
+"""The DRPoints file: one safetensors file, checked whole when it is loaded.
 
-A file holds the format name and version, the scene's content hash, the names, every tensor and
-a SHA-256 checksum over all of them. Loading refuses, as :class:`InputError` naming the file
-and the field, anything a later stage would trip over: a missing or extra tensor, a dtype or
-shape that disagrees with the others, offsets that do not partition the observations, an index
+Safetensors holds tensors and a text header, nothing that could run code, and can be
+memory-mapped. A file holds the format name and version, the scene's content hash, the names
+and ``info`` (JSON in the header), every tensor (the per-camera pixel buffers only when asked
+for) and a SHA-256 checksum over all of them. Loading refuses, as :class:`InputError`
+naming the file and the field, anything a later stage would trip over: a missing or extra
+tensor, a dtype or shape that disagrees with the others, offsets that do not partition the
+observations, an index
 past its table (camera, object, point, pixel), or a checksum that does not match (a flipped
-byte). No code runs from a file: ``torch.load(weights_only=True)`` unpickles tensors and plain
-containers only.
+byte).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import pickle
-import zipfile
 from pathlib import Path
 
+import safetensors
+import safetensors.torch
 import torch
 
 from ._atomic import atomic_file
 from .errors import InputError, shown
 
 #: Bumped whenever the saved layout changes; other versions are refused, not misread.
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 FORMAT_NAME = "drprep_torch.DRPoints"
 
 #: Per-point tensors: name -> (dtype, trailing shape, with "L" for the number of lights).
@@ -51,6 +53,7 @@ OBSERVATION_TENSORS = {
 CAMERA_TENSORS = {
     "camera_to_world": (torch.float32, (4, 4)),
     "intrinsics": (torch.float32, (4,)),
+    "image_sizes": (torch.int64, (2,)),
 }
 #: Per-pixel buffers of each camera view: name -> (dtype, trailing shape after (H, W)).
 VIEW_TENSORS = {
@@ -88,27 +91,31 @@ def save_points(path: Path, tensors: dict, views: list[dict], meta: dict) -> Pat
     Args:
         tensors: every tensor of :data:`POINT_TENSORS`, :data:`OBSERVATION_TENSORS`,
             :data:`CAMERA_TENSORS` and ``obs_offsets``.
-        views: per camera, the tensors of :data:`VIEW_TENSORS`.
+        views: per camera, the tensors of :data:`VIEW_TENSORS`; ``[]`` leaves the per-pixel
+            buffers out (they are what makes a file large: ~37 bytes a pixel).
         meta: ``scene_hash``, the three name lists and ``info``.
     """
     tensors = {k: t.detach().cpu().contiguous() for k, t in tensors.items()}
     views = [{k: t.detach().cpu().contiguous() for k, t in v.items()} for v in views]
-    payload = {
+    flat = dict(tensors)
+    for c, view in enumerate(views):
+        flat.update({f"views.{c}.{name}": t for name, t in view.items()})
+    header = {
         "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
-        **meta,
-        "tensors": tensors,
-        "views": views,
+        "version": str(FORMAT_VERSION),
+        "views": str(len(views)),
+        "meta": json.dumps(meta, sort_keys=True, default=str),
         "checksum": checksum(tensors, views, meta),
     }
     path = Path(path)
     with atomic_file(path) as tmp:
-        torch.save(payload, tmp)
+        safetensors.torch.save_file(flat, str(tmp), metadata=header)
     return path
 
 
 def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict, list, dict]:
-    """Read and check a DRPoints file: ``(tensors, views, meta)`` as :func:`save_points` took.
+    """Read and check a DRPoints file: ``(tensors, views, meta)`` as :func:`save_points` took
+    them (``views`` is ``[]`` when the file holds none).
 
     Raises:
         InputError: as the module says, naming ``path`` and the field.
@@ -116,33 +123,41 @@ def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict,
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "", "points file not found")
-    if not zipfile.is_zipfile(path):
-        raise InputError(path, "", "not a DRPoints file (not a torch archive)")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:  # what weights_only refuses
+        with safetensors.safe_open(str(path), framework="pt") as f:
+            header = f.metadata() or {}
+            flat = {key: f.get_tensor(key) for key in f.keys()}
+    except Exception as exc:  # safetensors raises SafetensorError and others for damage
         raise InputError(
-            path,
-            "",
-            "not a DRPoints file: it holds objects other than tensors (not loaded: "
-            "unpickling them could run code)",
+            path, "", f"not a readable DRPoints file ({shown(str(exc))[1:-1]})"
         ) from exc
-    except Exception as exc:  # torch raises zip and pickle errors of many types
-        raise InputError(path, "", f"not a readable DRPoints file ({shown(str(exc))})") from exc
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT_NAME:
+    if header.get("format") != FORMAT_NAME:
         raise InputError(path, "format", "not a DRPoints file")
-    if payload.get("version") != FORMAT_VERSION:
+    if header.get("version") != str(FORMAT_VERSION):
         raise InputError(
             path,
             "version",
-            f"written in format version {shown(payload.get('version'))}, this drprep_torch "
+            f"written in format version {shown(header.get('version'))[1:-1]}, this drprep_torch "
             f"reads version {FORMAT_VERSION}: run `drprep preprocess` again",
         )
-    meta = {"scene_hash": payload.get("scene_hash"), "info": payload.get("info", {})}
-    meta.update({name: payload.get(name) for name in _NAMES})
-    tensors, views = payload.get("tensors"), payload.get("views")
+    try:
+        meta = json.loads(header.get("meta", ""))
+        count = int(header.get("views", ""))
+    except ValueError as exc:
+        raise InputError(path, "meta", f"unreadable metadata ({shown(str(exc))})") from exc
+    if not isinstance(meta, dict):
+        raise InputError(path, "meta", f"must be a mapping, got {shown(meta)}")
+    meta = {key: meta.get(key) for key in ("scene_hash", "info", *_NAMES)}
+    views = [{} for _ in range(max(count, 0))]
+    tensors = {}
+    for key, t in flat.items():
+        parts = key.split(".")
+        if len(parts) == 3 and parts[0] == "views" and parts[1].isdigit() and int(parts[1]) < count:
+            views[int(parts[1])][parts[2]] = t
+        else:
+            tensors[key] = t
     _check_layout(path, tensors, views, meta)
-    if payload.get("checksum") != checksum(tensors, views, meta):
+    if header.get("checksum") != checksum(tensors, views, meta):
         raise InputError(
             path,
             "checksum",
@@ -186,20 +201,21 @@ def _check_layout(path: Path, tensors: object, views: object, meta: dict) -> Non
     for name, (dtype, trailing) in expected.items():
         shape = (leading[name], *(sizes.get(d, d) for d in trailing))
         _check_tensor(path, f"tensors.{name}", tensors[name], dtype, shape)
-    if not isinstance(views, list) or len(views) != len(meta["camera_names"]):
+    if views and len(views) != len(meta["camera_names"]):
         raise InputError(
             path,
             "views",
-            f"must hold one view per camera ({len(meta['camera_names'])}), got {shown(views)}",
+            f"must hold none or one view per camera ({len(meta['camera_names'])}), got "
+            f"{len(views)}",
         )
     for c, view in enumerate(views):
         where = f"views[{c}]"
-        if not isinstance(view, dict):
-            raise InputError(path, where, f"must be a mapping of tensors, got {shown(view)}")
         _same_keys(path, where, view, VIEW_TENSORS)
         if not (isinstance(view["object_id"], torch.Tensor) and view["object_id"].ndim == 2):
             raise InputError(path, f"{where}.object_id", "must be an (H, W) tensor")
         h, w = view["object_id"].shape
+        if [w, h] != tensors["image_sizes"][c].tolist():
+            raise InputError(path, f"{where}.object_id", "is not of the camera's image size")
         for name, (dtype, trailing) in VIEW_TENSORS.items():
             _check_tensor(path, f"{where}.{name}", view[name], dtype, (h, w, *trailing))
 
@@ -245,9 +261,8 @@ def _check_indices(path: Path, tensors: dict, views: list[dict], meta: dict) -> 
     within("tensors.obs_highlight", tensors["obs_highlight"], 0, 3, "highlight codes")
     camera = tensors["obs_camera"].long()
     pixel = tensors["obs_pixel"]
-    size = torch.tensor([[v["object_id"].shape[1], v["object_id"].shape[0]] for v in views])
-    size = size.reshape(-1, 2).to(pixel.dtype)[camera]
-    if not bool(torch.isfinite(pixel).all()) or bool(((pixel < 0) | (pixel > size)).any()):
+    size = tensors["image_sizes"].to(pixel.dtype)[camera]
+    if not bool(torch.isfinite(pixel).all()) or bool(((pixel < 0) | (pixel >= size)).any()):
         raise InputError(path, "tensors.obs_pixel", "holds coordinates outside their image")
     for c, view in enumerate(views):
         within(f"views[{c}].point", view["point"], -1, n, "point indices (or -1)")

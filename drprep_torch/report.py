@@ -28,7 +28,7 @@ def build_report(
     scene: Scene,
     points: DRPoints,
     timings: dict[str, float] | None = None,
-    denoised: list[torch.Tensor] | None = None,
+    regions: dict | None = None,
 ) -> dict:
     """Summarise a preprocessing run.
 
@@ -36,7 +36,7 @@ def build_report(
         scene: the scene the points were made from.
         points: the result.
         timings: extra wall times in seconds (loading, writing) to record beside the stages'.
-        denoised: ``(H, W, 3)`` denoised images per camera, for the region statistics.
+        regions: per camera name, its :func:`camera_regions`.
 
     Returns:
         A JSON-serialisable dict.
@@ -104,34 +104,34 @@ def build_report(
     )
     if "selection" in info:
         report["selection"] = {**info["selection"], "objects": selected_counts(points)}
-    if denoised is not None:
-        report["regions"] = region_report(scene, points, denoised)
+    if regions is not None:
+        report["regions"] = regions
     return report
 
 
-def region_report(scene: Scene, points: DRPoints, denoised: list[torch.Tensor]) -> dict:
-    """Per camera, per object (its direct-lit pixels) and over all direct-lit pixels: the
-    statistics of the noisy, denoised and reference images (:func:`region_statistics`)."""
+def camera_regions(scene: Scene, points: DRPoints, c: int, denoised: torch.Tensor) -> dict:
+    """One camera's region statistics: per object (its direct-lit pixels) and over all
+    direct-lit pixels, of the noisy, denoised (``(H, W, 3)``) and reference images
+    (:func:`region_statistics`). One camera at a time, so no run holds every image at once."""
+    camera, view = scene.cameras[c], points.views[c]
+    noisy = torch.from_numpy(scene.images[c])
+    reference = None
+    if camera.reference is not None:
+        reference = torch.from_numpy(read_exr(camera.reference, "reference"))
+    regions = {
+        name: view.direct & (view.object_id == i) for i, name in enumerate(scene.object_names)
+    }
+    regions["direct"] = view.direct
     out = {}
-    for c, (camera, view) in enumerate(zip(scene.cameras, points.views, strict=True)):
-        noisy = torch.from_numpy(scene.images[c])
-        reference = None
-        if camera.reference is not None:
-            reference = torch.from_numpy(read_exr(camera.reference, "reference"))
-        regions = {
-            name: view.direct & (view.object_id == i) for i, name in enumerate(scene.object_names)
+    for name, mask in regions.items():
+        ref = reference[mask] if reference is not None else None
+        entry = {
+            "noisy": region_statistics(noisy[mask], ref, scene.luminance_scale),
+            "denoised": region_statistics(denoised[mask], ref, scene.luminance_scale),
         }
-        regions["direct"] = view.direct
-        out[camera.name] = {}
-        for name, mask in regions.items():
-            ref = reference[mask] if reference is not None else None
-            entry = {
-                "noisy": region_statistics(noisy[mask], ref, scene.luminance_scale),
-                "denoised": region_statistics(denoised[c][mask], ref, scene.luminance_scale),
-            }
-            if ref is not None:
-                entry["reference"] = region_statistics(ref, None, scene.luminance_scale)
-            out[camera.name][name] = entry
+        if ref is not None:
+            entry["reference"] = region_statistics(ref, None, scene.luminance_scale)
+        out[name] = entry
     return out
 
 

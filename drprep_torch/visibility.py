@@ -31,6 +31,18 @@ class NewPoints:
     normal_dot_position: np.ndarray  # (n,) float32, so facing a camera is one mat-vec
 
 
+def pixel_in_float32(xy: np.ndarray, column: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """``(k, 2) float32`` continuous coordinates that still fall in pixel ``(column, row)``:
+    a coordinate just below an integer can round up to it in float32 (on the image's far edge
+    that is outside the image)."""
+    out = xy.astype(np.float32)
+    for axis, index in ((0, column), (1, row)):
+        low = index.astype(np.float32)
+        high = np.nextafter(low + np.float32(1), low)
+        out[:, axis] = np.clip(out[:, axis], low, high)
+    return out
+
+
 def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints) -> dict:
     """Give camera ``c``'s free pixels to the new points that it sees.
 
@@ -77,6 +89,6 @@ def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints)
     return {
         "point": new.ids[cand],
         "camera": np.full(cand.size, c, np.int32),
-        "pixel": xy[cand].astype(np.float32),
+        "pixel": pixel_in_float32(xy[cand], q % camera.width, q // camera.width),
         "radiance": dst.radiance[q],
     }

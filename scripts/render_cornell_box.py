@@ -70,7 +70,11 @@ def bsdf_reflectance(box: dict, shape: dict) -> list[float]:
     return [float(v) for v in bsdf["reflectance"]["value"]]
 
 
-def build_render_scene(mi, box: dict, meshes_dir: Path, integrator: str, size: int) -> dict:
+def build_render_scene(
+    mi, box: dict, meshes_dir: Path, integrator: str, size: int, cameras: dict | None = None
+) -> dict:
+    """The Mitsuba scene of the exported meshes, seen by ``cameras`` (name -> (origin,
+    target); default :data:`CAMERAS`)."""
     scene: dict = {"type": "scene"}
     for key, name in OBJECT_NAMES.items():
         scene[name] = {
@@ -90,7 +94,7 @@ def build_render_scene(mi, box: dict, meshes_dir: Path, integrator: str, size: i
         "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
         "emitter": {"type": "area", "radiance": light["emitter"]["radiance"]},
     }
-    for name, (origin, target) in CAMERAS.items():
+    for name, (origin, target) in (cameras or CAMERAS).items():
         scene[name] = {
             "type": "perspective",
             "fov": FOV_Y,

@@ -503,7 +503,7 @@ def scene_path(tmp_path) -> Path:
 
 def _previous_output(out: Path) -> None:
     with output_folder(out) as tmp:
-        (tmp / "points.pt").write_bytes(b"a previous run's points")
+        (tmp / "points.safetensors").write_bytes(b"a previous run's points")
 
 
 def _one_line(err: str, expected: list[str]) -> str:

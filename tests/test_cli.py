@@ -35,9 +35,10 @@ def _edit(path: Path, change) -> Path:
 
 def test_preprocess_writes_points_masks_and_report(scene_path, tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["preprocess", str(scene_path), "--out", str(out), "--no-progress"]) == 0
+    args = ["preprocess", str(scene_path), "--out", str(out), "--no-progress", "--keep-views"]
+    assert main(args) == 0
     assert "points" in capsys.readouterr().out
-    points = DRPoints.load(out / "points.pt")
+    points = DRPoints.load(out / "points.safetensors")
     report = json.loads((out / "report.json").read_text())
     assert report["counts"]["points"] == points.num_points > 0
     assert report["counts"]["observations"] == points.num_observations
@@ -116,7 +117,7 @@ def test_degenerate_triangles_are_dropped_with_a_warning(scene_path, tmp_path):
     report = json.loads((out / "report.json").read_text())
     assert report["objects"]["floor"]["dropped_degenerate_triangles"] == 2
     assert report["objects"]["floor"]["triangles"] == 2
-    points = DRPoints.load(out / "points.pt")
+    points = DRPoints.load(out / "points.safetensors")
     assert set(points.primitive_id.unique().tolist()) <= {0, 1}
 
 
@@ -124,8 +125,9 @@ def test_preprocess_writes_denoised_images_noise_masks_and_region_statistics(sce
     from drprep_torch.imageio import read_exr
 
     out = tmp_path / "out"
-    assert main(["preprocess", str(scene_path), "--out", str(out), "--no-progress"]) == 0
-    points = DRPoints.load(out / "points.pt")
+    args = ["preprocess", str(scene_path), "--out", str(out), "--no-progress", "--keep-views"]
+    assert main(args) == 0
+    points = DRPoints.load(out / "points.safetensors")
     report = json.loads((out / "report.json").read_text())
     for c, name in enumerate(points.camera_names):
         denoised = read_exr(out / "denoised" / f"{name}.exr")
@@ -150,7 +152,7 @@ def test_no_denoise_stops_after_point_formation(scene_path, tmp_path):
         main(["preprocess", str(scene_path), "--out", str(out), "--no-progress", "--no-denoise"])
         == 0
     )
-    points = DRPoints.load(out / "points.pt")
+    points = DRPoints.load(out / "points.safetensors")
     assert not (out / "denoised").exists() and "regions" not in json.loads(
         (out / "report.json").read_text()
     )
@@ -182,7 +184,7 @@ def test_fraction_selects_writes_selected_masks_and_counts(scene_path, tmp_path,
     out = tmp_path / "out"
     args = ["preprocess", str(scene_path), "--out", str(out), "--no-progress", "--fraction", "0.1"]
     assert main(args) == 0
-    points = DRPoints.load(out / "points.pt")
+    points = DRPoints.load(out / "points.safetensors")
     report = json.loads((out / "report.json").read_text())
     floor = report["selection"]["objects"]["floor"]
     assert report["selection"]["fraction"] == 0.1
@@ -238,3 +240,25 @@ def test_report_piped_into_a_reader_that_leaves_early_is_no_error(scene_path, tm
     shell = f"{subprocess.list2cmdline(command)} | true; exit ${{PIPESTATUS[0]}}"
     result = subprocess.run(["bash", "-c", shell], capture_output=True, text=True)
     assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
+
+
+def test_points_file_leaves_the_pixel_buffers_out_unless_asked(scene_path, tmp_path):
+    from drprep_torch import DRPointDataset
+
+    lean, full = tmp_path / "lean", tmp_path / "full"
+    assert main(["preprocess", str(scene_path), "--out", str(lean), "--no-progress"]) == 0
+    args = ["preprocess", str(scene_path), "--out", str(full), "--no-progress", "--keep-views"]
+    assert main(args) == 0
+    without, with_views = (
+        DRPoints.load(lean / "points.safetensors"),
+        DRPoints.load(full / "points.safetensors"),
+    )
+    assert without.views == [] and len(with_views.views) == 2
+    assert torch.equal(without.obs_denoised, with_views.obs_denoised)
+    pixels = sum(v.object_id.numel() for v in with_views.views)
+    saved = (full / "points.safetensors").stat().st_size - (
+        lean / "points.safetensors"
+    ).stat().st_size
+    assert saved >= 30 * pixels  # the buffers are what makes a file large
+    a, b = DRPointDataset(without, fraction=0.5), DRPointDataset(with_views, fraction=0.5)
+    assert torch.equal(a[torch.arange(len(a))]["direction"], b[torch.arange(len(b))]["direction"])

@@ -170,7 +170,7 @@ def _rank(rank: int, world: int, port: int, path: str, out: str) -> None:
 
 
 def test_two_gloo_ranks_get_disjoint_shards_that_cover_the_set(cornell_points, tmp_path):
-    path = cornell_points.save(tmp_path / "points.pt")
+    path = cornell_points.save(tmp_path / "points.safetensors")
     mp.spawn(_rank, args=(2, _free_port(), str(path), str(tmp_path)), nprocs=2, join=True)
     shards = [torch.load(tmp_path / f"rank{r}.pt") for r in range(2)]
     count = shards[0]["count"]

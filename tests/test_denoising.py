@@ -10,7 +10,7 @@ from drprep_torch import form_points, load_scene
 from drprep_torch.denoising import DenoiseConfig, denoise, denoised_images
 from drprep_torch.imageio import read_exr, write_exr
 from drprep_torch.mixed_pixels import detect_mixed, mixed_pixel_mask
-from drprep_torch.neighbourhoods import PixelTable, neighbourhoods
+from drprep_torch.neighbourhoods import NeighbourTables, gather
 from drprep_torch.points import CameraView
 from drprep_torch.region_stats import region_statistics
 
@@ -35,10 +35,9 @@ def test_noise_falls_with_the_number_of_samples_and_the_mean_stays(tmp_path, rng
     points = detect_mixed(form_points(load_scene(path), progress=False))
     config = DenoiseConfig()
     clean = denoise(points, config)
-    table = PixelTable.of(points)
-    counts = torch.zeros(points.num_points)
-    for nb in neighbourhoods(points, table, config.neighbourhood):
-        counts.index_add_(0, nb.point, nb.mask.sum(dim=1).float())
+    tables = NeighbourTables.of(points, config.neighbourhood)
+    nb = gather(tables, config.neighbourhood, 0, points.num_points)
+    counts = torch.bincount(nb.point, minlength=points.num_points).float()
     inner = ~clean.obs_mixed
     before = points.obs_radiance[inner].std(dim=0)
     after = clean.obs_denoised[inner].std(dim=0)

@@ -285,3 +285,40 @@ def test_invalid_pixels_are_excluded_and_counted(tmp_path):
         assert not points.views[0].valid[j, i]
     assert torch.isfinite(points.obs_radiance).all() and (points.obs_radiance >= 0).all()
     assert yaml  # the scene file itself is untouched
+
+
+def test_observations_on_the_far_image_border_stay_inside_their_pixel():
+    """float32 rounds a coordinate just below the image's width up to the width itself."""
+    from drprep_torch.visibility import pixel_in_float32
+
+    width = 800
+    xy = np.array([[width - 1e-9, 3.5], [0.0, width - 2e-8], [12.999999999, 7.0]])
+    column, row = np.floor(xy[:, 0]).astype(int), np.floor(xy[:, 1]).astype(int)
+    assert (xy.astype(np.float32)[:, 0] == [width, 0, 13]).all()  # the rounding at issue
+    out = pixel_in_float32(xy, column, row)
+    assert out.dtype == np.float32
+    assert (np.floor(out[:, 0]) == column).all() and (np.floor(out[:, 1]) == row).all()
+    np.testing.assert_allclose(out, xy, atol=1e-4)
+
+
+def test_many_cameras_keep_every_observation_inside_its_image(tmp_path, rng):
+    """Twenty cameras around a floor: every stage runs and every observation's pixel is
+    inside its image, however the borders fall."""
+    from drprep_torch import preprocess
+
+    cameras = []
+    for k in range(20):
+        angle = 2 * np.pi * k / 20
+        origin = [1.6 * np.cos(angle), 1.2 + 0.3 * rng.random(), 1.6 * np.sin(angle)]
+        cameras.append({"name": f"c{k}", "to_world": look_at(origin, [0, 0, 0]), "fov_y": 55})
+    path = write_scene(
+        tmp_path,
+        {"floor": quad([0, 0, 0], [0, 1, 0], 2.0, up=(0, 0, 1))},
+        [{"name": "bulb", "type": "point", "position": [0, 1.5, 0], "intensity": [3, 3, 3]}],
+        cameras,
+        size=(33, 25),
+    )
+    points = preprocess(load_scene(path), progress=False)
+    size = points.image_sizes[points.obs_camera.long()].float()
+    assert (points.obs_pixel >= 0).all() and (points.obs_pixel < size).all()
+    assert torch.isfinite(points.obs_denoised).all()

@@ -143,7 +143,7 @@ def test_sweep_removes_only_temporaries_of_dead_drprep_runs(tmp_path):
     stale = tmp_path / f".out.tmp-{host}-{dead}-abc"
     stale.mkdir()
     (stale / MARKER).write_text((out / MARKER).read_text())
-    (stale / "points.pt").write_bytes(b"half written")
+    (stale / "points.safetensors").write_bytes(b"half written")
     empty = tmp_path / f".out.tmp-{host}-{dead}-def"
     empty.mkdir()
     alive = tmp_path / f".out.tmp-{host}-{os.getpid()}-ghi"
@@ -164,12 +164,12 @@ def test_sweep_removes_only_temporaries_of_dead_drprep_runs(tmp_path):
 def test_sweep_restores_an_output_a_killed_run_had_moved_aside(tmp_path):
     out = tmp_path / "out"
     host = _host_tag(out)
-    (out / "points.pt").write_bytes(b"the previous output")
+    (out / "points.safetensors").write_bytes(b"the previous output")
     aside = tmp_path / f".out.old-{host}-{_dead_pid()}-xyz"
     aside.mkdir()
     out.rename(aside / "out")
     assert sweep_stale(out) == [aside]
-    assert (out / "points.pt").read_bytes() == b"the previous output"
+    assert (out / "points.safetensors").read_bytes() == b"the previous output"
     assert not aside.exists()
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+import safetensors
+import safetensors.torch
 import torch
 
 from drprep_torch import DRPoints, InputError
@@ -54,32 +56,74 @@ def test_fields_have_the_spec_shapes_and_dtypes(cornell_points):
 
 
 def test_save_load_roundtrip_is_lossless(cornell_scene, cornell_points, tmp_path):
-    path = cornell_points.save(tmp_path / "points.pt")
+    path = cornell_points.save(tmp_path / "points.safetensors")
     loaded = DRPoints.load(path, scene_hash=cornell_scene.content_hash)
     _assert_same(cornell_points, loaded)
 
 
 def test_load_refuses_a_file_from_another_scene(cornell_points, tmp_path):
-    path = cornell_points.save(tmp_path / "points.pt")
+    path = cornell_points.save(tmp_path / "points.safetensors")
     with pytest.raises(InputError, match="made from another scene") as info:
         DRPoints.load(path, scene_hash="0" * 64)
     assert str(path) in str(info.value) and "scene_hash" in str(info.value)
 
 
+_META = ("scene_hash", "object_names", "camera_names", "light_names", "info")
+
+
+def _load_payload(path):
+    """A points file as one dict: the metadata, ``tensors``, ``views``, ``checksum``,
+    ``version``."""
+    import json
+
+    with safetensors.safe_open(str(path), framework="pt") as f:
+        header = f.metadata()
+        flat = {key: f.get_tensor(key) for key in f.keys()}
+    views = [{} for _ in range(int(header["views"]))]
+    tensors = {}
+    for key, t in flat.items():
+        if key.startswith("views."):
+            _, c, name = key.split(".")
+            views[int(c)][name] = t
+        else:
+            tensors[key] = t
+    meta = json.loads(header["meta"])
+    return {**meta, "tensors": tensors, "views": views, "checksum": header["checksum"],
+            "version": header["version"]}  # fmt: skip
+
+
+def _save_payload(path, payload):
+    import json
+
+    flat = {k: t.contiguous() for k, t in payload["tensors"].items()}
+    for c, view in enumerate(payload["views"]):
+        flat.update({f"views.{c}.{name}": t for name, t in view.items()})
+    header = {
+        "format": "drprep_torch.DRPoints",
+        "version": str(payload["version"]),
+        "views": str(len(payload["views"])),
+        "meta": json.dumps({k: payload[k] for k in _META}, default=str),
+        "checksum": payload["checksum"],
+    }
+    safetensors.torch.save_file(flat, str(path), metadata=header)
+
+
 def test_load_refuses_an_older_format(cornell_points, tmp_path):
-    path = cornell_points.save(tmp_path / "points.pt")
-    payload = torch.load(path, weights_only=True)
+    path = cornell_points.save(tmp_path / "points.safetensors")
+    payload = _load_payload(path)
     payload["version"] = FORMAT_VERSION - 1
-    torch.save(payload, path)
+    _save_payload(path, payload)
     with pytest.raises(InputError, match=f"format version {FORMAT_VERSION - 1}"):
         DRPoints.load(path)
 
 
-@pytest.mark.parametrize("content", [b"not a torch file", None])
+@pytest.mark.parametrize("content", [b"not a points file", "pickle", "other tensors"])
 def test_load_refuses_what_is_not_a_points_file(tmp_path, content):
-    path = tmp_path / "points.pt"
-    if content is None:
+    path = tmp_path / "points.safetensors"
+    if content == "pickle":
         torch.save({"hello": torch.zeros(1)}, path)
+    elif content == "other tensors":
+        safetensors.torch.save_file({"hello": torch.zeros(1)}, str(path))
     else:
         path.write_bytes(content)
     with pytest.raises(InputError, match=r"not a (readable )?DRPoints file"):
@@ -91,8 +135,7 @@ def _resealed(change):
 
     def edit(payload):
         change(payload)
-        meta = {k: payload[k] for k in ("scene_hash", "object_names", "camera_names")}
-        meta.update(light_names=payload["light_names"], info=payload["info"])
+        meta = {k: payload[k] for k in _META}
         payload["checksum"] = checksum(payload["tensors"], payload["views"], meta)
 
     return edit
@@ -106,13 +149,6 @@ def _add_one(t):
     t = t.clone()
     t.view(torch.uint8)[0] ^= 1
     return t
-
-
-class Evil:
-    """An object whose unpickling would run code."""
-
-    def __reduce__(self):
-        return (print, ("this ran from a points file",))
 
 
 DAMAGED = {
@@ -194,21 +230,16 @@ DAMAGED = {
         "checksum",
         "the file is damaged",
     ),
-    "an object that would run code": (
-        lambda p: p.__setitem__("info", {"evil": Evil()}),
-        "",
-        "not loaded: unpickling them could run code",
-    ),
 }
 
 
 @pytest.mark.parametrize("case", list(DAMAGED))
 def test_load_refuses_a_damaged_file_naming_the_field(cornell_points, tmp_path, case):
     change, field, message = DAMAGED[case]
-    path = cornell_points.save(tmp_path / "points.pt")
-    payload = torch.load(path, weights_only=True)
+    path = cornell_points.save(tmp_path / "points.safetensors")
+    payload = _load_payload(path)
     change(payload)
-    torch.save(payload, path)
+    _save_payload(path, payload)
     with pytest.raises(InputError) as info:
         DRPoints.load(path)
     assert f"{path}: {field}" in str(info.value) if field else str(path) in str(info.value)
@@ -216,28 +247,28 @@ def test_load_refuses_a_damaged_file_naming_the_field(cornell_points, tmp_path, 
 
 
 def test_load_refuses_a_file_with_a_flipped_byte_anywhere(cornell_points, tmp_path):
-    path = cornell_points.save(tmp_path / "points.pt")
+    path = cornell_points.save(tmp_path / "points.safetensors")
     raw = path.read_bytes()
     for position in range(97, len(raw), len(raw) // 23):
         damaged = bytearray(raw)
         damaged[position] ^= 0x10
         path.write_bytes(bytes(damaged))
-        with pytest.raises(InputError, match=r"points\.pt"):
+        with pytest.raises(InputError, match=r"points\.safetensors"):
             DRPoints.load(path)
 
 
 def test_save_is_atomic(cornell_points, tmp_path, monkeypatch):
-    path = tmp_path / "points.pt"
+    path = tmp_path / "points.safetensors"
     path.write_bytes(b"previous")
 
     def fail(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(torch, "save", fail)
+    monkeypatch.setattr(safetensors.torch, "save_file", fail)
     with pytest.raises(OSError):
         cornell_points.save(path)
     assert path.read_bytes() == b"previous"
-    assert [p.name for p in tmp_path.iterdir()] == ["points.pt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["points.safetensors"]
 
 
 def test_obs_point_and_count_follow_the_offsets(cornell_points):

@@ -1,0 +1,324 @@
+"""Compiled inner loops of the neighbourhood stages (numba, parallel over points).
+
+The neighbourhood of a point is the union, over its observations, of the window of pixels
+around the observation in that camera, kept where the pixel holds another observation of a
+point of the same object that is not mixed and lies within the point's world radius. A pixel
+holds at most one observation (``obs_map``), so a neighbour is an observation, and everything
+about it (radiance, point, position, normal, irradiance) comes from the observation and point
+tables: the stages need no per-pixel buffer but the map.
+
+The observations of a point are visited best view first (smallest pixel footprint), and
+gathering stops after the window that reaches ``max_neighbours``: a point seen by 25 cameras
+would otherwise gather 25 windows, ~1,200 pixels, where ~150 estimate its statistics as well.
+
+Each kernel loops over points with ``numba.prange`` and writes only its own point's outputs,
+so results do not depend on the number of threads. ``reference_*`` in the tests recompute the
+same quantities with plain torch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_NUMBA = {"nogil": True, "cache": True, "fastmath": False}
+
+
+@numba.njit(**_NUMBA)
+def _gather(
+    n,
+    offsets,
+    visit,
+    obs_camera,
+    obs_x,
+    obs_y,
+    obs_point,
+    obs_usable,
+    obs_map,
+    cam_offset,
+    cam_width,
+    cam_height,
+    position,
+    object_id,
+    radius,
+    window,
+    max_neighbours,
+    out_obs,
+    out_cam,
+    out_dist,
+):
+    """Fill ``out_*`` with point ``n``'s neighbours; returns how many (<= len(out_obs))."""
+    count = 0
+    px, py, pz = position[n, 0], position[n, 1], position[n, 2]
+    r = radius[n]
+    obj = object_id[n]
+    for k in range(offsets[n], offsets[n + 1]):
+        if count >= max_neighbours:
+            break
+        o = visit[k]
+        c = obs_camera[o]
+        w, h = cam_width[c], cam_height[c]
+        base = cam_offset[c]
+        x0, y0 = obs_x[o], obs_y[o]
+        for dy in range(-window, window + 1):
+            y = y0 + dy
+            if y < 0 or y >= h:
+                continue
+            for dx in range(-window, window + 1):
+                x = x0 + dx
+                if x < 0 or x >= w:
+                    continue
+                q = obs_map[base + y * w + x]
+                if q < 0 or not obs_usable[q]:
+                    continue
+                p = obs_point[q]
+                if object_id[p] != obj:
+                    continue
+                ex, ey, ez = position[p, 0] - px, position[p, 1] - py, position[p, 2] - pz
+                d = math.sqrt(ex * ex + ey * ey + ez * ez) / r
+                if d > 1.0:
+                    continue
+                out_obs[count] = q
+                out_cam[count] = c
+                out_dist[count] = d
+                count += 1
+    return count
+
+
+@numba.njit(**_NUMBA)
+def _quantile(values, lo, n, q):
+    """Linear-interpolation quantile ``q`` of ``values[lo:lo + n]`` (sorted); NaN if empty."""
+    if n <= 0:
+        return np.nan
+    pos = lo + q * (n - 1)
+    below = int(pos)  # pos >= 0: truncation is the floor
+    above = min(below + 1, lo + n - 1)
+    frac = pos - below
+    return values[below] + frac * (values[above] - values[below])
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def luminance_summary(
+    offsets,
+    visit,
+    obs_camera,
+    obs_x,
+    obs_y,
+    obs_point,
+    obs_usable,
+    obs_map,
+    cam_offset,
+    cam_width,
+    cam_height,
+    position,
+    object_id,
+    radius,
+    luminance,
+    window,
+    max_neighbours,
+    fence,
+):
+    """Per point, the robust summary of its neighbours' luminance: median, mean and IQR of the
+    values inside the IQR fences ``[Q1 - fence IQR, Q3 + fence IQR]``, and their count.
+
+    Returns four ``(N,)`` arrays (float32, float32, float32, int32); NaN where empty.
+    """
+    n_points = offsets.shape[0] - 1
+    slots = max_neighbours + (2 * window + 1) ** 2
+    median = np.full(n_points, np.nan, np.float32)
+    mean = np.full(n_points, np.nan, np.float32)
+    good_iqr = np.full(n_points, np.nan, np.float32)
+    good = np.zeros(n_points, np.int32)
+    for n in numba.prange(n_points):
+        nb = np.empty(slots, np.int64)
+        cam = np.empty(slots, np.int32)
+        dist = np.empty(slots, np.float32)
+        count = _gather(
+            n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
+            cam_offset, cam_width, cam_height, position, object_id, radius, window,
+            max_neighbours, nb, cam, dist,
+        )  # fmt: skip
+        if count == 0:
+            continue
+        values = np.empty(count, np.float64)
+        for i in range(count):
+            values[i] = luminance[nb[i]]
+        values.sort()
+        q1 = _quantile(values, 0, count, 0.25)
+        q3 = _quantile(values, 0, count, 0.75)
+        iqr = q3 - q1
+        low, high = q1 - fence * iqr, q3 + fence * iqr
+        first = np.searchsorted(values, low, side="left")
+        last = np.searchsorted(values, high, side="right")
+        kept = last - first
+        good[n] = kept
+        if kept <= 0:
+            continue
+        total = 0.0
+        for i in range(first, last):
+            total += values[i]
+        mean[n] = total / kept
+        median[n] = _quantile(values, first, kept, 0.5)
+        good_iqr[n] = _quantile(values, first, kept, 0.75) - _quantile(values, first, kept, 0.25)
+    return median, mean, good_iqr, good
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def weighted_average(
+    offsets,
+    visit,
+    obs_camera,
+    obs_x,
+    obs_y,
+    obs_point,
+    obs_usable,
+    obs_map,
+    cam_offset,
+    cam_width,
+    cam_height,
+    position,
+    object_id,
+    radius,
+    normal,
+    log_irradiance,
+    radiance,
+    obs_factor,
+    window,
+    max_neighbours,
+    inv_distance_scale,
+    inv_normal_scale,
+    inv_irradiance_scale,
+):
+    """Per point, the geometry-weighted sum of its neighbours' radiance and of the weights.
+
+    A neighbour ``q``'s weight is ``obs_factor[q] * exp(-(d / s_d + theta_normal / s_n +
+    |log E_q - log E_n| / s_E))``, with ``d`` its distance over the radius and
+    ``theta_normal`` the angle between its normal and the point's; ``obs_factor`` carries
+    what depends on the neighbour alone (its view angle, its noise flags).
+
+    Returns ``numerator: (N, 3) float64`` and ``denominator: (N,) float64``.
+    """
+    n_points = offsets.shape[0] - 1
+    slots = max_neighbours + (2 * window + 1) ** 2
+    numerator = np.zeros((n_points, 3), np.float64)
+    denominator = np.zeros(n_points, np.float64)
+    for n in numba.prange(n_points):
+        nb = np.empty(slots, np.int64)
+        cam = np.empty(slots, np.int32)
+        dist = np.empty(slots, np.float32)
+        count = _gather(
+            n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
+            cam_offset, cam_width, cam_height, position, object_id, radius, window,
+            max_neighbours, nb, cam, dist,
+        )  # fmt: skip
+        nx, ny, nz = normal[n, 0], normal[n, 1], normal[n, 2]
+        total_r, total_g, total_b, total_w = 0.0, 0.0, 0.0, 0.0
+        for i in range(count):
+            q = nb[i]
+            factor = obs_factor[q]
+            if factor == 0.0:
+                continue
+            p = obs_point[q]
+            cos_normal = normal[p, 0] * nx + normal[p, 1] * ny + normal[p, 2] * nz
+            exponent = dist[i] * inv_distance_scale
+            exponent += math.acos(min(max(cos_normal, -1.0), 1.0)) * inv_normal_scale
+            exponent += abs(log_irradiance[p] - log_irradiance[n]) * inv_irradiance_scale
+            weight = math.exp(-exponent) * factor
+            total_r += weight * radiance[q, 0]
+            total_g += weight * radiance[q, 1]
+            total_b += weight * radiance[q, 2]
+            total_w += weight
+        numerator[n, 0] = total_r
+        numerator[n, 1] = total_g
+        numerator[n, 2] = total_b
+        denominator[n] = total_w
+    return numerator, denominator
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def other_camera_values(
+    position,
+    hit_object,
+    hit_normal,
+    sample_row,
+    candidates,
+    own_camera,
+    rotation,
+    centre,
+    intrinsics,
+    cam_width,
+    cam_height,
+    cam_offset,
+    obs_map,
+    obs_point,
+    object_id,
+    point_position,
+    point_normal,
+    obs_value,
+    same_face_cos,
+    max_stretch,
+):
+    """Per surface sample, the view-cosine-weighted sum of the values of the observations that
+    other cameras hold where they see the sample's spot.
+
+    A candidate camera (``candidates[sample_row[r]]``, -1 padded) counts when the spot projects
+    inside its image onto a pixel that holds an observation of a point on the same object and
+    face (normals within ``same_face_cos``), within two of that camera's pixel footprints of
+    the spot (stretched by the view's obliquity, at most ``max_stretch`` times), seen from the
+    front.
+
+    Returns ``total: (R, 3) float64`` and ``weight: (R,) float64``.
+    """
+    samples = position.shape[0]
+    total = np.zeros((samples, 3), np.float64)
+    weight = np.zeros(samples, np.float64)
+    for r in numba.prange(samples):
+        if hit_object[r] < 0:
+            continue
+        sx, sy, sz = position[r, 0], position[r, 1], position[r, 2]
+        hx, hy, hz = hit_normal[r, 0], hit_normal[r, 1], hit_normal[r, 2]
+        row = sample_row[r]
+        for j in range(candidates.shape[1]):
+            k = candidates[row, j]
+            if k < 0:
+                break
+            if k == own_camera:
+                continue
+            ex, ey, ez = sx - centre[k, 0], sy - centre[k, 1], sz - centre[k, 2]
+            lx = ex * rotation[k, 0, 0] + ey * rotation[k, 1, 0] + ez * rotation[k, 2, 0]
+            ly = ex * rotation[k, 0, 1] + ey * rotation[k, 1, 1] + ez * rotation[k, 2, 1]
+            depth = ex * rotation[k, 0, 2] + ey * rotation[k, 1, 2] + ez * rotation[k, 2, 2]
+            if depth <= 0.0:
+                continue
+            x = intrinsics[k, 0] * lx / depth + intrinsics[k, 2]
+            y = intrinsics[k, 1] * ly / depth + intrinsics[k, 3]
+            if not (0.0 <= x < cam_width[k] and 0.0 <= y < cam_height[k]):
+                continue
+            q = obs_map[cam_offset[k] + int(y) * cam_width[k] + int(x)]
+            if q < 0:
+                continue
+            p = obs_point[q]
+            if object_id[p] != hit_object[r]:
+                continue
+            nx, ny, nz = point_normal[p, 0], point_normal[p, 1], point_normal[p, 2]
+            if abs(nx * hx + ny * hy + nz * hz) <= same_face_cos:
+                continue
+            distance = math.sqrt(ex * ex + ey * ey + ez * ez)
+            cos = -(nx * ex + ny * ey + nz * ez) / distance
+            if cos <= 0.0:
+                continue
+            # The held point lies somewhere in the pixel's footprint, which an oblique view
+            # stretches by 1 / cos (capped as for the neighbourhoods' footprints).
+            reach = 2.0 * depth / intrinsics[k, 0] / max(cos, 1.0 / max_stretch)
+            dx = point_position[p, 0] - sx
+            dy = point_position[p, 1] - sy
+            dz = point_position[p, 2] - sz
+            if math.sqrt(dx * dx + dy * dy + dz * dz) >= reach:
+                continue
+            total[r, 0] += cos * obs_value[q, 0]
+            total[r, 1] += cos * obs_value[q, 1]
+            total[r, 2] += cos * obs_value[q, 2]
+            weight[r] += cos
+    return total, weight

@@ -1,0 +1,231 @@
+"""Scale benchmark: the shipped Cornell box seen by many cameras at 800 x 800, end to end.
+
+    python scripts/bench_scale.py                 # 8, 16 and 32 cameras at 800^2, JSON out
+    python scripts/bench_scale.py --big           # and 100 cameras
+    python scripts/bench_scale.py --cameras 32 --package-root ../old-checkout
+
+The box is rendered with Mitsuba 3 (4 spp path tracing, box filter) from cameras on a cap in
+front of its open side, at most 30 degrees off the axis and 3.9 units from the centre; camera
+``k`` is the same for every N (a low-discrepancy sequence), so the N-camera scene is the first N
+images of the largest one, rendered once and cached outside git (``--cache``, default
+``~/.cache/drprep_torch/scale``).
+
+For each N it runs ``drprep preprocess`` (default options, denoising on) in a fresh process
+and reports the seconds of every stage from ``report.json``, the wall time, the peak resident
+memory of that process, the bytes per observation of the points file on disk, and as the
+baseline one raw embreex closest-hit pass over every pixel of every camera on the same scene in
+this process (rays made beforehand; one ``EmbreeScene.run`` per camera, as embreex runs:
+one thread). ``end_to_end_passes`` is the wall time over that pass. ``--package-root`` runs the
+preprocessing of another checkout on the same images (a before/after in one run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+sys.path.insert(0, str(ROOT))
+
+TARGETS = {"end_to_end_passes": 30.0, "peak_rss_gb": {32: 3.0, 100: 8.0}, "disk_bytes_per_obs": 60}
+FOV_Y = 39.3077
+DISTANCE = 3.9
+MAX_OFF_AXIS = math.radians(30.0)
+
+
+def camera_origin(k: int) -> list[float]:
+    """Camera ``k``'s centre: the R2 low-discrepancy sequence mapped to the cap in front of
+    the box's open side (+z), so the first N cameras are spread evenly for any N."""
+    a1, a2 = 1 / 1.32471795724474602596, 1 / 1.32471795724474602596**2
+    u, v = (0.5 + a1 * k) % 1.0, (0.5 + a2 * k) % 1.0
+    theta = MAX_OFF_AXIS * math.sqrt(v)
+    phi = 2 * math.pi * u
+    direction = [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)]
+    return [DISTANCE * c for c in direction]
+
+
+def render_scene(cache: Path, cameras: int, size: int, spp: int) -> Path:
+    """Render (or reuse) the box from ``cameras`` cameras; returns its scene YAML."""
+    folder = cache / f"cornell_box_{size}"
+    (folder / "images").mkdir(parents=True, exist_ok=True)
+    names = [f"cam{k:03d}" for k in range(cameras)]
+    missing = [k for k, n in enumerate(names) if not (folder / "images" / f"{n}.exr").is_file()]
+    meshes = ROOT / "data" / "cornell_box" / "meshes"
+    if missing:
+        from render_cornell_box import build_render_scene, render
+
+        from drprep_torch.imageio import write_exr
+        from drprep_torch.render import import_mitsuba
+
+        mi = import_mitsuba("llvm_ad_rgb")
+        box = mi.cornell_box()
+        views = {names[k]: (camera_origin(k), [0.0, 0.0, 0.0]) for k in missing}
+        scene = mi.load_dict(build_render_scene(mi, box, meshes, "path", size, views))
+        for index, k in enumerate(missing):
+            start = time.perf_counter()
+            image = render(mi, scene, index, spp, seed=10_000 + k)
+            write_exr(folder / "images" / f"{names[k]}.exr", image)
+            print(f"rendered {names[k]} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    base = yaml.safe_load((ROOT / "configs" / "cornell_box.yaml").read_text())
+    for entry in base["objects"] + base["lights"]:
+        entry["mesh"] = str(meshes / Path(entry["mesh"]).name)
+    from tests.scenes import look_at
+
+    base["cameras"] = {
+        "convention": "opencv",
+        "list": [
+            {
+                "name": name,
+                "image": f"images/{name}.exr",
+                "to_world": look_at(camera_origin(k), [0, 0, 0]).tolist(),
+                "fov_y": FOV_Y,
+            }
+            for k, name in enumerate(names)
+        ],
+    }
+    path = folder / f"scene_{cameras}.yaml"
+    path.write_text(yaml.safe_dump(base, sort_keys=False))
+    return path
+
+
+def raw_primary_pass(config: Path, repeat: int) -> float:
+    """Median seconds of one raw embreex closest-hit pass over every pixel of every camera."""
+    from drprep_torch.raytracing import RayTracer
+    from drprep_torch.scene_yaml import load_scene
+
+    scene = load_scene(config)
+    tracer = RayTracer(scene, threads=1)
+    embree = tracer._embree  # the very Embree scene the pipeline traces
+    rays = []
+    for cam in scene.cameras:
+        o, d = cam.rays(cam.pixel_centers())
+        rays.append((np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32)))
+    del scene
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        for o, d in rays:
+            embree.run(o, d, output=1)
+        times.append(time.perf_counter() - start)
+    tracer.close()
+    return statistics.median(times)
+
+
+def run_preprocess(config: Path, out: Path, package_root: Path) -> dict:
+    """``drprep preprocess`` in a fresh process: wall seconds, peak RSS, the report."""
+    # Import drprep_torch from package_root even where another checkout is installed
+    # (an editable install's finder would otherwise win over sys.path).
+    launcher = (
+        "import sys; sys.meta_path = [f for f in sys.meta_path if 'editable' not in "
+        f"type(f).__module__.lower()]; sys.path.insert(0, {str(package_root)!r}); "
+        "from drprep_torch.cli import main; sys.exit(main())"
+    )
+    env = dict(os.environ)
+    command = [sys.executable, "-c", launcher, "preprocess", str(config)]
+    start = time.perf_counter()
+    process = subprocess.Popen(
+        [*command, "--out", str(out), "--no-progress"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _, status, usage = os.wait4(process.pid, 0)
+    wall = time.perf_counter() - start
+    stderr = process.stderr.read()
+    process.returncode = os.waitstatus_to_exitcode(status)
+    if process.returncode != 0:
+        return {"failed": process.returncode, "wall_seconds": wall, "stderr": stderr[-2000:]}
+    report = json.loads((out / "report.json").read_text())
+    return {"wall_seconds": wall, "peak_rss_gb": usage.ru_maxrss / 2**20, "report": report}
+
+
+def measure(config: Path, cameras: int, package_root: Path, raw: float) -> dict:
+    with tempfile.TemporaryDirectory(dir=config.parent) as tmp:
+        out = Path(tmp) / "out"
+        result = run_preprocess(config, out, package_root)
+        if "failed" in result:
+            return {"cameras": cameras, **result, "raw_primary_pass_seconds": raw}
+        report = result.pop("report")
+        points_file = next(out.glob("points.*"))
+        disk = points_file.stat().st_size
+    observations = report["counts"]["observations"]
+    seconds = report["seconds"]
+    formation = sum(seconds.get(k, 0.0) for k in ("primary", "direct_light", "visibility"))
+    formation += seconds.get("assemble", 0.0) + seconds.get("formation", 0.0)
+    return {
+        "cameras": cameras,
+        "points": report["counts"]["points"],
+        "observations": observations,
+        "stage_seconds": seconds,
+        "formation_seconds": formation,
+        "wall_seconds": result["wall_seconds"],
+        "raw_primary_pass_seconds": raw,
+        "end_to_end_passes": result["wall_seconds"] / raw,
+        "peak_rss_gb": result["peak_rss_gb"],
+        "peak_rss_bytes_per_pixel": result["peak_rss_gb"] * 2**30 / (cameras * 800 * 800),
+        "disk_bytes": disk,
+        "disk_bytes_per_observation": disk / max(observations, 1),
+        "memory_bytes_per_observation": report.get("memory", {}).get("bytes_per_observation"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cameras", type=int, nargs="*", default=None)
+    parser.add_argument("--big", action="store_true", help="also 100 cameras")
+    parser.add_argument("--size", type=int, default=800)
+    parser.add_argument("--spp", type=int, default=4)
+    parser.add_argument("--repeat", type=int, default=3, help="raw passes (median)")
+    parser.add_argument("--cache", type=Path, default=Path.home() / ".cache/drprep_torch/scale")
+    parser.add_argument("--package-root", type=Path, default=ROOT)
+    parser.add_argument("--render-only", action="store_true")
+    args = parser.parse_args()
+    counts = args.cameras or ([8, 16, 32, 100] if args.big else [8, 16, 32])
+    render_scene(args.cache, max(counts), args.size, args.spp)
+    if args.render_only:
+        return
+    results = []
+    for n in counts:
+        config = render_scene(args.cache, n, args.size, args.spp)
+        raw = raw_primary_pass(config, args.repeat)
+        results.append(measure(config, n, args.package_root.resolve(), raw))
+        print(json.dumps(results[-1]), file=sys.stderr)
+    checks = {}
+    for r in results:
+        if "failed" in r:
+            checks[f"{r['cameras']}_runs"] = False
+            continue
+        checks[f"{r['cameras']}_passes"] = r["end_to_end_passes"] <= TARGETS["end_to_end_passes"]
+        if r["cameras"] in TARGETS["peak_rss_gb"]:
+            limit = TARGETS["peak_rss_gb"][r["cameras"]]
+            checks[f"{r['cameras']}_peak_rss"] = r["peak_rss_gb"] <= limit
+        checks[f"{r['cameras']}_disk"] = (
+            r["disk_bytes_per_observation"] <= TARGETS["disk_bytes_per_obs"]
+        )
+    report = {
+        "cpu_count": os.cpu_count(),
+        "size": args.size,
+        "spp": args.spp,
+        "package_root": str(args.package_root),
+        "targets": TARGETS,
+        "results": results,
+        "meets_targets": checks,
+    }
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
