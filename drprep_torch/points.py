@@ -155,9 +155,10 @@ class DRPoints:
         """``(N,) int64`` number of cameras that observe each point."""
         return self.obs_offsets[1:] - self.obs_offsets[:-1]
 
-    @property
+    @functools.cached_property
     def obs_point(self) -> torch.Tensor:
-        """``(M,) int64`` the point each observation belongs to."""
+        """``(M,) int64`` the point each observation belongs to (computed once per DRPoints:
+        stages return new DRPoints rather than changing tensors in place)."""
         idx = torch.arange(self.num_points, device=self.obs_offsets.device)
         return torch.repeat_interleave(idx, self.obs_count)
 
