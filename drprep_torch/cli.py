@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .denoising import observation_masks
@@ -82,15 +83,20 @@ def run_preprocess(
 def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> dict | None:
     """Masks per camera (direct light; noise and highlights after denoising) and, after the
     multi-view stages, the denoised radiance images and their region statistics, camera by
-    camera (one image in memory at a time)."""
-    regions = {} if multi_view else None
+    camera on a few threads (the encoders release the GIL; one image per thread in memory)."""
+    (folder / "masks").mkdir()
+    if multi_view:
+        (folder / "denoised").mkdir()
     bar = progress_bar(len(scene.cameras), "write", "camera", progress)
-    for c, (name, view) in enumerate(zip(scene.camera_names, points.views, strict=True)):
+
+    def write(c: int) -> dict | None:
+        name, view = scene.camera_names[c], points.views[c]
         write_mask_png(folder / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
         if "selection" in points.info:
             write_mask_png(
                 folder / "masks" / f"selected_{name}.png", selected_mask(points, c).numpy()
             )
+        regions = None
         if multi_view:
             noisy, highlight = observation_masks(points, c)
             # As the paper's Fig. 9: direct-lit pixels white, noisy ones black.
@@ -98,10 +104,14 @@ def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> di
             write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())
             image = points.paint(c, points.obs_denoised, view.radiance.clone())
             write_exr(folder / "denoised" / f"{name}.exr", image.cpu().numpy())
-            regions[name] = camera_regions(scene, points, c, image)
+            regions = camera_regions(scene, points, c, image)
         bar.update()
+        return regions
+
+    with ThreadPoolExecutor(min(os.cpu_count() or 1, 4)) as pool:
+        written = list(pool.map(write, range(len(scene.cameras))))
     bar.close()
-    return regions
+    return dict(zip(scene.camera_names, written, strict=True)) if multi_view else None
 
 
 def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:

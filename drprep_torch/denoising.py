@@ -20,7 +20,7 @@ import torch
 from . import neighbour_kernels
 from .colour import luminance
 from .errors import is_real, require
-from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
+from .neighbourhoods import NeighbourhoodConfig, SharedTables, gather
 from .points import DRPoints
 
 
@@ -66,7 +66,9 @@ class DenoiseConfig:
         require(is_real(weight) and weight >= 0, "noisy_weight", ">= 0", weight)
 
 
-def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
+def denoise(
+    points: DRPoints, config: DenoiseConfig | None = None, tables: SharedTables | None = None
+) -> DRPoints:
     """Fill ``obs_denoised`` with the multi-view weighted average of each point.
 
     Args:
@@ -82,7 +84,7 @@ def denoise(points: DRPoints, config: DenoiseConfig | None = None) -> DRPoints:
         other surfaces its pixel covers, as a clean render of that pixel does.
     """
     config = config or DenoiseConfig()
-    tables = NeighbourTables.of(points, config.neighbourhood)
+    tables = (tables or SharedTables())(points, config.neighbourhood)
     # Noisy observations count less, highlights not at all, as neighbours.
     weight = torch.ones(points.num_observations, device=points.device)
     weight[points.obs_noisy] = config.noisy_weight
@@ -173,11 +175,14 @@ def observation_masks(points: DRPoints, camera: int) -> tuple[torch.Tensor, torc
 class Denoise:
     """Transform: :func:`denoise` with a fixed configuration."""
 
-    def __init__(self, config: DenoiseConfig | None = None) -> None:
+    def __init__(
+        self, config: DenoiseConfig | None = None, tables: SharedTables | None = None
+    ) -> None:
         self.config = config or DenoiseConfig()
+        self.tables = tables
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return denoise(points, self.config)
+        return denoise(points, self.config, self.tables)
 
     def __repr__(self) -> str:
         return f"Denoise({self.config})"

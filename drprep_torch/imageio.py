@@ -166,7 +166,9 @@ def write_mask_png(path: str | Path, mask: np.ndarray) -> None:
     if mask.ndim != 2:
         raise ValueError(f"write_mask_png expects (H, W), got shape {mask.shape}")
     with atomic_file(path) as tmp:
-        Image.fromarray(mask.astype(np.uint8) * 255, mode="L").save(tmp, format="PNG")
+        # Level 1: a two-valued mask compresses nearly as well, five times faster.
+        image = Image.fromarray(mask.astype(np.uint8) * 255, mode="L")
+        image.save(tmp, format="PNG", compress_level=1)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,12 @@ import torch
 
 from . import neighbour_kernels
 from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
-from .neighbourhoods import MAX_FOOTPRINT_STRETCH, NeighbourhoodConfig, NeighbourTables
+from .neighbourhoods import (
+    MAX_FOOTPRINT_STRETCH,
+    NeighbourhoodConfig,
+    NeighbourTables,
+    SharedTables,
+)
 from .points import DRPoints
 from .raytracing import HIT_LIGHT, HIT_NONE, RayTracer
 from .scene import AreaLight, Scene
@@ -54,6 +59,7 @@ def reconstruct_mixed(
     scene: Scene,
     samples: int = SUBPIXEL_SAMPLES,
     mixed_config: MixedPixelConfig | None = None,
+    tables: SharedTables | None = None,
 ) -> DRPoints:
     """Replace ``obs_denoised`` of mixed observations (highlights excepted) by the blend of
     their surfaces' denoised values.
@@ -64,13 +70,14 @@ def reconstruct_mixed(
         samples: sub-pixel rays per mixed pixel (:func:`subpixel_pattern`).
         mixed_config: the mixed-pixel test ``obs_mixed`` was made with; it also judges the
             window pixels that hold no observation.
+        tables: the neighbourhood tables (their observation map), shared with earlier stages.
     """
     targets = torch.nonzero(points.obs_mixed & (points.obs_highlight == 0)).squeeze(1)
     if targets.numel() == 0:
         return points
     denoised = points.obs_denoised.clone()
     sub = subpixel_pattern(samples)  # (S, 2)
-    lookup = _OtherCameras.of(points)
+    lookup = _OtherCameras.of(points, (tables or SharedTables())(points, NeighbourhoodConfig()))
     with RayTracer(scene) as tracer:
         for c, camera in enumerate(scene.cameras):
             index, _, _ = points.observations_in(c)
@@ -122,8 +129,7 @@ class _OtherCameras:
     visit: torch.Tensor
 
     @classmethod
-    def of(cls, points: DRPoints) -> _OtherCameras:
-        tables = NeighbourTables.of(points, NeighbourhoodConfig())
+    def of(cls, points: DRPoints, tables: NeighbourTables) -> _OtherCameras:
         to_world = points.camera_to_world.double().numpy()
         return cls(
             obs_map=tables.obs_map.numpy(),
@@ -231,13 +237,15 @@ class ReconstructMixed:
         scene: Scene,
         samples: int = SUBPIXEL_SAMPLES,
         mixed_config: MixedPixelConfig | None = None,
+        tables: SharedTables | None = None,
     ) -> None:
         self.scene = scene
         self.samples = samples
         self.mixed_config = mixed_config
+        self.tables = tables
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return reconstruct_mixed(points, self.scene, self.samples, self.mixed_config)
+        return reconstruct_mixed(points, self.scene, self.samples, self.mixed_config, self.tables)
 
     def __repr__(self) -> str:
         return f"ReconstructMixed(samples={self.samples})"

@@ -322,3 +322,46 @@ def other_camera_values(
             total[r, 2] += cos * obs_value[q, 2]
             weight[r] += cos
     return total, weight
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def visit_order(offsets, obs_camera, obs_point, position, normal, centre, forward, fx, stretch):
+    """Each point's observations best view first, and each point's mean pixel footprint.
+
+    An observation's footprint is ``depth / fx / max(cos_view, 1 / stretch)``; within a point
+    the observations are sorted by it (ties in index order).
+
+    Returns ``visit: (M,) int64`` (point n's observations at ``offsets[n]:offsets[n + 1]``)
+    and ``mean_footprint: (N,) float32``.
+    """
+    n_points = offsets.shape[0] - 1
+    visit = np.empty(obs_camera.shape[0], np.int64)
+    mean = np.zeros(n_points, np.float32)
+    for n in numba.prange(n_points):
+        lo, hi = offsets[n], offsets[n + 1]
+        count = hi - lo
+        if count == 0:
+            continue
+        key = np.empty(count, np.float32)
+        px, py, pz = position[n, 0], position[n, 1], position[n, 2]
+        total = 0.0
+        for i in range(count):
+            c = obs_camera[lo + i]
+            tx, ty, tz = centre[c, 0] - px, centre[c, 1] - py, centre[c, 2] - pz
+            depth = -(tx * forward[c, 0] + ty * forward[c, 1] + tz * forward[c, 2])
+            distance = math.sqrt(tx * tx + ty * ty + tz * tz)
+            cos = (normal[n, 0] * tx + normal[n, 1] * ty + normal[n, 2] * tz) / distance
+            key[i] = depth / fx[c] / max(cos, 1.0 / stretch)
+            total += key[i]
+            visit[lo + i] = lo + i
+        mean[n] = total / count
+        for i in range(1, count):  # insertion sort: a point has few observations
+            k, o = key[i], visit[lo + i]
+            j = i - 1
+            while j >= 0 and key[j] > k:
+                key[j + 1] = key[j]
+                visit[lo + j + 1] = visit[lo + j]
+                j -= 1
+            key[j + 1] = k
+            visit[lo + j + 1] = o
+    return visit, mean

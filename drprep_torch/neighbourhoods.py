@@ -95,6 +95,56 @@ def observation_pixels(points: DRPoints, offset: torch.Tensor) -> torch.Tensor:
     return offset[camera] + xy[:, 1] * points.image_sizes[camera, 0].long() + xy[:, 0]
 
 
+def _visit_order(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every point's observations best view first (smallest :func:`footprints`), and each
+    point's mean footprint: compiled on the CPU, two stable sorts elsewhere."""
+    if points.device.type == "cpu":
+        from . import neighbour_kernels
+
+        to_world = points.camera_to_world.numpy()
+        visit, mean = neighbour_kernels.visit_order(
+            points.obs_offsets.numpy(),
+            points.obs_camera.numpy(),
+            points.obs_point.numpy(),
+            np.ascontiguousarray(points.position.numpy()),
+            np.ascontiguousarray(points.normal.numpy()),
+            np.ascontiguousarray(to_world[:, :3, 3]),
+            np.ascontiguousarray(to_world[:, :3, 2]),
+            np.ascontiguousarray(points.intrinsics[:, 0].numpy()),
+            MAX_FOOTPRINT_STRETCH,
+        )
+        return torch.from_numpy(visit), torch.from_numpy(mean)
+    footprint = footprints(points)
+    point = points.obs_point
+    total = torch.zeros(points.num_points, device=points.device).index_add_(0, point, footprint)
+    by_footprint = torch.sort(footprint, stable=True).indices
+    visit = by_footprint[torch.sort(point[by_footprint], stable=True).indices]
+    return visit, total / points.obs_count.clamp(min=1)
+
+
+class SharedTables:
+    """Builds :class:`NeighbourTables` once for stages that leave what they read unchanged
+    (noise detection, denoising and the mixed-pixel blend change flags and values only).
+
+    A stage calls ``tables(points, config)``; the tables are rebuilt whenever one of the
+    tensors they are made from is another object than last time, or the config differs.
+    """
+
+    _READ = ("obs_offsets", "obs_camera", "obs_pixel", "obs_mixed", "position", "normal",
+             "object_id", "camera_to_world", "intrinsics", "image_sizes")  # fmt: skip
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._tables: NeighbourTables | None = None
+
+    def __call__(self, points: DRPoints, config: NeighbourhoodConfig) -> NeighbourTables:
+        key = (config, *(getattr(points, name) for name in self._READ))
+        same = self._key is not None and self._key[0] == config
+        if not (same and all(a is b for a, b in zip(key[1:], self._key[1:], strict=True))):
+            self._key, self._tables = key, NeighbourTables.of(points, config)
+        return self._tables
+
+
 @dataclass
 class NeighbourTables:
     """What gathering neighbourhoods reads, as flat contiguous tensors on one device.
@@ -120,13 +170,7 @@ class NeighbourTables:
 
     @classmethod
     def of(cls, points: DRPoints, config: NeighbourhoodConfig) -> NeighbourTables:
-        footprint = footprints(points)
-        point = points.obs_point
-        total = torch.zeros(points.num_points, device=points.device).index_add_(0, point, footprint)
-        radius = config.radius_footprints * total / points.obs_count.clamp(min=1)
-        # Best view first within each point: sort by footprint, then (stably) by point.
-        by_footprint = torch.sort(footprint, stable=True).indices
-        visit = by_footprint[torch.sort(point[by_footprint], stable=True).indices]
+        visit, mean_footprint = _visit_order(points)
         mapping, offset = observation_map(points)
         xy = points.obs_pixel.floor().int()
         sizes = points.image_sizes.long()
@@ -136,7 +180,7 @@ class NeighbourTables:
             obs_camera=points.obs_camera,
             obs_x=xy[:, 0].contiguous(),
             obs_y=xy[:, 1].contiguous(),
-            obs_point=point,
+            obs_point=points.obs_point,
             obs_usable=~points.obs_mixed,
             obs_map=mapping,
             cam_offset=offset,
@@ -144,7 +188,7 @@ class NeighbourTables:
             cam_height=sizes[:, 1].contiguous(),
             position=points.position.contiguous(),
             object_id=points.object_id,
-            radius=radius,
+            radius=config.radius_footprints * mean_footprint,
         )
 
     def kernel_arguments(self) -> tuple[np.ndarray, ...]:

@@ -27,7 +27,7 @@ from . import neighbour_kernels
 from .colour import luminance
 from .errors import is_count, is_real, require
 from .light_geometry import LightGeometry
-from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
+from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, gather
 from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
 from .scene import AreaLight, Light, PointLight
 
@@ -118,7 +118,10 @@ def luminance_summary_torch(
 
 
 def detect_noise(
-    points: DRPoints, lights: list[Light], config: NoiseConfig | None = None
+    points: DRPoints,
+    lights: list[Light],
+    config: NoiseConfig | None = None,
+    tables: SharedTables | None = None,
 ) -> DRPoints:
     """Fill ``obs_noisy`` and ``obs_highlight``.
 
@@ -127,9 +130,10 @@ def detect_noise(
             mixed observations are left out of the neighbourhoods.
         lights: the scene's lights, in the order of ``points.light_names``.
         config: thresholds (defaults: the paper's).
+        tables: the neighbourhood tables, shared with the stages that follow.
     """
     config = config or NoiseConfig()
-    tables = NeighbourTables.of(points, config.neighbourhood)
+    tables = (tables or SharedTables())(points, config.neighbourhood)
     y_obs = luminance(points.obs_radiance)
     median, mean, good_iqr, good_count = luminance_summary(points, tables, config, y_obs)
     band = config.threshold * good_iqr + (mean - median).abs()
@@ -265,12 +269,18 @@ def _hits(origin: torch.Tensor, direction: torch.Tensor, light: AreaLight) -> to
 class DetectNoise:
     """Transform: :func:`detect_noise` for a scene's lights."""
 
-    def __init__(self, lights: list[Light], config: NoiseConfig | None = None) -> None:
+    def __init__(
+        self,
+        lights: list[Light],
+        config: NoiseConfig | None = None,
+        tables: SharedTables | None = None,
+    ) -> None:
         self.lights = lights
         self.config = config or NoiseConfig()
+        self.tables = tables
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return detect_noise(points, self.lights, self.config)
+        return detect_noise(points, self.lights, self.config, self.tables)
 
     def __repr__(self) -> str:
         return f"DetectNoise({len(self.lights)} lights, {self.config})"

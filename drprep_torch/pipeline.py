@@ -17,6 +17,7 @@ from .errors import InputError
 from .formation import FormationConfig, FormPoints
 from .mixed_pixels import DetectMixedPixels, MixedPixelConfig
 from .mixed_reconstruction import ReconstructMixed
+from .neighbourhoods import SharedTables
 from .noise import DetectNoise, NoiseConfig
 from .points import DRPoints
 from .progress import progress_bar
@@ -88,11 +89,12 @@ def preprocess(
     seconds = dict(points.info.get("seconds", {}))
     stages = {}
     if config.multi_view:
+        shared = SharedTables()  # the stages after mixed-pixel detection read the same tables
         stages.update(
             mixed=DetectMixedPixels(config.mixed),
-            noise=DetectNoise(scene.lights, config.noise),
-            denoise=Denoise(config.denoise),
-            mixed_reconstruction=ReconstructMixed(scene, mixed_config=config.mixed),
+            noise=DetectNoise(scene.lights, config.noise, shared),
+            denoise=Denoise(config.denoise, shared),
+            mixed_reconstruction=ReconstructMixed(scene, mixed_config=config.mixed, tables=shared),
         )
     if config.selection is not None:
         stages["selection"] = Select(config.selection)
