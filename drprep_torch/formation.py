@@ -158,41 +158,44 @@ _PRIMARY_TASK_PIXELS = 1 << 15
 
 
 def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[_Buffers]:
-    """Every camera's hit buffers, from one ray through each pixel centre."""
-    tasks = []
+    """Every camera's hit buffers, from one ray through each pixel centre.
+
+    The buffers are allocated first and each task writes its rows into them, so the hits of
+    all cameras are never held twice (as a list of parts and their concatenation).
+    """
+    buffers, tasks = [], []
     for c, camera in enumerate(scene.cameras):
+        pixels = camera.height * camera.width
+        buffers.append(
+            _Buffers(
+                object_id=np.empty(pixels, np.int32),
+                primitive_id=np.empty(pixels, np.int32),
+                position=np.empty((pixels, 3), np.float32),
+                normal=np.empty((pixels, 3), np.float32),
+                owner=np.full(pixels, -1, np.int32),
+                radiance=scene.images[c].reshape(-1, 3),
+                valid=scene.valid[c].reshape(-1),
+            )
+        )
         rows = max(1, min(tracer.chunk_rays, _PRIMARY_TASK_PIXELS) // camera.width)
         tasks += [
             (c, slice(r, min(r + rows, camera.height))) for r in range(0, camera.height, rows)
         ]
 
-    def trace(task: tuple[int, slice]):
-        camera = scene.cameras[task[0]]
-        origins, directions = camera.rays(camera.pixel_centers(task[1]))
+    def trace(task: tuple[int, slice]) -> None:
+        c, rows = task
+        camera, out = scene.cameras[c], buffers[c]
+        origins, directions = camera.rays(camera.pixel_centers(rows))
         hits = tracer.intersect(origins, directions, kind="primary")
         facing = np.sum(hits.normal * directions, axis=1) > 0
         hits.normal[facing] *= -1
-        return hits
+        span = slice(rows.start * camera.width, rows.stop * camera.width)
+        out.object_id[span] = hits.object_id
+        out.primitive_id[span] = hits.primitive_id
+        out.position[span] = hits.position
+        out.normal[span] = hits.normal
 
-    parts = tracer.map(trace, tasks)
-    buffers = []
-    for c, camera in enumerate(scene.cameras):
-        mine = [hits for (cam, _), hits in zip(tasks, parts, strict=True) if cam == c]
-
-        def cat(key: str, mine=mine) -> np.ndarray:
-            return np.concatenate([getattr(hits, key) for hits in mine])
-
-        buffers.append(
-            _Buffers(
-                object_id=cat("object_id"),
-                primitive_id=cat("primitive_id"),
-                position=cat("position"),
-                normal=cat("normal"),
-                owner=np.full(camera.height * camera.width, -1, np.int32),
-                radiance=scene.images[c].reshape(-1, 3),
-                valid=scene.valid[c].reshape(-1),
-            )
-        )
+    tracer.map(trace, tasks)
     return buffers
 
 

@@ -18,7 +18,6 @@ import json
 from pathlib import Path
 
 import safetensors
-import safetensors.torch
 import torch
 
 from ._atomic import atomic_file
@@ -109,8 +108,44 @@ def save_points(path: Path, tensors: dict, views: list[dict], meta: dict) -> Pat
     }
     path = Path(path)
     with atomic_file(path) as tmp:
-        safetensors.torch.save_file(flat, str(tmp), metadata=header)
+        _write_safetensors(tmp, flat, header)
     return path
+
+
+#: safetensors' names of the dtypes a DRPoints file holds.
+_DTYPES = {
+    torch.float32: "F32",
+    torch.float64: "F64",
+    torch.int64: "I64",
+    torch.int32: "I32",
+    torch.int16: "I16",
+    torch.uint8: "U8",
+    torch.bool: "BOOL",
+}
+
+
+def _write_safetensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict) -> None:
+    """Write ``tensors`` in the safetensors layout, streaming each tensor's bytes to the file.
+
+    ``safetensors.torch.save_file`` first copies every tensor into one bytes object, which
+    doubles the memory a large points file needs; the layout is simple enough to stream: an
+    8-byte little-endian header length, the JSON header (padded with spaces to 8 bytes), then
+    the tensors' bytes in header order. Files are read back with safetensors itself.
+    """
+    entries, offset = {}, 0
+    for name, t in tensors.items():
+        size = t.numel() * t.element_size()
+        entries[name] = {"dtype": _DTYPES[t.dtype], "shape": list(t.shape),
+                         "data_offsets": [offset, offset + size]}  # fmt: skip
+        offset += size
+    header = json.dumps({"__metadata__": metadata, **entries}, separators=(",", ":")).encode()
+    header += b" " * (-len(header) % 8)
+    with open(path, "wb") as f:
+        f.write(len(header).to_bytes(8, "little"))
+        f.write(header)
+        for t in tensors.values():
+            if t.numel():
+                f.write(memoryview(t.contiguous().view(torch.uint8).reshape(-1).numpy()))
 
 
 def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict, list, dict]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 import safetensors
@@ -261,10 +262,13 @@ def test_save_is_atomic(cornell_points, tmp_path, monkeypatch):
     path = tmp_path / "points.safetensors"
     path.write_bytes(b"previous")
 
-    def fail(*args, **kwargs):
+    def fail(target, tensors, metadata):
+        Path(target).write_bytes(b"half a file")
         raise OSError("disk full")
 
-    monkeypatch.setattr(safetensors.torch, "save_file", fail)
+    from drprep_torch import points_file
+
+    monkeypatch.setattr(points_file, "_write_safetensors", fail)
     with pytest.raises(OSError):
         cornell_points.save(path)
     assert path.read_bytes() == b"previous"
