@@ -326,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument(
         "--keep-views",
         action="store_true",
-        help="also save each camera's per-pixel buffers in the points file (~37 bytes a pixel)",
+        help="also save each camera's per-pixel buffers in the points file (~25 bytes a pixel)",
     )
     pre.add_argument(
         "--fraction",

@@ -105,15 +105,24 @@ def denoise(
     return points.replace(obs_denoised=denoised)
 
 
+#: Observations handled at once where a stage builds per-observation temporaries.
+_CHUNK = 1 << 20
+
+
 def view_weight(points: DRPoints, config: DenoiseConfig) -> torch.Tensor:
     """``(M,) float32`` ``exp(-theta_view / view_angle_scale)`` of each observation as a
     neighbour: theta_view between its point's normal and the direction to its camera (a
     neighbour pixel lies in the window of its own camera)."""
-    point = points.obs_point
-    centre = points.camera_to_world[points.obs_camera.long(), :3, 3]
-    to_camera = torch.nn.functional.normalize(centre - points.position[point], dim=1)
-    cos_view = (points.normal[point] * to_camera).sum(dim=1)
-    return torch.exp(-torch.arccos(cos_view.clamp(-1, 1)) / config.view_angle_scale)
+    out = torch.empty(points.num_observations, device=points.device)
+    centres = points.camera_to_world[:, :3, 3]
+    for start in range(0, points.num_observations, _CHUNK):  # bounds the (M, 3) temporaries
+        span = slice(start, start + _CHUNK)
+        point = points.obs_point[span]
+        centre = centres[points.obs_camera[span].long()]
+        to_camera = torch.nn.functional.normalize(centre - points.position[point], dim=1)
+        cos_view = (points.normal[point] * to_camera).sum(dim=1)
+        out[span] = torch.exp(-torch.arccos(cos_view.clamp(-1, 1)) / config.view_angle_scale)
+    return out
 
 
 def _weighted_average_kernel(points, tables, config, weight, log_irradiance):

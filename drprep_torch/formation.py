@@ -316,7 +316,6 @@ def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> D
             CameraView(
                 object_id=t(b.object_id.reshape(shape), torch.int32),
                 primitive_id=t(b.primitive_id.reshape(shape), torch.int32),
-                position=t(b.position.reshape(*shape, 3), torch.float32),
                 normal=t(b.normal.reshape(*shape, 3), torch.float32),
                 point=t(b.owner.reshape(shape), torch.int32),
                 radiance=t(b.radiance.reshape(*shape, 3), torch.float32),

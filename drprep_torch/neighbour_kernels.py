@@ -365,3 +365,15 @@ def visit_order(offsets, obs_camera, obs_point, position, normal, centre, forwar
             key[j + 1] = k
             visit[lo + j + 1] = o
     return visit, mean
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def flat_pixels(obs_camera, obs_pixel, cam_offset, cam_width):
+    """``(M,) int64`` each observation's pixel as an index into all cameras' pixels, camera
+    after camera in raster order (no temporaries of the observations' size)."""
+    out = np.empty(obs_camera.shape[0], np.int64)
+    for o in numba.prange(obs_camera.shape[0]):
+        c = obs_camera[o]
+        x, y = math.floor(obs_pixel[o, 0]), math.floor(obs_pixel[o, 1])  # ints in numba
+        out[o] = cam_offset[c] + y * cam_width[c] + x
+    return out

@@ -90,6 +90,16 @@ def observation_map(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
 
 def observation_pixels(points: DRPoints, offset: torch.Tensor) -> torch.Tensor:
     """``(M,) int64`` flat index (as in :func:`observation_map`) of each observation's pixel."""
+    if points.device.type == "cpu":
+        from . import neighbour_kernels
+
+        flat = neighbour_kernels.flat_pixels(
+            points.obs_camera.numpy(),
+            points.obs_pixel.numpy(),
+            offset.numpy(),
+            np.ascontiguousarray(points.image_sizes[:, 0].numpy()),
+        )
+        return torch.from_numpy(flat)
     camera = points.obs_camera.long()
     xy = points.obs_pixel.floor().long()
     return offset[camera] + xy[:, 1] * points.image_sizes[camera, 0].long() + xy[:, 0]

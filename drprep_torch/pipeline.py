@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 from .denoising import Denoise, DenoiseConfig
 from .errors import InputError
 from .formation import FormationConfig, FormPoints
+from .memory import release_free_memory
 from .mixed_pixels import DetectMixedPixels, MixedPixelConfig
 from .mixed_reconstruction import ReconstructMixed
 from .neighbourhoods import SharedTables
@@ -84,6 +85,7 @@ def preprocess(
     """
     config = config or PreprocessConfig()
     points = FormPoints(config.formation, progress=progress)(scene)
+    release_free_memory()
     if points.num_points == 0:
         raise InputError(scene.path, "", _why_no_point(points))
     seconds = dict(points.info.get("seconds", {}))
@@ -104,6 +106,7 @@ def preprocess(
         start = time.perf_counter()
         points = stage(points)
         seconds[name] = time.perf_counter() - start
+        release_free_memory()
         bar.update()
     bar.close()
     info = {**points.info, "seconds": seconds}

@@ -27,7 +27,6 @@ class CameraView:
     Attributes:
         object_id: ``(H, W) int32`` object hit by the pixel-centre ray; -1 none, -2 a light.
         primitive_id: ``(H, W) int32`` triangle within that object (index in its mesh file).
-        position: ``(H, W, 3) float32`` world hit point (0 where nothing was hit).
         normal: ``(H, W, 3) float32`` unit geometric normal, turned toward this camera.
         point: ``(H, W) int32`` the DRPoint that holds this pixel, -1 if none.
         radiance: ``(H, W, 3) float32`` observed linear RGB; 0 where not ``valid``.
@@ -36,7 +35,6 @@ class CameraView:
 
     object_id: torch.Tensor
     primitive_id: torch.Tensor
-    position: torch.Tensor
     normal: torch.Tensor
     point: torch.Tensor
     radiance: torch.Tensor
@@ -227,7 +225,7 @@ class DRPoints:
 
         Args:
             path: the file (``.safetensors``).
-            views: include the per-camera pixel buffers (about 37 bytes a pixel; the Dataset
+            views: include the per-camera pixel buffers (about 25 bytes a pixel; the Dataset
                 and reselection need none of them, the multi-view stages do).
 
         The file records the format version, the scene's content hash and a checksum, so

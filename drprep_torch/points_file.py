@@ -58,7 +58,6 @@ CAMERA_TENSORS = {
 VIEW_TENSORS = {
     "object_id": (torch.int32, ()),
     "primitive_id": (torch.int32, ()),
-    "position": (torch.float32, (3,)),
     "normal": (torch.float32, (3,)),
     "point": (torch.int32, ()),
     "radiance": (torch.float32, (3,)),
@@ -91,7 +90,7 @@ def save_points(path: Path, tensors: dict, views: list[dict], meta: dict) -> Pat
         tensors: every tensor of :data:`POINT_TENSORS`, :data:`OBSERVATION_TENSORS`,
             :data:`CAMERA_TENSORS` and ``obs_offsets``.
         views: per camera, the tensors of :data:`VIEW_TENSORS`; ``[]`` leaves the per-pixel
-            buffers out (they are what makes a file large: ~37 bytes a pixel).
+            buffers out (they are what makes a file large: ~25 bytes a pixel).
         meta: ``scene_hash``, the three name lists and ``info``.
     """
     tensors = {k: t.detach().cpu().contiguous() for k, t in tensors.items()}

@@ -32,24 +32,60 @@ def region_statistics(
         ``(Y - Y_ref)^2 / (Y_ref^2 + eps)``) and ``psnr`` (dB, peak = the reference's max).
         Empty regions give ``pixels = 0`` and NaN elsewhere.
     """
+    rgb = torch.as_tensor(rgb)
+    if rgb.ndim != 2 or rgb.shape[1] != 3:
+        raise ValueError(f"region_statistics expects (N, 3) RGB, got shape {tuple(rgb.shape)}")
+    labels = torch.zeros(rgb.shape[0], dtype=torch.int64, device=rgb.device)
+    return grouped_region_statistics(rgb, labels, 1, reference, luminance_scale)[0]
+
+
+def grouped_region_statistics(
+    rgb: torch.Tensor,
+    labels: torch.Tensor,
+    regions: int,
+    reference: torch.Tensor | None = None,
+    luminance_scale: float = 1.0,
+) -> list[dict[str, float]]:
+    """:func:`region_statistics` of several regions at once, in one pass over the pixels.
+
+    Args:
+        rgb: ``(N, 3)`` linear RGB; reference: ``(N, 3)`` or None.
+        labels: ``(N,) int64`` the region of each pixel, in ``[0, regions)``.
+
+    Returns:
+        One statistics dict per region, in label order.
+    """
     rgb = torch.as_tensor(rgb, dtype=torch.float64)
     if rgb.ndim != 2 or rgb.shape[1] != 3:
         raise ValueError(f"region_statistics expects (N, 3) RGB, got shape {tuple(rgb.shape)}")
+    labels = labels.long()
     keys = ["max", "min", "mean", "rmse", "x", "y"] + (
         ["relmse", "psnr"] if reference is not None else []
     )
-    if rgb.shape[0] == 0:
-        return {"pixels": 0, **{k: math.nan for k in keys}}
+    count = torch.bincount(labels, minlength=regions).double()
+    safe = count.clamp(min=1)
+
+    def per_region(values: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(regions, dtype=torch.float64, device=rgb.device).index_add_(
+            0, labels, values
+        )
+
+    def extreme(values: torch.Tensor, reduce: str) -> torch.Tensor:
+        start = torch.full((regions,), math.nan, dtype=torch.float64, device=rgb.device)
+        return start.scatter_reduce(0, labels, values, reduce, include_self=False)
+
     y = luminance(rgb, luminance_scale)
-    x_, y_ = chromaticity(rgb.mean(dim=0)).tolist()
-    stats = {
-        "pixels": int(rgb.shape[0]),
-        "max": float(y.max()),
-        "min": float(y.min()),
-        "mean": float(y.mean()),
-        "rmse": float(y.std(unbiased=False)),
-        "x": x_,
-        "y": y_,
+    mean = per_region(y) / safe
+    variance = (per_region((y - mean[labels]) ** 2) / safe).clamp(min=0)
+    mean_rgb = torch.stack([per_region(rgb[:, k]) for k in range(3)], dim=1) / safe[:, None]
+    xy = chromaticity(mean_rgb)
+    columns = {
+        "max": extreme(y, "amax"),
+        "min": extreme(y, "amin"),
+        "mean": mean,
+        "rmse": variance.sqrt(),
+        "x": xy[:, 0],
+        "y": xy[:, 1],
     }
     if reference is not None:
         reference = torch.as_tensor(reference, dtype=torch.float64)
@@ -57,8 +93,17 @@ def region_statistics(
             raise ValueError(f"reference shape {tuple(reference.shape)} != {tuple(rgb.shape)}")
         y_ref = luminance(reference, luminance_scale)
         error = (y - y_ref) ** 2
-        stats["relmse"] = float((error / (y_ref**2 + RELMSE_EPSILON)).mean())
-        mse = float(error.mean())
-        peak = float(y_ref.max())
-        stats["psnr"] = 10.0 * math.log10(peak**2 / mse) if mse > 0 else math.inf
-    return stats
+        columns["relmse"] = per_region(error / (y_ref**2 + RELMSE_EPSILON)) / safe
+        mse = per_region(error) / safe
+        peak = extreme(y_ref, "amax")
+        with torch.no_grad():
+            psnr = 10.0 * torch.log10(peak**2 / mse)
+        columns["psnr"] = torch.where(mse > 0, psnr, math.inf)
+    table = {k: v.tolist() for k, v in columns.items()}
+    out = []
+    for r, n in enumerate(count.long().tolist()):
+        if n == 0:
+            out.append({"pixels": 0, **{k: math.nan for k in keys}})
+        else:
+            out.append({"pixels": n, **{k: table[k][r] for k in keys}})
+    return out

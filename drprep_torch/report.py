@@ -19,7 +19,7 @@ from ._atomic import atomic_file
 from .imageio import read_exr
 from .points import DRPoints
 from .raytracing import HIT_LIGHT
-from .region_stats import region_statistics
+from .region_stats import grouped_region_statistics
 from .scene import Scene
 from .selection import selected_counts
 
@@ -112,26 +112,28 @@ def build_report(
 def camera_regions(scene: Scene, points: DRPoints, c: int, denoised: torch.Tensor) -> dict:
     """One camera's region statistics: per object (its direct-lit pixels) and over all
     direct-lit pixels, of the noisy, denoised (``(H, W, 3)``) and reference images
-    (:func:`region_statistics`). One camera at a time, so no run holds every image at once."""
+    (:func:`grouped_region_statistics`). One camera at a time, so no run holds every image."""
     camera, view = scene.cameras[c], points.views[c]
-    noisy = torch.from_numpy(scene.images[c])
-    reference = None
-    if camera.reference is not None:
-        reference = torch.from_numpy(read_exr(camera.reference, "reference"))
-    regions = {
-        name: view.direct & (view.object_id == i) for i, name in enumerate(scene.object_names)
+    direct = view.direct.reshape(-1)
+    objects = view.object_id.reshape(-1)[direct].long()
+    everything = torch.zeros_like(objects)
+    k = len(scene.object_names)
+    images = {
+        "noisy": torch.from_numpy(scene.images[c]).reshape(-1, 3)[direct],
+        "denoised": denoised.reshape(-1, 3)[direct],
     }
-    regions["direct"] = view.direct
-    out = {}
-    for name, mask in regions.items():
-        ref = reference[mask] if reference is not None else None
-        entry = {
-            "noisy": region_statistics(noisy[mask], ref, scene.luminance_scale),
-            "denoised": region_statistics(denoised[mask], ref, scene.luminance_scale),
-        }
-        if ref is not None:
-            entry["reference"] = region_statistics(ref, None, scene.luminance_scale)
-        out[name] = entry
+    ref = None
+    if camera.reference is not None:
+        ref = torch.from_numpy(read_exr(camera.reference, "reference")).reshape(-1, 3)[direct]
+        images["reference"] = ref
+    scale = scene.luminance_scale
+    out: dict = {name: {} for name in [*scene.object_names, "direct"]}
+    for image, rgb in images.items():
+        against = None if image == "reference" else ref
+        by_object = grouped_region_statistics(rgb, objects, k, against, scale)
+        (whole,) = grouped_region_statistics(rgb, everything, 1, against, scale)
+        for name, stats in zip([*scene.object_names, "direct"], [*by_object, whole], strict=True):
+            out[name][image] = stats
     return out
 
 

@@ -110,7 +110,6 @@ def test_mixed_pixels_are_found_at_object_boundaries_and_creases():
     view = CameraView(
         object_id,
         zeros,
-        torch.zeros(h, w, 3),
         normal,
         zeros - 1,
         torch.zeros(h, w, 3),

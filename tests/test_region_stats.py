@@ -41,3 +41,22 @@ def test_luminance_and_chromaticity_of_the_rec709_primaries():
     assert chromaticity(torch.tensor([5e4, 2e4, 1e4])).tolist() == pytest.approx(
         chromaticity(torch.tensor([5.0, 2.0, 1.0])).tolist(), abs=1e-6
     )
+
+
+def test_grouped_statistics_equal_the_statistics_of_each_region(rng):
+    from drprep_torch.region_stats import grouped_region_statistics
+
+    rgb = torch.from_numpy(rng.gamma(2.0, 0.3, (500, 3)))
+    reference = rgb * torch.from_numpy(rng.uniform(0.8, 1.2, (500, 1)))
+    labels = torch.from_numpy(rng.integers(0, 4, 500))
+    labels[labels == 2] = 3  # region 2 is empty
+    grouped = grouped_region_statistics(rgb, labels, 4, reference, 1.5)
+    for r, stats in enumerate(grouped):
+        alone = region_statistics(rgb[labels == r], reference[labels == r], 1.5)
+        assert stats.keys() == alone.keys()
+        for key, value in alone.items():
+            if isinstance(value, float) and math.isnan(value):
+                assert math.isnan(stats[key]), (r, key)
+            else:
+                assert stats[key] == pytest.approx(value, rel=1e-9, abs=1e-12), (r, key)
+    assert grouped[2]["pixels"] == 0
