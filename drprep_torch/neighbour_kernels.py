@@ -377,3 +377,37 @@ def flat_pixels(obs_camera, obs_pixel, cam_offset, cam_width):
         x, y = math.floor(obs_pixel[o, 0]), math.floor(obs_pixel[o, 1])  # ints in numba
         out[o] = cam_offset[c] + y * cam_width[c] + x
     return out
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def free_pixels(
+    position, normal, normal_dot_position, object_id, rotation, centre, fx, fy, cx, cy,
+    width, height, owner, valid, pixel_object,
+):  # fmt: skip
+    """Where each point would land in one camera: ``xy (n, 2) float64`` and the flat pixel
+    ``q (n,) int64``, -1 unless the point is in front of the camera and inside its image, its
+    normal faces the camera, and the pixel is free, valid and sees the point's object."""
+    n = position.shape[0]
+    xy = np.zeros((n, 2), np.float64)
+    q = np.full(n, -1, np.int64)
+    cx32, cy32, cz32 = np.float32(centre[0]), np.float32(centre[1]), np.float32(centre[2])
+    for i in numba.prange(n):
+        facing = normal[i, 0] * cx32 + normal[i, 1] * cy32 + normal[i, 2] * cz32
+        if not facing > normal_dot_position[i]:
+            continue
+        ex = np.float64(position[i, 0]) - centre[0]
+        ey = np.float64(position[i, 1]) - centre[1]
+        ez = np.float64(position[i, 2]) - centre[2]
+        depth = ex * rotation[0, 2] + ey * rotation[1, 2] + ez * rotation[2, 2]
+        if depth <= 0.0:
+            continue
+        x = fx * (ex * rotation[0, 0] + ey * rotation[1, 0] + ez * rotation[2, 0]) / depth + cx
+        y = fy * (ex * rotation[0, 1] + ey * rotation[1, 1] + ez * rotation[2, 1]) / depth + cy
+        if not (0.0 <= x < width and 0.0 <= y < height):
+            continue
+        flat = math.floor(y) * width + math.floor(x)
+        if owner[flat] >= 0 or not valid[flat] or pixel_object[flat] != object_id[i]:
+            continue
+        xy[i, 0], xy[i, 1] = x, y
+        q[i] = flat
+    return xy, q

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from ._atomic import atomic_file
+from .errors import InputError, shown
 from .imageio import read_exr
 from .points import DRPoints
 from .raytracing import HIT_LIGHT
@@ -164,3 +165,94 @@ def _version() -> str:
     from . import __version__
 
     return __version__
+
+
+# -- reading a report back (drprep report) -------------------------------------------------
+
+_STAT_KEYS = ("pixels", "max", "min", "mean", "rmse", "x", "y")
+
+
+def _number(value: object) -> str:
+    return "-" if value is None else f"{value:.4g}"
+
+
+def format_report(report: dict) -> str:
+    """The region statistics of a ``report.json`` (checked by :func:`check_report`) as a
+    table: a row per camera, region and image (noisy, denoised, reference)."""
+    header = f"{'camera':8} {'region':12} {'image':9} {'pixels':>7} {'max':>9} {'min':>9} "
+    header += f"{'mean':>9} {'RMSE':>9} {'x':>7} {'y':>7} {'relMSE':>8} {'PSNR':>6}"
+    lines = [header, "-" * len(header)]
+    for camera, regions in report.get("regions", {}).items():
+        for region, images in regions.items():
+            for image, st in images.items():
+                if not st["pixels"]:
+                    continue
+                row = f"{camera:8} {region:12} {image:9} {st['pixels']:7d} "
+                row += " ".join(f"{_number(st[k]):>9}" for k in ("max", "min", "mean", "rmse"))
+                row += " " + " ".join(f"{_number(st[k]):>7}" for k in ("x", "y"))
+                if "relmse" in st:
+                    row += f" {_number(st['relmse']):>8} {_number(st.get('psnr')):>6}"
+                lines.append(row)
+    counts = report["counts"]
+    lines.append(
+        f"{counts['points']} points, {counts['observations']} observations; "
+        f"noisy {counts.get('noisy_observations', 0)}, highlight "
+        f"{counts.get('highlight_observations', 0)}, mixed {counts.get('mixed_observations', 0)}"
+    )
+    selection = report.get("selection")
+    if selection:
+        lines.append(f"selected (fraction {selection['fraction']}):")
+        for name, c in selection["objects"].items():
+            lines.append(
+                f"  {name:12} {c['selected_points']:7d} of {c['points']:7d} points, "
+                f"{c['selected_observations']:7d} observations"
+            )
+    return "\n".join(lines)
+
+
+def check_report(report: object, path: Path) -> dict:
+    """Require the fields :func:`format_report` reads, with their types.
+
+    Raises:
+        InputError: naming ``path`` and the first field that is missing or of the wrong type.
+    """
+
+    def need(value: object, kind: type | tuple, where: str, what: str) -> None:
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise InputError(path, where, f"must be {what}, got {shown(value)}")
+
+    def count(value: object, where: str) -> None:
+        need(value, int, where, "a count")
+        if value < 0:
+            raise InputError(path, where, f"must be a count >= 0, got {value}")
+
+    need(report, dict, "", "a JSON object (a drprep report)")
+    need(report.get("counts"), dict, "counts", "an object")
+    for key in ("points", "observations"):
+        count(report["counts"].get(key), f"counts.{key}")
+    for key in ("noisy_observations", "highlight_observations", "mixed_observations"):
+        if key in report["counts"]:
+            count(report["counts"][key], f"counts.{key}")
+    need(report.get("regions", {}), dict, "regions", "an object")
+    for camera, regions in report.get("regions", {}).items():
+        need(regions, dict, f"regions.{camera}", "an object")
+        for region, images in regions.items():
+            need(images, dict, f"regions.{camera}.{region}", "an object")
+            for image, st in images.items():
+                where = f"regions.{camera}.{region}.{image}"
+                need(st, dict, where, "an object")
+                count(st.get("pixels"), f"{where}.pixels")
+                keys = _STAT_KEYS[1:] + (("relmse",) if "relmse" in st else ())
+                for key in keys:
+                    if st["pixels"] and st.get(key) is not None:
+                        need(st.get(key), int | float, f"{where}.{key}", "a number or null")
+    selection = report.get("selection")
+    if selection:
+        need(selection, dict, "selection", "an object")
+        need(selection.get("fraction"), int | float, "selection.fraction", "a number")
+        need(selection.get("objects"), dict, "selection.objects", "an object")
+        for name, c in selection["objects"].items():
+            need(c, dict, f"selection.objects.{name}", "an object")
+            for key in ("points", "selected_points", "selected_observations"):
+                count(c.get(key), f"selection.objects.{name}.{key}")
+    return report

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import neighbour_kernels
 from .cameras import Camera
 from .lighting import SHADOW_SHORTEN
 from .raytracing import RayTracer
@@ -57,15 +58,13 @@ def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints)
         The new observations: ``point (k,) int64``, ``camera (k,) int32``,
         ``pixel (k, 2) float32`` (continuous coordinates), ``radiance (k, 3) float32``.
     """
-    xy, depth = camera.project(new.position)
-    inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < camera.width)
-    inside &= (xy[:, 1] >= 0) & (xy[:, 1] < camera.height)
-    facing = new.normal @ camera.center.astype(np.float32) > new.normal_dot_position
-    cand = np.flatnonzero(inside & facing)
-    column, row = np.floor(xy[cand, 0]).astype(np.int64), np.floor(xy[cand, 1]).astype(np.int64)
-    q = row * camera.width + column
-    free = (dst.owner[q] < 0) & dst.valid[q] & (dst.object_id[q] == new.object_id[cand])
-    cand, q = cand[free], q[free]
+    xy, landing = neighbour_kernels.free_pixels(
+        new.position, new.normal, new.normal_dot_position, new.object_id,
+        camera.rotation, camera.center, camera.fx, camera.fy, camera.cx, camera.cy,
+        camera.width, camera.height, dst.owner, dst.valid, dst.object_id,
+    )  # fmt: skip
+    cand = np.flatnonzero(landing >= 0)
+    q = landing[cand]
     if cand.size:
         # Unnormalised directions to the camera centre: the segment ends at t = 1.
         seg = camera.center.astype(np.float32) - new.origin[cand]
@@ -75,7 +74,9 @@ def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints)
     if cand.size:
         # Two points on one free pixel: the one nearest the pixel centre wins, then the lower
         # id (a stable sort of candidates already in id order). Only clashing pixels are sorted.
-        clash = np.bincount(q, minlength=camera.width * camera.height)[q] > 1
+        by_pixel = np.sort(q)
+        repeated = by_pixel[1:][by_pixel[1:] == by_pixel[:-1]]
+        clash = np.isin(q, repeated)
         if clash.any():
             idx = np.flatnonzero(clash)
             centre = np.stack([q[idx] % camera.width, q[idx] // camera.width], axis=-1) + 0.5
