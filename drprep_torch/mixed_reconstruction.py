@@ -26,7 +26,7 @@ from .neighbourhoods import (
     SharedTables,
 )
 from .points import DRPoints
-from .raytracing import HIT_LIGHT, HIT_NONE, RayTracer
+from .raytracing import RayTracer
 from .scene import AreaLight, Scene
 
 #: Sub-pixel rays per mixed pixel.
@@ -185,48 +185,34 @@ class _OtherCameras:
 
 
 def _window_values(points, scene, c, image, xy, sub, hits, directions, observed, mixed_config):
+    """``(n * S, 3)`` each sub-sample's value from camera ``c``'s own window
+    (:func:`neighbour_kernels.window_values`)."""
     view = points.views[c]
-    h, w = view.shape
-    n, s = len(xy), len(sub)
-    dy, dx = np.meshgrid([-1, 0, 1], [-1, 0, 1], indexing="ij")
-    col = np.clip(xy[:, 0:1].astype(int) + dx.reshape(1, -1), 0, w - 1)  # (n, 9)
-    row = np.clip(xy[:, 1:2].astype(int) + dy.reshape(1, -1), 0, h - 1)
     # Pixels without an observation have no obs_mixed flag: the geometric test decides there.
-    mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed_config)).numpy()
-    window_value = image.numpy()[row, col]  # (n, 9, 3)
-    sub_object = hits.object_id.reshape(n, s)
-    # Distance of each sub-sample to each window pixel's centre, in pixels.
-    sub_xy = sub[None, :, :] - 0.5  # relative to the pixel centre
-    centre = np.stack([dx.reshape(-1), dy.reshape(-1)], -1)  # (9, 2)
-    distance = np.linalg.norm(sub_xy[:, :, None, :] - centre[None, None], axis=-1)  # (1, s, 9)
-    score = distance + _MIXED_PENALTY * mixed_image[row, col][:, None, :]
-    # A window pixel lends its value to a sub-sample on the same face: same object, and a
-    # normal within the crease angle (the two faces of a box edge differ in light). Pixels
-    # without a point are unlit and lend their observed radiance, which is what they output.
-    cos = np.einsum("nsd,nwd->nsw", hits.normal.reshape(n, s, 3), view.normal.numpy()[row, col])
-    same_face = np.abs(cos) > _SAME_FACE_COS
-    match = (
-        (view.object_id.numpy()[row, col][:, None, :] == sub_object[:, :, None])
-        & view.valid.numpy()[row, col][:, None, :]
-        & same_face
+    mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed_config))
+    radiance = np.zeros((len(scene.lights), 3))
+    two_sided = np.zeros(len(scene.lights), bool)
+    for i, light in enumerate(scene.lights):
+        if isinstance(light, AreaLight):
+            radiance[i], two_sided[i] = light.radiance, light.two_sided
+    return neighbour_kernels.window_values(
+        xy.astype(np.int64),
+        np.ascontiguousarray(sub, np.float64),
+        hits.object_id.astype(np.int32),
+        hits.light_id.astype(np.int32),
+        np.ascontiguousarray(hits.normal, np.float32),
+        np.ascontiguousarray(directions, np.float64),
+        np.ascontiguousarray(observed.numpy(), np.float32),
+        view.object_id.numpy(),
+        view.valid.numpy(),
+        np.ascontiguousarray(view.normal.numpy(), np.float32),
+        np.ascontiguousarray(image.numpy(), np.float32),
+        mixed_image.numpy(),
+        radiance,
+        two_sided,
+        _SAME_FACE_COS,
+        _MIXED_PENALTY,
     )
-    score = np.where(match, score, np.inf)
-    chosen = score.argmin(axis=2)  # (n, s)
-    found = np.isfinite(score.min(axis=2))
-    value = np.take_along_axis(window_value, chosen[..., None], axis=1)  # (n, s, 3)
-    fallback = np.broadcast_to(observed.numpy()[:, None, :], value.shape).copy()
-    fallback[sub_object == HIT_NONE] = 0.0
-    light = sub_object == HIT_LIGHT
-    if light.any():
-        light_id = hits.light_id.reshape(n, s)
-        facing = (hits.normal.reshape(n, s, 3) * directions.reshape(n, s, 3)).sum(-1) < 0
-        for i, source in enumerate(scene.lights):
-            if isinstance(source, AreaLight):
-                lit = light & (light_id == i) & (facing | source.two_sided)
-                fallback[lit] = source.radiance
-                fallback[light & (light_id == i) & ~lit] = 0.0
-    value = np.where((found & (sub_object >= 0))[..., None], value, fallback)
-    return value.reshape(n * s, 3)
 
 
 class ReconstructMixed:

@@ -411,3 +411,61 @@ def free_pixels(
         xy[i, 0], xy[i, 1] = x, y
         q[i] = flat
     return xy, q
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def window_values(
+    pixel, sub, hit_object, hit_light, hit_normal, directions, observed, view_object,
+    view_valid, view_normal, image, mixed_image, light_radiance, light_two_sided,
+    same_face_cos, mixed_penalty,
+):  # fmt: skip
+    """The value each sub-sample of a mixed pixel takes from its own camera's 3x3 window.
+
+    Sub-sample ``s`` of pixel ``i`` (ray ``i * S + s``) takes the window pixel nearest to it
+    that sees the same object and face (normals within ``same_face_cos``) with a valid
+    radiance, a mixed one only where no unmixed one does (``mixed_penalty`` pixels of distance
+    added). Failing that: the pixel's observed radiance on an object, the light's radiance on
+    an area light seen from its emitting side (``light_radiance[l]``), zero on nothing.
+
+    Returns ``(n * S, 3) float64``.
+    """
+    n, samples = pixel.shape[0], sub.shape[0]
+    h, w = view_object.shape
+    out = np.zeros((n * samples, 3), np.float64)
+    for i in numba.prange(n):
+        for s in range(samples):
+            r = i * samples + s
+            obj = hit_object[r]
+            best, best_row, best_col = np.inf, -1, -1
+            if obj >= 0:
+                for dy in range(-1, 2):
+                    row = min(max(pixel[i, 1] + dy, 0), h - 1)
+                    for dx in range(-1, 2):
+                        col = min(max(pixel[i, 0] + dx, 0), w - 1)
+                        if view_object[row, col] != obj or not view_valid[row, col]:
+                            continue
+                        cos = (hit_normal[r, 0] * view_normal[row, col, 0]
+                               + hit_normal[r, 1] * view_normal[row, col, 1]
+                               + hit_normal[r, 2] * view_normal[row, col, 2])  # fmt: skip
+                        if abs(cos) <= same_face_cos:
+                            continue
+                        ex, ey = sub[s, 0] - 0.5 - dx, sub[s, 1] - 0.5 - dy
+                        score = math.sqrt(ex * ex + ey * ey)
+                        if mixed_image[row, col]:
+                            score += mixed_penalty
+                        if score < best:
+                            best, best_row, best_col = score, row, col
+            if best_row >= 0:
+                for k in range(3):
+                    out[r, k] = image[best_row, best_col, k]
+            elif obj >= 0:
+                for k in range(3):
+                    out[r, k] = observed[i, k]
+            elif hit_light[r] >= 0:
+                light = hit_light[r]
+                facing = (hit_normal[r, 0] * directions[r, 0] + hit_normal[r, 1] * directions[r, 1]
+                          + hit_normal[r, 2] * directions[r, 2]) < 0  # fmt: skip
+                if facing or light_two_sided[light]:
+                    for k in range(3):
+                        out[r, k] = light_radiance[light, k]
+    return out

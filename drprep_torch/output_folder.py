@@ -143,8 +143,8 @@ def sweep_stale(out: str | Path) -> list[Path]:
                 child.name != out.name or not is_output_folder(child) for child in entry.iterdir()
             ):
                 continue
-        elif any(entry.iterdir()) and not is_output_folder(entry):
-            continue
+        elif any(entry.iterdir()) and not (entry / MARKER).is_file():
+            continue  # a temporary holds the marker from its start (killed mid-write: empty)
         shutil.rmtree(entry, ignore_errors=True)
         removed.append(entry)
     return removed
