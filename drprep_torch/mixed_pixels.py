@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .errors import is_real, require
@@ -35,8 +36,23 @@ class MixedPixelConfig:
 
 
 def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -> torch.Tensor:
-    """``(H, W) bool``: the pixel's 3x3 neighbourhood holds another object or a crease."""
+    """``(H, W) bool``: the pixel's 3x3 neighbourhood holds another object or a crease
+    (compiled on the CPU; :func:`mixed_pixel_mask_torch` elsewhere)."""
     config = config or MixedPixelConfig()
+    if view.object_id.device.type != "cpu":
+        return mixed_pixel_mask_torch(view, config)
+    from . import neighbour_kernels
+
+    mask = neighbour_kernels.mixed_mask(
+        view.object_id.numpy(),
+        np.ascontiguousarray(view.normal.numpy(), np.float32),
+        math.cos(config.crease_angle),
+    )
+    return torch.from_numpy(mask)
+
+
+def mixed_pixel_mask_torch(view: CameraView, config: MixedPixelConfig) -> torch.Tensor:
+    """:func:`mixed_pixel_mask` in plain torch (any device)."""
     objects = view.object_id.long()
     normals = view.normal
     h, w = objects.shape
@@ -46,7 +62,7 @@ def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -
     padded_normals = torch.nn.functional.pad(
         normals.permute(2, 0, 1)[None], (1, 1, 1, 1), mode="replicate"
     )[0]
-    mixed = torch.zeros(h, w, dtype=torch.bool)
+    mixed = torch.zeros(h, w, dtype=torch.bool, device=objects.device)
     cos_crease = math.cos(config.crease_angle)
     for dy in range(3):
         for dx in range(3):

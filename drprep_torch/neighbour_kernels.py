@@ -469,3 +469,31 @@ def window_values(
                     for k in range(3):
                         out[r, k] = light_radiance[light, k]
     return out
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def mixed_mask(object_id, normal, cos_crease):
+    """``(H, W) bool``: a pixel that hits an object and one of whose 8 neighbours (the image
+    edge repeated) hits another object, or turns its normal by more than the crease angle."""
+    h, w = object_id.shape
+    out = np.zeros((h, w), np.bool_)
+    for y in numba.prange(h):
+        for x in range(w):
+            obj = object_id[y, x]
+            if obj < 0:
+                continue
+            for dy in range(-1, 2):
+                yy = min(max(y + dy, 0), h - 1)
+                for dx in range(-1, 2):
+                    xx = min(max(x + dx, 0), w - 1)
+                    if object_id[yy, xx] != obj:
+                        out[y, x] = True
+                        break
+                    cos = (normal[yy, xx, 0] * normal[y, x, 0] + normal[yy, xx, 1] * normal[y, x, 1]
+                           + normal[yy, xx, 2] * normal[y, x, 2])  # fmt: skip
+                    if cos < cos_crease:
+                        out[y, x] = True
+                        break
+                if out[y, x]:
+                    break
+    return out

@@ -148,8 +148,10 @@ class SharedTables:
         self._tables: NeighbourTables | None = None
 
     def __call__(self, points: DRPoints, config: NeighbourhoodConfig) -> NeighbourTables:
-        key = (config, *(getattr(points, name) for name in self._READ))
-        same = self._key is not None and self._key[0] == config
+        # Of the config, only the radius goes into the tables (the window and the bound on
+        # neighbours are the kernels' arguments), so stages with other bounds share them.
+        key = (config.radius_footprints, *(getattr(points, name) for name in self._READ))
+        same = self._key is not None and self._key[0] == key[0]
         if not (same and all(a is b for a, b in zip(key[1:], self._key[1:], strict=True))):
             self._key, self._tables = key, NeighbourTables.of(points, config)
         return self._tables

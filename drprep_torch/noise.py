@@ -35,12 +35,19 @@ from .scene import AreaLight, Light, PointLight
 OUTLINE_POINTS = 64
 
 
+#: Neighbours whose luminance a point's statistics are taken from: about 100 estimate the
+#: quartiles as well as the ~1,200 pixels that 25 cameras' windows hold, and sorting them is
+#: what noise detection spends its time on.
+NOISE_NEIGHBOURS = 100
+
+
 @dataclass(frozen=True)
 class NoiseConfig:
     """Parameters of noise and highlight detection, with the paper's choices as defaults.
 
     Attributes:
-        neighbourhood: the pixels whose luminance is summarised.
+        neighbourhood: the pixels whose luminance is summarised (at most
+            :data:`NOISE_NEIGHBOURS` a point).
         fence: ``k`` of the IQR fences (1.5, Tukey's).
         threshold: ``k`` of the outlier band around the median of the good values; 3 IQRs
             are about 4 standard deviations of Gaussian noise, so clean pixels are rarely
@@ -52,7 +59,9 @@ class NoiseConfig:
         min_neighbours: fewer good values than this and the point is not judged.
     """
 
-    neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
+    neighbourhood: NeighbourhoodConfig = field(
+        default_factory=lambda: NeighbourhoodConfig(max_neighbours=NOISE_NEIGHBOURS)
+    )
     fence: float = 1.5
     threshold: float = 3.0
     variation: float = 0.1

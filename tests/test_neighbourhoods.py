@@ -62,3 +62,12 @@ def test_points_are_visited_best_view_first(cornell_points):
     footprint = footprints(cornell_points)[tables.visit]
     same_point = point[1:] == point[:-1]
     assert (footprint[1:][same_point] >= footprint[:-1][same_point]).all()
+
+
+def test_mixed_pixel_kernel_equals_the_torch_reference(cornell_points):
+    from drprep_torch.mixed_pixels import MixedPixelConfig, mixed_pixel_mask, mixed_pixel_mask_torch
+
+    for view in cornell_points.views:
+        fast = mixed_pixel_mask(view)
+        assert torch.equal(fast, mixed_pixel_mask_torch(view, MixedPixelConfig()))
+        assert 0 < int(fast.sum()) < fast.numel()
