@@ -1,4 +1,4 @@
-"""Mixed pixels (issue 3, part 5): pixels whose footprint straddles two surfaces.
+"""Mixed pixels: pixels whose footprint straddles two surfaces.
 
 Such a pixel's radiance blends an object with another (or with the background), or two faces
 across a crease; averaged with one side's neighbours it biases them, and it is a poor training
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from . import pixel_kernels
 from .errors import is_real, require
 from .neighbourhoods import observation_pixels
 from .points import CameraView, DRPoints
@@ -41,9 +42,7 @@ def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -
     config = config or MixedPixelConfig()
     if view.object_id.device.type != "cpu":
         return mixed_pixel_mask_torch(view, config)
-    from . import neighbour_kernels
-
-    mask = neighbour_kernels.mixed_mask(
+    mask = pixel_kernels.mixed_mask(
         view.object_id.numpy(),
         np.ascontiguousarray(view.normal.numpy(), np.float32),
         math.cos(config.crease_angle),

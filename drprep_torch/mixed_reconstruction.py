@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from . import neighbour_kernels
+from . import pixel_kernels
 from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
 from .neighbourhoods import (
     MAX_FOOTPRINT_STRETCH,
@@ -158,7 +158,7 @@ class _OtherCameras:
         """``(R, 3)`` the view-cosine-weighted mean of the denoised pixels of other cameras that
         see each hit's surface spot, and ``(R,) bool`` where at least one does."""
         rows = np.repeat(np.arange(len(observations), dtype=np.int64), samples)
-        total, weight = neighbour_kernels.other_camera_values(
+        total, weight = pixel_kernels.other_camera_values(
             np.ascontiguousarray(hits.position, np.float64),
             hits.object_id.astype(np.int32),
             np.ascontiguousarray(hits.normal, np.float32),
@@ -186,7 +186,7 @@ class _OtherCameras:
 
 def _window_values(points, scene, c, image, xy, sub, hits, directions, observed, mixed_config):
     """``(n * S, 3)`` each sub-sample's value from camera ``c``'s own window
-    (:func:`neighbour_kernels.window_values`)."""
+    (:func:`pixel_kernels.window_values`)."""
     view = points.views[c]
     # Pixels without an observation have no obs_mixed flag: the geometric test decides there.
     mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed_config))
@@ -195,7 +195,7 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed,
     for i, light in enumerate(scene.lights):
         if isinstance(light, AreaLight):
             radiance[i], two_sided[i] = light.radiance, light.two_sided
-    return neighbour_kernels.window_values(
+    return pixel_kernels.window_values(
         xy.astype(np.int64),
         np.ascontiguousarray(sub, np.float64),
         hits.object_id.astype(np.int32),

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from . import neighbour_kernels
 from .errors import is_count, is_real, require
 from .points import DRPoints
 
@@ -91,8 +92,6 @@ def observation_map(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
 def observation_pixels(points: DRPoints, offset: torch.Tensor) -> torch.Tensor:
     """``(M,) int64`` flat index (as in :func:`observation_map`) of each observation's pixel."""
     if points.device.type == "cpu":
-        from . import neighbour_kernels
-
         flat = neighbour_kernels.flat_pixels(
             points.obs_camera.numpy(),
             points.obs_pixel.numpy(),
@@ -109,8 +108,6 @@ def _visit_order(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
     """Every point's observations best view first (smallest :func:`footprints`), and each
     point's mean footprint: compiled on the CPU, two stable sorts elsewhere."""
     if points.device.type == "cpu":
-        from . import neighbour_kernels
-
         to_world = points.camera_to_world.numpy()
         visit, mean = neighbour_kernels.visit_order(
             points.obs_offsets.numpy(),

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import neighbour_kernels
+from . import pixel_kernels
 from .cameras import Camera
 from .lighting import SHADOW_SHORTEN
 from .raytracing import RayTracer
@@ -58,7 +58,7 @@ def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints)
         The new observations: ``point (k,) int64``, ``camera (k,) int32``,
         ``pixel (k, 2) float32`` (continuous coordinates), ``radiance (k, 3) float32``.
     """
-    xy, landing = neighbour_kernels.free_pixels(
+    xy, landing = pixel_kernels.free_pixels(
         new.position, new.normal, new.normal_dot_position, new.object_id,
         camera.rotation, camera.center, camera.fx, camera.fy, camera.cx, camera.cy,
         camera.width, camera.height, dst.owner, dst.valid, dst.object_id,

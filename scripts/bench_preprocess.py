@@ -3,7 +3,7 @@
     python scripts/bench_preprocess.py            # both cases, JSON on stdout
     python scripts/bench_preprocess.py --case fixture --repeat 5
 
-Point formation is timed alone (``PreprocessConfig(multi_view=False)``: issue 2's targets);
+Point formation is timed alone (``PreprocessConfig(multi_view=False)``, its own targets);
 the later stages run once more and their seconds are reported beside it.
 
 Cases: ``fixture`` (the shipped Cornell box, 3 x 256 x 256) and ``large`` (the same geometry
