@@ -299,9 +299,7 @@ def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> D
     pts, obs = collected.points, collected.obs
     point = collected.cat(obs, "point", np.zeros(0, np.int64))
     camera = collected.cat(obs, "camera", np.zeros(0, np.int32))
-    # torch's stable sort runs on every core; numpy's is a single-threaded timsort for int64.
-    key = torch.from_numpy(point * len(scene.cameras) + camera)
-    order = torch.sort(key, stable=True).indices.numpy()
+    order = np.argsort(point * len(scene.cameras) + camera, kind="stable")
     n = collected.count
     offsets = np.zeros(n + 1, np.int64)
     offsets[1:] = np.cumsum(np.bincount(point, minlength=n))
