@@ -46,7 +46,6 @@ def _gather(
     window,
     max_neighbours,
     out_obs,
-    out_cam,
     out_dist,
 ):
     """Fill ``out_*`` with point ``n``'s neighbours; returns how many (<= len(out_obs))."""
@@ -81,7 +80,6 @@ def _gather(
                 if d > 1.0:
                     continue
                 out_obs[count] = q
-                out_cam[count] = c
                 out_dist[count] = d
                 count += 1
     return count
@@ -133,12 +131,11 @@ def luminance_summary(
     good = np.zeros(n_points, np.int32)
     for n in numba.prange(n_points):
         nb = np.empty(slots, np.int64)
-        cam = np.empty(slots, np.int32)
         dist = np.empty(slots, np.float32)
         count = _gather(
             n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
             cam_offset, cam_width, cam_height, position, object_id, radius, window,
-            max_neighbours, nb, cam, dist,
+            max_neighbours, nb, dist,
         )  # fmt: skip
         if count == 0:
             continue
@@ -206,12 +203,11 @@ def weighted_average(
     denominator = np.zeros(n_points, np.float64)
     for n in numba.prange(n_points):
         nb = np.empty(slots, np.int64)
-        cam = np.empty(slots, np.int32)
         dist = np.empty(slots, np.float32)
         count = _gather(
             n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
             cam_offset, cam_width, cam_height, position, object_id, radius, window,
-            max_neighbours, nb, cam, dist,
+            max_neighbours, nb, dist,
         )  # fmt: skip
         nx, ny, nz = normal[n, 0], normal[n, 1], normal[n, 2]
         total_r, total_g, total_b, total_w = 0.0, 0.0, 0.0, 0.0

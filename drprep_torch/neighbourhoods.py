@@ -215,14 +215,13 @@ class Neighbours:
 
     Attributes:
         point: ``(R,) int64`` the point. observation: ``(R,) int64`` the neighbour (an
-            observation). camera: ``(R,) int64`` the camera whose window holds it.
+            observation, held in its own camera's window).
         distance: ``(R,) float32`` its point's world distance from the point, over the radius.
         rank: ``(R,) int64`` its place in the point's neighbourhood (0, 1, ...).
     """
 
     point: torch.Tensor
     observation: torch.Tensor
-    camera: torch.Tensor
     distance: torch.Tensor
     rank: torch.Tensor
 
@@ -268,7 +267,6 @@ def gather(tables: NeighbourTables, config: NeighbourhoodConfig, first: int, sto
     return Neighbours(
         point=point[rows],
         observation=neighbour[rows, slots],
-        camera=camera[rows],
         distance=distance[rows, slots],
         rank=rank_in_block - starts[point[rows] - first],
     )
