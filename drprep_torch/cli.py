@@ -22,7 +22,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .denoising import observation_masks
@@ -30,7 +29,7 @@ from .errors import InputError, resolved, shown
 from .formation import FormationConfig
 from .imageio import write_exr, write_mask_png
 from .lighting import LightSamplingConfig
-from .output_folder import check_output_folder, output_folder, sweep_stale
+from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
 from .pipeline import PreprocessConfig, preprocess
 from .progress import progress_bar
 from .raytracing import DEFAULT_CHUNK_RAYS
@@ -70,10 +69,12 @@ def run_preprocess(
     loaded = time.perf_counter()
     points = preprocess(scene, config, progress=progress)
     processed = time.perf_counter()
-    with output_folder(out) as tmp:
-        points.save(tmp / POINTS_FILE, views=keep_views)
+    with output_folder(out) as tmp, writer_pool(1) as saver:
+        # The points file streams to disk while the images are encoded beside it.
+        saved = saver.submit(points.save, tmp / POINTS_FILE, views=keep_views)
         multi_view = config is None or config.multi_view
         regions = _write_images(tmp, scene, points, multi_view, progress)
+        saved.result()
         written = time.perf_counter()
         timings = {"load": loaded - start, "write": written - processed, "total": written - start}
         report = build_report(scene, points, timings, regions)
@@ -89,6 +90,7 @@ def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> di
     if multi_view:
         (folder / "denoised").mkdir()
     bar = progress_bar(len(scene.cameras), "write", "camera", progress)
+    points.pixels_of(0)  # the observations' order by camera, sorted once before the threads
 
     def write(c: int) -> dict | None:
         name, view = scene.camera_names[c], points.views[c]
@@ -104,12 +106,12 @@ def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> di
             write_mask_png(folder / "masks" / f"noisy_{name}.png", (view.direct & ~noisy).numpy())
             write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())
             image = points.paint(c, points.obs_denoised, view.radiance.clone())
-            write_exr(folder / "denoised" / f"{name}.exr", image.cpu().numpy())
+            write_exr(folder / "denoised" / f"{name}.exr", image.cpu().numpy(), compression="rle")
             regions = camera_regions(scene, points, c, image)
         bar.update()
         return regions
 
-    with ThreadPoolExecutor(min(os.cpu_count() or 1, 4)) as pool:
+    with writer_pool(min(os.cpu_count() or 1, 4)) as pool:
         written = list(pool.map(write, range(len(scene.cameras))))
     bar.close()
     return dict(zip(scene.camera_names, written, strict=True)) if multi_view else None

@@ -178,7 +178,7 @@ def denoised_images(points: DRPoints) -> list[torch.Tensor]:
 def observation_masks(points: DRPoints, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``(H, W) bool`` masks of one camera: pixels whose observation is noisy, and pixels whose
     observation is a highlight (either code)."""
-    return points.paint(camera, points.obs_noisy), points.paint(camera, points.obs_highlight > 0)
+    return points.paint(camera, points.obs_noisy), points.paint(camera, points.obs_highlight) > 0
 
 
 class Denoise:

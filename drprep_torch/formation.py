@@ -23,6 +23,7 @@ import kornia
 import numpy as np
 import torch
 
+from . import neighbour_kernels
 from .cameras import Camera
 from .errors import is_count, require
 from .lighting import LightSamplingConfig, direct_illumination, light_geometries
@@ -299,10 +300,8 @@ def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> D
     pts, obs = collected.points, collected.obs
     point = collected.cat(obs, "point", np.zeros(0, np.int64))
     camera = collected.cat(obs, "camera", np.zeros(0, np.int32))
-    order = np.argsort(point * len(scene.cameras) + camera, kind="stable")
     n = collected.count
-    offsets = np.zeros(n + 1, np.int64)
-    offsets[1:] = np.cumsum(np.bincount(point, minlength=n))
+    order, offsets = neighbour_kernels.order_by_point(point.astype(np.int64, copy=False), camera, n)
     radiance = collected.cat(obs, "radiance", np.zeros((0, 3), np.float32))[order]
     m = len(order)
 

@@ -24,6 +24,11 @@ from .errors import InputError, shown
 
 RGB_CHANNELS = ("R", "G", "B")
 
+# OpenEXR decodes and encodes an image's blocks on its own thread pool, which is off (0
+# threads) unless someone sets it; a caller's own setting is left alone.
+if OpenEXR.global_thread_count() == 0:
+    OpenEXR.set_global_thread_count(os.cpu_count() or 1)
+
 
 @contextlib.contextmanager
 def _library_output() -> Iterator[list[str]]:
@@ -142,20 +147,28 @@ def exr_size(path: str | Path, field: str = "image") -> tuple[int, int]:
     return _open_exr(Path(path), field, header_only=True)[1]
 
 
-def write_exr(path: str | Path, rgb: np.ndarray, half: bool = False) -> None:
-    """Write ``rgb: (H, W, 3)`` as an RGB OpenEXR (ZIP-compressed), atomically.
+#: Lossless OpenEXR compressions :func:`write_exr` offers: ZIP is the smallest; RLE writes
+#: noisy float images twice as fast for a few percent more bytes.
+EXR_COMPRESSION = {"zip": OpenEXR.ZIP_COMPRESSION, "rle": OpenEXR.RLE_COMPRESSION}
+
+
+def write_exr(
+    path: str | Path, rgb: np.ndarray, half: bool = False, compression: str = "zip"
+) -> None:
+    """Write ``rgb: (H, W, 3)`` as an RGB OpenEXR, atomically.
 
     Args:
         path: destination file.
         rgb: linear radiance; float32 unless ``half``.
         half: store 16-bit floats (about 3 significant digits, max 65504).
+        compression: a key of :data:`EXR_COMPRESSION`.
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"write_exr expects (H, W, 3), got shape {rgb.shape}")
     dtype = np.float16 if half else np.float32
     channels = {c: np.ascontiguousarray(rgb[..., i].astype(dtype)) for i, c in enumerate("RGB")}
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": EXR_COMPRESSION[compression], "type": OpenEXR.scanlineimage}
     with atomic_file(path) as tmp:
         OpenEXR.File(header, channels).write(str(tmp))
 
@@ -193,6 +206,9 @@ def invalid_pixel_mask(rgb: np.ndarray) -> tuple[np.ndarray, InvalidPixelCounts]
     Returns:
         ``valid: (H, W) bool`` and the counts of NaN, ±Inf and negative pixels (any channel).
     """
+    lowest, highest = rgb.min(initial=0.0), rgb.max(initial=0.0)  # NaN propagates to both
+    if lowest >= 0 and highest < np.inf:
+        return np.ones(rgb.shape[:-1], bool), InvalidPixelCounts()
     nan = np.isnan(rgb).any(axis=-1)
     inf = np.isinf(rgb).any(axis=-1) & ~nan
     with np.errstate(invalid="ignore"):

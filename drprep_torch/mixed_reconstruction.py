@@ -80,7 +80,7 @@ def reconstruct_mixed(
     lookup = _OtherCameras.of(points, (tables or SharedTables())(points, NeighbourhoodConfig()))
     with RayTracer(scene) as tracer:
         for c, camera in enumerate(scene.cameras):
-            index, _, _ = points.observations_in(c)
+            index, _ = points.pixels_of(c)
             mine = index[points.obs_mixed[index] & (points.obs_highlight[index] == 0)]
             if mine.numel() == 0:
                 continue

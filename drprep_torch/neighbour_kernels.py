@@ -1,4 +1,5 @@
-"""Compiled inner loops of the neighbourhood stages (numba, parallel over points).
+"""Compiled inner loops over points (numba, parallel over points): the neighbourhood stages'
+and the grouping of the observations by point that point formation ends with.
 
 The neighbourhood of a point is the union, over its observations, of the window of pixels
 around the observation in that camera, kept where the pixel holds another observation of a
@@ -286,3 +287,36 @@ def flat_pixels(obs_camera, obs_pixel, cam_offset, cam_width):
         x, y = math.floor(obs_pixel[o, 0]), math.floor(obs_pixel[o, 1])  # ints in numba
         out[o] = cam_offset[c] + y * cam_width[c] + x
     return out
+
+
+@numba.njit(**_NUMBA)
+def order_by_point(point, camera, n_points):
+    """The observations grouped by point, each point's in camera order: what a stable argsort
+    of ``point * C + camera`` gives (a point has at most one observation per camera), in O(M).
+
+    Args:
+        point: ``(M,) int64``; camera: ``(M,) int32``.
+
+    Returns:
+        ``order: (M,) int64`` and ``offsets: (n_points + 1,) int64``.
+    """
+    offsets = np.zeros(n_points + 1, np.int64)
+    for i in range(point.shape[0]):
+        offsets[point[i] + 1] += 1
+    for n in range(n_points):
+        offsets[n + 1] += offsets[n]
+    fill = offsets[:-1].copy()
+    order = np.empty(point.shape[0], np.int64)
+    for i in range(point.shape[0]):  # a counting sort: serial, stable
+        order[fill[point[i]]] = i
+        fill[point[i]] += 1
+    for n in numba.prange(n_points):
+        for i in range(offsets[n] + 1, offsets[n + 1]):  # insertion sort: few per point
+            o = order[i]
+            key = camera[o]
+            j = i - 1
+            while j >= offsets[n] and camera[order[j]] > key:
+                order[j + 1] = order[j]
+                j -= 1
+            order[j + 1] = o
+    return order, offsets

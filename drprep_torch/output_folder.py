@@ -24,6 +24,7 @@ import socket
 import tempfile
 import threading
 from collections.abc import Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .errors import InputError, resolved
@@ -151,7 +152,7 @@ def sweep_stale(out: str | Path) -> list[Path]:
 
 
 @contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
+def signals_held() -> Iterator[None]:
     """Hold SIGINT and SIGTERM back for the block, then deliver the first that came.
 
     A Python-level hold: the handlers only record the signal, whatever thread the operating
@@ -172,6 +173,28 @@ def _signals_held() -> Iterator[None]:
             signal.raise_signal(caught[0])
 
 
+class _WriterPool(ThreadPoolExecutor):
+    def submit(self, fn, /, *args, **kwargs):
+        # A signal raised inside would leave a started thread the pool does not know of (it
+        # starts threads on submit), which no shutdown then waits for.
+        with signals_held():
+            return super().submit(fn, *args, **kwargs)
+
+
+@contextlib.contextmanager
+def writer_pool(threads: int) -> Iterator[ThreadPoolExecutor]:
+    """A thread pool for writing into an output folder, whose threads have all stopped when the
+    block is left, however it is left: a temporary folder is removed only once nothing writes
+    into it. Tasks not yet started are cancelled on an error; a signal that comes while a task
+    is submitted or while the pool is waited for is held until that is over."""
+    pool = _WriterPool(threads)
+    try:
+        yield pool
+    finally:
+        with signals_held():
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
 @contextlib.contextmanager
 def output_folder(out: str | Path) -> Iterator[Path]:
     """Yield a temporary folder, marked as a drprep output, that becomes ``out`` on success.
@@ -182,15 +205,16 @@ def output_folder(out: str | Path) -> Iterator[Path]:
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=_prefix(out, "tmp"), dir=out.parent))
-    aside = None
+    tmp = aside = None
     try:
+        with signals_held():  # a signal between making the folder and naming it would leave it
+            tmp = Path(tempfile.mkdtemp(prefix=_prefix(out, "tmp"), dir=out.parent))
         mask = os.umask(0)
         os.umask(mask)
         os.chmod(tmp, 0o777 & ~mask)  # mkdtemp makes 0700; an ordinary folder is wanted
         write_marker(tmp)
         yield tmp
-        with _signals_held():
+        with signals_held():
             if os.path.lexists(out):
                 aside = Path(tempfile.mkdtemp(prefix=_prefix(out, "old"), dir=out.parent))
                 os.replace(out, aside / out.name)
@@ -202,6 +226,7 @@ def output_folder(out: str | Path) -> Iterator[Path]:
             else:
                 os.replace(tmp, out)
     finally:
-        for leftover in (tmp, aside):
-            if leftover is not None and os.path.lexists(leftover):
-                shutil.rmtree(leftover, ignore_errors=True)
+        with signals_held():  # a second Ctrl-C must not stop the clean-up half-way
+            for leftover in (tmp, aside):
+                if leftover is not None and os.path.lexists(leftover):
+                    shutil.rmtree(leftover, ignore_errors=True)

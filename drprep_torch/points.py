@@ -161,20 +161,30 @@ class DRPoints:
         return torch.repeat_interleave(idx, self.obs_count)
 
     @functools.cached_property
-    def _by_camera(self) -> tuple[torch.Tensor, list[int]]:
-        """Observations sorted by camera (stable) and where each camera's run starts: one
-        sort, so that asking for every camera's observations costs O(M), not O(C M)."""
+    def _by_camera(self) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
+        """Observations sorted by camera (stable), the flat pixel ``row * W + column`` of each
+        in that order, and where each camera's run starts: one sort, so that asking for every
+        camera's observations costs O(M), not O(C M)."""
         order = torch.sort(self.obs_camera, stable=True).indices
         counts = torch.bincount(self.obs_camera.long(), minlength=len(self.camera_names))
-        return order, [0, *torch.cumsum(counts, 0).tolist()]
+        xy = self.obs_pixel[order].floor_()
+        width = self.image_sizes[:, 0].to(xy.device)[self.obs_camera[order].long()]
+        pixel = xy[:, 1].long() * width + xy[:, 0].long()
+        return order, pixel, [0, *torch.cumsum(counts, 0).tolist()]
+
+    def pixels_of(self, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The observations of one camera and the flat pixel (``row * W + column``) that
+        holds each: ``(index, pixel)``, both ``(k,) int64``."""
+        order, pixel, starts = self._by_camera
+        run = slice(starts[camera], starts[camera + 1])
+        return order[run], pixel[run]
 
     def observations_in(self, camera: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The observations of one camera: ``(index, row, column)``, each ``(k,) int64``, with
         the pixel that holds each."""
-        order, starts = self._by_camera
-        index = order[starts[camera] : starts[camera + 1]]
-        xy = self.obs_pixel[index].floor().long()
-        return index, xy[:, 1], xy[:, 0]
+        index, pixel = self.pixels_of(camera)
+        width = int(self.image_sizes[camera, 0])
+        return index, pixel // width, pixel % width
 
     def paint(
         self, camera: int, values: torch.Tensor, image: torch.Tensor | None = None
@@ -183,15 +193,32 @@ class DRPoints:
         that holds each observation of that camera.
 
         Args:
-            image: ``(H, W, ...)`` written in place; default zeros of ``values``' dtype.
+            image: ``(H, W, ...)`` written in place when contiguous (else a contiguous copy is
+                painted and returned); default zeros of ``values``' dtype.
         """
         if image is None:
             width, height = self.image_sizes[camera].tolist()
             shape = (height, width, *values.shape[1:])
             image = torch.zeros(shape, dtype=values.dtype, device=values.device)
-        index, row, column = self.observations_in(camera)
-        image[row, column] = values[index].to(image.device)
+        image = image.contiguous()
+        index, pixel = self.pixels_of(camera)
+        flat = image.view(-1, *image.shape[2:])
+        flat.index_copy_(0, pixel.to(image.device), values[index].to(image.device, image.dtype))
         return image
+
+    def memory_bytes(self) -> dict[str, float]:
+        """Bytes the tensors hold: per-point and per-observation ones (what the Dataset keeps),
+        per observation; the camera views, per pixel."""
+        kept = sum(getattr(self, n).nbytes for n in _POINT_FIELDS + _OBS_FIELDS)
+        kept += self.obs_offsets.nbytes
+        view_bytes = sum(t.nbytes for v in self.views for t in v.state().values())
+        pixels = sum(v.object_id.numel() for v in self.views)
+        return {
+            "points_and_observations": kept,
+            "bytes_per_observation": kept / max(self.num_observations, 1),
+            "views": view_bytes,
+            "view_bytes_per_pixel": view_bytes / max(pixels, 1),
+        }
 
     def replace(self, **changes: object) -> DRPoints:
         """A shallow copy with some fields replaced (stages return new DRPoints this way)."""

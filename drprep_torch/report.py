@@ -45,8 +45,10 @@ def build_report(
     object_id = points.object_id.cpu().numpy()
     obs_count = points.obs_count.cpu().numpy()
     obs_object = np.repeat(object_id, obs_count)
+    per_camera = torch.bincount(points.obs_camera.long(), minlength=len(scene.cameras)).tolist()
     cameras = {}
-    for cam, view, counts in zip(scene.cameras, points.views, scene.invalid_counts, strict=True):
+    views = zip(scene.cameras, points.views, scene.invalid_counts, per_camera, strict=True)
+    for cam, view, counts, observations in views:
         hit = view.object_id.cpu().numpy()
         cameras[cam.name] = {
             "size": [cam.width, cam.height],
@@ -54,7 +56,7 @@ def build_report(
             "object_pixels": int((hit >= 0).sum()),
             "light_pixels": int((hit == HIT_LIGHT).sum()),
             "direct_pixels": int(view.direct.sum()),
-            "observations": int((points.obs_camera == scene.cameras.index(cam)).sum()),
+            "observations": observations,
             "invalid_pixels": {
                 "nan": counts.nan,
                 "inf": counts.inf,
@@ -63,11 +65,14 @@ def build_report(
             },
         }
     objects = {}
+    k = len(scene.objects)
+    points_of = np.bincount(object_id, minlength=k)
+    observations_of = np.bincount(obs_object, minlength=k)
     for index, obj in enumerate(scene.objects):
         mine = object_id == index
         objects[obj.name] = {
-            "points": int(mine.sum()),
-            "observations": int((obs_object == index).sum()),
+            "points": int(points_of[index]),
+            "observations": int(observations_of[index]),
             "mean_cameras_per_point": float(obs_count[mine].mean()) if mine.any() else 0.0,
             "triangles": len(obj.mesh.faces),
             "dropped_degenerate_triangles": int(obj.mesh.dropped_faces),
@@ -90,6 +95,7 @@ def build_report(
         "rays": {k: int(v) for k, v in info.get("rays", {}).items()},
         "embree_seconds": _rounded(info.get("embree_seconds", {})),
         "seconds": seconds,
+        "memory": points.memory_bytes(),
         "config": info.get("config", {}),
         "versions": {
             "drprep_torch": _version(),

@@ -203,7 +203,8 @@ def load_scene(path: str | Path) -> Scene:
     valid, counts = [], []
     for i, image in enumerate(images):
         ok, count = invalid_pixel_mask(image)
-        images[i] = np.where(ok[..., None], image, 0.0).astype(np.float32)
+        if count.total:
+            images[i] = np.where(ok[..., None], image, np.float32(0))
         valid.append(ok)
         counts.append(count)
     files = [path, *camera_files]

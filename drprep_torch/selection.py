@@ -166,7 +166,10 @@ def selected_counts(points: DRPoints) -> dict[str, dict[str, int]]:
 def selected_mask(points: DRPoints, camera: int) -> torch.Tensor:
     """``(H, W) bool`` pixels of one camera that hold an observation of a selected point (the
     paper's Figs. 10-12)."""
-    return points.paint(camera, points.selected[points.obs_point]).cpu()
+    index, pixel = points.pixels_of(camera)
+    mask = torch.zeros(points.views[camera].shape, dtype=torch.bool, device=index.device)
+    mask.view(-1)[pixel] = points.selected[points.obs_point[index]]
+    return mask.cpu()
 
 
 class Select:

@@ -183,10 +183,13 @@ def _start(out: Path, *extra: str) -> subprocess.Popen:
     )
 
 
-def _wait_for_temporary(process: subprocess.Popen, parent: Path, timeout: float = 120.0):
+def _freeze_once_writing(process: subprocess.Popen, parent: Path, timeout: float = 120.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and process.poll() is None:
         if any(p.name.startswith(".out.tmp-") for p in parent.iterdir()):
+            # Frozen at once, so the write phase cannot finish before the caller's signal
+            # (delivered when the caller resumes it).
+            process.send_signal(signal.SIGSTOP)
             return True
         time.sleep(0.002)
     return False
@@ -202,9 +205,10 @@ def test_signal_while_writing_removes_the_temporary_and_keeps_the_old_output(
     before = tree_digest(tmp_path)
     for _ in range(3):  # the write phase is short: try again if the run finished first
         process = _start(out, "--no-progress")
-        caught = _wait_for_temporary(process, tmp_path)
+        caught = _freeze_once_writing(process, tmp_path)
         if caught:
             process.send_signal(signum)
+            process.send_signal(signal.SIGCONT)
         _, err = process.communicate(timeout=120)
         if caught and process.returncode == code:
             break
@@ -231,7 +235,7 @@ def test_a_killed_run_leaves_a_temporary_that_the_next_run_sweeps(tmp_path):
     out = tmp_path / "out"
     for _ in range(3):
         process = _start(out, "--no-progress")
-        caught = _wait_for_temporary(process, tmp_path)
+        caught = _freeze_once_writing(process, tmp_path)
         if caught:
             process.kill()
         process.communicate(timeout=120)
