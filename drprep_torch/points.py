@@ -169,7 +169,7 @@ class DRPoints:
         counts = torch.bincount(self.obs_camera.long(), minlength=len(self.camera_names))
         xy = self.obs_pixel[order].floor_()
         width = self.image_sizes[:, 0].to(xy.device)[self.obs_camera[order].long()]
-        pixel = xy[:, 1].long() * width + xy[:, 0].long()
+        pixel = (xy[:, 1].long() * width + xy[:, 0].long()).int()  # an image has < 2^31 pixels
         return order, pixel, [0, *torch.cumsum(counts, 0).tolist()]
 
     def pixels_of(self, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -177,7 +177,7 @@ class DRPoints:
         holds each: ``(index, pixel)``, both ``(k,) int64``."""
         order, pixel, starts = self._by_camera
         run = slice(starts[camera], starts[camera + 1])
-        return order[run], pixel[run]
+        return order[run], pixel[run].long()
 
     def observations_in(self, camera: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The observations of one camera: ``(index, row, column)``, each ``(k,) int64``, with

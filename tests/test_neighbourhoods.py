@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from drprep_torch.colour import luminance
 from drprep_torch.denoising import DenoiseConfig, _weighted_average_kernel, weighted_average_torch
+from drprep_torch.neighbour_kernels import order_by_point
 from drprep_torch.neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
 from drprep_torch.noise import NoiseConfig, luminance_summary, luminance_summary_torch
 
@@ -71,3 +73,26 @@ def test_mixed_pixel_kernel_equals_the_torch_reference(cornell_points):
         fast = mixed_pixel_mask(view)
         assert torch.equal(fast, mixed_pixel_mask_torch(view, MixedPixelConfig()))
         assert 0 < int(fast.sum()) < fast.numel()
+
+
+def test_observations_grouped_by_point_as_a_stable_sort_on_point_then_camera():
+    rng = np.random.default_rng(3)
+    points, cameras = 5_000, 40
+    pairs = rng.choice(points * cameras, 60_000, replace=False)  # one observation per camera
+    rng.shuffle(pairs)
+    point, camera = (pairs // cameras).astype(np.int64), (pairs % cameras).astype(np.int32)
+    order, offsets = order_by_point(point, camera, points + 3)  # three points with none
+    np.testing.assert_array_equal(order, np.argsort(point * cameras + camera, kind="stable"))
+    counts = np.bincount(point, minlength=points + 3)
+    np.testing.assert_array_equal(offsets, np.concatenate([[0], np.cumsum(counts)]))
+
+
+def test_painting_puts_each_observation_at_its_own_pixel(cornell_points):
+    for c in range(len(cornell_points.camera_names)):
+        index, row, column = cornell_points.observations_in(c)
+        painted = cornell_points.paint(c, torch.arange(cornell_points.num_observations))
+        assert (cornell_points.obs_camera[index] == c).all()
+        xy = cornell_points.obs_pixel[index].floor().long()
+        assert torch.equal(row, xy[:, 1]) and torch.equal(column, xy[:, 0])
+        assert torch.equal(painted[row, column], index)
+        assert int((cornell_points.views[c].point >= 0).sum()) >= index.numel()
