@@ -49,11 +49,14 @@ def run_preprocess(
     config: PreprocessConfig | None = None,
     progress: bool | None = None,
     keep_views: bool = False,
+    images: str | None = None,
+    references: str | None = None,
 ) -> dict:
     """Load a scene, preprocess it and write ``out/`` (points, masks, report).
 
     ``keep_views`` also saves every camera's per-pixel buffers in the points file (needed to
-    run the multi-view stages again from the file; the Dataset needs none).
+    run the multi-view stages again from the file; the Dataset needs none). ``images`` and
+    ``references`` are the image patterns of a Mitsuba XML scene (:func:`load_scene`).
 
     ``out`` is checked against the scene's inputs before any ray is traced, and temporaries
     that killed runs left beside it are swept.
@@ -63,7 +66,7 @@ def run_preprocess(
     """
     start = time.perf_counter()
     check_output_folder(out, [resolved(config_path, None, "")])  # before reading any image
-    scene = load_scene(config_path)
+    scene = load_scene(config_path, images, references)
     check_output_folder(out, scene.files)
     sweep_stale(out)
     loaded = time.perf_counter()
@@ -192,7 +195,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"drprep_torch {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     pre = commands.add_parser("preprocess", help="form DRPoints from a scene and its images")
-    pre.add_argument("config", type=Path, help="scene YAML")
+    pre.add_argument("config", type=Path, help="scene YAML, or a Mitsuba 3 scene XML")
+    pre.add_argument(
+        "--images",
+        metavar="PATTERN",
+        help="Mitsuba XML only: each sensor's image, {name} its id (e.g. 'images/{name}.exr')",
+    )
+    pre.add_argument(
+        "--references",
+        metavar="PATTERN",
+        help="Mitsuba XML only: clean reference images for the report, like --images",
+    )
     pre.add_argument(
         "--out",
         type=Path,
@@ -293,7 +306,13 @@ def _run(args: argparse.Namespace) -> None:
     config = _preprocess_config(args)
     progress = True if args.progress else False if args.no_progress else None
     report = run_preprocess(
-        args.config, args.out, config, progress=progress, keep_views=args.keep_views
+        args.config,
+        args.out,
+        config,
+        progress=progress,
+        keep_views=args.keep_views,
+        images=args.images,
+        references=args.references,
     )
     counts = report["counts"]
     print(

@@ -151,6 +151,9 @@ def form_points(
                 "threads": tracer.threads,
             },
         }
+        materials = {o.name: o.material for o in scene.objects if o.material is not None}
+        if materials:
+            points.info["materials"] = materials  # what the scene file says, to start a fit
     return points
 
 

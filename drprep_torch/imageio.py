@@ -15,8 +15,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import kornia
 import numpy as np
 import OpenEXR
+import torch
 from PIL import Image
 
 from ._atomic import atomic_file
@@ -145,6 +147,69 @@ def exr_size(path: str | Path, field: str = "image") -> tuple[int, int]:
         InputError: as :func:`read_exr`, for what the header shows.
     """
     return _open_exr(Path(path), field, header_only=True)[1]
+
+
+#: Display-encoded (LDR) image formats, read only when their encoding is declared.
+LDR_SUFFIXES = (".png", ".jpg", ".jpeg")
+#: How an image file may encode radiance: ``linear`` (HDR EXR, the method's input) or
+#: ``srgb`` (8- or 16-bit PNG/JPEG, decoded with the sRGB transfer curve to linear values in
+#: relative units).
+ENCODINGS = ("linear", "srgb")
+
+
+def _check_encoding(path: Path, field: str, encoding: str) -> bool:
+    """Whether ``path`` is an LDR frame to decode; refuses one whose encoding is not declared."""
+    if encoding not in ENCODINGS:
+        raise InputError(path, field, f"encoding must be one of {', '.join(ENCODINGS)}")
+    ldr = path.suffix.lower() in LDR_SUFFIXES
+    if ldr and encoding != "srgb":
+        raise InputError(
+            path,
+            field,
+            f"{path.suffix} frames hold display values, not the linear radiance the method "
+            "needs: give OpenEXR images, or declare encoding: srgb to decode them to linear "
+            "(relative units)",
+        )
+    if not ldr and encoding == "srgb":
+        raise InputError(path, field, "encoding srgb applies to PNG and JPEG frames, not EXR")
+    return ldr
+
+
+def _open_ldr(path: Path, field: str) -> Image.Image:
+    if not path.is_file():
+        raise InputError(path, field, "is a folder" if path.is_dir() else "file not found")
+    try:
+        return Image.open(path)
+    except (OSError, ValueError) as exc:
+        raise InputError(path, field, f"not a readable image: {shown(str(exc))}") from exc
+
+
+def image_size(path: str | Path, field: str = "image", encoding: str = "linear"):
+    """``(width, height)`` of a camera image from its header: :func:`exr_size`, or a PNG/JPEG
+    whose ``encoding`` is declared ``srgb``."""
+    path = Path(path)
+    if _check_encoding(path, field, encoding):
+        return _open_ldr(path, field).size
+    return exr_size(path, field)
+
+
+def read_image(path: str | Path, field: str = "image", encoding: str = "linear") -> np.ndarray:
+    """``(H, W, 3) float32`` linear RGB of a camera image: an EXR as stored, or a declared
+    sRGB PNG/JPEG decoded to linear (8- and 16-bit; an alpha channel is ignored)."""
+    path = Path(path)
+    if not _check_encoding(path, field, encoding):
+        return read_exr(path, field)
+    image = _open_ldr(path, field)
+    try:
+        pixels = np.asarray(image)
+    except (OSError, ValueError) as exc:
+        raise InputError(path, field, f"not a readable image: {shown(str(exc))}") from exc
+    peak = 65535.0 if pixels.dtype == np.uint16 or image.mode.startswith("I;16") else 255.0
+    if pixels.ndim == 2:
+        pixels = np.repeat(pixels[..., None], 3, axis=2)
+    encoded = torch.from_numpy(pixels[..., :3].astype(np.float32) / np.float32(peak))
+    linear = kornia.color.rgb_to_linear_rgb(encoded.permute(2, 0, 1))
+    return np.ascontiguousarray(linear.permute(1, 2, 0).numpy())
 
 
 #: Lossless OpenEXR compressions :func:`write_exr` offers: ZIP is the smallest; RLE writes

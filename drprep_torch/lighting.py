@@ -1,6 +1,7 @@
 """Direct illumination at surface points: shadow rays to every light and the irradiance.
 
-Point lights: ``E = I cos(theta) / r^2`` when unoccluded.
+Point lights: ``E = I cos(theta) / r^2`` when unoccluded; directional lights (at infinity):
+``E = E_perp cos(theta)`` when a shadow ray against their direction escapes the scene.
 
 Area lights: ``S`` stratified samples uniform in area (one per stratum, randomly shifted),
 each weighted by the integrand ``w = L cos(theta) cos(theta') / r^2``. The plain estimate
@@ -32,7 +33,7 @@ from .errors import is_count, require
 from .form_factors import polygon_irradiance
 from .light_geometry import LightGeometry
 from .raytracing import RayTracer
-from .scene import AreaLight, Light, PointLight
+from .scene import AreaLight, DirectionalLight, Light, PointLight
 
 #: Shadow segments stop this fraction short of their end (which is already lifted a few ulps
 #: off the light), so the surface at the end is never reported as the occluder.
@@ -139,8 +140,10 @@ def direct_illumination(
                     vis, irr = _area_light(
                         tracer, p, n, light, geometry_i, config, rng, outline_samples
                     )
-            else:
+            elif isinstance(light, PointLight):
                 vis, irr = _point_light(tracer, p, n, light, config)
+            else:
+                vis, irr = _directional_light(tracer, p, n, light, config)
             visibility[start:end, index] = vis
             irradiance[start:end, index] = irr
 
@@ -163,6 +166,20 @@ def _point_light(tracer, positions, normals, light: PointLight, config):
         )
         vis[idx] = ~blocked
     irr = np.where(vis, cos_r / dist2, 0.0)[:, None] * light.intensity
+    return vis.astype(np.float32), irr
+
+
+def _directional_light(tracer, positions, normals, light: DirectionalLight, config):
+    to_light = -np.asarray(light.direction, np.float64)
+    cos_r = normals @ to_light
+    vis = np.zeros(len(positions), bool)
+    idx = np.flatnonzero(cos_r > config.cos_min)
+    if idx.size:
+        origins = tracer.offset(positions[idx], normals[idx]).astype(np.float64)
+        directions = np.broadcast_to(to_light, origins.shape)
+        blocked = tracer.occluded(origins, directions, np.full(idx.size, np.inf), kind="shadow")
+        vis[idx] = ~blocked
+    irr = np.where(vis, cos_r, 0.0)[:, None] * light.irradiance
     return vis.astype(np.float32), irr
 
 

@@ -29,7 +29,7 @@ from .errors import is_count, is_real, require
 from .light_geometry import LightGeometry
 from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, gather
 from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
-from .scene import AreaLight, Light, PointLight
+from .scene import AreaLight, DirectionalLight, Light, PointLight
 
 #: Points along a light's outline against which a reflected ray's angular distance is taken.
 OUTLINE_POINTS = 64
@@ -243,6 +243,9 @@ def _angle_to_light(origin: torch.Tensor, direction: torch.Tensor, light: Light)
         )
         cos = (torch.nn.functional.normalize(to_light, dim=1) * direction).sum(dim=1)
         return torch.arccos(cos.clamp(-1, 1))
+    if isinstance(light, DirectionalLight):
+        to_light = -torch.as_tensor(light.direction, dtype=direction.dtype, device=origin.device)
+        return torch.arccos((direction * to_light).sum(dim=1).clamp(-1, 1))
     assert isinstance(light, AreaLight)
     geometry = LightGeometry.of(light)
     t = (torch.arange(OUTLINE_POINTS, dtype=torch.float32) + 0.5) / OUTLINE_POINTS

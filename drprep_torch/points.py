@@ -167,10 +167,12 @@ class DRPoints:
         camera's observations costs O(M), not O(C M)."""
         order = torch.sort(self.obs_camera, stable=True).indices
         counts = torch.bincount(self.obs_camera.long(), minlength=len(self.camera_names))
-        xy = self.obs_pixel[order].floor_()
-        width = self.image_sizes[:, 0].to(xy.device)[self.obs_camera[order].long()]
-        pixel = (xy[:, 1].long() * width + xy[:, 0].long()).int()  # an image has < 2^31 pixels
-        return order, pixel, [0, *torch.cumsum(counts, 0).tolist()]
+        starts = [0, *torch.cumsum(counts, 0).tolist()]
+        pixel = torch.empty(len(order), dtype=torch.int32, device=order.device)
+        for c, width in enumerate(self.image_sizes[:, 0].tolist()):  # camera by camera: small
+            xy = self.obs_pixel[order[starts[c] : starts[c + 1]]].floor_()  # temporaries
+            pixel[starts[c] : starts[c + 1]] = (xy[:, 1].long() * width + xy[:, 0].long()).int()
+        return order, pixel, starts
 
     def pixels_of(self, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The observations of one camera and the flat pixel (``row * W + column``) that

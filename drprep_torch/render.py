@@ -113,6 +113,12 @@ class MitsubaRenderer:
                     "position": list(map(float, light.position)),
                     "intensity": {"type": "rgb", "value": list(map(float, light.intensity))},
                 }
+            else:
+                out[light.name] = {
+                    "type": "directional",
+                    "direction": list(map(float, light.direction)),
+                    "irradiance": {"type": "rgb", "value": list(map(float, light.irradiance))},
+                }
         for camera in scene.cameras:
             if not (
                 math.isclose(camera.fx, camera.fy, rel_tol=1e-6)

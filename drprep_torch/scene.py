@@ -61,11 +61,17 @@ class TriangleMesh:
 
 @dataclass(frozen=True)
 class SceneObject:
-    """One named object of the scene (its BRDF is what users recover)."""
+    """One named object of the scene (its BRDF is what users recover).
+
+    Attributes:
+        material: what the scene file says of its surface, when it says anything (a Mitsuba
+            scene: ``{"type": ..., "id": ..., "parameters": {...}}``), as a start for a fit.
+    """
 
     name: str
     mesh: TriangleMesh
     source: Path | None = None
+    material: dict | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -95,7 +101,17 @@ class PointLight:
     intensity: np.ndarray
 
 
-Light = AreaLight | PointLight
+@dataclass(frozen=True)
+class DirectionalLight:
+    """A light at infinity: parallel rays travelling along ``direction`` (unit ``(3,)``), of RGB
+    ``irradiance`` on a surface facing them (W/m^2 or any unit)."""
+
+    name: str
+    direction: np.ndarray
+    irradiance: np.ndarray
+
+
+Light = AreaLight | PointLight | DirectionalLight
 
 
 @dataclass
@@ -185,8 +201,10 @@ def _content_hash(scene: Scene) -> str:
         if isinstance(light, AreaLight):
             add("area", light.name, light.mesh.vertices, light.mesh.faces, light.radiance)
             add(light.two_sided, light.occluder)
-        else:
+        elif isinstance(light, PointLight):
             add("point", light.name, light.position, light.intensity)
+        else:
+            add("directional", light.name, light.direction, light.irradiance)
     for cam, image in zip(scene.cameras, scene.images, strict=True):
         add("camera", cam.name, cam.to_world, cam.fx, cam.fy, cam.cx, cam.cy, image)
     return h.hexdigest()
@@ -214,24 +232,39 @@ def load_mesh(path: Path, file: Path | None = None, field_name: str = "mesh") ->
         faces, vertices = faces.reshape(-1, 3), vertices.reshape(-1, 3)
     except Exception as exc:  # trimesh raises many types for malformed files
         raise InputError(where, field_name, f"cannot read mesh {path}: {shown(str(exc))}") from exc
+    return mesh_from_arrays(vertices, faces, where, field_name, f"mesh {path}")
+
+
+def mesh_from_arrays(
+    vertices: np.ndarray, faces: np.ndarray, where: Path, field_name: str, what: str
+) -> TriangleMesh:
+    """A checked :class:`TriangleMesh` from ``vertices: (V, 3)`` and ``faces: (F, 3)``, dropping
+    degenerate faces with a warning.
+
+    Args:
+        where, field_name: the file and field the mesh came from, for error messages.
+        what: how messages name the mesh (``mesh meshes/floor.ply``, ``shape 'floor'``).
+    """
+    vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
     if len(faces) == 0:
-        raise InputError(where, field_name, f"mesh {path} has no faces")
+        raise InputError(where, field_name, f"{what} has no faces")
     bad = np.flatnonzero((faces < 0).any(axis=1) | (faces >= len(vertices)).any(axis=1))
     if bad.size:
         raise InputError(
             where,
             field_name,
-            f"mesh {path}: face {int(bad[0])} has vertex indices {faces[bad[0]].tolist()}, but "
+            f"{what}: face {int(bad[0])} has vertex indices {faces[bad[0]].tolist()}, but "
             f"the mesh has {len(vertices)} vertices (indices 0 to {len(vertices) - 1}); "
             f"{bad.size} face(s) index no vertex",
         )
     if not np.isfinite(vertices).all():
-        raise InputError(where, field_name, f"mesh {path} has NaN or Inf vertex positions")
+        raise InputError(where, field_name, f"{what} has NaN or Inf vertex positions")
     if np.abs(vertices).max() > MAX_COORDINATE:
         raise InputError(
             where,
             field_name,
-            f"mesh {path} has vertices beyond {MAX_COORDINATE:g} (largest "
+            f"{what} has vertices beyond {MAX_COORDINATE:g} (largest "
             f"{np.abs(vertices).max():.3g}): too large to trace in float32",
         )
     t = vertices[faces]
@@ -240,10 +273,10 @@ def load_mesh(path: Path, file: Path | None = None, field_name: str = "mesh") ->
     keep = areas > DEGENERATE_AREA_FRACTION * max(diagonal2, np.finfo(float).tiny)
     dropped = int((~keep).sum())
     if dropped == len(faces):
-        raise InputError(where, field_name, f"mesh {path} has no faces of non-zero area")
+        raise InputError(where, field_name, f"{what} has no faces of non-zero area")
     if dropped:
         warnings.warn(
-            f"{path}: dropped {dropped} degenerate triangle(s) of {len(faces)}",
+            f"{what}: dropped {dropped} degenerate triangle(s) of {len(faces)}",
             stacklevel=2,
         )
     return TriangleMesh(vertices, faces[keep], np.flatnonzero(keep).astype(np.int64), dropped)

@@ -1,4 +1,4 @@
-"""Loading a :class:`~drprep_torch.scene.Scene` from YAML (and NeRF ``transforms.json``).
+"""Loading a :class:`~drprep_torch.scene.Scene` from YAML, or from a Mitsuba XML scene.
 
 The YAML is plain data (a safe loader that also refuses duplicate keys and deep nesting);
 every mapping is checked against the keys it may hold, so a typo is an error that names the
@@ -9,8 +9,6 @@ references' headers too. See ``SPEC.md`` ("Scene description") for the format.
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +23,14 @@ from .cameras import (
     to_opencv,
 )
 from .errors import InputError, resolved, shown
-from .imageio import exr_size, invalid_pixel_mask, read_exr
-from .scene import AreaLight, Light, PointLight, Scene, SceneObject, load_mesh
+from .imageio import ENCODINGS, exr_size, image_size
+from .scene import AreaLight, DirectionalLight, Light, PointLight, Scene, SceneObject, load_mesh
+from .scene_files import FieldReader, assemble_scene, kind_of
+from .scene_mitsuba import load_mitsuba_scene
+from .scene_transforms import cameras_from_transforms
 
 #: Deepest nesting of lists and mappings a scene or transforms file may have (a scene needs 5).
 MAX_DEPTH = 32
-#: Longest camera name: it becomes part of output file names.
-MAX_NAME_LENGTH = 128
 
 
 class _SceneLoader(yaml.SafeLoader):
@@ -72,117 +71,31 @@ class _SceneLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep)
 
 
-def _json_object(pairs: list[tuple[str, object]]) -> dict:
-    out: dict = {}
-    for key, value in pairs:
-        if key in out:
-            raise ValueError(f"duplicate key {shown(key)}")
-        out[key] = value
-    return out
-
-
 # --------------------------------------------------------------------------------------------
 
 _TOP_KEYS = {"luminance_scale", "objects", "lights", "cameras"}
+_MITSUBA_KEYS = {"mitsuba", "images", "references", "luminance_scale"}
 _OBJECT_KEYS = {"name", "mesh"}
 _AREA_KEYS = {"name", "type", "mesh", "radiance", "two_sided", "occluder"}
 _POINT_KEYS = {"name", "type", "position", "intensity"}
-_CAMERAS_KEYS = {"convention", "list", "transforms"}
+_DIRECTIONAL_KEYS = {"name", "type", "direction", "irradiance"}
+_CAMERAS_KEYS = {"convention", "list", "transforms", "encoding"}
 _CAMERA_KEYS = {"name", "image", "reference", "to_world", "fov_y", "intrinsics"}
 _INTRINSICS_KEYS = {"fx", "fy", "cx", "cy", "width", "height"}
 
 
-class _Reader:
-    """Typed access to one YAML mapping, raising InputError with file and dotted field."""
-
-    def __init__(self, file: Path, base: Path) -> None:
-        self.file = file
-        self.base = base
-
-    def error(self, field_name: str, message: str) -> InputError:
-        return InputError(self.file, field_name, message)
-
-    def mapping(self, value: object, where: str, allowed: set[str], required=()) -> dict:
-        if not isinstance(value, dict):
-            raise self.error(where, f"must be a mapping, got {_kind(value)}")
-        unknown = sorted(
-            shown(k) if not isinstance(k, str) else k for k in value if k not in allowed
-        )
-        if unknown:
-            key = unknown[0] if len(unknown[0]) <= MAX_NAME_LENGTH else shown(unknown[0])
-            raise self.error(
-                f"{where}.{key}" if where else key,
-                f"unknown key; valid keys are: {', '.join(sorted(allowed))}",
-            )
-        for key in required:
-            if key not in value:
-                raise self.error(f"{where}.{key}" if where else key, "required key is missing")
-        return value
-
-    def number(self, value: object, where: str) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(where, f"must be a number, got {shown(value)}")
-        try:
-            out = float(value)
-        except OverflowError:  # an integer beyond float range
-            out = math.inf
-        if not math.isfinite(out):
-            raise self.error(where, f"must be finite, got {shown(value)}")
-        return out
-
-    def vector(self, value: object, where: str) -> np.ndarray:
-        if not isinstance(value, list | tuple) or len(value) != 3:
-            raise self.error(where, f"must be a list of 3 numbers, got {shown(value)}")
-        return np.array([self.number(v, f"{where}[{i}]") for i, v in enumerate(value)])
-
-    def emission(self, value: object, where: str) -> np.ndarray:
-        """An RGB radiance or intensity: no channel negative, at least one positive."""
-        out = self.vector(value, where)
-        if (out < 0).any() or not (out > 0).any():
-            raise self.error(
-                where,
-                f"must be >= 0 in every channel and > 0 in at least one (a light that emits "
-                f"nothing lights nothing), got {out.tolist()}",
-            )
-        return out
-
-    def boolean(self, value: object, where: str) -> bool:
-        if not isinstance(value, bool):
-            raise self.error(where, f"must be true or false, got {shown(value)}")
-        return value
-
-    def name(self, value: object, where: str) -> str:
-        if not isinstance(value, str) or not value:
-            raise self.error(where, f"must be a non-empty string, got {shown(value)}")
-        return value
-
-    def file_name(self, value: object, where: str) -> str:
-        """A name that becomes part of output file names: no path separators or control
-        characters, at most :data:`MAX_NAME_LENGTH` characters."""
-        name = self.name(value, where)
-        if len(name) > MAX_NAME_LENGTH or any(c in "/\\" or not c.isprintable() for c in name):
-            raise self.error(
-                where,
-                f"{shown(name)} cannot name output files: use at most {MAX_NAME_LENGTH} "
-                "printable characters and no / or \\",
-            )
-        return name
-
-    def path(self, value: object, where: str) -> Path:
-        if not isinstance(value, str) or not value:
-            raise self.error(where, f"must be a file path, got {shown(value)}")
-        return resolved(self.base / value, self.file, where)
-
-
-def _kind(value: object) -> str:
-    return "nothing (null)" if value is None else type(value).__name__
-
-
-def load_scene(path: str | Path) -> Scene:
-    """Load a scene YAML, its meshes and its camera images.
+def load_scene(
+    path: str | Path,
+    images: str | None = None,
+    references: str | None = None,
+) -> Scene:
+    """Load a scene, its meshes and its camera images.
 
     Args:
-        path: the scene file (format in SPEC.md, "Scene description").
+        path: a scene YAML (format in SPEC.md, "Scene description"), which may name a Mitsuba
+            scene (``mitsuba: scene.xml`` with ``images``), or a Mitsuba XML file.
+        images, references: for an XML file only, the image pattern of its sensors
+            (``images/{name}.exr``, ``{name}`` the sensor's id), relative to the working folder.
 
     Returns:
         The :class:`Scene`, with every camera's image read and its invalid pixels counted.
@@ -191,27 +104,52 @@ def load_scene(path: str | Path) -> Scene:
         InputError: any problem, naming the file and the field.
     """
     path = resolved(Path(path), None, "")
+    if path.suffix.lower() == ".xml":
+        if images is None:
+            raise InputError(
+                path, "--images", "a Mitsuba scene needs its images: --images 'images/{name}.exr'"
+            )
+        return load_mitsuba_scene(path, images, references)
+    for option, value in (("--images", images), ("--references", references)):
+        if value is not None:
+            raise InputError(
+                path, option, "applies to a Mitsuba XML scene; a YAML scene names its images"
+            )
     data = _read_yaml(path)
-    r = _Reader(path, path.parent)
+    r = FieldReader(path, path.parent)
+    if isinstance(data, dict) and "mitsuba" in data:
+        return _load_mitsuba_entry(r, data)
     data = r.mapping(data, "", _TOP_KEYS, required=("objects", "lights", "cameras"))
+    scale = _luminance_scale(r, data)
+    objects = _load_objects(r, data["objects"])
+    lights = _load_lights(r, data["lights"])
+    cameras, where_of, encodings, camera_files = _load_cameras(r, data["cameras"])
+    files = [path, *camera_files]
+    return assemble_scene(objects, lights, cameras, where_of, scale, path, files, encodings)
+
+
+def _luminance_scale(r: FieldReader, data: dict) -> float:
     scale = r.number(data.get("luminance_scale", 1.0), "luminance_scale")
     if scale <= 0:
         raise r.error("luminance_scale", f"must be > 0, got {scale}")
-    objects = _load_objects(r, data["objects"])
-    lights = _load_lights(r, data["lights"])
-    cameras, images, camera_files = _load_cameras(r, data["cameras"])
-    valid, counts = [], []
-    for i, image in enumerate(images):
-        ok, count = invalid_pixel_mask(image)
-        if count.total:
-            images[i] = np.where(ok[..., None], image, np.float32(0))
-        valid.append(ok)
-        counts.append(count)
-    files = [path, *camera_files]
-    files += [o.source for o in objects] + [getattr(x, "source", None) for x in lights]
-    files += [c.image for c in cameras] + [c.reference for c in cameras]
-    files = list(dict.fromkeys(f for f in files if f is not None))
-    return Scene(objects, lights, cameras, images, valid, counts, scale, path, files)
+    return scale
+
+
+def _load_mitsuba_entry(r: FieldReader, data: dict) -> Scene:
+    data = r.mapping(data, "", _MITSUBA_KEYS, required=("mitsuba", "images"))
+    xml = r.path(data["mitsuba"], "mitsuba")
+    for key in ("images", "references"):
+        value = data.get(key)
+        if value is not None and not isinstance(value, str | dict):
+            raise r.error(key, f"must be a {{name}} pattern or a mapping, got {kind_of(value)}")
+    return load_mitsuba_scene(
+        xml,
+        data["images"],
+        data.get("references"),
+        _luminance_scale(r, data),
+        base=r.base,
+        named_in=r.file,
+    )
 
 
 def _read_yaml(path: Path) -> object:
@@ -230,7 +168,7 @@ def _read_yaml(path: Path) -> object:
         raise InputError(path, "", f"cannot read scene file: {shown(str(exc))}") from exc
 
 
-def _unique(r: _Reader, names: list[str], where: str, kind: str, fold_case=False) -> None:
+def _unique(r: FieldReader, names: list[str], where: str, kind: str, fold_case=False) -> None:
     """Names must differ (camera names, which name output files, also in letter case: two
     files that differ only in case are one file on macOS and Windows)."""
     seen: dict[str, str] = {}
@@ -244,7 +182,7 @@ def _unique(r: _Reader, names: list[str], where: str, kind: str, fold_case=False
         seen[key] = name
 
 
-def _load_objects(r: _Reader, value: object) -> list[SceneObject]:
+def _load_objects(r: FieldReader, value: object) -> list[SceneObject]:
     if not isinstance(value, list) or not value:
         raise r.error("objects", "must be a non-empty list")
     objects = []
@@ -258,14 +196,14 @@ def _load_objects(r: _Reader, value: object) -> list[SceneObject]:
     return objects
 
 
-def _load_lights(r: _Reader, value: object) -> list[Light]:
+def _load_lights(r: FieldReader, value: object) -> list[Light]:
     if not isinstance(value, list) or not value:
         raise r.error("lights", "the scene has no lights: at least one area or point light")
     lights: list[Light] = []
     for i, entry in enumerate(value):
         where = f"lights[{i}]"
         if not isinstance(entry, dict):
-            raise r.error(where, f"must be a mapping, got {_kind(entry)}")
+            raise r.error(where, f"must be a mapping, got {kind_of(entry)}")
         kind = entry.get("type")
         if kind == "area":
             entry = r.mapping(entry, where, _AREA_KEYS, required=("name", "mesh", "radiance"))
@@ -289,16 +227,34 @@ def _load_lights(r: _Reader, value: object) -> list[Light]:
                     r.emission(entry["intensity"], f"{where}.intensity"),
                 )
             )
+        elif kind == "directional":
+            entry = r.mapping(
+                entry, where, _DIRECTIONAL_KEYS, required=("name", "direction", "irradiance")
+            )
+            direction = r.vector(entry["direction"], f"{where}.direction")
+            if not np.abs(direction).max() > 0:
+                raise r.error(f"{where}.direction", "must not be zero")
+            direction = direction / np.abs(direction).max()  # no overflow in the norm
+            lights.append(
+                DirectionalLight(
+                    r.name(entry["name"], f"{where}.name"),
+                    direction / np.linalg.norm(direction),
+                    r.emission(entry["irradiance"], f"{where}.irradiance"),
+                )
+            )
         else:
-            raise r.error(f"{where}.type", f"must be 'area' or 'point', got {shown(kind)}")
+            raise r.error(
+                f"{where}.type", f"must be 'area', 'point' or 'directional', got {shown(kind)}"
+            )
     _unique(r, [light.name for light in lights], "lights", "lights")
     return lights
 
 
-def _load_cameras(r: _Reader, value: object) -> tuple[list[Camera], list[np.ndarray], list[Path]]:
-    """Cameras, their images and the camera files read (``transforms.json``).
+def _load_cameras(r: FieldReader, value: object):
+    """Cameras, where each camera's image was named, the images' encodings, and the camera
+    files read (``transforms.json``).
 
-    Every camera is checked from its entry and its EXR headers (image and reference) first;
+    Every camera is checked from its entry and its image headers (image and reference) first;
     the pixels are read only once all of them passed, so a bad last camera costs no reading.
     """
     value = r.mapping(value, "cameras", _CAMERAS_KEYS)
@@ -308,36 +264,36 @@ def _load_cameras(r: _Reader, value: object) -> tuple[list[Camera], list[np.ndar
             "cameras.convention",
             f"must be one of {', '.join(CONVENTION_TO_OPENCV)}, got {shown(convention)}",
         )
+    encoding = value.get("encoding", "linear")
+    if not isinstance(encoding, str) or encoding not in ENCODINGS:
+        raise r.error("cameras.encoding", f"must be one of {', '.join(ENCODINGS)}")
     entries = value.get("list", [])
     if not isinstance(entries, list):
-        raise r.error("cameras.list", f"must be a list, got {_kind(entries)}")
+        raise r.error("cameras.list", f"must be a list, got {kind_of(entries)}")
     cameras: list[Camera] = []
     where_of: list[tuple[Path, str]] = []
     for i, entry in enumerate(entries):
         where = f"cameras.list[{i}]"
         entry = r.mapping(entry, where, _CAMERA_KEYS, required=("name", "image", "to_world"))
-        cameras.append(_camera_from_entry(r, entry, where, convention))
+        cameras.append(_camera_from_entry(r, entry, where, convention, encoding))
         where_of.append((r.file, f"{where}.image"))
+    encodings = [encoding] * len(cameras)
     files = []
     if "transforms" in value:
         json_path = r.path(value["transforms"], "cameras.transforms")
         files.append(json_path)
-        for i, cam in enumerate(_cameras_from_transforms(json_path)):
+        found, found_encoding = cameras_from_transforms(json_path, encoding)
+        for i, cam in enumerate(found):
             cameras.append(cam)
             where_of.append((json_path, f"frames[{i}].file_path"))
+            encodings.append(found_encoding)
     if not cameras:
         raise r.error("cameras", "no cameras: give cameras.list or cameras.transforms")
     _unique(r, [c.name for c in cameras], "cameras.list", "cameras", fold_case=True)
-    images = []
-    for cam, (file, field_name) in zip(cameras, where_of, strict=True):
-        image = read_exr(cam.image, field_name)
-        if image.shape[:2] != (cam.height, cam.width):  # the file changed since its header
-            raise InputError(file, field_name, f"{cam.image} changed while it was read")
-        images.append(image)
-    return cameras, images, files
+    return cameras, where_of, encodings, files
 
 
-def _reference(r: _Reader, entry: dict, where: str, size: tuple[int, int], image: Path):
+def _reference(r: FieldReader, entry: dict, where: str, size: tuple[int, int], image: Path):
     """The reference EXR's path, checked now (its header: readable, RGB, the image's size)
     although reports read it only at the end of a run."""
     if "reference" not in entry:
@@ -353,10 +309,12 @@ def _reference(r: _Reader, entry: dict, where: str, size: tuple[int, int], image
     return path
 
 
-def _camera_from_entry(r: _Reader, entry: dict, where: str, convention: str) -> Camera:
+def _camera_from_entry(
+    r: FieldReader, entry: dict, where: str, convention: str, encoding: str
+) -> Camera:
     name = r.file_name(entry["name"], f"{where}.name")
     image_path = r.path(entry["image"], f"{where}.image")
-    width, height = exr_size(image_path, f"{where}.image")
+    width, height = image_size(image_path, f"{where}.image", encoding)
     to_world = to_opencv(check_rigid(entry["to_world"], r.file, f"{where}.to_world"), convention)
     if ("fov_y" in entry) == ("intrinsics" in entry):
         raise r.error(where, "give exactly one of fov_y and intrinsics")
@@ -381,57 +339,3 @@ def _camera_from_entry(r: _Reader, entry: dict, where: str, convention: str) -> 
         check_intrinsics(fx, fy, cx, cy, width, height, r.file, f"{where}.intrinsics")
     reference = _reference(r, entry, where, (width, height), image_path)
     return Camera(name, to_world, fx, fy, cx, cy, width, height, image_path, reference)
-
-
-def _cameras_from_transforms(path: Path) -> list[Camera]:
-    """Cameras of a NeRF-style ``transforms.json`` (OpenGL convention, ``camera_angle_x`` or
-    ``fl_x``/``fl_y``/``cx``/``cy``, globally or per frame; ``file_path`` without a suffix means
-    ``.exr``)."""
-    if not path.is_file():
-        raise InputError(path, "", "transforms file not found")
-    try:
-        data = json.loads(path.read_text(), object_pairs_hook=_json_object)
-    except RecursionError as exc:
-        raise InputError(path, "", "not valid JSON: nested too deeply") from exc
-    except (ValueError, UnicodeDecodeError, OSError) as exc:  # JSONDecodeError is a ValueError
-        raise InputError(path, "", f"not valid JSON: {shown(str(exc))}") from exc
-    if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
-        raise InputError(path, "frames", "must be a list of frames")
-    r = _Reader(path, path.parent)
-    cameras = []
-    for i, frame in enumerate(data["frames"]):
-        where = f"frames[{i}]"
-        if not isinstance(frame, dict) or "file_path" not in frame:
-            raise r.error(where, "each frame needs file_path and transform_matrix")
-        image_path = r.path(frame["file_path"], f"{where}.file_path")
-        if not image_path.suffix:
-            image_path = image_path.with_suffix(".exr")
-        width, height = exr_size(image_path, f"{where}.file_path")
-
-        def get(key: str, default=None, frame=frame):
-            return frame.get(key, data.get(key, default))
-
-        for key, actual in (("w", width), ("h", height)):
-            if get(key) is not None and (isinstance(get(key), bool) or get(key) != actual):
-                raise r.error(
-                    f"{where}.{key}",
-                    f"is {shown(get(key))} but {image_path.name} is {width}x{height}",
-                )
-        if get("fl_x") is not None:
-            fx = r.number(get("fl_x"), f"{where}.fl_x")
-        elif get("camera_angle_x") is not None:
-            angle = math.degrees(r.number(get("camera_angle_x"), f"{where}.camera_angle_x"))
-            if not 0 < angle < 180:
-                raise r.error(f"{where}.camera_angle_x", f"must be in (0, pi), got {angle} deg")
-            fx = focal_from_fov(angle, width)
-        else:
-            raise r.error(where, "needs fl_x or camera_angle_x")
-        fy = r.number(get("fl_y", fx), f"{where}.fl_y")
-        cx = r.number(get("cx", width / 2.0), f"{where}.cx")
-        cy = r.number(get("cy", height / 2.0), f"{where}.cy")
-        check_intrinsics(fx, fy, cx, cy, width, height, path, where)
-        matrix = check_rigid(frame.get("transform_matrix"), path, f"{where}.transform_matrix")
-        name = r.file_name(frame.get("name", Path(str(frame["file_path"])).stem), f"{where}.name")
-        to_world = to_opencv(matrix, "opengl")
-        cameras.append(Camera(name, to_world, fx, fy, cx, cy, width, height, image_path))
-    return cameras

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -117,6 +118,69 @@ def build_render_scene(
     else:
         scene["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
     return scene
+
+
+def write_scene_xml(path: Path, box: dict, integrator: str, size: int) -> None:
+    """The scene of :func:`build_render_scene` as a Mitsuba XML file beside its meshes
+    (``meshes/<name>.ply``), shapes and sensors named by ``id``: the same scene for
+    ``drprep preprocess scene.xml --images ...`` and for Mitsuba's own tools."""
+    root = ET.Element("scene", version="3.0.0")
+    if integrator == "path":
+        ET.SubElement(
+            ET.SubElement(root, "integrator", type="path"), "integer", name="max_depth", value="8"
+        )
+    else:
+        direct = ET.SubElement(root, "integrator", type="direct")
+        for key in ("emitter_samples", "bsdf_samples"):
+            ET.SubElement(direct, "integer", name=key, value="1")
+
+    def rgb(parent, name: str, value) -> None:
+        ET.SubElement(parent, "rgb", name=name, value=", ".join(f"{float(v):.7g}" for v in value))
+
+    for key, name in OBJECT_NAMES.items():
+        shape = ET.SubElement(root, "shape", type="ply", id=name)
+        ET.SubElement(shape, "string", name="filename", value=f"meshes/{name}.ply")
+        ET.SubElement(shape, "boolean", name="face_normals", value="true")
+        rgb(
+            ET.SubElement(shape, "bsdf", type="diffuse"),
+            "reflectance",
+            bsdf_reflectance(box, box[key]),
+        )
+    light = ET.SubElement(root, "shape", type="ply", id=LIGHT_NAME)
+    ET.SubElement(light, "string", name="filename", value=f"meshes/{LIGHT_NAME}.ply")
+    ET.SubElement(light, "boolean", name="face_normals", value="true")
+    rgb(ET.SubElement(light, "bsdf", type="diffuse"), "reflectance", [0.0, 0.0, 0.0])
+    rgb(
+        ET.SubElement(light, "emitter", type="area"),
+        "radiance",
+        box[LIGHT_KEY]["emitter"]["radiance"]["value"],
+    )
+    for name, (origin, target) in CAMERAS.items():
+        sensor = ET.SubElement(root, "sensor", type="perspective", id=name)
+        ET.SubElement(sensor, "float", name="fov", value=str(FOV_Y))
+        ET.SubElement(sensor, "string", name="fov_axis", value="y")
+        ET.SubElement(sensor, "float", name="near_clip", value="0.001")
+        ET.SubElement(sensor, "float", name="far_clip", value="100")
+        transform = ET.SubElement(sensor, "transform", name="to_world")
+        ET.SubElement(
+            transform,
+            "lookat",
+            origin=", ".join(map(str, origin)),
+            target=", ".join(map(str, target)),
+            up="0, 1, 0",
+        )
+        film = ET.SubElement(sensor, "film", type="hdrfilm")
+        for key in ("width", "height"):
+            ET.SubElement(film, "integer", name=key, value=str(size))
+        ET.SubElement(film, "rfilter", type="box")
+        ET.SubElement(
+            ET.SubElement(sensor, "sampler", type="independent"),
+            "integer",
+            name="sample_count",
+            value="8",
+        )
+    ET.indent(root)
+    path.write_text(ET.tostring(root, encoding="unicode") + "\n")
 
 
 def render(mi, scene, sensor: int, spp: int, seed: int, batch: int = 64) -> np.ndarray:
@@ -225,6 +289,7 @@ def main() -> None:
         )
         + "\n"
     )
+    write_scene_xml(data_dir / "scene.xml", box, args.integrator, args.size)
     print(f"wrote {config_path.relative_to(ROOT)} and {data_dir.relative_to(ROOT)}/")
 
 

@@ -384,7 +384,7 @@ CLI_CASES = {
     "unknown light type": (
         _edit(lambda d: d["lights"][0].update(type="spot")),
         [],
-        ["lights[0].type", "must be 'area' or 'point', got 'spot'"],
+        ["lights[0].type", "must be 'area', 'point' or 'directional', got 'spot'"],
     ),
     "duplicate object names": (
         _edit(lambda d: d["objects"].append(dict(d["objects"][0]))),

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
 
 from drprep_torch import AreaLight, InputError, load_scene
+from drprep_torch.imageio import write_exr
 
-from .scenes import floor_under_point_light
+from .scenes import floor_under_point_light, look_at, quad
 
 
 def test_cornell_box_fixture_loads(cornell_scene):
@@ -79,3 +83,57 @@ def test_bad_fields_are_named(tmp_path, change, field):
     with pytest.raises(InputError) as info:
         load_scene(path)
     assert f"{path}: {field}" in str(info.value)
+
+
+def _frames_scene(tmp_path, frame_file: str, image_name: str, **top) -> Path:
+    """A scene whose one camera comes from a transforms.json naming ``frame_file``, and an
+    image file ``image_name`` beside it (an sRGB ramp for PNGs, an EXR otherwise)."""
+    from PIL import Image
+
+    quad_mesh = quad([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], 2.0)
+    quad_mesh.export(tmp_path / "floor.ply")
+    ramp = np.tile(np.linspace(0, 255, 32, dtype=np.uint8), (24, 1))
+    rgb = np.stack([ramp, ramp, ramp], axis=-1)
+    if image_name.endswith(".png"):
+        Image.fromarray(rgb).save(tmp_path / image_name)
+    else:
+        write_exr(tmp_path / image_name, rgb.astype(np.float32) / 255)
+    frame = {"file_path": frame_file, "transform_matrix": look_at([0, 0, 3], [0, 0, 0]).tolist()}
+    transforms = {"camera_angle_x": 0.8, "frames": [frame], **top}
+    (tmp_path / "transforms.json").write_text(json.dumps(transforms))
+    config = {
+        "objects": [{"name": "floor", "mesh": "floor.ply"}],
+        "lights": [{"name": "bulb", "type": "point", "position": [0, 0, 2], "intensity": [1] * 3}],
+        "cameras": {"transforms": "transforms.json"},
+    }
+    (tmp_path / "scene.yaml").write_text(yaml.safe_dump(config))
+    return tmp_path / "scene.yaml"
+
+
+def test_a_frame_without_suffix_names_the_image_beside_it(tmp_path):
+    scene = load_scene(_frames_scene(tmp_path, "frame0", "frame0.exr"))
+    assert scene.cameras[0].image.name == "frame0.exr"
+
+
+@pytest.mark.parametrize("frame_file", ["frame0", "frame0.png"])
+def test_ldr_frames_are_refused_unless_declared_srgb(tmp_path, frame_file):
+    with pytest.raises(InputError, match="display values, not the linear radiance"):
+        load_scene(_frames_scene(tmp_path, frame_file, "frame0.png"))
+
+
+def test_declared_srgb_frames_are_decoded_to_linear(tmp_path):
+    scene = load_scene(_frames_scene(tmp_path, "frame0.png", "frame0.png", encoding="srgb"))
+    row = scene.images[0][0, :, 0]
+    encoded = np.linspace(0, 255, 32, dtype=np.uint8) / 255.0
+    linear = np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(row, linear, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "top, field",
+    [({"camera_model": "OPENCV_FISHEYE"}, "camera_model"), ({"k1": 0.02}, "k1")],
+    ids=["fisheye model", "radial distortion"],
+)
+def test_distorting_camera_models_are_refused(tmp_path, top, field):
+    with pytest.raises(InputError, match=field):
+        load_scene(_frames_scene(tmp_path, "frame0.exr", "frame0.exr", **top))

@@ -1,0 +1,294 @@
+"""A :class:`~drprep_torch.scene.Scene` from a Mitsuba 3 XML scene, loaded by Mitsuba itself.
+
+Mitsuba parses the file (``optimize=False``: otherwise it merges the shapes that share a BSDF,
+and the per-object identity is lost), and the scene is read from its own objects:
+
+- objects: its triangle-mesh shapes, named by ``id``, with their world-space vertices (Mitsuba
+  has applied ``to_world``) and the BSDF type and parameters (:attr:`SceneObject.material`);
+- lights: ``area`` emitters on meshes (one-sided, uniform radiance), ``point`` and
+  ``directional`` emitters;
+- cameras: ``perspective`` sensors, named by ``id``, with the film's crop window as the image.
+
+Anything else that changes what the cameras see (analytic shapes, instances, environment,
+spot or projector lights, textured emitters, other sensors) is refused with one line naming
+the element: dropping it silently would train against images the scene cannot explain.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .cameras import check_intrinsics, check_rigid, to_opencv
+from .errors import InputError, resolved, shown
+from .imageio import exr_size
+from .scene import (
+    AreaLight,
+    DirectionalLight,
+    Light,
+    PointLight,
+    Scene,
+    SceneObject,
+    mesh_from_arrays,
+)
+from .scene_files import assemble_scene, check_file_name
+
+#: Mitsuba class names of the elements the importer understands.
+PERSPECTIVE = "PerspectiveCamera"
+AREA, POINT, DIRECTIONAL = "AreaLight", "PointLight", "DirectionalEmitter"
+#: Mitsuba's BSDF classes by the plugin name a scene file uses (others keep the class name).
+PLUGIN_NAMES = {
+    "SmoothDiffuse": "diffuse",
+    "RoughPlastic": "roughplastic",
+    "SmoothPlastic": "plastic",
+    "RoughConductor": "roughconductor",
+    "SmoothConductor": "conductor",
+    "RoughDielectric": "roughdielectric",
+    "SmoothDielectric": "dielectric",
+    "ThinDielectric": "thindielectric",
+    "TwoSidedBRDF": "twosided",
+    "Principled": "principled",
+    "PrincipledThin": "principledthin",
+    "BlendBSDF": "blendbsdf",
+}
+#: Largest BSDF parameter (number of values) recorded in the material; textures are named only.
+MAX_PARAMETER_VALUES = 16
+
+
+def load_mitsuba_scene(
+    xml: str | Path,
+    images: str | Mapping[str, str],
+    references: str | Mapping[str, str] | None = None,
+    luminance_scale: float = 1.0,
+    base: Path | None = None,
+    named_in: Path | None = None,
+    field: str = "--images",
+) -> Scene:
+    """Load a Mitsuba XML scene and the image of each of its sensors.
+
+    Args:
+        xml: the scene file.
+        images: the image of each sensor: a pattern with ``{name}`` (the sensor's ``id``), or
+            a mapping from sensor id to file; relative paths resolve against ``base``.
+        references: clean images for reports, the same way; optional.
+        luminance_scale: as the YAML's.
+        base: folder relative image paths start from (default: the working folder).
+        named_in, field: the file and field that gave ``images`` (a scene YAML's ``images``;
+            default the command line's ``--images``), for error messages.
+
+    Raises:
+        InputError: a file Mitsuba cannot load, an element drprep cannot represent, or a
+            missing or mis-sized image, naming the file and the element.
+    """
+    from .render import import_mitsuba
+
+    xml = resolved(Path(xml), named_in, "mitsuba")
+    if not xml.is_file():
+        what = "is a folder, not a scene file" if xml.is_dir() else "scene file not found"
+        raise InputError(xml, "", what)
+    try:
+        mi = import_mitsuba(_loaded_variant())
+    except ImportError as exc:
+        raise InputError(xml, "", f"{exc} (needed to read a Mitsuba scene)") from exc
+    try:
+        mitsuba_scene = mi.load_file(str(xml), optimize=False)
+    except Exception as exc:  # Mitsuba raises RuntimeError with the parser's message
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        raise InputError(xml, "", f"Mitsuba cannot load it: {shown(' '.join(lines))}") from exc
+    objects, lights = _shapes(mi, mitsuba_scene, xml)
+    lights += _emitters(mi, mitsuba_scene, xml)
+    if not lights:
+        raise InputError(xml, "emitter", "the scene has no area, point or directional light")
+    cameras = _sensors(mi, mitsuba_scene, xml, images, references, base or Path.cwd(), named_in)
+    where_of = [(named_in, field)] * len(cameras)
+    files = [f for f in (named_in, xml) if f is not None]
+    return assemble_scene(objects, lights, cameras, where_of, luminance_scale, xml, files)
+
+
+def _loaded_variant() -> str:
+    """The variant already set, if Mitsuba is imported (switching it would invalidate the
+    caller's objects), else ``scalar_rgb``: loading needs no vectorised backend."""
+    import sys
+
+    mi = sys.modules.get("mitsuba")
+    current = mi.variant() if mi is not None else None
+    return current or "scalar_rgb"
+
+
+def _element(kind: str, index: int, thing) -> str:
+    name = thing.id()
+    return f"{kind} {shown(name)}" if name else f"{kind} #{index}"
+
+
+def _shapes(mi, scene, xml: Path) -> tuple[list[SceneObject], list[Light]]:
+    objects: list[SceneObject] = []
+    lights: list[Light] = []
+    names: set[str] = set()
+    for index, shape in enumerate(scene.shapes()):
+        where = _element("shape", index, shape)
+        if not shape.is_mesh():
+            raise InputError(
+                xml,
+                where,
+                f"{shape.class_name()} is not a triangle mesh (analytic shapes and instances "
+                "are not traced): export it as a mesh (ply, obj)",
+            )
+        name = shape.id() or f"shape_{index}"
+        if name in names:
+            raise InputError(xml, where, f"two shapes have the id {shown(name)}")
+        names.add(name)
+        vertices = np.array(shape.vertex_positions_buffer(), np.float64).reshape(-1, 3)
+        faces = np.array(shape.faces_buffer(), np.int64).reshape(-1, 3)
+        if shape.has_flipped_normals():
+            faces = faces[:, [0, 2, 1]]  # the winding gives the normal, and emission's side
+        mesh = mesh_from_arrays(vertices, faces, xml, where, where)
+        emitter = shape.emitter()
+        if emitter is None:
+            objects.append(SceneObject(name, mesh, None, _material(mi, shape.bsdf())))
+            continue
+        radiance = _uniform(mi, emitter, "radiance", xml, f"{where} emitter")
+        lights.append(AreaLight(name, mesh, radiance, two_sided=False, occluder=True))
+    if not objects:
+        raise InputError(xml, "shape", "the scene has no shape that is not a light")
+    return objects, lights
+
+
+def _uniform(mi, emitter, key: str, xml: Path, where: str) -> np.ndarray:
+    """An emitter's RGB ``key`` (``radiance``, ``intensity``, ``irradiance``), which must be
+    one value over the emitter, not a texture."""
+    params = mi.traverse(emitter)
+    if f"{key}.value" not in params:
+        raise InputError(
+            xml, where, f"its {key} is a texture: only uniform (rgb or spectrum) emitters"
+        )
+    value = np.array(params[f"{key}.value"], np.float64).reshape(-1)
+    value = np.broadcast_to(value, 3).copy() if value.size == 1 else value[:3]
+    if not np.isfinite(value).all() or (value < 0).any() or not (value > 0).any():
+        raise InputError(xml, where, f"{key} must be finite, >= 0 and > 0 somewhere")
+    return value
+
+
+def _emitters(mi, scene, xml: Path) -> list[Light]:
+    lights: list[Light] = []
+    for index, emitter in enumerate(scene.emitters()):
+        kind = emitter.class_name()
+        where = _element("emitter", index, emitter)
+        name = emitter.id() or f"emitter_{index}"
+        if kind == AREA:
+            continue  # read with its shape
+        if kind == POINT:
+            position = np.array(mi.traverse(emitter)["position"], np.float64).reshape(3)
+            intensity = _uniform(mi, emitter, "intensity", xml, where)
+            lights.append(PointLight(name, position, intensity))
+        elif kind == DIRECTIONAL:
+            to_world = np.array(mi.traverse(emitter)["to_world"].matrix, np.float64).reshape(4, 4)
+            direction = to_world[:3, 2] / np.linalg.norm(to_world[:3, 2])  # the frame's z
+            irradiance = _uniform(mi, emitter, "irradiance", xml, where)
+            lights.append(DirectionalLight(name, direction, irradiance))
+        else:
+            raise InputError(
+                xml,
+                where,
+                f"{kind} is not supported: drprep models area emitters on meshes, point and "
+                "directional lights (an environment, spot or projector light would light the "
+                "images in a way the points cannot explain)",
+            )
+    return lights
+
+
+def _material(mi, bsdf) -> dict:
+    """Type, id and parameters of a BSDF (numbers and small vectors; a texture is named)."""
+    parameters: dict = {}
+    for key, value in mi.traverse(bsdf).items():
+        array = np.array(value, np.float64).reshape(-1)
+        if array.size <= MAX_PARAMETER_VALUES:
+            parameters[key] = float(array[0]) if array.size == 1 else array.tolist()
+        else:
+            parameters[key] = f"texture ({array.size} values)"
+    kind = bsdf.class_name()
+    return {"type": PLUGIN_NAMES.get(kind, kind), "id": bsdf.id(), "parameters": parameters}
+
+
+def _image(pattern, name: str, base: Path, named_in: Path | None, field: str) -> Path | None:
+    if pattern is None:
+        return None
+    if isinstance(pattern, Mapping):
+        if name not in pattern:
+            raise InputError(named_in, f"{field}.{name}", "no image for this sensor")
+        value = pattern[name]
+    else:
+        if not isinstance(pattern, str) or "{name}" not in pattern:
+            raise InputError(
+                named_in,
+                field,
+                f"must be a pattern with {{name}} (the sensor id), got {shown(pattern)}",
+            )
+        try:
+            value = pattern.format(name=name)
+        except (KeyError, IndexError, ValueError) as exc:
+            raise InputError(
+                named_in, field, f"pattern {shown(pattern)}: only {{name}} may be replaced"
+            ) from exc
+    return resolved(base / value, named_in, field)
+
+
+def _scalar(value) -> float:
+    """A number from a Mitsuba parameter (a Python float, or a drjit array of one value)."""
+    return float(np.array(value, np.float64).reshape(-1)[0])
+
+
+def _sensors(mi, scene, xml, images, references, base, named_in) -> list:
+    from .cameras import Camera
+
+    cameras = []
+    seen: dict[str, str] = {}
+    for index, sensor in enumerate(scene.sensors()):
+        where = _element("sensor", index, sensor)
+        if sensor.class_name() != PERSPECTIVE:
+            raise InputError(
+                xml,
+                where,
+                f"{sensor.class_name()} is not supported: drprep's cameras are pinholes "
+                "(perspective sensors)",
+            )
+        name = sensor.id()
+        if not name:
+            raise InputError(xml, where, "has no id: the image of a sensor is named by its id")
+        check_file_name(name, xml, where)
+        if name.casefold() in seen:
+            raise InputError(xml, where, f"two sensors are named {shown(name)} (in any case)")
+        seen[name.casefold()] = name
+        params = mi.traverse(sensor)
+        film = sensor.film()
+        full_w, full_h = (int(v) for v in film.size())
+        width, height = (int(v) for v in film.crop_size())
+        offset_x, offset_y = (int(v) for v in film.crop_offset())
+        # Mitsuba's perspective projection: the horizontal field of view spans the full film,
+        # square pixels, the principal point shifted by a fraction of the film's size.
+        fx = 0.5 * full_w / math.tan(math.radians(_scalar(params["x_fov"])) / 2.0)
+        cx = full_w * (0.5 - _scalar(params["principal_point_offset_x"])) - offset_x
+        cy = full_h * (0.5 - _scalar(params["principal_point_offset_y"])) - offset_y
+        check_intrinsics(fx, fx, cx, cy, width, height, xml, where)
+        matrix = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
+        to_world = to_opencv(check_rigid(matrix.tolist(), xml, f"{where} to_world"), "mitsuba")
+        field = "images" if named_in is not None else "--images"
+        image = _image(images, name, base, named_in, field)
+        size = exr_size(image, f"{field} ({name})")
+        if size != (width, height):
+            raise InputError(
+                image,
+                f"{field} ({name})",
+                f"is {size[0]}x{size[1]} pixels but sensor {shown(name)}'s film (crop) is "
+                f"{width}x{height}",
+            )
+        ref_field = "references" if named_in is not None else "--references"
+        reference = _image(references, name, base, named_in, ref_field)
+        if reference is not None and exr_size(reference, f"{ref_field} ({name})") != size:
+            raise InputError(reference, f"{ref_field} ({name})", "is not the image's size")
+        cameras.append(Camera(name, to_world, fx, fx, cx, cy, width, height, image, reference))
+    if not cameras:
+        raise InputError(xml, "sensor", "the scene has no sensor")
+    return cameras

@@ -1,0 +1,279 @@
+"""Mitsuba XML scenes: read by Mitsuba itself, equal to the YAML route, refused elements named."""
+
+from __future__ import annotations
+
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from drprep_torch import DRPoints, load_scene
+from drprep_torch.cli import main
+from drprep_torch.errors import InputError
+from drprep_torch.formation import FormationConfig, form_points
+from drprep_torch.imageio import write_exr
+from drprep_torch.scene import DirectionalLight
+
+from .conftest import ROOT
+
+FIXTURE = ROOT / "data" / "cornell_box_direct"
+XML = FIXTURE / "scene.xml"
+IMAGES = str(FIXTURE / "images" / "{name}.exr")
+
+
+def test_xml_scene_is_the_shipped_yaml_scene(mi):
+    from_yaml = load_scene(ROOT / "configs" / "cornell_box_direct.yaml")
+    from_xml = load_scene(XML, IMAGES, str(FIXTURE / "reference" / "{name}.exr"))
+    assert from_xml.object_names == from_yaml.object_names
+    assert from_xml.light_names == from_yaml.light_names
+    assert from_xml.camera_names == from_yaml.camera_names
+    pairs = zip(
+        from_yaml.objects + from_yaml.lights, from_xml.objects + from_xml.lights, strict=True
+    )
+    for a, b in pairs:
+        np.testing.assert_array_equal(b.mesh.vertices, a.mesh.vertices)
+        np.testing.assert_array_equal(b.mesh.faces, a.mesh.faces)
+    np.testing.assert_allclose(from_xml.lights[0].radiance, from_yaml.lights[0].radiance, 1e-6)
+    # The YAML holds Mitsuba's float32 camera parameters rounded to 7 digits.
+    for a, b in zip(from_yaml.cameras, from_xml.cameras, strict=True):
+        assert b.reference is not None and (a.width, a.height) == (b.width, b.height)
+        np.testing.assert_allclose(b.to_world, a.to_world, atol=1e-6)
+        np.testing.assert_allclose([b.fx, b.fy, b.cx, b.cy], [a.fx, a.fy, a.cx, a.cy], rtol=1e-6)
+    white = from_xml.objects[0].material
+    assert white["type"] == "diffuse"
+    np.testing.assert_allclose(
+        white["parameters"]["reflectance.value"], [0.885809, 0.698859, 0.666422]
+    )
+
+
+def test_xml_scene_forms_the_points_of_a_yaml_scene_with_its_numbers(mi, tmp_path):
+    """The same meshes, light and cameras written as YAML (full precision) give the same
+    points, objects and observations, bit for bit."""
+    from_xml = load_scene(XML, IMAGES)
+    light = from_xml.lights[0]
+    cameras = [
+        {
+            "name": c.name,
+            "image": str(c.image),
+            "to_world": c.to_world.tolist(),
+            "intrinsics": {"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy},
+        }
+        for c in from_xml.cameras
+    ]
+    meshes = FIXTURE / "meshes"
+    config = {
+        "objects": [{"name": n, "mesh": str(meshes / f"{n}.ply")} for n in from_xml.object_names],
+        "lights": [
+            {
+                "name": light.name,
+                "type": "area",
+                "mesh": str(meshes / f"{light.name}.ply"),
+                "radiance": light.radiance.tolist(),
+            }
+        ],
+        "cameras": {"convention": "opencv", "list": cameras},
+    }
+    (tmp_path / "scene.yaml").write_text(yaml.safe_dump(config))
+    from_yaml = load_scene(tmp_path / "scene.yaml")
+    p, q = form_points(from_yaml, FormationConfig()), form_points(from_xml, FormationConfig())
+    assert (p.num_points, p.num_observations) == (q.num_points, q.num_observations)
+    for name in ("object_id", "position", "normal", "irradiance", "light_visibility"):
+        assert torch.equal(getattr(p, name), getattr(q, name)), name
+    for name in ("obs_offsets", "obs_camera", "obs_pixel", "obs_radiance"):
+        assert torch.equal(getattr(p, name), getattr(q, name)), name
+    assert q.info["materials"]["red_wall"]["type"] == "diffuse"
+    assert "materials" not in p.info
+
+
+def test_materials_survive_the_points_file(mi, tmp_path):
+    points = form_points(load_scene(XML, IMAGES), FormationConfig())
+    points.save(tmp_path / "points.safetensors")
+    loaded = DRPoints.load(tmp_path / "points.safetensors")
+    assert loaded.info["materials"] == points.info["materials"]
+    assert set(loaded.info["materials"]) == set(points.object_names)
+
+
+def test_the_yaml_can_name_a_mitsuba_scene_and_its_image_pattern(mi, tmp_path):
+    config = tmp_path / "scene.yaml"
+    config.write_text(
+        f"mitsuba: {XML}\nimages: {FIXTURE / 'images'}/{{name}}.exr\nluminance_scale: 2.0\n"
+    )
+    scene = load_scene(config)
+    assert scene.camera_names == ["cam0", "cam1", "cam2"] and scene.luminance_scale == 2.0
+    assert config in scene.files and XML in scene.files
+
+
+def _sensor_xml(film: str, extra: str = "") -> str:
+    return f"""
+    <sensor type="perspective" id="cam">
+      <float name="fov" value="35"/>{extra}
+      <transform name="to_world">
+        <lookat origin="0.3, 0.2, 4" target="0, 0, 0" up="0, 1, 0"/>
+      </transform>
+      <film type="hdrfilm">{film}<rfilter type="box"/></film>
+    </sensor>"""
+
+
+def _write_xml(folder, body: str, size=(48, 40), sensor: str | None = None):
+    """A plane under a point light, seen by one sensor, and a blank image of ``size``."""
+    (folder / "images").mkdir(exist_ok=True)
+    write_exr(folder / "images" / "cam.exr", np.full((size[1], size[0], 3), 0.1, np.float32))
+    film = f'<integer name="width" value="{size[0]}"/><integer name="height" value="{size[1]}"/>'
+    text = f"""<scene version="3.0.0">
+    <shape type="rectangle" id="plane"><bsdf type="diffuse"/></shape>
+    {body}
+    {sensor if sensor is not None else _sensor_xml(film)}
+    </scene>"""
+    (folder / "scene.xml").write_text(textwrap.dedent(text))
+    return folder / "scene.xml", str(folder / "images" / "{name}.exr")
+
+
+@pytest.mark.parametrize(
+    "film, extra",
+    [
+        ('<integer name="width" value="48"/><integer name="height" value="40"/>', ""),
+        (
+            '<integer name="width" value="64"/><integer name="height" value="40"/>'
+            '<integer name="crop_offset_x" value="10"/><integer name="crop_offset_y" value="0"/>'
+            '<integer name="crop_width" value="48"/><integer name="crop_height" value="40"/>',
+            '<string name="fov_axis" value="y"/>'
+            '<float name="principal_point_offset_x" value="0.07"/>'
+            '<float name="principal_point_offset_y" value="-0.04"/>',
+        ),
+    ],
+    ids=["full film", "crop window, fov on y, shifted principal point"],
+)
+def test_camera_rays_are_mitsubas_own(mi, tmp_path, rng, film, extra):
+    point = '<emitter type="point"><point name="position" x="0" y="0" z="2"/></emitter>'
+    xml, images = _write_xml(tmp_path, point, sensor=_sensor_xml(film, extra))
+    (camera,) = load_scene(xml, images).cameras
+    sensor = mi.load_file(str(xml), optimize=False).sensors()[0]
+    u = rng.random((64, 2))
+    ray, _ = sensor.sample_ray(0.0, 0.0, mi.Point2f(u[:, 0], u[:, 1]), mi.Point2f(0.5, 0.5))
+    theirs = np.array(ray.d, np.float64).reshape(3, -1).T
+    _, ours = camera.rays(u * [camera.width, camera.height])
+    np.testing.assert_allclose(ours, theirs, atol=2e-6)
+    # Mitsuba starts its rays on the near plane: on the same line through the centre.
+    start = np.array(ray.o, np.float64).reshape(3, -1).T - camera.center
+    np.testing.assert_allclose(np.cross(start, theirs), 0.0, atol=1e-5)
+
+
+def test_a_directional_light_lights_as_mitsuba_renders_it(mi, tmp_path):
+    sun = """
+    <shape type="cube" id="block">
+      <transform name="to_world"><scale value="0.2"/><translate z="0.2"/></transform>
+      <bsdf type="diffuse"/>
+    </shape>
+    <emitter type="directional" id="sun">
+      <vector name="direction" x="0.5" y="-0.3" z="-1"/>
+      <rgb name="irradiance" value="2.0, 1.5, 1.0"/>
+    </emitter>"""
+    xml, images = _write_xml(tmp_path, sun, size=(64, 64))
+    scene = load_scene(xml, images)
+    (light,) = scene.lights
+    assert isinstance(light, DirectionalLight) and light.name == "sun"
+    np.testing.assert_allclose(light.direction, np.array([0.5, -0.3, -1]) / np.sqrt(1.34))
+    points = form_points(scene, FormationConfig())
+    mitsuba_scene = mi.load_file(str(xml), optimize=False)
+    direct = mi.load_dict({"type": "direct"})
+    rendered = np.array(mi.render(mitsuba_scene, integrator=direct, spp=16), np.float32)[..., :3]
+    plane_index = scene.object_names.index("plane")
+    plane = points.object_id == plane_index
+    c = points.obs_camera == 0
+    obs = torch.nonzero(c & plane[points.obs_point]).squeeze(1)
+    xy = points.obs_pixel[obs].floor().long()
+    theirs = torch.from_numpy(rendered)[xy[:, 1], xy[:, 0]]
+    ours = points.irradiance[points.obs_point[obs], 0] * 0.5 / np.pi  # Mitsuba's default 0.5
+    inside = torch.from_numpy(_away_from_edges(rendered))[xy[:, 1], xy[:, 0]]
+    assert inside.sum() > 500
+    torch.testing.assert_close(ours[inside], theirs[inside], rtol=2e-3, atol=1e-4)
+    # The block's shadow on the plane: black in Mitsuba's render, and no point there.
+    view = points.views[0]
+    flat = torch.from_numpy(_away_from_edges(rendered))
+    shadow = (view.object_id == plane_index) & flat & torch.from_numpy(rendered.sum(2) == 0)
+    assert shadow.sum() > 20 and not view.direct[shadow].any()
+
+
+def _away_from_edges(image: np.ndarray) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood is flat (off shadow and object edges)."""
+    y = image.sum(axis=2)
+    padded = np.pad(y, 1, mode="edge")
+    windows = np.stack(
+        [padded[i : i + y.shape[0], j : j + y.shape[1]] for i in range(3) for j in range(3)]
+    )
+    return (windows.max(0) - windows.min(0)) <= 1e-3 * np.maximum(y, 1e-3)
+
+
+REFUSED = {
+    "analytic sphere": (
+        '<shape type="sphere" id="ball"/><emitter type="point"/>',
+        ["shape 'ball'", "is not a triangle mesh"],
+    ),
+    "environment map": (
+        '<emitter type="constant" id="sky"/>',
+        ["emitter 'sky'", "is not supported"],
+    ),
+    "spot light": (
+        '<emitter type="spot" id="spot"/>',
+        ["emitter 'spot'", "is not supported"],
+    ),
+    "textured area light": (
+        '<shape type="rectangle" id="panel"><emitter type="area">'
+        '<texture type="checkerboard" name="radiance"/></emitter></shape>',
+        ["shape 'panel' emitter", "texture"],
+    ),
+    "no light": ("", ["no area, point or directional light"]),
+}
+
+
+@pytest.mark.parametrize("body, expected", REFUSED.values(), ids=REFUSED.keys())
+def test_elements_drprep_cannot_model_are_refused_by_name(mi, tmp_path, body, expected):
+    xml, images = _write_xml(tmp_path, body)
+    with pytest.raises(InputError) as caught:
+        load_scene(xml, images)
+    message = str(caught.value)
+    assert "\n" not in message and str(xml) in message
+    for text in expected:
+        assert text in message, message
+
+
+SENSORS = {
+    "thin lens": (
+        '<sensor type="thinlens" id="cam"><float name="aperture_radius" value="0.1"/>'
+        '<float name="focus_distance" value="4"/><film type="hdrfilm"/></sensor>',
+        ["sensor 'cam'", "not supported"],
+    ),
+    "no id": (
+        '<sensor type="perspective"><film type="hdrfilm"/></sensor>',
+        ["sensor #0", "has no id"],
+    ),
+    "image of another size": (
+        _sensor_xml('<integer name="width" value="32"/><integer name="height" value="40"/>'),
+        ["cam.exr", "32x40"],
+    ),
+}
+
+
+@pytest.mark.parametrize("sensor, expected", SENSORS.values(), ids=SENSORS.keys())
+def test_sensors_drprep_cannot_use_are_refused(mi, tmp_path, sensor, expected):
+    xml, images = _write_xml(tmp_path, '<emitter type="point"/>', sensor=sensor)
+    with pytest.raises(InputError) as caught:
+        load_scene(xml, images)
+    for text in expected:
+        assert text in str(caught.value), str(caught.value)
+
+
+def test_the_cli_reads_an_xml_scene_and_refuses_a_broken_one(mi, tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["preprocess", str(XML), "--images", IMAGES, "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    assert (out / "masks" / "direct_cam1.png").is_file()
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<scene version='3.0.0'><shape type='ply'>")
+    capsys.readouterr()
+    argv = ["preprocess", str(broken), "--images", IMAGES, "--out", str(tmp_path / "b")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "broken.xml" in err[0] and "Mitsuba cannot load it" in err[0]
