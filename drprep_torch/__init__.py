@@ -2,7 +2,7 @@
 
 Turns a triangle-mesh scene, its lights, its cameras and their HDR images into DRPoints:
 direct-lit surface points seen from many cameras, with their observations. See DESIGN.md for
-the stages and SPEC.md for the method.
+the stages and README.md for the method.
 """
 
 from .cameras import Camera

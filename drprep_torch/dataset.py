@@ -1,4 +1,4 @@
-"""The torch Dataset of selected observations (SPEC "Interfaces users rely on").
+"""The torch Dataset of selected observations (what a training loop reads).
 
 Each sample is one observation of a selected point: the ray a differentiable renderer traces
 (camera centre, unit direction through the observed continuous pixel coordinates), the pixel,
@@ -118,7 +118,7 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     Args:
         points: DRPoints after denoising (``obs_denoised`` is the target).
-        fraction: select the top ``fraction`` of each object's points now (SPEC step 6);
+        fraction: select the top ``fraction`` of each object's points now (the paper's step 6);
             ``None`` keeps ``points.selected`` as it is.
         selection: camera weighting and luminance scale of the selection (its ``fraction``
             is overridden by ``fraction`` when that is given).
@@ -130,7 +130,13 @@ class DRPointDataset(torch.utils.data.Dataset):
         origin ``(..., 3) float32`` camera centre; direction ``(..., 3) float32`` unit ray;
         pixel ``(..., 2) float32`` continuous (x, y); radiance ``(..., 3) float32`` target RGB;
         weight ``(...) float32``; camera, point, object, observation ``(...) int64``
-        (observation indexes the DRPoints' observation arrays).
+        (observation indexes the DRPoints' observation arrays); the point's position
+        ``(..., 3)`` and unit normal ``(..., 3)`` (turned toward the camera that formed it),
+        and its direct irradiance: ``irradiance (..., 3)`` summed over the lights and
+        ``light_irradiance (..., L, 3)`` per light, in the lights' units times steradians
+        (a Lambertian surface of albedo ``a`` reflects ``a / pi * irradiance``; for a
+        path-traced capture the target radiance also holds indirect light, which this does
+        not).
     """
 
     def __init__(
@@ -159,6 +165,11 @@ class DRPointDataset(torch.utils.data.Dataset):
         self._floats = self._table[:, :_FLOAT_BYTES].view(torch.float32)
         self._ints = self._table[:, _FLOAT_BYTES:].view(torch.int64)
         self._point_object = points.object_id.long().to(self.device)
+        # Per point, gathered by a batch's points: position, normal, irradiance per light.
+        self.num_lights = points.irradiance.shape[1]
+        self._point_floats = torch.cat(
+            [points.position, points.normal, points.irradiance.reshape(points.num_points, -1)], 1
+        ).to(self.device, torch.float32)
         self._counted = None if self.selection.count_mixed else ~points.obs_mixed.to(self.device)
         m = self.num_observations = points.num_observations
         # Fixed-size tables in shared memory: the first `_count` entries of `_order` are the
@@ -235,6 +246,10 @@ class DRPointDataset(torch.utils.data.Dataset):
             mine = torch.nonzero(camera == c).squeeze(1)
             out[mine] = rgb[pixel[mine, 1], pixel[mine, 0]]
         return out
+
+    def observation_weights(self) -> torch.Tensor:
+        """``(M,) float32`` the sample weight of every observation (selected or not)."""
+        return self._floats[:, _FLOAT_SLICES["weight"]].squeeze(1)
 
     def observation_targets(self) -> torch.Tensor:
         """``(M, 3) float32`` the target RGB of every observation (selected or not)."""
@@ -314,6 +329,10 @@ class DRPointDataset(torch.utils.data.Dataset):
         batch["weight"] = batch["weight"].squeeze(1)
         batch.update(zip(_INTS, packed[:, _FLOAT_BYTES:].view(torch.int64).unbind(1), strict=True))
         batch["observation"] = rows
+        geometry = torch.index_select(self._point_floats, 0, batch["point"])
+        batch["position"], batch["normal"] = geometry[:, :3], geometry[:, 3:6]
+        per_light = geometry[:, 6:].reshape(-1, self.num_lights, 3)
+        batch["light_irradiance"], batch["irradiance"] = per_light, per_light.sum(dim=1)
         return batch
 
     def __getitem__(self, index):
@@ -363,9 +382,38 @@ class DRPointDataset(torch.utils.data.Dataset):
             if batch["camera"].numel():
                 yield c, batch
 
+    def state_dict(self) -> dict:
+        """The current selection, so that a resumed run trains on the points it left off with
+        (with :meth:`ReselectOnPlateau.state_dict`)."""
+        return {
+            "selected_points": self._point_selected.cpu().clone(),
+            "num_observations": self.num_observations,
+            "fraction": self.selection.fraction,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a selection saved by :meth:`state_dict` from a Dataset of the same points.
+
+        Raises:
+            ValueError: the state is of a Dataset with other points or observations.
+        """
+        selected = torch.as_tensor(state["selected_points"])
+        if selected.dtype != torch.bool or tuple(selected.shape) != (self.num_points,):
+            raise ValueError(
+                f"selected_points must be ({self.num_points},) bool, got "
+                f"{tuple(selected.shape)} {selected.dtype}: a state of another Dataset"
+            )
+        if state.get("num_observations") != self.num_observations:
+            raise ValueError(
+                f"the state is of a Dataset of {state.get('num_observations')} observations, "
+                f"this one has {self.num_observations}"
+            )
+        self._apply_selection(selected.to(self.device))
+
     def nbytes(self) -> int:
         """Bytes of the tables the Dataset holds."""
         tables = [self._table, self._order, self._point_selected, self._point_object]
+        tables.append(self._point_floats)
         if self._counted is not None:
             tables.append(self._counted)
         return sum(t.numel() * t.element_size() for t in tables)

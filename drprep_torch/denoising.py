@@ -1,4 +1,4 @@
-"""Multi-view denoising (SPEC step 5): a geometry-weighted average over every camera's pixels.
+"""Multi-view denoising (the paper's step 5): a geometry-weighted average over all cameras.
 
 A direct-lit point's denoised radiance is the weighted mean of the radiance of its
 neighbourhood (:mod:`drprep_torch.neighbourhoods`) in every camera that sees it. Weights fall

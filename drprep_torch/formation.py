@@ -1,4 +1,4 @@
-"""Point formation (SPEC steps 1 and 2): from pixels to direct-lit, multi-view DRPoints.
+"""Point formation (the paper's steps 1 and 2): from pixels to direct-lit, multi-view DRPoints.
 
 1. A ray through every pixel centre of every camera gives each camera's hit buffers.
 2. Cameras are visited in order. Each pixel of the visited camera that hits an object, holds a
@@ -85,7 +85,7 @@ class _Collected:
 
 
 class FormPoints:
-    """Transform from a :class:`Scene` to :class:`DRPoints` (SPEC steps 1-2).
+    """Transform from a :class:`Scene` to :class:`DRPoints` (the paper's steps 1-2).
 
     Example:
         >>> points = FormPoints(FormationConfig())(scene)   # doctest: +SKIP

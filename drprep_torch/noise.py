@@ -1,4 +1,4 @@
-"""Noise and highlight detection (SPEC steps 3-4) from the multi-view statistics of a point.
+"""Noise and highlight detection (the paper's steps 3-4) from the multi-view statistics of a point.
 
 For every point, the luminance of its neighbourhood in every camera that sees it
 (:mod:`drprep_torch.neighbourhoods`) is summarised robustly: the interquartile range (IQR)

@@ -1,10 +1,10 @@
 """``preprocess``: the stages in order, from a Scene to DRPoints.
 
 Each stage is a callable transform (a config dataclass plus ``__call__``), in the spirit of
-torchvision's transforms; this module only chains them: point formation (SPEC steps 1-2), then,
-unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection (steps 3-4),
-multi-view denoising (step 5) and the blend of surfaces in mixed pixels, and, when a selection
-is configured, the top p% of each object's points (step 6).
+torchvision's transforms; this module only chains them: point formation (the paper's steps
+1-2), then, unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection
+(steps 3-4), multi-view denoising (step 5) and the blend of surfaces in mixed pixels, and, when
+a selection is configured, the top p% of each object's points (step 6).
 """
 
 from __future__ import annotations

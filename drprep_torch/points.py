@@ -2,7 +2,7 @@
 
 N points, M observations grouped by point in CSR form (``obs_offsets``), plus each camera's
 per-pixel hit buffers (:class:`CameraView`) that the neighbourhood-based stages read. The
-fields are those of SPEC.md's DRPoints table; see there for their meaning.
+fields and their meaning are listed below.
 """
 
 from __future__ import annotations
@@ -108,6 +108,8 @@ class DRPoints:
         image_sizes: ``(C, 2) int64`` width and height of each camera's image.
         object_names, camera_names, light_names: names in index order.
         scene_hash: :attr:`Scene.content_hash` of the scene the points were made from.
+        info: stage timings, ray counts and configuration, and where the scene file says so
+            (a Mitsuba scene) ``materials``: per object, its BSDF's type and parameters.
     """
 
     position: torch.Tensor

@@ -47,11 +47,12 @@ def import_mitsuba(variant: str = "llvm_ad_rgb"):
 
 
 class MitsubaRenderer:
-    """Renders every camera of ``scene`` with per-object diffuse albedos.
+    """Renders every camera of a scene, with per-object diffuse albedos or its own BSDFs.
 
     Args:
-        scene: the drprep Scene (pinhole cameras with square pixels and a centred principal
-            point, as Mitsuba's ``perspective`` sensor models them).
+        scene: the drprep Scene (pinhole cameras with square pixels; a diffuse BSDF per
+            object, fitted by :meth:`render`'s albedos), or a Mitsuba XML file (loaded with
+            ``optimize=False``, its own BSDFs and sensors).
         spp: samples per pixel of each render.
         integrator: a Mitsuba integrator dict (default: ``direct``, one emitter and one BSDF
             sample per sample, as the fixture's direct-only images).
@@ -61,19 +62,53 @@ class MitsubaRenderer:
 
     def __init__(
         self,
-        scene: Scene,
+        scene: Scene | str | Path,
         spp: int = 64,
         integrator: dict | None = None,
         variant: str = "llvm_ad_rgb",
         seed: int = 0,
     ) -> None:
         self.mi = import_mitsuba(variant)
-        self.object_names = list(scene.object_names)
         self.spp = spp
         self.seed = seed
         self._meshes = tempfile.TemporaryDirectory(prefix="drprep_render_")
         integrator = integrator or {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
-        self._scene = self.mi.load_dict(self._scene_dict(scene, integrator))
+        self._integrator = self.mi.load_dict(integrator)
+        if isinstance(scene, Scene):
+            self.object_names = list(scene.object_names)
+            self.mitsuba_scene = self.mi.load_dict(self._scene_dict(scene, integrator))
+        else:
+            self.mitsuba_scene = self.mi.load_file(str(scene), optimize=False)
+            emitting = {s.id() for s in self.mitsuba_scene.shapes() if s.emitter() is not None}
+            self.object_names = [
+                s.id() for s in self.mitsuba_scene.shapes() if s.id() not in emitting
+            ]
+            self._bsdfs = []  # an XML scene's BSDFs are set by key, not by albedo
+
+    def reflectance_keys(self) -> list[str]:
+        """The ``traverse`` keys of the reflectance of every object that does not emit."""
+        params = self.mi.traverse(self.mitsuba_scene)
+        return [
+            key
+            for name in self.object_names
+            for key in [f"{name}.bsdf.reflectance.value"]
+            if key in params
+        ]
+
+    def render_sensors(self) -> list[torch.Tensor]:
+        """``(H, W, 3) float32`` per sensor, with the scene's current parameters."""
+        images = []
+        for c in range(len(self.mitsuba_scene.sensors())):
+            image = self.mi.render(
+                self.mitsuba_scene,
+                sensor=c,
+                spp=self.spp,
+                seed=self.seed,
+                integrator=self._integrator,
+            )
+            images.append(torch.from_numpy(np.array(image, dtype=np.float32)[..., :3].copy()))
+        self.seed += 1
+        return images
 
     def _mesh(self, name: str, mesh, source: Path | None) -> dict:
         if source is not None and Path(source).suffix.lower() in (".ply", ".obj"):
@@ -120,14 +155,9 @@ class MitsubaRenderer:
                     "irradiance": {"type": "rgb", "value": list(map(float, light.irradiance))},
                 }
         for camera in scene.cameras:
-            if not (
-                math.isclose(camera.fx, camera.fy, rel_tol=1e-6)
-                and math.isclose(camera.cx, camera.width / 2, abs_tol=1e-6)
-                and math.isclose(camera.cy, camera.height / 2, abs_tol=1e-6)
-            ):
+            if not math.isclose(camera.fx, camera.fy, rel_tol=1e-6):
                 raise ValueError(
-                    f"camera {camera.name}: MitsubaRenderer needs square pixels and a centred "
-                    "principal point"
+                    f"camera {camera.name}: Mitsuba's perspective sensor needs square pixels"
                 )
             fov_y = math.degrees(2 * math.atan(camera.height / (2 * camera.fy)))
             to_world = camera.to_world @ _OPENCV_TO_MITSUBA
@@ -135,6 +165,9 @@ class MitsubaRenderer:
                 "type": "perspective",
                 "fov": fov_y,
                 "fov_axis": "y",
+                # Mitsuba shifts the principal point by a fraction of the film's size.
+                "principal_point_offset_x": 0.5 - camera.cx / camera.width,
+                "principal_point_offset_y": 0.5 - camera.cy / camera.height,
                 "to_world": self.mi.ScalarTransform4f(to_world.tolist()),
                 "film": {
                     "type": "hdrfilm",
@@ -149,7 +182,10 @@ class MitsubaRenderer:
         return out
 
     def render(self, albedo: torch.Tensor | Sequence[Sequence[float]]) -> list[torch.Tensor]:
-        """``(H, W, 3) float32`` per camera, with ``albedo: (objects, 3)`` in object order."""
+        """``(H, W, 3) float32`` per camera, with ``albedo: (objects, 3)`` in object order
+        (a scene built from a drprep Scene)."""
+        if not self._bsdfs:
+            raise ValueError("render(albedo) needs a renderer built from a drprep Scene")
         albedo = torch.as_tensor(albedo, dtype=torch.float32).detach().cpu()
         if albedo.shape != (len(self.object_names), 3):
             raise ValueError(
@@ -158,9 +194,4 @@ class MitsubaRenderer:
         for params, value in zip(self._bsdfs, albedo.tolist(), strict=True):
             params["reflectance.value"] = self.mi.Color3f(*value)
             params.update()
-        images = []
-        for c in range(len(self._scene.sensors())):
-            image = self.mi.render(self._scene, sensor=c, spp=self.spp, seed=self.seed)
-            images.append(torch.from_numpy(np.array(image, dtype=np.float32)[..., :3].copy()))
-        self.seed += 1
-        return images
+        return self.render_sensors()

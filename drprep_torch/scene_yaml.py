@@ -4,7 +4,7 @@ The YAML is plain data (a safe loader that also refuses duplicate keys and deep 
 every mapping is checked against the keys it may hold, so a typo is an error that names the
 valid keys. Relative paths resolve against the YAML file's folder. Everything is checked before
 any image is read, and every file is checked before any ray is cast: the images are read, the
-references' headers too. See ``SPEC.md`` ("Scene description") for the format.
+references' headers too. README.md ("The scene file") describes the format.
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ def load_scene(
     """Load a scene, its meshes and its camera images.
 
     Args:
-        path: a scene YAML (format in SPEC.md, "Scene description"), which may name a Mitsuba
+        path: a scene YAML (format in README.md, "The scene file"), which may name a Mitsuba
             scene (``mitsuba: scene.xml`` with ``images``), or a Mitsuba XML file.
         images, references: for an XML file only, the image pattern of its sensors
             (``images/{name}.exr``, ``{name}`` the sensor's id), relative to the working folder.

@@ -1,4 +1,4 @@
-"""Selection (SPEC step 6): the brightest, best-seen p% of each object's points.
+"""Selection (the paper's step 6): the brightest, best-seen p% of each object's points.
 
 A point's score is the mean luminance of its observations (the denoised radiance, or any
 per-observation values such as a render's) times ``(cameras seeing it / cameras)`` raised to

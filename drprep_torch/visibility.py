@@ -1,4 +1,4 @@
-"""Multi-view visibility (SPEC step 2): which other cameras see a newly formed point.
+"""Multi-view visibility (the paper's step 2): which other cameras see a newly formed point.
 
 A point is offered to every camera but the one it was formed from. The camera takes it when
 point, light and camera are on one side of the surface (the point's normal already faces its

@@ -140,7 +140,31 @@ def test_per_camera_batches_split_the_set(dataset):
 
 
 def test_bytes_per_observation(dataset, cornell_points):
-    assert dataset.nbytes() / cornell_points.num_observations <= 100
+    # The 72-byte sample row, the selection tables and each point's geometry and irradiance.
+    assert dataset.nbytes() / cornell_points.num_observations <= 120
+
+
+def test_batches_carry_their_points_geometry_and_direct_irradiance(dataset, cornell_points):
+    batch = dataset[torch.arange(0, len(dataset), 7)]
+    point = batch["point"]
+    assert torch.equal(batch["position"], cornell_points.position[point])
+    assert torch.equal(batch["normal"], cornell_points.normal[point])
+    assert torch.equal(batch["light_irradiance"], cornell_points.irradiance[point])
+    torch.testing.assert_close(batch["irradiance"], cornell_points.irradiance[point].sum(1))
+
+
+def test_the_selection_round_trips_through_state_dict(cornell_points):
+    first = DRPointDataset(cornell_points, fraction=0.1)
+    first.reselect(cornell_points.obs_pixel[:, 0])
+    resumed = DRPointDataset(cornell_points, fraction=0.1)
+    assert not torch.equal(resumed.selected_points, first.selected_points)
+    resumed.load_state_dict(first.state_dict())
+    assert torch.equal(resumed.selected_points, first.selected_points)
+    assert len(resumed) == len(first)
+    other = first.state_dict()
+    other["selected_points"] = other["selected_points"][:-1]
+    with pytest.raises(ValueError, match="another Dataset"):
+        resumed.load_state_dict(other)
 
 
 def _free_port() -> int:

@@ -177,7 +177,7 @@ def cornell_regions(cornell_scene, cornell_points):
 def test_cornell_box_denoised_walls_keep_the_reference_mean_noise_level_and_colour(
     cornell_regions,
 ):
-    """Against Mitsuba's 1024 spp references (SPEC step 5 acceptance): mean within 0.5 %,
+    """Against Mitsuba's 1024 spp references (the paper's step 5 acceptance): mean within 0.5 %,
     RMSE within 15 % of the reference's, CIE xy within 5e-4, relMSE 4x lower than the input's."""
     for (camera, region), (got, noisy, ref) in cornell_regions.items():
         where = f"{camera}/{region}"

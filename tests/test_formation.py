@@ -1,4 +1,4 @@
-"""Point formation (SPEC steps 1-2) against Mitsuba's ray queries and invariants of the masks."""
+"""Point formation (the paper's steps 1-2) against Mitsuba's ray queries; the masks' invariants."""
 
 from __future__ import annotations
 

@@ -50,7 +50,7 @@ def test_point_light_irradiance_is_analytic(rng):
 
 
 def test_area_light_irradiance_within_one_percent_at_default_samples(rng):
-    """Unshadowed, the ratio estimator is exact; the SPEC asks for 1%."""
+    """Unshadowed, the ratio estimator is exact (1 % is the accuracy asked of direct light)."""
     half, height, radiance = 0.5, 1.0, [3.0, 2.0, 1.0]
     panel = area_light(quad([0, height, 0], -UP, 2 * half, up=(0, 0, 1)), radiance)
     scene = memory_scene({"floor": quad([0, 0, 0], UP, 6.0, up=(0, 0, 1))}, [panel])

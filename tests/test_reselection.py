@@ -1,4 +1,4 @@
-"""ReselectOnPlateau: a stalled full-image loss re-renders and reselects (SPEC step 7)."""
+"""ReselectOnPlateau: a stalled full-image loss re-renders and reselects (the paper's step 7)."""
 
 from __future__ import annotations
 
@@ -32,13 +32,13 @@ def _column_images(points):
 def test_fires_after_patience_steps_without_improvement(cornell_points):
     ds = DRPointDataset(cornell_points, fraction=0.1)
     render = CountingRender(_column_images(cornell_points))
-    hook = ReselectOnPlateau(ds, render, patience=3, min_delta=1e-3)
+    hook = ReselectOnPlateau(ds, render, patience=3, min_delta=1e-3, delta_mode="abs")
     fired = [hook.step(loss) for loss in [5.0, 4.0, 3.9995, 3.9991, 3.9990, 2.0, 2.0]]
     assert fired == [False, False, False, False, True, False, False]
     assert render.calls == 1
     (record,) = hook.history
     assert record.step == 5 and record.loss == pytest.approx(3.999) and record.best_loss == 4.0
-    assert "3 steps" in record.reason
+    assert "3 losses" in record.reason
     assert 0 < record.changed <= 1 and record.samples == len(ds)
 
 
@@ -74,9 +74,37 @@ def test_stops_after_max_reselections(cornell_points):
     ds = DRPointDataset(cornell_points, fraction=0.1)
     render = CountingRender(_column_images(cornell_points))
     hook = ReselectOnPlateau(ds, render, patience=1, max_reselections=2)
-    fired = [hook.step(1.0) for _ in range(6)]
-    assert fired == [False, True, True, False, False, False] and render.calls == 2
+    fired = [hook.step(loss) for loss in [1.0, 1.0, 0.5, 0.5, 0.2, 0.2, 0.2]]
+    assert fired == [False, True, False, True, False, False, False] and render.calls == 2
     assert hook.exhausted
+
+
+def test_a_reselection_that_brought_nothing_is_not_repeated(cornell_points):
+    """At the fit's floor the loss only fluctuates by the render's noise (well under the 1 %
+    relative default): one reselection, then no more."""
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    render = CountingRender(_column_images(cornell_points))
+    hook = ReselectOnPlateau(ds, render, patience=2)
+    noise = torch.Generator().manual_seed(0)
+    losses = 1.0 + 0.002 * torch.randn(40, generator=noise)
+    fired = [hook.step(loss) for loss in losses]
+    assert sum(fired) == 1 and render.calls == 1
+
+
+def test_computes_the_full_image_loss_itself_every_few_steps(cornell_points):
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    targets = [
+        cornell_points.paint(c, ds.observation_targets(), torch.zeros(*view.shape, 3))
+        for c, view in enumerate(cornell_points.views)
+    ]
+    assert ReselectOnPlateau(ds, lambda: targets).full_image_loss(targets) == 0.0
+    shifted = [image + 0.1 for image in targets]
+    render = CountingRender(shifted)
+    hook = ReselectOnPlateau(ds, render, patience=2, check_every=3)
+    fired = [hook.step() for _ in range(9)]
+    assert render.calls == 3 and hook.steps == 3
+    assert hook.last_loss == pytest.approx(3 * 0.1**2, rel=1e-5)  # every weight, all three channels
+    assert fired == [False] * 8 + [True]  # losses 0.03, 0.03, 0.03: a plateau of two
 
 
 def test_state_round_trips(cornell_points):

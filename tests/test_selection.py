@@ -1,4 +1,4 @@
-"""Selection: per object the top p% by camera-weighted mean luminance (SPEC step 6)."""
+"""Selection: per object the top p% by camera-weighted mean luminance (the paper's step 6)."""
 
 from __future__ import annotations
 

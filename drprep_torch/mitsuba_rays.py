@@ -1,0 +1,264 @@
+"""Training on the selected rays inside Mitsuba 3's differentiable renderer.
+
+:class:`MitsubaRays` is a ``torch.nn.Module`` whose parameters are Mitsuba scene parameters
+(chosen by their :func:`mitsuba.traverse` keys; every non-emitting shape's reflectance by
+default) and whose forward pass is the radiance Mitsuba's integrator computes along a batch of
+Dataset rays (``origin``, ``direction``): torch optimisers and ``batch_loader`` work as for any
+model. The same Mitsuba scene renders full images for
+:class:`~drprep_torch.reselection.ReselectOnPlateau` (:meth:`MitsubaRays.render`), and
+:meth:`MitsubaRays.fit` is the same fit as a pure drjit loop (no torch round trip per step).
+
+Two choices the fit's accuracy depends on:
+
+- The gradient pass draws samples independent of the primal pass (as ``mi.render``'s
+  ``seed_grad``): with an L2 loss the gradient is ``2 (L - t) dL/dp``, and one set of samples
+  for both ``L`` and ``dL/dp`` correlates them, which biases the fitted values (about 5 % low
+  on the Cornell box).
+- Rays reach drjit as contiguous float32 columns of one layout, so drjit compiles its kernels
+  once instead of once per batch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .render import MitsubaRenderer
+from .scene import Scene
+
+#: The default parameters: what ``traverse`` calls a diffuse reflectance.
+REFLECTANCE_SUFFIX = ".reflectance.value"
+
+
+def _columns(mi, points: torch.Tensor, kind):
+    array = points.detach().to("cpu", torch.float32).numpy()
+    return kind(*(mi.Float(np.ascontiguousarray(array[:, i])) for i in range(3)))
+
+
+class MitsubaRays(torch.nn.Module):
+    """Differentiable radiance of Dataset rays, and full renders, of one Mitsuba scene.
+
+    Args:
+        scene: a drprep :class:`Scene` (built as :class:`MitsubaRenderer` builds it: a diffuse
+            BSDF per object, keys ``<object>.bsdf.reflectance.value``) or a Mitsuba XML file
+            (its own BSDFs, loaded with ``optimize=False``).
+        keys: the ``traverse`` keys to fit; default every reflectance of a shape that does
+            not emit. Any differentiable key works (a roughness ``...alpha``).
+        spp: samples per ray of :meth:`forward` (the gradient pass takes as many).
+        render_spp: samples per pixel of :meth:`render`.
+        integrator: a Mitsuba integrator dict (default ``direct``, one emitter and one BSDF
+            sample: the direct-only fixture's integrator).
+        variant: a differentiable Mitsuba variant.
+        seed: first seed; every pass takes the next one.
+    """
+
+    def __init__(
+        self,
+        scene: Scene | str | Path,
+        keys: Sequence[str] | None = None,
+        *,
+        spp: int = 1,
+        render_spp: int = 16,
+        integrator: dict | None = None,
+        variant: str = "llvm_ad_rgb",
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        integrator = integrator or {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
+        self.renderer = MitsubaRenderer(scene, render_spp, integrator, variant, seed)
+        self.mi = self.renderer.mi
+        import drjit
+
+        self.dr = drjit
+        self.params = self.mi.traverse(self.renderer.mitsuba_scene)
+        self.keys = list(keys) if keys is not None else self.renderer.reflectance_keys()
+        missing = [k for k in self.keys if k not in self.params]
+        if missing:
+            raise KeyError(f"no scene parameter {missing[0]!r}; the scene has {list(self.params)}")
+        self.values = torch.nn.ParameterList(
+            torch.nn.Parameter(torch.from_numpy(np.array(self.params[k], np.float32).reshape(-1)))
+            for k in self.keys
+        )
+        self.integrator = self.mi.load_dict(integrator)
+        self.sampler = self.mi.load_dict({"type": "independent"})
+        self.spp = spp
+        self.seed = seed
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def named_values(self) -> dict[str, torch.Tensor]:
+        """The current values by ``traverse`` key (detached copies)."""
+        return {k: v.detach().clone() for k, v in zip(self.keys, self.values, strict=True)}
+
+    def _write(self, values: Sequence[torch.Tensor], grad: bool) -> list:
+        written = []
+        for key, value in zip(self.keys, values, strict=True):
+            kind = type(self.params[key])
+            array = value.detach().to("cpu", torch.float32).numpy()
+            new = kind(*array.tolist()) if array.size > 1 else kind(float(array[0]))
+            if grad:
+                self.dr.enable_grad(new)
+            self.params[key] = new
+            written.append(new)
+        self.params.update()
+        return written
+
+    def _next_seed(self) -> int:
+        self.seed += 1
+        return self.seed
+
+    # -- radiance of rays -------------------------------------------------------------------
+
+    def _sample(self, origin: torch.Tensor, direction: torch.Tensor, seed: int):
+        """Mitsuba's radiance along each ray, averaged over ``spp`` samples: ``Color3f`` of
+        ``B`` lanes (drjit, differentiable where the parameters carry gradients)."""
+        mi = self.mi
+        if self.spp > 1:  # each ray's samples side by side, summed in blocks
+            origin = origin.repeat_interleave(self.spp, dim=0)
+            direction = direction.repeat_interleave(self.spp, dim=0)
+        ray = mi.Ray3f(_columns(mi, origin, mi.Point3f), _columns(mi, direction, mi.Vector3f))
+        return self._trace(ray, seed)
+
+    def _trace(self, ray, seed: int):
+        """Radiance of ``ray`` (``B * spp`` lanes, each ray's samples side by side), averaged
+        over each ray's samples."""
+        lanes = self.dr.width(ray.o)
+        self.sampler.seed(seed, lanes)
+        radiance, _, _ = self.integrator.sample(self.renderer.mitsuba_scene, self.sampler, ray)
+        return self.dr.block_sum(radiance, self.spp) / self.spp if self.spp > 1 else radiance
+
+    def forward(self, origin: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+        """``(B, 3) float32`` radiance along ``origin: (B, 3)``, ``direction: (B, 3)`` (a
+        Dataset batch's), differentiable with respect to :attr:`values`."""
+        return _Radiance.apply(self, origin, direction, *self.values)
+
+    # -- full renders -----------------------------------------------------------------------
+
+    def render(self) -> list[torch.Tensor]:
+        """``(H, W, 3) float32`` per sensor with the current values: ``render_fn`` for
+        :class:`ReselectOnPlateau`."""
+        with self.dr.suspend_grad():
+            self._write(list(self.values), grad=False)
+            return self.renderer.render_sensors()
+
+    # -- the pure drjit loop ----------------------------------------------------------------
+
+    def fit(
+        self,
+        dataset,
+        iterations: int,
+        batch_size: int = 8192,
+        lr: float = 0.02,
+        bounds: tuple[float, float] = (0.0, 1.0),
+        callback: Callable[[int, dict[str, torch.Tensor]], bool | None] | None = None,
+        seed: int = 0,
+    ) -> None:
+        """Fit :attr:`values` with Mitsuba's Adam on the Dataset's selected rays, in drjit.
+
+        The selected samples are uploaded once; each step draws ``batch_size`` of them (all
+        when there are fewer), so a step costs two passes of the integrator and no copy.
+        It trains on the selection as it is when called: after a reselection, call again.
+
+        Args:
+            dataset: a :class:`~drprep_torch.dataset.DRPointDataset`.
+            iterations: steps of Adam.
+            batch_size: samples a step.
+            lr: Adam's learning rate.
+            bounds: every value is kept inside.
+            callback: called after each step with the iteration and :meth:`named_values`;
+                returning True stops the fit.
+            seed: of the batches' draw.
+        """
+        mi, dr = self.mi, self.dr
+        count = len(dataset)
+        if count == 0:
+            raise ValueError("the Dataset has no selected samples to fit")
+        samples = dataset[torch.arange(count)]
+        origin = _columns(mi, samples["origin"], mi.Point3f)
+        direction = _columns(mi, samples["direction"], mi.Vector3f)
+        target = _columns(mi, samples["radiance"], mi.Color3f)
+        weight = mi.Float(np.ascontiguousarray(samples["weight"].numpy()))
+        size = min(batch_size, count)
+        draw = np.random.default_rng(seed)
+        optimizer = mi.ad.Adam(lr=lr)
+        self._write(list(self.values), grad=False)
+        for key in self.keys:
+            optimizer[key] = self.params[key]
+        self.params.update(optimizer)
+        every = np.arange(count, dtype=np.uint32)
+        for iteration in range(iterations):
+            chosen = every if size == count else draw.integers(0, count, size, dtype=np.uint32)
+            rows = mi.UInt32(chosen)
+            lanes = mi.UInt32(np.repeat(chosen, self.spp)) if self.spp > 1 else rows
+            ray = mi.Ray3f(
+                dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes)
+            )
+            w = dr.gather(mi.Float, weight, rows)
+            with dr.suspend_grad():
+                residual = dr.detach(
+                    self._trace(ray, self._next_seed()) - dr.gather(mi.Color3f, target, rows)
+                )
+            radiance = self._trace(ray, self._next_seed())
+            # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples.
+            dr.backward(dr.sum(w * dr.sum(2.0 * residual * radiance)) / dr.sum(w))
+            optimizer.step()
+            for key in self.keys:
+                optimizer[key] = dr.clip(optimizer[key], bounds[0], bounds[1])
+            self.params.update(optimizer)
+            for key, value in zip(self.keys, self.values, strict=True):
+                value.data.copy_(torch.from_numpy(np.array(optimizer[key], np.float32).reshape(-1)))
+            if callback is not None and callback(iteration, self.named_values()):
+                break
+
+
+class _Radiance(torch.autograd.Function):
+    """Primal pass without AD; the backward pass renders again with other samples under AD
+    and propagates the incoming gradient to the parameters."""
+
+    @staticmethod
+    def forward(ctx, module: MitsubaRays, origin, direction, *values):
+        ctx.module = module
+        ctx.save_for_backward(origin, direction, *values)
+        with module.dr.suspend_grad():
+            module._write(values, grad=False)
+            radiance = module._sample(origin, direction, module._next_seed())
+            return torch.from_numpy(np.array(radiance, np.float32).T.copy())
+
+    @staticmethod
+    def backward(ctx, grad_output):
+        module = ctx.module
+        mi, dr = module.mi, module.dr
+        origin, direction, *values = ctx.saved_tensors
+        written = module._write(values, grad=True)
+        radiance = module._sample(origin, direction, module._next_seed())
+        dr.backward(dr.sum(dr.sum(radiance * _columns(mi, grad_output, mi.Color3f))))
+        grads = [
+            torch.from_numpy(np.array(dr.grad(p), np.float32).reshape(-1)).reshape(v.shape)
+            for p, v in zip(written, values, strict=True)
+        ]
+        return (None, None, None, *grads)
+
+
+@dataclass(frozen=True)
+class FitProgress:
+    """When a fit first had every fitted value within 2 % and within 1 % of the truth."""
+
+    iterations_to_2pct: int | None = None
+    seconds_to_2pct: float | None = None
+    iterations_to_1pct: int | None = None
+    seconds_to_1pct: float | None = None
+
+
+def worst_relative_error(values: dict[str, torch.Tensor], truth: dict[str, torch.Tensor]) -> float:
+    """Largest ``|value - truth| / truth`` over every channel of every key of ``truth``."""
+    worst = 0.0
+    for key, expected in truth.items():
+        expected = torch.as_tensor(expected, dtype=torch.float32).reshape(-1)
+        error = (values[key].reshape(-1) - expected).abs() / expected.abs().clamp_min(1e-6)
+        worst = max(worst, float(error.max()))
+    return worst if math.isfinite(worst) else math.inf

@@ -1,0 +1,217 @@
+"""Fit reflectances in Mitsuba 3: full images against the selected rays, side by side.
+
+    python scripts/fit_mitsuba.py --json                      # the direct-only fixture's XML
+    python scripts/fit_mitsuba.py configs/cornell_box_direct.yaml --json
+    python scripts/fit_mitsuba.py scene.xml --images 'images/{name}.exr' --json
+
+The scene is preprocessed first (default options); every method then starts every fitted
+reflectance at 0.5 and runs Adam (lr 0.02) until all are within 1 % of the truth or its
+budget runs out. Each method first runs a few untimed steps, so that the times compare the
+loops, not drjit's one-time kernel compilation:
+
+- ``images_spp4``, ``images_spp16``: Mitsuba's usual loop, ``mi.render`` of every sensor at
+  that many samples per pixel (independent gradient samples, ``seed_grad``), L2 against the
+  captured images;
+- ``rays_0.01``, ``rays_0.1``, ``rays_1.0``: :meth:`MitsubaRays.fit` on the Dataset of that
+  selection fraction (a batch of at most ``--batch`` samples a step, 4 samples per ray),
+  L2 against the denoised targets, weighted.
+
+The truth is the scene's own BSDFs (an XML's, or a YAML's ``materials.json`` beside its images'
+folder). ``--json`` prints one object keyed by method: ``seconds_per_iteration``,
+``iterations_to_2pct``, ``seconds_to_2pct``, ``iterations_to_1pct``, ``seconds_to_1pct``
+(null when never reached) and ``worst_error``, plus the speed-ups against ``images_spp4``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from drprep_torch import DRPointDataset, load_scene, preprocess  # noqa: E402
+from drprep_torch.mitsuba_rays import MitsubaRays, worst_relative_error  # noqa: E402
+
+DEFAULT_SCENE = ROOT / "data" / "cornell_box_direct" / "scene.xml"
+DEFAULT_IMAGES = str(ROOT / "data" / "cornell_box_direct" / "images" / "{name}.exr")
+START, LR = 0.5, 0.02
+#: Untimed steps before each method's timed fit.
+WARM_UP = 3
+
+
+def truth_of(scene_path: Path, scene, model: MitsubaRays) -> dict[str, torch.Tensor]:
+    if scene_path.suffix.lower() == ".xml":
+        return model.named_values()  # the XML's own BSDFs, before any step
+    materials = json.loads((Path(scene.cameras[0].image).parents[1] / "materials.json").read_text())
+    return {
+        f"{name}.bsdf.reflectance.value": torch.tensor(entry["reflectance"])
+        for name, entry in materials["objects"].items()
+    }
+
+
+class Tracker:
+    """Records when the worst error first falls within 2 % and 1 %."""
+
+    def __init__(self, truth: dict[str, torch.Tensor]) -> None:
+        self.truth = truth
+        self.start = time.perf_counter()
+        self.reached: dict[str, tuple[int, float]] = {}
+        self.worst = float("inf")
+        self.iterations = 0
+
+    def __call__(self, iteration: int, values: dict[str, torch.Tensor]) -> bool:
+        self.iterations = iteration + 1
+        self.worst = worst_relative_error(values, self.truth)
+        elapsed = time.perf_counter() - self.start
+        for name, level in (("2pct", 0.02), ("1pct", 0.01)):
+            if self.worst <= level and name not in self.reached:
+                self.reached[name] = (self.iterations, elapsed)
+        return "1pct" in self.reached
+
+    def result(self) -> dict:
+        seconds = time.perf_counter() - self.start
+        out = {"seconds_per_iteration": seconds / max(self.iterations, 1)}
+        for name in ("2pct", "1pct"):
+            hit = self.reached.get(name)
+            out[f"iterations_to_{name}"] = hit[0] if hit else None
+            out[f"seconds_to_{name}"] = hit[1] if hit else None
+        out["worst_error"] = self.worst
+        out["iterations"] = self.iterations
+        return out
+
+
+def fit_images(model: MitsubaRays, scene, truth, spp: int, budget: float, iterations: int) -> dict:
+    mi, dr = model.mi, model.dr
+    params = model.params
+    for key in model.keys:
+        params[key] = type(params[key])(START, START, START)
+    params.update()
+    optimizer = mi.ad.Adam(lr=LR)
+    for key in model.keys:
+        optimizer[key] = params[key]
+    params.update(optimizer)
+    targets = [mi.TensorXf(np.ascontiguousarray(image)) for image in scene.images]
+    integrator = model.renderer._integrator
+    tracker = None
+    for it in range(-WARM_UP, iterations):
+        if it == 0:  # the warm-up steps compiled the kernels: start over, and time
+            for key in model.keys:
+                optimizer.reset(key)
+                optimizer[key] = type(params[key])(START, START, START)
+            params.update(optimizer)
+            tracker = Tracker(truth)
+        for c, target in enumerate(targets):
+            pass_index = (it + WARM_UP) * len(targets) + c
+            image = mi.render(
+                model.renderer.mitsuba_scene,
+                params,
+                sensor=c,
+                spp=spp,
+                seed=2 * pass_index,
+                seed_grad=2 * pass_index + 1,
+                integrator=integrator,
+            )
+            dr.backward(dr.mean(dr.square(image[..., :3] - target), axis=None))
+        optimizer.step()
+        for key in model.keys:
+            optimizer[key] = dr.clip(optimizer[key], 0.0, 1.0)
+        params.update(optimizer)
+        if tracker is None:
+            continue
+        values = {
+            k: torch.from_numpy(np.array(optimizer[k], np.float32).reshape(-1)) for k in model.keys
+        }
+        if tracker(it, values) or time.perf_counter() - tracker.start > budget:
+            break
+    return tracker.result()
+
+
+def fit_rays(
+    model: MitsubaRays,
+    points,
+    truth,
+    fraction: float,
+    batch: int,
+    budget: float,
+    iterations: int,
+    seed: int,
+) -> dict:
+    dataset = DRPointDataset(points, fraction=fraction)
+    tracker = Tracker(truth)  # restarted after the warm-up
+
+    def callback(iteration: int, values: dict[str, torch.Tensor]) -> bool:
+        return tracker(iteration, values) or time.perf_counter() - tracker.start > budget
+
+    for value in model.values:
+        value.data.fill_(START)
+    model.fit(dataset, WARM_UP, batch_size=batch, lr=LR, seed=seed)  # compiles the kernels
+    for value in model.values:
+        value.data.fill_(START)
+    tracker = Tracker(truth)
+    model.fit(dataset, iterations, batch_size=batch, lr=LR, callback=callback, seed=seed)
+    return {**tracker.result(), "samples": len(dataset), "batch": min(batch, len(dataset))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("scene", nargs="?", type=Path, default=DEFAULT_SCENE)
+    parser.add_argument("--images", default=None, help="an XML scene's image pattern")
+    parser.add_argument("--batch", type=int, default=4096, help="ray samples per step")
+    parser.add_argument("--ray-spp", type=int, default=4, help="samples per ray")
+    parser.add_argument("--iterations", type=int, default=2000)
+    parser.add_argument("--budget", type=float, default=240.0, help="seconds per method")
+    parser.add_argument("--methods", nargs="*", default=None)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    images = args.images or (DEFAULT_IMAGES if args.scene == DEFAULT_SCENE else None)
+    start = time.perf_counter()
+    scene = (
+        load_scene(args.scene, images) if args.scene.suffix == ".xml" else load_scene(args.scene)
+    )
+    points = preprocess(scene, progress=False)
+    preprocessing = time.perf_counter() - start
+    target = args.scene if args.scene.suffix.lower() == ".xml" else scene
+    model = MitsubaRays(target, spp=args.ray_spp)
+    truth = truth_of(args.scene, scene, model)
+    # An object with no direct-lit point (the box's ceiling, beside its light) has no target
+    # and, under direct lighting, no gradient in the images either: it is not fitted.
+    lit = {points.object_names[i] for i in torch.unique(points.object_id).tolist()}
+    truth = {k: v for k, v in truth.items() if k.split(".")[0] in lit}
+    methods = args.methods or ["images_spp4", "images_spp16", "rays_0.01", "rays_0.1", "rays_1.0"]
+    results: dict = {}
+    for method in methods:
+        kind, _, value = method.partition("_")
+        if kind == "images":
+            results[method] = fit_images(
+                model, scene, truth, int(value.removeprefix("spp")), args.budget, args.iterations
+            )
+        else:
+            results[method] = fit_rays(
+                model, points, truth, float(value), args.batch, args.budget, args.iterations, 0
+            )
+        print(json.dumps({method: results[method]}), file=sys.stderr, flush=True)
+    base = results.get("images_spp4", {})
+    for result in results.values():
+        for level in ("2pct", "1pct"):
+            a, b = base.get(f"seconds_to_{level}"), result.get(f"seconds_to_{level}")
+            result[f"speedup_to_{level}"] = a / b if a and b else None
+    out = {
+        "scene": str(args.scene),
+        "preprocessing_seconds": preprocessing,
+        "points": points.num_points,
+        "observations": points.num_observations,
+        "truth": {k: v.tolist() for k, v in truth.items()},
+        **results,
+    }
+    print(json.dumps(out, indent=1 if args.json else None))
+
+
+if __name__ == "__main__":
+    main()

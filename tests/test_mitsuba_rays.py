@@ -1,0 +1,77 @@
+"""MitsubaRays: Mitsuba's radiance along Dataset rays, its gradients, and fits to the truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from drprep_torch import DRPointDataset, load_scene, preprocess
+from drprep_torch.mitsuba_rays import MitsubaRays, worst_relative_error
+
+from .conftest import ROOT
+
+XML = ROOT / "data" / "cornell_box_direct" / "scene.xml"
+IMAGES = str(ROOT / "data" / "cornell_box_direct" / "images" / "{name}.exr")
+
+
+@pytest.fixture(scope="module")
+def direct_points(mi):
+    return preprocess(load_scene(XML, IMAGES), progress=False)
+
+
+def test_parameters_are_the_scenes_reflectances(mi):
+    model = MitsubaRays(XML)
+    assert model.keys[0] == "floor.bsdf.reflectance.value" and len(model.keys) == 7
+    assert not any(key.startswith("ceiling_light") for key in model.keys)
+    red = model.named_values()["red_wall.bsdf.reflectance.value"]
+    torch.testing.assert_close(red, torch.tensor([0.570068, 0.0430135, 0.0443706]))
+
+
+def test_radiance_along_the_observed_rays_matches_the_denoised_targets(mi, direct_points):
+    ds = DRPointDataset(direct_points, fraction=0.1)
+    batch = ds[torch.arange(len(ds))]
+    model = MitsubaRays(XML, spp=16)
+    radiance = model(batch["origin"], batch["direction"]).detach()
+    clean = batch["weight"] == 1
+    # Per object, the mean radiance Mitsuba computes along the rays is the mean target.
+    for obj in torch.unique(batch["object"]):
+        mine = clean & (batch["object"] == obj)
+        torch.testing.assert_close(
+            radiance[mine].mean(0), batch["radiance"][mine].mean(0), rtol=0.02, atol=1e-3
+        )
+
+
+def test_gradients_are_those_of_a_radiance_linear_in_the_reflectance(mi, direct_points):
+    """Under direct light a diffuse surface's radiance is ``rho * E / pi``: the gradient of the
+    summed radiance with respect to ``rho`` is that sum over ``rho``."""
+    ds = DRPointDataset(direct_points, fraction=0.1)
+    batch = ds[torch.arange(len(ds))]
+    model = MitsubaRays(XML, spp=16)
+    radiance = model(batch["origin"], batch["direction"])
+    radiance.sum(dim=0).dot(torch.ones(3)).backward()
+    floor = model.keys.index("floor.bsdf.reflectance.value")
+    mine = batch["object"] == direct_points.object_names.index("floor")
+    expected = radiance.detach()[mine].sum(0) / model.values[floor].detach()
+    torch.testing.assert_close(model.values[floor].grad, expected, rtol=0.02, atol=0.0)
+
+
+def test_a_short_fit_on_the_selected_rays_recovers_the_reflectances(mi, direct_points):
+    ds = DRPointDataset(direct_points, fraction=0.01)
+    model = MitsubaRays(XML, spp=4)
+    lit = {direct_points.object_names[i] for i in direct_points.object_id.unique().tolist()}
+    truth = {k: v for k, v in model.named_values().items() if k.split(".")[0] in lit}
+    for value in model.values:
+        value.data.fill_(0.5)
+    errors = []
+    model.fit(ds, 300, lr=0.02, callback=lambda i, v: errors.append(worst_relative_error(v, truth)))
+    assert errors[0] > 0.3 and min(errors[-20:]) < 0.02, errors[-20:]
+
+
+def test_renders_every_sensor_as_the_scene_images(mi):
+    model = MitsubaRays(XML, render_spp=16)
+    scene = load_scene(XML, IMAGES)
+    renders = model.render()
+    assert [tuple(r.shape) for r in renders] == [(c.height, c.width, 3) for c in scene.cameras]
+    for render, image in zip(renders, scene.images, strict=True):
+        np.testing.assert_allclose(render.mean().item(), image.mean(), rtol=0.02)
