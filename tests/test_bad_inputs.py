@@ -386,6 +386,34 @@ CLI_CASES = {
         [],
         ["lights[0].type", "must be 'area', 'point' or 'directional', got 'spot'"],
     ),
+    "directional light without direction": (
+        _edit(
+            lambda d: d["lights"].append(
+                {
+                    "name": "sun",
+                    "type": "directional",
+                    "direction": [0, 0, 0],
+                    "irradiance": [1, 1, 1],
+                }
+            )
+        ),
+        [],
+        ["lights[1].direction", "must not be zero"],
+    ),
+    "directional light of no irradiance": (
+        _edit(
+            lambda d: d["lights"].append(
+                {
+                    "name": "sun",
+                    "type": "directional",
+                    "direction": [0, -1, 0],
+                    "irradiance": [0, 0, 0],
+                }
+            )
+        ),
+        [],
+        ["lights[1].irradiance", "a light that emits nothing"],
+    ),
     "duplicate object names": (
         _edit(lambda d: d["objects"].append(dict(d["objects"][0]))),
         [],

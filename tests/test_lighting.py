@@ -8,6 +8,7 @@ import pytest
 from drprep_torch.light_geometry import sample_area_light
 from drprep_torch.lighting import LightSamplingConfig, direct_illumination
 from drprep_torch.raytracing import RayTracer
+from drprep_torch.scene import DirectionalLight
 
 from .scenes import area_light, memory_scene, point_light, quad
 
@@ -177,3 +178,23 @@ def test_parallelogram_fast_path_matches_the_general_triangle_path(rng):
     assert abs(difference.mean()) < 0.005 and np.abs(difference).mean() < 0.05
     assert abs(irr_fast.sum() / irr_general.sum() - 1) < 0.01
     assert ((vis_fast[:, 0] > 0) == (vis_general[:, 0] > 0)).mean() > 0.99
+
+
+def test_a_directional_light_lights_by_the_cosine_and_is_shadowed(tmp_path):
+    """E = E_perp cos(theta) where a shadow ray escapes; an occluder above blocks it."""
+    floor = quad([0.0, 0.0, 0.0], [0.0, 1.0, 0.0], 4.0)
+    roof = quad([1.0, 2.0, 0.0], [0.0, -1.0, 0.0], 1.0)  # over x in [0.5, 1.5]
+    direction = np.array([0.0, -1.0, -0.5]) / np.sqrt(1.25)
+    sun = DirectionalLight("sun", direction, np.array([2.0, 1.0, 0.5]))
+    scene = memory_scene({"floor": floor, "roof": roof}, [sun])
+    tracer = RayTracer(scene)
+    positions = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, -1.0], [0.0, 0.0, 1.5]])
+    normals = np.tile([0.0, 1.0, 0.0], (3, 1))
+    visibility, irradiance = direct_illumination(
+        tracer, positions, normals, scene.lights, LightSamplingConfig()
+    )
+    cos = 1 / np.sqrt(1.25)
+    # The second point's ray toward the light (+y, +z/2) meets the roof at y = 2, z = 0.
+    np.testing.assert_array_equal(visibility[:, 0], [1.0, 0.0, 1.0])
+    np.testing.assert_allclose(irradiance[0, 0], cos * sun.irradiance, rtol=1e-6)
+    np.testing.assert_allclose(irradiance[1, 0], 0.0)
