@@ -1,28 +1,32 @@
 """drprep_torch: image preprocessing for differentiable rendering.
 
 Turns a triangle-mesh scene, its lights, its cameras and their HDR images into DRPoints:
-direct-lit surface points seen from many cameras, with their observations. See DESIGN.md for
-the stages and README.md for the method.
+direct-lit surface points seen from many cameras, with their observations, and serves them to
+a training loop. The subpackages follow the pipeline: ``importers`` (scene files), ``tracing``
+(Embree queries and direct light), ``stages`` (the transforms on DRPoints), ``training`` (the
+Dataset, reselection, Mitsuba). See DESIGN.md for the stages and README.md for the method.
 """
 
 from .cameras import Camera
-from .dataset import DRPointDataset, SampleWeights
-from .denoising import Denoise, DenoiseConfig, denoise, denoised_images
 from .errors import InputError
-from .formation import FormationConfig, FormPoints, form_points
-from .lighting import LightSamplingConfig
-from .mixed_pixels import DetectMixedPixels, MixedPixelConfig, detect_mixed
-from .neighbourhoods import NeighbourhoodConfig
-from .noise import DetectNoise, NoiseConfig, detect_noise
+from .importers.yaml_scene import load_scene
 from .pipeline import PreprocessConfig, preprocess
 from .points import CameraView, DRPoints
-from .raytracing import RayTracer
 from .region_stats import region_statistics
-from .reselection import Reselection, ReselectOnPlateau
-from .sampling import DRPointBatchSampler, batch_loader
-from .scene import AreaLight, PointLight, Scene, SceneObject, TriangleMesh
-from .scene_yaml import load_scene
-from .selection import Select, SelectionConfig, select
+from .scene import AreaLight, DirectionalLight, PointLight, Scene, SceneObject, TriangleMesh
+from .stages.denoising import Denoise, DenoiseConfig, denoise, denoised_images
+from .stages.formation import FormationConfig, FormPoints, form_points
+from .stages.mixed_pixels import DetectMixedPixels, MixedPixelConfig, detect_mixed
+from .stages.neighbourhoods import NeighbourhoodConfig
+from .stages.noise import DetectNoise, NoiseConfig, detect_noise
+from .stages.selection import Select, SelectionConfig, select
+from .tracing.lighting import LightSamplingConfig
+from .tracing.raytracing import RayTracer
+from .training.dataset import DRPointDataset, SampleWeights
+from .training.mitsuba_rays import MitsubaRays
+from .training.mitsuba_render import MitsubaRenderer
+from .training.reselection import Reselection, ReselectOnPlateau
+from .training.sampling import DRPointBatchSampler, batch_loader
 
 __version__ = "0.1.0"
 
@@ -37,10 +41,13 @@ __all__ = [
     "DenoiseConfig",
     "DetectMixedPixels",
     "DetectNoise",
+    "DirectionalLight",
     "FormPoints",
     "FormationConfig",
     "InputError",
     "LightSamplingConfig",
+    "MitsubaRays",
+    "MitsubaRenderer",
     "MixedPixelConfig",
     "NeighbourhoodConfig",
     "NoiseConfig",

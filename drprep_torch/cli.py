@@ -24,18 +24,18 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from .denoising import observation_masks
 from .errors import InputError, resolved, shown
-from .formation import FormationConfig
 from .imageio import write_exr, write_mask_png
-from .lighting import LightSamplingConfig
+from .importers.yaml_scene import load_scene
 from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
 from .pipeline import PreprocessConfig, preprocess
 from .progress import progress_bar
-from .raytracing import DEFAULT_CHUNK_RAYS
 from .report import build_report, camera_regions, check_report, format_report, write_report
-from .scene_yaml import load_scene
-from .selection import SelectionConfig, selected_mask
+from .stages.denoising import observation_masks
+from .stages.formation import FormationConfig
+from .stages.selection import SelectionConfig, selected_mask
+from .tracing.lighting import LightSamplingConfig
+from .tracing.raytracing import DEFAULT_CHUNK_RAYS
 
 POINTS_FILE = "points.safetensors"
 _STARTED = time.perf_counter()

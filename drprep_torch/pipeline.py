@@ -12,18 +12,18 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field
 
-from .denoising import Denoise, DenoiseConfig
 from .errors import InputError
-from .formation import FormationConfig, FormPoints
 from .memory import release_free_memory
-from .mixed_pixels import DetectMixedPixels, MixedPixelConfig
-from .mixed_reconstruction import ReconstructMixed
-from .neighbourhoods import SharedTables
-from .noise import DetectNoise, NoiseConfig
 from .points import DRPoints
 from .progress import progress_bar
 from .scene import Scene
-from .selection import Select, SelectionConfig
+from .stages.denoising import Denoise, DenoiseConfig
+from .stages.formation import FormationConfig, FormPoints
+from .stages.mixed_pixels import DetectMixedPixels, MixedPixelConfig
+from .stages.mixed_reconstruction import ReconstructMixed
+from .stages.neighbourhoods import SharedTables
+from .stages.noise import DetectNoise, NoiseConfig
+from .stages.selection import Select, SelectionConfig
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,10 @@ from ._atomic import atomic_file
 from .errors import InputError, shown
 from .imageio import read_exr
 from .points import DRPoints
-from .raytracing import HIT_LIGHT
 from .region_stats import grouped_region_statistics
 from .scene import Scene
-from .selection import selected_counts
+from .stages.selection import selected_counts
+from .tracing.raytracing import HIT_LIGHT
 
 
 def build_report(

@@ -1,6 +1,6 @@
 """The scene: triangle-mesh objects, lights, cameras and their images.
 
-:mod:`drprep_torch.scene_yaml` builds a :class:`Scene` from a YAML file; this module holds the
+:mod:`drprep_torch.importers` build a :class:`Scene` from a scene file; this module holds the
 data classes, mesh loading and the content hash that ties a DRPoints file to its scene.
 """
 

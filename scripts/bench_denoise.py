@@ -47,12 +47,12 @@ def main() -> None:
     import pyoidn
 
     from drprep_torch import PreprocessConfig, load_scene, preprocess
-    from drprep_torch.denoising import denoise, denoised_images
     from drprep_torch.imageio import read_exr
-    from drprep_torch.mixed_pixels import detect_mixed
-    from drprep_torch.mixed_reconstruction import reconstruct_mixed
-    from drprep_torch.noise import detect_noise
     from drprep_torch.region_stats import region_statistics
+    from drprep_torch.stages.denoising import denoise, denoised_images
+    from drprep_torch.stages.mixed_pixels import detect_mixed
+    from drprep_torch.stages.mixed_reconstruction import reconstruct_mixed
+    from drprep_torch.stages.noise import detect_noise
 
     scene = load_scene(args.config)
     formed = preprocess(scene, PreprocessConfig(multi_view=False), progress=False)

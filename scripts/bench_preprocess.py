@@ -72,9 +72,9 @@ def write_large_scene(folder: Path, size: int = 512) -> Path:
 
 def raw_embreex(scene, rays: dict[str, int], repeat: int) -> dict:
     """Cast the same number of rays of each kind straight through embreex."""
-    from drprep_torch.light_geometry import sample_area_light
-    from drprep_torch.raytracing import RayTracer
     from drprep_torch.scene import AreaLight
+    from drprep_torch.tracing.light_geometry import sample_area_light
+    from drprep_torch.tracing.raytracing import RayTracer
 
     rng = np.random.default_rng(0)
     tracer = RayTracer(scene)
@@ -134,8 +134,8 @@ def raw_embreex(scene, rays: dict[str, int], repeat: int) -> dict:
 
 def run_case(case: str, repeat: int) -> dict:
     from drprep_torch.cli import run_preprocess
+    from drprep_torch.importers.yaml_scene import load_scene
     from drprep_torch.pipeline import PreprocessConfig
-    from drprep_torch.scene_yaml import load_scene
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -67,7 +67,7 @@ def render_scene(cache: Path, cameras: int, size: int, spp: int) -> Path:
         from render_cornell_box import build_render_scene, render
 
         from drprep_torch.imageio import write_exr
-        from drprep_torch.render import import_mitsuba
+        from drprep_torch.training.mitsuba_render import import_mitsuba
 
         mi = import_mitsuba("llvm_ad_rgb")
         box = mi.cornell_box()
@@ -102,8 +102,8 @@ def render_scene(cache: Path, cameras: int, size: int, spp: int) -> Path:
 
 def raw_primary_pass(config: Path, repeat: int) -> float:
     """Median seconds of one raw embreex closest-hit pass over every pixel of every camera."""
-    from drprep_torch.raytracing import RayTracer
-    from drprep_torch.scene_yaml import load_scene
+    from drprep_torch.importers.yaml_scene import load_scene
+    from drprep_torch.tracing.raytracing import RayTracer
 
     scene = load_scene(config)
     tracer = RayTracer(scene, threads=1)

@@ -163,7 +163,7 @@ def albedo_table(points: DRPoints, ds: DRPointDataset, model, materials: dict) -
 
 
 def bad_start(points, scene, materials, args) -> dict:
-    from drprep_torch.render import MitsubaRenderer
+    from drprep_torch.training.mitsuba_render import MitsubaRenderer
 
     ds = DRPointDataset(points, fraction=args.bad_start_fraction)
     ds.reselect(-luminance(ds.observation_targets()))  # each object's dimmest points

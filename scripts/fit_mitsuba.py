@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drprep_torch import DRPointDataset, load_scene, preprocess  # noqa: E402
-from drprep_torch.mitsuba_rays import MitsubaRays, worst_relative_error  # noqa: E402
+from drprep_torch.training.mitsuba_rays import MitsubaRays, worst_relative_error  # noqa: E402
 
 DEFAULT_SCENE = ROOT / "data" / "cornell_box_direct" / "scene.xml"
 DEFAULT_IMAGES = str(ROOT / "data" / "cornell_box_direct" / "images" / "{name}.exr")

@@ -11,8 +11,8 @@ import torch
 import torch.multiprocessing as mp
 
 from drprep_torch import DRPoints
-from drprep_torch.dataset import DRPointDataset, SampleWeights
-from drprep_torch.sampling import DRPointBatchSampler, batch_loader
+from drprep_torch.training.dataset import DRPointDataset, SampleWeights
+from drprep_torch.training.sampling import DRPointBatchSampler, batch_loader
 
 
 @pytest.fixture(scope="module")

@@ -7,12 +7,12 @@ import pytest
 import torch
 
 from drprep_torch import form_points, load_scene
-from drprep_torch.denoising import DenoiseConfig, denoise, denoised_images
 from drprep_torch.imageio import read_exr, write_exr
-from drprep_torch.mixed_pixels import detect_mixed, mixed_pixel_mask
-from drprep_torch.neighbourhoods import NeighbourTables, gather
 from drprep_torch.points import CameraView
 from drprep_torch.region_stats import region_statistics
+from drprep_torch.stages.denoising import DenoiseConfig, denoise, denoised_images
+from drprep_torch.stages.mixed_pixels import detect_mixed, mixed_pixel_mask
+from drprep_torch.stages.neighbourhoods import NeighbourTables, gather
 
 from .scenes import look_at, quad, write_scene
 
@@ -124,8 +124,8 @@ def test_mixed_pixels_are_found_at_object_boundaries_and_creases():
 def test_mixed_pixels_blend_the_surfaces_their_footprint_covers(tmp_path):
     """Constant radiance per object: a mixed pixel's value is the blend of the two radiances by
     the share of its footprint each covers, measured here with 32x32 rays per pixel."""
-    from drprep_torch.mixed_reconstruction import reconstruct_mixed
-    from drprep_torch.raytracing import RayTracer
+    from drprep_torch.stages.mixed_reconstruction import reconstruct_mixed
+    from drprep_torch.tracing.raytracing import RayTracer
 
     bright, dark = BRIGHT, DARK
     scene, points = _two_quads(tmp_path)

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from drprep_torch import FormationConfig, LightSamplingConfig, form_points, load_scene
-from drprep_torch.lighting import direct_illumination
-from drprep_torch.raytracing import RayTracer
 from drprep_torch.scene import AreaLight, SceneObject, TriangleMesh
+from drprep_torch.tracing.lighting import direct_illumination
+from drprep_torch.tracing.raytracing import RayTracer
 
 from .scenes import floor_under_point_light, look_at, quad, write_scene
 
@@ -289,7 +289,7 @@ def test_invalid_pixels_are_excluded_and_counted(tmp_path):
 
 def test_observations_on_the_far_image_border_stay_inside_their_pixel():
     """float32 rounds a coordinate just below the image's width up to the width itself."""
-    from drprep_torch.visibility import pixel_in_float32
+    from drprep_torch.tracing.visibility import pixel_in_float32
 
     width = 800
     xy = np.array([[width - 1e-9, 3.5], [0.0, width - 2e-8], [12.999999999, 7.0]])

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drprep_torch.light_geometry import sample_area_light
-from drprep_torch.lighting import LightSamplingConfig, direct_illumination
-from drprep_torch.raytracing import RayTracer
 from drprep_torch.scene import DirectionalLight
+from drprep_torch.tracing.light_geometry import sample_area_light
+from drprep_torch.tracing.lighting import LightSamplingConfig, direct_illumination
+from drprep_torch.tracing.raytracing import RayTracer
 
 from .scenes import area_light, memory_scene, point_light, quad
 
@@ -151,7 +151,7 @@ def test_parallelogram_fast_path_matches_the_general_triangle_path(rng):
     """Rectangular lights take a fast path; the general one (any triangle mesh) is its reference."""
     import dataclasses
 
-    from drprep_torch.light_geometry import LightGeometry
+    from drprep_torch.tracing.light_geometry import LightGeometry
 
     panel = area_light(quad([0, 1, 0], -UP, 1.0, up=(0, 0, 1)), [2.0, 1.0, 0.5])
     blocker = quad([0.4, 0.6, 0.1], UP, 0.5, up=(0, 0, 1))

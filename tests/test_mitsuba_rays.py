@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from drprep_torch import DRPointDataset, load_scene, preprocess
-from drprep_torch.mitsuba_rays import MitsubaRays, worst_relative_error
+from drprep_torch.training.mitsuba_rays import MitsubaRays, worst_relative_error
 
 from .conftest import ROOT
 

@@ -9,10 +9,14 @@ import numpy as np
 import torch
 
 from drprep_torch.colour import luminance
-from drprep_torch.denoising import DenoiseConfig, _weighted_average_kernel, weighted_average_torch
-from drprep_torch.neighbour_kernels import order_by_point
-from drprep_torch.neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
-from drprep_torch.noise import NoiseConfig, luminance_summary, luminance_summary_torch
+from drprep_torch.stages.denoising import (
+    DenoiseConfig,
+    _weighted_average_kernel,
+    weighted_average_torch,
+)
+from drprep_torch.stages.neighbour_kernels import order_by_point
+from drprep_torch.stages.neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
+from drprep_torch.stages.noise import NoiseConfig, luminance_summary, luminance_summary_torch
 
 
 def test_luminance_summary_kernel_equals_the_torch_reference(cornell_points):
@@ -56,7 +60,7 @@ def test_gathering_stops_after_the_window_that_reaches_max_neighbours(cornell_po
 
 
 def test_points_are_visited_best_view_first(cornell_points):
-    from drprep_torch.neighbourhoods import footprints
+    from drprep_torch.stages.neighbourhoods import footprints
 
     tables = NeighbourTables.of(cornell_points, NeighbourhoodConfig())
     point = cornell_points.obs_point[tables.visit]
@@ -67,7 +71,11 @@ def test_points_are_visited_best_view_first(cornell_points):
 
 
 def test_mixed_pixel_kernel_equals_the_torch_reference(cornell_points):
-    from drprep_torch.mixed_pixels import MixedPixelConfig, mixed_pixel_mask, mixed_pixel_mask_torch
+    from drprep_torch.stages.mixed_pixels import (
+        MixedPixelConfig,
+        mixed_pixel_mask,
+        mixed_pixel_mask_torch,
+    )
 
     for view in cornell_points.views:
         fast = mixed_pixel_mask(view)

@@ -9,8 +9,8 @@ import torch
 
 from drprep_torch import form_points, load_scene
 from drprep_torch.imageio import write_exr
-from drprep_torch.noise import NoiseConfig, detect_noise, highlight_codes
 from drprep_torch.points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG
+from drprep_torch.stages.noise import NoiseConfig, detect_noise, highlight_codes
 
 from .scenes import look_at, quad, write_scene
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drprep_torch.raytracing import HIT_LIGHT, HIT_NONE, RayTracer, offset_ray_origin
+from drprep_torch.tracing.raytracing import HIT_LIGHT, HIT_NONE, RayTracer, offset_ray_origin
 
 from .scenes import memory_scene, quad
 from .test_formation import _mitsuba_scene, _rays

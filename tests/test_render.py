@@ -28,7 +28,7 @@ def reflectances(direct_scene):
 
 
 def test_mitsuba_albedos_reproduce_the_fixture_references(mi, direct_scene, reflectances):
-    from drprep_torch.render import MitsubaRenderer
+    from drprep_torch.training.mitsuba_render import MitsubaRenderer
 
     images = MitsubaRenderer(direct_scene, spp=32).render(reflectances)
     for camera, image in zip(direct_scene.cameras, images, strict=True):
@@ -45,8 +45,8 @@ def test_mitsuba_albedos_reproduce_the_fixture_references(mi, direct_scene, refl
 def test_an_object_albedo_changes_only_that_object(mi, direct_scene, reflectances):
     import kornia
 
-    from drprep_torch.raytracing import RayTracer
-    from drprep_torch.render import MitsubaRenderer
+    from drprep_torch.tracing.raytracing import RayTracer
+    from drprep_torch.training.mitsuba_render import MitsubaRenderer
 
     renderer = MitsubaRenderer(direct_scene, spp=8, seed=5)
     red = direct_scene.object_names.index("red_wall")
@@ -70,7 +70,7 @@ def test_an_object_albedo_changes_only_that_object(mi, direct_scene, reflectance
 
 
 def test_albedo_shape_is_checked(mi, direct_scene):
-    from drprep_torch.render import MitsubaRenderer
+    from drprep_torch.training.mitsuba_render import MitsubaRenderer
 
     with pytest.raises(ValueError, match="albedo"):
         MitsubaRenderer(direct_scene, spp=1).render(torch.ones(2, 3))

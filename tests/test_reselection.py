@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from drprep_torch.dataset import DRPointDataset
-from drprep_torch.reselection import ReselectOnPlateau
-from drprep_torch.selection import SelectionConfig, select
+from drprep_torch.stages.selection import SelectionConfig, select
+from drprep_torch.training.dataset import DRPointDataset
+from drprep_torch.training.reselection import ReselectOnPlateau
 
 
 class CountingRender:

@@ -12,9 +12,9 @@ import yaml
 from drprep_torch import DRPoints, load_scene
 from drprep_torch.cli import main
 from drprep_torch.errors import InputError
-from drprep_torch.formation import FormationConfig, form_points
 from drprep_torch.imageio import write_exr
 from drprep_torch.scene import DirectionalLight
+from drprep_torch.stages.formation import FormationConfig, form_points
 
 from .conftest import ROOT
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from drprep_torch.selection import (
+from drprep_torch.stages.selection import (
     SelectionConfig,
     select,
     selected_counts,

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import torch
 
-from .colour import luminance
-from .errors import is_real, require
-from .points import DRPoints
+from ..colour import luminance
+from ..errors import is_real, require
+from ..points import DRPoints
 
 
 @dataclass(frozen=True)

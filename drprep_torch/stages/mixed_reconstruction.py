@@ -17,6 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..points import DRPoints
+from ..scene import AreaLight, Scene
+from ..tracing.raytracing import RayTracer
 from . import pixel_kernels
 from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
 from .neighbourhoods import (
@@ -25,9 +28,6 @@ from .neighbourhoods import (
     NeighbourTables,
     SharedTables,
 )
-from .points import DRPoints
-from .raytracing import RayTracer
-from .scene import AreaLight, Scene
 
 #: Sub-pixel rays per mixed pixel.
 SUBPIXEL_SAMPLES = 16

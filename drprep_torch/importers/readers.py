@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .cameras import Camera
-from .errors import InputError, resolved, shown
-from .imageio import invalid_pixel_mask, read_image
-from .scene import Light, Scene, SceneObject
+from ..cameras import Camera
+from ..errors import InputError, resolved, shown
+from ..imageio import invalid_pixel_mask, read_image
+from ..scene import Light, Scene, SceneObject
 
 #: Longest camera name: it becomes part of output file names.
 MAX_NAME_LENGTH = 128

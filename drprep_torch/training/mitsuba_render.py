@@ -1,5 +1,5 @@
 """Full images of a scene with given Lambertian albedos, rendered by Mitsuba 3 (``render``
-extra), for :class:`~drprep_torch.reselection.ReselectOnPlateau`'s ``render_fn``.
+extra), for :class:`~drprep_torch.training.reselection.ReselectOnPlateau`'s ``render_fn``.
 
     renderer = MitsubaRenderer(scene, spp=64)
     hook = ReselectOnPlateau(ds, render_fn=lambda: renderer.render(model.albedo.detach()))
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .scene import AreaLight, PointLight, Scene
+from ..scene import AreaLight, PointLight, Scene
 
 #: OpenCV camera axes (x right, y down, z forward) to Mitsuba's (x left, y up, z forward).
 _OPENCV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])

@@ -1,4 +1,4 @@
-"""Batches of index tensors for :class:`~drprep_torch.dataset.DRPointDataset`'s fast path.
+"""Batches of index tensors for :class:`~drprep_torch.training.dataset.DRPointDataset`'s fast path.
 
 ``DataLoader(ds, batch_size=None, sampler=DRPointBatchSampler(ds, 4096))`` hands each index
 batch to ``ds[indices]``, which gathers the whole batch at once. The sampler reads the

@@ -1,7 +1,7 @@
 """Compiled per-pixel loops (numba): mixed-pixel masks, where new points land in a camera,
 and the values a mixed pixel's sub-samples take from its window and from other cameras.
 
-Like :mod:`drprep_torch.neighbour_kernels`, each loops in parallel over independent items and
+Like :mod:`drprep_torch.stages.neighbour_kernels`, each loops in parallel over independent items and
 writes only its own outputs.
 """
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
-from .scene import AreaLight, Scene
+from ..scene import AreaLight, Scene
 
 #: Embree takes float32 rays.
 RAY_DTYPE = np.float32

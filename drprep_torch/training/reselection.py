@@ -23,9 +23,9 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from .colour import luminance
+from ..colour import luminance
+from ..errors import is_count, is_real, require, shown
 from .dataset import DRPointDataset
-from .errors import is_count, is_real, require, shown
 
 RANK_BY = ("luminance", "error")
 DELTA_MODES = ("rel", "abs")

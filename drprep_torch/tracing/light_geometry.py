@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import AreaLight
+from ..scene import AreaLight
 
 #: Outline samples sit this fraction of the way from the outline toward the light's centroid,
 #: so a shadow ray to them never grazes the light's own edge.

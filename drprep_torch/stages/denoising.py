@@ -1,7 +1,7 @@
 """Multi-view denoising (the paper's step 5): a geometry-weighted average over all cameras.
 
 A direct-lit point's denoised radiance is the weighted mean of the radiance of its
-neighbourhood (:mod:`drprep_torch.neighbourhoods`) in every camera that sees it. Weights fall
+neighbourhood (:mod:`drprep_torch.stages.neighbourhoods`) in every camera that sees it. Weights fall
 exponentially with the world distance to the point, with the angle between the neighbour's
 normal and its view direction (grazing views are least reliable) and with the angle between
 the neighbour's and the point's normals (so creases stay sharp). The weights depend on geometry
@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..colour import luminance
+from ..errors import is_real, require
+from ..points import DRPoints
 from . import neighbour_kernels
-from .colour import luminance
-from .errors import is_real, require
 from .neighbourhoods import NeighbourhoodConfig, SharedTables, gather
-from .points import DRPoints
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class DenoiseConfig:
             irradiance of the neighbour's point to the point's own, so a penumbra or a light
             fall-off is not averaged across.
         noisy_weight: factor on the weight of a pixel whose observation was flagged noisy
-            (:mod:`drprep_torch.noise`). 1 keeps the average unbiased for Monte-Carlo noise,
+            (:mod:`drprep_torch.stages.noise`). 1 keeps the average unbiased for Monte-Carlo noise,
             whose fireflies carry energy (0.1 darkens the Cornell box's walls by about 1 %);
             lower it for measured images with true outliers. A highlight observation's pixel
             always gets weight 0.
@@ -80,7 +80,7 @@ def denoise(
         A copy of ``points`` with ``obs_denoised: (M, 3) float32``. A highlight observation
         keeps its observed radiance, and so does one whose point has no neighbour of positive
         weight. A mixed observation gets its point's value, the pure surface;
-        :func:`drprep_torch.mixed_reconstruction.reconstruct_mixed` then blends it with the
+        :func:`drprep_torch.stages.mixed_reconstruction.reconstruct_mixed` then blends it with the
         other surfaces its pixel covers, as a clean render of that pixel does.
     """
     config = config or DenoiseConfig()

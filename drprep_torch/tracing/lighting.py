@@ -7,7 +7,7 @@ Area lights: ``S`` stratified samples uniform in area (one per stratum, randomly
 each weighted by the integrand ``w = L cos(theta) cos(theta') / r^2``. The plain estimate
 ``A / S * sum(w V)`` needs hundreds of samples for 1% where the integrand varies over the
 light, so the irradiance is the closed-form unoccluded irradiance
-(:mod:`drprep_torch.form_factors`) times the sampled, integrand-weighted unoccluded fraction
+(:mod:`drprep_torch.tracing.form_factors`) times the sampled, integrand-weighted unoccluded fraction
 ``sum(w V) / sum(w)``: exact wherever the light is fully visible, and the samples only decide
 the shadows (the "analytic direct illumination with stochastic shadows" ratio estimator of
 Heitz et al., 2018).
@@ -29,11 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import is_count, require
+from ..errors import is_count, require
+from ..scene import AreaLight, DirectionalLight, Light, PointLight
 from .form_factors import polygon_irradiance
 from .light_geometry import LightGeometry
 from .raytracing import RayTracer
-from .scene import AreaLight, DirectionalLight, Light, PointLight
 
 #: Shadow segments stop this fraction short of their end (which is already lifted a few ulps
 #: off the light), so the surface at the end is never reported as the occluder.

@@ -3,10 +3,10 @@
 1. A ray through every pixel centre of every camera gives each camera's hit buffers.
 2. Cameras are visited in order. Each pixel of the visited camera that hits an object, holds a
    valid radiance and is not yet held by a point gets shadow rays to every light; where any
-   light reaches it (:mod:`drprep_torch.lighting`), it becomes a new point. Unlit pixels next to
-   lit ones are sampled a second time, with samples along the light's outline too.
-3. Each new point is offered to every other camera (:mod:`drprep_torch.visibility`); a camera
-   that sees it gives it the free pixel it lands on, and that pixel holds the observation.
+   light reaches it (:mod:`drprep_torch.tracing.lighting`), it becomes a new point. Unlit
+   pixels next to lit ones are sampled a second time, with samples along the light's outline.
+3. Each new point is offered to every other camera (:mod:`drprep_torch.tracing.visibility`); a
+   camera that sees it gives it the free pixel it lands on, and that pixel holds the observation.
 
 Because step 2 only starts from free pixels, no surface spot becomes two points, and every
 direct-lit pixel ends up held by exactly one point.
@@ -23,15 +23,15 @@ import kornia
 import numpy as np
 import torch
 
+from ..cameras import Camera
+from ..errors import is_count, require
+from ..points import CameraView, DRPoints
+from ..progress import progress_bar
+from ..scene import Scene
+from ..tracing.lighting import LightSamplingConfig, direct_illumination, light_geometries
+from ..tracing.raytracing import DEFAULT_CHUNK_RAYS, RayTracer
+from ..tracing.visibility import NewPoints, claim_pixels
 from . import neighbour_kernels
-from .cameras import Camera
-from .errors import is_count, require
-from .lighting import LightSamplingConfig, direct_illumination, light_geometries
-from .points import CameraView, DRPoints
-from .progress import progress_bar
-from .raytracing import DEFAULT_CHUNK_RAYS, RayTracer
-from .scene import Scene
-from .visibility import NewPoints, claim_pixels
 
 
 @dataclass(frozen=True)

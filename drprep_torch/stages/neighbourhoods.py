@@ -3,7 +3,7 @@
 For an observation of point ``n`` at pixel ``p`` of camera ``c``, the window is the
 ``(2w + 1)^2`` pixels around ``p`` in ``c``; a pixel of it is a neighbour when it holds an
 observation (every pixel holds at most one) of a point of the same object, that observation is
-not mixed (``obs_mixed``, set by :mod:`drprep_torch.mixed_pixels`), and that point lies within
+not mixed (``obs_mixed``, set by :mod:`.mixed_pixels`), and that point lies within
 the world radius of ``n``. A neighbour is therefore an observation, and what the stages read of
 it (radiance, point, position, normal, irradiance) comes from the observation and point tables:
 the only per-pixel buffer is the map from pixel to observation (4 bytes a pixel).
@@ -13,7 +13,7 @@ first (smallest pixel footprint) until ``max_neighbours`` are gathered: the work
 bounded whatever the number of cameras.
 
 Two implementations read the same :class:`NeighbourTables`: compiled kernels on the CPU
-(:mod:`drprep_torch.neighbour_kernels`) and plain torch (:func:`gather`) on any device, the
+(:mod:`drprep_torch.stages.neighbour_kernels`) and plain torch (:func:`gather`) on any device, the
 reference the kernels are tested against.
 """
 
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..errors import is_count, is_real, require
+from ..points import DRPoints
 from . import neighbour_kernels
-from .errors import is_count, is_real, require
-from .points import DRPoints
 
 #: Oblique views widen a pixel's footprint by 1 / cos(view angle), capped at this factor.
 MAX_FOOTPRINT_STRETCH = 4.0

@@ -5,7 +5,7 @@
 default) and whose forward pass is the radiance Mitsuba's integrator computes along a batch of
 Dataset rays (``origin``, ``direction``): torch optimisers and ``batch_loader`` work as for any
 model. The same Mitsuba scene renders full images for
-:class:`~drprep_torch.reselection.ReselectOnPlateau` (:meth:`MitsubaRays.render`), and
+:class:`~drprep_torch.training.reselection.ReselectOnPlateau` (:meth:`MitsubaRays.render`), and
 :meth:`MitsubaRays.fit` is the same fit as a pure drjit loop (no torch round trip per step).
 
 Two choices the fit's accuracy depends on:
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .render import MitsubaRenderer
-from .scene import Scene
+from ..scene import Scene
+from .mitsuba_render import MitsubaRenderer
 
 #: The default parameters: what ``traverse`` calls a diffuse reflectance.
 REFLECTANCE_SUFFIX = ".reflectance.value"
@@ -165,7 +165,7 @@ class MitsubaRays(torch.nn.Module):
         It trains on the selection as it is when called: after a reselection, call again.
 
         Args:
-            dataset: a :class:`~drprep_torch.dataset.DRPointDataset`.
+            dataset: a :class:`~drprep_torch.training.dataset.DRPointDataset`.
             iterations: steps of Adam.
             batch_size: samples a step.
             lr: Adam's learning rate.

@@ -6,10 +6,10 @@ import json
 import math
 from pathlib import Path
 
-from .cameras import Camera, check_intrinsics, check_rigid, focal_from_fov, to_opencv
-from .errors import InputError, shown
-from .imageio import LDR_SUFFIXES, image_size
-from .scene_files import FieldReader, json_object
+from ..cameras import Camera, check_intrinsics, check_rigid, focal_from_fov, to_opencv
+from ..errors import InputError, shown
+from ..imageio import LDR_SUFFIXES, image_size
+from .readers import FieldReader, json_object
 
 
 def cameras_from_transforms(path: Path, encoding: str = "linear") -> tuple[list[Camera], str]:

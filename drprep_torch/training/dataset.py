@@ -30,10 +30,15 @@ from itertools import accumulate
 import numpy as np
 import torch
 
-from .colour import luminance
-from .errors import is_count, is_real, require, shown
-from .points import DRPoints
-from .selection import SelectionConfig, camera_weighted_scores, select, top_fraction_per_object
+from ..colour import luminance
+from ..errors import is_count, is_real, require, shown
+from ..points import DRPoints
+from ..stages.selection import (
+    SelectionConfig,
+    camera_weighted_scores,
+    select,
+    top_fraction_per_object,
+)
 
 #: Float columns of a sample row: name -> width (weight is the last, a scalar).
 _FLOATS = {"origin": 3, "direction": 3, "pixel": 2, "radiance": 3, "weight": 1}

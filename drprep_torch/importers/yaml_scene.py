@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .cameras import (
+from ..cameras import (
     CONVENTION_TO_OPENCV,
     Camera,
     check_intrinsics,
@@ -22,12 +22,12 @@ from .cameras import (
     focal_from_fov,
     to_opencv,
 )
-from .errors import InputError, resolved, shown
-from .imageio import ENCODINGS, exr_size, image_size
-from .scene import AreaLight, DirectionalLight, Light, PointLight, Scene, SceneObject, load_mesh
-from .scene_files import FieldReader, assemble_scene, kind_of
-from .scene_mitsuba import load_mitsuba_scene
-from .scene_transforms import cameras_from_transforms
+from ..errors import InputError, resolved, shown
+from ..imageio import ENCODINGS, exr_size, image_size
+from ..scene import AreaLight, DirectionalLight, Light, PointLight, Scene, SceneObject, load_mesh
+from .mitsuba_xml import load_mitsuba_scene
+from .readers import FieldReader, assemble_scene, kind_of
+from .transforms_json import cameras_from_transforms
 
 #: Deepest nesting of lists and mappings a scene or transforms file may have (a scene needs 5).
 MAX_DEPTH = 32

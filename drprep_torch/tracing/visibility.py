@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import pixel_kernels
-from .cameras import Camera
+from ..cameras import Camera
+from ..stages import pixel_kernels
 from .lighting import SHADOW_SHORTEN
 from .raytracing import RayTracer
 

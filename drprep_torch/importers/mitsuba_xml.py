@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .cameras import check_intrinsics, check_rigid, to_opencv
-from .errors import InputError, resolved, shown
-from .imageio import exr_size
-from .scene import (
+from ..cameras import check_intrinsics, check_rigid, to_opencv
+from ..errors import InputError, resolved, shown
+from ..imageio import exr_size
+from ..scene import (
     AreaLight,
     DirectionalLight,
     Light,
@@ -34,7 +34,7 @@ from .scene import (
     SceneObject,
     mesh_from_arrays,
 )
-from .scene_files import assemble_scene, check_file_name
+from .readers import assemble_scene, check_file_name
 
 #: Mitsuba class names of the elements the importer understands.
 PERSPECTIVE = "PerspectiveCamera"
@@ -83,7 +83,7 @@ def load_mitsuba_scene(
         InputError: a file Mitsuba cannot load, an element drprep cannot represent, or a
             missing or mis-sized image, naming the file and the element.
     """
-    from .render import import_mitsuba
+    from ..training.mitsuba_render import import_mitsuba
 
     xml = resolved(Path(xml), named_in, "mitsuba")
     if not xml.is_file():
@@ -241,7 +241,7 @@ def _scalar(value) -> float:
 
 
 def _sensors(mi, scene, xml, images, references, base, named_in) -> list:
-    from .cameras import Camera
+    from ..cameras import Camera
 
     cameras = []
     seen: dict[str, str] = {}

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..errors import is_real, require
+from ..points import CameraView, DRPoints
 from . import pixel_kernels
-from .errors import is_real, require
 from .neighbourhoods import observation_pixels
-from .points import CameraView, DRPoints
 
 
 @dataclass(frozen=True)

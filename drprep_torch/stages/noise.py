@@ -1,7 +1,7 @@
 """Noise and highlight detection (the paper's steps 3-4) from the multi-view statistics of a point.
 
 For every point, the luminance of its neighbourhood in every camera that sees it
-(:mod:`drprep_torch.neighbourhoods`) is summarised robustly: the interquartile range (IQR)
+(:mod:`drprep_torch.stages.neighbourhoods`) is summarised robustly: the interquartile range (IQR)
 gives fences ``[Q1 - k IQR, Q3 + k IQR]``, the values inside are the "good" ones, and their
 median and mean give the centre. An observation is an outlier when its luminance lies farther
 from the median than ``k IQR_good + |mean_good - median_good|`` (a skewed neighbourhood widens
@@ -23,13 +23,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..colour import luminance
+from ..errors import is_count, is_real, require
+from ..points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
+from ..scene import AreaLight, DirectionalLight, Light, PointLight
+from ..tracing.light_geometry import LightGeometry
 from . import neighbour_kernels
-from .colour import luminance
-from .errors import is_count, is_real, require
-from .light_geometry import LightGeometry
 from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, gather
-from .points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
-from .scene import AreaLight, DirectionalLight, Light, PointLight
 
 #: Points along a light's outline against which a reflected ray's angular distance is taken.
 OUTLINE_POINTS = 64
@@ -135,7 +135,7 @@ def detect_noise(
     """Fill ``obs_noisy`` and ``obs_highlight``.
 
     Args:
-        points: DRPoints with ``obs_mixed`` set (:func:`drprep_torch.mixed_pixels.detect_mixed`):
+        points: DRPoints with ``obs_mixed`` set (:func:`~.mixed_pixels.detect_mixed`):
             mixed observations are left out of the neighbourhoods.
         lights: the scene's lights, in the order of ``points.light_names``.
         config: thresholds (defaults: the paper's).

@@ -1,0 +1,1 @@
+"""The preprocessing stages, each a transform on DRPoints, and their compiled kernels."""

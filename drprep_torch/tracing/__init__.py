@@ -1,0 +1,1 @@
+"""Ray queries into the scene: Embree tracing, light sampling and irradiance, visibility."""

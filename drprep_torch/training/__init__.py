@@ -1,0 +1,1 @@
+"""What a training loop uses: the Dataset, its batch loaders, reselection, Mitsuba."""
