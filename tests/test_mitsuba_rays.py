@@ -75,3 +75,20 @@ def test_renders_every_sensor_as_the_scene_images(mi):
     assert [tuple(r.shape) for r in renders] == [(c.height, c.width, 3) for c in scene.cameras]
     for render, image in zip(renders, scene.images, strict=True):
         np.testing.assert_allclose(render.mean().item(), image.mean(), rtol=0.02)
+
+
+def test_shapes_that_share_a_bsdf_share_one_parameter(mi, tmp_path):
+    (tmp_path / "scene.xml").write_text(
+        """<scene version="3.0.0">
+        <bsdf type="diffuse" id="white"><rgb name="reflectance" value="0.8, 0.7, 0.6"/></bsdf>
+        <shape type="rectangle" id="a"><ref id="white"/></shape>
+        <shape type="rectangle" id="b"><ref id="white"/></shape>
+        <shape type="rectangle" id="panel">
+          <emitter type="area"><rgb name="radiance" value="1, 1, 1"/></emitter>
+        </shape>
+        <sensor type="perspective" id="cam"><film type="hdrfilm"/></sensor>
+        </scene>"""
+    )
+    model = MitsubaRays(tmp_path / "scene.xml")
+    assert model.keys == ["white.reflectance.value"]
+    torch.testing.assert_close(model.values[0].detach(), torch.tensor([0.8, 0.7, 0.6]))

@@ -17,12 +17,13 @@ the element: dropping it silently would train against images the scene cannot ex
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
-from ..cameras import check_intrinsics, check_rigid, to_opencv
+from ..cameras import Camera, check_intrinsics, check_rigid, to_opencv
 from ..errors import InputError, resolved, shown
 from ..imageio import exr_size
 from ..scene import (
@@ -65,7 +66,6 @@ def load_mitsuba_scene(
     luminance_scale: float = 1.0,
     base: Path | None = None,
     named_in: Path | None = None,
-    field: str = "--images",
 ) -> Scene:
     """Load a Mitsuba XML scene and the image of each of its sensors.
 
@@ -76,8 +76,8 @@ def load_mitsuba_scene(
         references: clean images for reports, the same way; optional.
         luminance_scale: as the YAML's.
         base: folder relative image paths start from (default: the working folder).
-        named_in, field: the file and field that gave ``images`` (a scene YAML's ``images``;
-            default the command line's ``--images``), for error messages.
+        named_in: the scene YAML that gave ``images``, for error messages (default: they
+            came from the command line's ``--images``).
 
     Raises:
         InputError: a file Mitsuba cannot load, an element drprep cannot represent, or a
@@ -103,7 +103,7 @@ def load_mitsuba_scene(
     if not lights:
         raise InputError(xml, "emitter", "the scene has no area, point or directional light")
     cameras = _sensors(mi, mitsuba_scene, xml, images, references, base or Path.cwd(), named_in)
-    where_of = [(named_in, field)] * len(cameras)
+    where_of = [(named_in, "images" if named_in is not None else "--images")] * len(cameras)
     files = [f for f in (named_in, xml) if f is not None]
     return assemble_scene(objects, lights, cameras, where_of, luminance_scale, xml, files)
 
@@ -111,8 +111,6 @@ def load_mitsuba_scene(
 def _loaded_variant() -> str:
     """The variant already set, if Mitsuba is imported (switching it would invalidate the
     caller's objects), else ``scalar_rgb``: loading needs no vectorised backend."""
-    import sys
-
     mi = sys.modules.get("mitsuba")
     current = mi.variant() if mi is not None else None
     return current or "scalar_rgb"
@@ -240,9 +238,7 @@ def _scalar(value) -> float:
     return float(np.array(value, np.float64).reshape(-1)[0])
 
 
-def _sensors(mi, scene, xml, images, references, base, named_in) -> list:
-    from ..cameras import Camera
-
+def _sensors(mi, scene, xml, images, references, base, named_in) -> list[Camera]:
     cameras = []
     seen: dict[str, str] = {}
     for index, sensor in enumerate(scene.sensors()):

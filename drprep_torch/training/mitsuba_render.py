@@ -86,14 +86,17 @@ class MitsubaRenderer:
             self._bsdfs = []  # an XML scene's BSDFs are set by key, not by albedo
 
     def reflectance_keys(self) -> list[str]:
-        """The ``traverse`` keys of the reflectance of every object that does not emit."""
-        params = self.mi.traverse(self.mitsuba_scene)
-        return [
+        """The ``traverse`` keys of every diffuse ``reflectance`` but those of emitting shapes
+        (per shape, or per BSDF id where shapes share one), in object order."""
+        shapes = self.mitsuba_scene.shapes()
+        emitting = {s.id() for s in shapes if s.emitter() is not None}
+        keys = [
             key
-            for name in self.object_names
-            for key in [f"{name}.bsdf.reflectance.value"]
-            if key in params
+            for key in self.mi.traverse(self.mitsuba_scene).keys()
+            if key.endswith(".reflectance.value") and key.split(".")[0] not in emitting
         ]
+        order = {name: i for i, name in enumerate(self.object_names)}
+        return sorted(keys, key=lambda key: order.get(key.split(".")[0], len(order)))
 
     def render_sensors(self) -> list[torch.Tensor]:
         """``(H, W, 3) float32`` per sensor, with the scene's current parameters."""
