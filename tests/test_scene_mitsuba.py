@@ -9,7 +9,7 @@ import pytest
 import torch
 import yaml
 
-from drprep_torch import DRPoints, load_scene
+from drprep_torch import DRPoints, load_scene, preprocess
 from drprep_torch.cli import main
 from drprep_torch.errors import InputError
 from drprep_torch.imageio import write_exr
@@ -277,3 +277,23 @@ def test_the_cli_reads_an_xml_scene_and_refuses_a_broken_one(mi, tmp_path, capsy
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "broken.xml" in err[0] and "Mitsuba cannot load it" in err[0]
+
+
+@pytest.mark.parametrize("flip, lit", [(False, False), (True, True)])
+def test_an_area_light_emits_on_the_side_mitsuba_says(mi, tmp_path, flip, lit):
+    """A rectangle's normal is +z: above the plane it lights it only with flip_normals."""
+    panel = f"""
+    <shape type="rectangle" id="panel">
+      <boolean name="flip_normals" value="{str(flip).lower()}"/>
+      <transform name="to_world"><scale value="0.3"/><translate z="1.5"/></transform>
+      <emitter type="area"><rgb name="radiance" value="5, 5, 5"/></emitter>
+    </shape>"""
+    xml, images = _write_xml(tmp_path, panel)
+    scene = load_scene(xml, images)
+    (light,) = scene.lights
+    assert (light.mesh.face_normals[:, 2] < 0).all() == flip
+    if lit:
+        assert form_points(scene, FormationConfig()).num_points > 100
+    else:
+        with pytest.raises(InputError, match="no direct-lit point"):
+            preprocess(scene, progress=False)
