@@ -1,17 +1,20 @@
-"""Noise and highlight detection on tiny scenes with known answers."""
+"""Noise and highlight detection: tiny scenes with known answers, and references."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
+import pytest
 import torch
 
-from drprep_torch import form_points, load_scene
+from drprep_torch import form_points, load_scene, preprocess
 from drprep_torch.imageio import write_exr
 from drprep_torch.points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG
 from drprep_torch.stages.noise import NoiseConfig, detect_noise, highlight_codes
 
+from .conftest import ROOT
 from .scenes import look_at, quad, write_scene
 
 LIGHT_POSITION = np.array([0.0, 1.0, 0.0])
@@ -85,3 +88,60 @@ def test_fireflies_are_flagged_and_clean_pixels_are_not(tmp_path, rng):
     assert is_firefly.sum() >= 30
     assert flagged[is_firefly].float().mean() > 0.95
     assert flagged[~is_firefly].float().mean() < 0.02
+
+
+def _real_highlights(points, scene):
+    """The observations that are highlights by the references: of a point seen by two or more
+    cameras, inside the 5-degree mirror cone of a light, and at least twice as bright (in the
+    clean reference) as the point's dimmest view."""
+    from drprep_torch.colour import luminance
+    from drprep_torch.imageio import read_exr
+
+    reference = torch.zeros(points.num_observations)
+    xy = points.obs_pixel.floor().long()
+    for c, camera in enumerate(scene.cameras):
+        image = torch.from_numpy(read_exr(camera.reference))
+        mine = points.obs_camera == c
+        reference[mine] = luminance(image[xy[mine, 1], xy[mine, 0]])
+    point = points.obs_point
+    dimmest = torch.full((points.num_points,), math.inf).scatter_reduce(0, point, reference, "amin")
+    cone = highlight_codes(points, scene.lights, NoiseConfig()) == 2
+    seen_twice = (points.obs_count >= 2)[point]
+    return seen_twice & cone & (reference >= 2 * dimmest[point]) & ~points.obs_mixed
+
+
+@pytest.mark.slow
+def test_nine_in_ten_real_highlights_of_a_glossy_sphere_are_flagged():
+    scene = load_scene(ROOT / "configs" / "glossy_sphere.yaml")
+    points = preprocess(scene, progress=False)
+    real = _real_highlights(points, scene)
+    flagged = points.obs_highlight > 0
+    assert real.sum() > 100
+    assert (flagged & real).sum() / real.sum() >= 0.9
+    floor = points.object_id[points.obs_point] == scene.object_names.index("floor")
+    assert not (flagged & floor).any()  # the diffuse floor has none
+
+
+def test_an_all_diffuse_scene_has_almost_no_highlights(cornell_points):
+    flagged = (cornell_points.obs_highlight > 0).sum()
+    assert flagged / cornell_points.num_observations <= 2e-4
+
+
+def test_a_firefly_in_a_mirror_cone_is_noise_not_a_highlight(cornell_scene, cornell_points):
+    """A lone bright pixel whose reflected view meets the light is denoised like any noise."""
+    codes = highlight_codes(cornell_points, cornell_scene.lights, NoiseConfig())
+    clean = torch.nonzero(
+        (codes == 2) & ~cornell_points.obs_mixed & (cornell_points.obs_highlight == 0)
+    ).squeeze(1)
+    chosen = clean[len(clean) // 2]
+    radiance = cornell_points.obs_radiance.clone()
+    radiance[chosen] *= 30.0
+    view = cornell_points.views[int(cornell_points.obs_camera[chosen])]
+    x, y = cornell_points.obs_pixel[chosen].floor().long().tolist()
+    views = list(cornell_points.views)
+    bright = view.radiance.clone()
+    bright[y, x] *= 30.0
+    views[int(cornell_points.obs_camera[chosen])] = dataclasses.replace(view, radiance=bright)
+    spiked = cornell_points.replace(obs_radiance=radiance, views=views)
+    flagged = detect_noise(spiked, cornell_scene.lights)
+    assert flagged.obs_highlight[chosen] == 0 and flagged.obs_noisy[chosen]

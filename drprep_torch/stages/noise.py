@@ -8,11 +8,14 @@ from the median than ``k IQR_good + |mean_good - median_good|`` (a skewed neighb
 the band). The point's variation across cameras is its observations' standard deviation over
 the median.
 
-An outlier of a point that varies across cameras is either noise or a camera that sees a
-specular highlight. The view direction reflected about the normal is tested against each light
-enlarged by 5° (code 2: a bright highlight, the light seen in the mirror direction) and 20°
-(code 1: an ordinary Phong-like highlight); a point light is a sphere of that angular size. A
-highlight observation is flagged, not called noise, and denoising leaves it as observed.
+An outlier of a point that varies across cameras, or an observation much brighter than its
+point's neighbourhood, is either noise or a camera that sees a specular highlight. The view
+direction reflected about the normal is tested against each light enlarged by 5° (code 2: a
+bright highlight, the light seen in the mirror direction) and 20° (code 1: an ordinary
+Phong-like highlight); a point light is a sphere of that angular size. A highlight lights a
+patch of the image, so the pixels around the observation in its camera must be bright too: a
+single bright pixel in a mirror cone is a firefly. A highlight observation is flagged, not
+called noise, and denoising leaves it as observed.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, 
 
 #: Points along a light's outline against which a reflected ray's angular distance is taken.
 OUTLINE_POINTS = 64
+HIGHLIGHT_RATIO = 1.25
+PATCH_RATIO = 1.3
 
 
 #: Neighbours whose luminance a point's statistics are taken from: about 100 estimate the
@@ -57,6 +62,16 @@ class NoiseConfig:
         mirror_angle: the light's enlargement for a bright highlight (5°, in radians).
         phong_angle: the enlargement for an ordinary highlight (20°, in radians).
         min_neighbours: fewer good values than this and the point is not judged.
+        highlight_ratio: an observation this many times brighter than its point's
+            neighbourhood median is also tested for a highlight (a highlight seen by several
+            cameras need not be an outlier of a neighbourhood that holds it).
+        view_ratio: so is one whose 3x3 patch (box-filtered luminance) is this many times
+            the dimmest patch among its point's views: a highlight seen against the view
+            that does not see it, measured on patches rather than on single noisy pixels.
+        patch_ratio: a highlight lights a patch: the mean luminance of the 8 pixels around
+            the observation in its camera that show the same object must be this many times
+            the dimmest such patch among its point's views, or the observation is a firefly
+            that happens to lie in a light's mirror cone (it is then noise, and denoised).
     """
 
     neighbourhood: NeighbourhoodConfig = field(
@@ -68,8 +83,14 @@ class NoiseConfig:
     mirror_angle: float = math.radians(5.0)
     phong_angle: float = math.radians(20.0)
     min_neighbours: int = 8
+    highlight_ratio: float = 1.25
+    view_ratio: float = 2.0
+    patch_ratio: float = 1.75
 
     def __post_init__(self) -> None:
+        for name in ("highlight_ratio", "view_ratio", "patch_ratio"):
+            value = getattr(self, name)
+            require(is_real(value) and value >= 1, name, ">= 1", value)
         for name in ("fence", "threshold"):
             require(
                 is_real(getattr(self, name)) and getattr(self, name) > 0,
@@ -158,9 +179,20 @@ def detect_noise(
     variation = torch.sqrt(var_obs / count) / median.clamp(min=1e-30)
     varies = (variation > config.variation)[point]
 
-    suspects = torch.nonzero(outlier & varies).squeeze(1)  # only these can be highlights
+    seen_twice = (points.obs_count >= 2)[point]
+    patch = _patch_images(points) if points.views else y_obs
+    dimmest = torch.full((points.num_points,), math.inf, device=points.device)
+    dimmest = dimmest.scatter_reduce(0, point, patch, "amin")
+    brighter = seen_twice & (
+        (judged[point] & (y_obs >= config.highlight_ratio * median[point]))
+        | (patch >= config.view_ratio * dimmest[point])
+    )
+    suspects = torch.nonzero((outlier & varies) | brighter).squeeze(1)  # may be highlights
     highlight = torch.zeros(points.num_observations, dtype=torch.uint8, device=points.device)
     highlight[suspects] = highlight_codes(points, lights, config, suspects).to(points.device)
+    flagged = torch.nonzero(highlight != HIGHLIGHT_NONE).squeeze(1)
+    if flagged.numel() and points.views:
+        highlight[flagged[_fireflies(points, flagged, config)]] = HIGHLIGHT_NONE
     noisy = outlier & (highlight == HIGHLIGHT_NONE)
     return points.replace(obs_noisy=noisy, obs_highlight=highlight)
 
@@ -205,6 +237,61 @@ def _robust_summary(values: torch.Tensor, fence: float):
         sorted_values, first, good, 0.25
     )
     return median, torch.where(good > 0, mean, float("nan")), good_iqr, good
+
+
+def _patch_images(points: DRPoints) -> torch.Tensor:
+    """``(M,)`` the mean luminance of the 3x3 pixels around every observation in its camera
+    (a box filter of each camera's luminance: the view of a patch, not of one noisy pixel)."""
+    out = torch.empty(points.num_observations, device=points.device)
+    for c, view in enumerate(points.views):
+        index, pixel = points.pixels_of(c)
+        y = luminance(view.radiance).reshape(1, 1, *view.shape)
+        blurred = torch.nn.functional.avg_pool2d(y, 3, stride=1, padding=1, count_include_pad=False)
+        out[index] = blurred.reshape(-1)[pixel]
+    return out
+
+
+def _fireflies(points: DRPoints, flagged: torch.Tensor, config: NoiseConfig) -> torch.Tensor:
+    """``(k,) bool``: which flagged observations are no highlight, by the pixels around each
+    in its camera. A highlight's surroundings are ``patch_ratio`` times as bright as the
+    dimmest surroundings among its point's views; a lone bright pixel leaves its own as dim
+    as the other views'."""
+    point = points.obs_point[flagged]
+    owners, local = torch.unique(point, return_inverse=True)
+    first, count = points.obs_offsets[owners], points.obs_count[owners]
+    rows = torch.repeat_interleave(torch.arange(len(owners), device=point.device), count)
+    starts = torch.repeat_interleave(first - torch.cumsum(count, 0) + count, count)
+    every = starts + torch.arange(len(rows), device=point.device)  # their observations
+    patch = _patch_luminance(points, every)
+    dimmest = torch.full((len(owners),), math.inf, device=point.device)
+    dimmest = dimmest.scatter_reduce(0, rows, torch.nan_to_num(patch, nan=math.inf), "amin")
+    mine = _patch_luminance(points, flagged)
+    return mine < config.patch_ratio * dimmest[local]  # NaN (no patch): kept
+
+
+def _patch_luminance(points: DRPoints, observations: torch.Tensor) -> torch.Tensor:
+    """``(k,)`` mean luminance of the 8 pixels around each observation in its own camera that
+    show the same object with a valid radiance (not the observation's own: a firefly there
+    must not light its patch); NaN where fewer than three do."""
+    out = torch.full((len(observations),), math.nan, device=points.device)
+    cameras = points.obs_camera[observations].long()
+    offsets = torch.tensor(
+        [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx], device=points.device
+    )
+    for c in torch.unique(cameras).tolist():
+        mine = torch.nonzero(cameras == c).squeeze(1)
+        view = points.views[c]
+        height, width = view.shape
+        xy = points.obs_pixel[observations[mine]].floor().long()
+        row = (xy[:, 1:2] + offsets[:, 0]).clamp(0, height - 1)
+        column = (xy[:, 0:1] + offsets[:, 1]).clamp(0, width - 1)
+        obj = points.object_id[points.obs_point[observations[mine]]][:, None]
+        same = (view.object_id[row, column] == obj) & view.valid[row, column]
+        y = torch.where(same, luminance(view.radiance[row, column]), 0.0)
+        count = same.sum(dim=1)
+        mean = y.sum(dim=1) / count.clamp(min=1)
+        out[mine] = torch.where(count >= 3, mean, torch.full_like(mean, math.nan))
+    return out
 
 
 def highlight_codes(

@@ -1,0 +1,140 @@
+"""Render the glossy fixture: a rough-plastic sphere on a diffuse floor, seen by four cameras.
+
+    python scripts/render_glossy_sphere.py
+
+Mitsuba 3 (llvm_ad_rgb): an icosphere mesh with ``roughplastic`` (GGX, alpha 0.08) over a
+diffuse floor, lit by an area light above and a point light to the side; four 128 x 128 views
+on an arc, box pixel filter, path tracing (depth 4) at 8 spp (the noisy images) and 1024 spp
+(the references). Writes ``data/glossy_sphere/`` (meshes, images, references, materials.json)
+and ``configs/glossy_sphere.yaml``. The highlight tests read it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from render_cornell_box import render  # noqa: E402
+
+from drprep_torch.imageio import write_exr  # noqa: E402
+from drprep_torch.training.mitsuba_render import import_mitsuba  # noqa: E402
+
+SIZE, SPP, REFERENCE_SPP, FOV_Y = 128, 8, 1024, 40.0
+ALPHA = 0.08
+SPHERE_COLOUR = [0.2, 0.3, 0.6]
+FLOOR_COLOUR = [0.6, 0.6, 0.6]
+PANEL_RADIANCE = [20.0, 20.0, 20.0]
+BULB = {"position": [1.5, 1.5, 1.0], "intensity": [6.0, 6.0, 6.0]}
+#: Camera centres on an arc in front of the sphere, all looking at the origin.
+CAMERAS = {
+    f"cam{k}": [2.2 * math.sin(a), 0.9, 2.2 * math.cos(a)]
+    for k, a in enumerate(np.radians([-40.0, -15.0, 10.0, 35.0]))
+}
+
+
+def main() -> None:
+    mi = import_mitsuba("llvm_ad_rgb")
+    data = ROOT / "data" / "glossy_sphere"
+    for sub in ("meshes", "images", "reference"):
+        (data / sub).mkdir(parents=True, exist_ok=True)
+    meshes = {
+        "sphere": trimesh.creation.icosphere(subdivisions=4, radius=0.5),
+        "floor": trimesh.Trimesh(
+            [[-2, -0.5, -2], [2, -0.5, -2], [2, -0.5, 2], [-2, -0.5, 2]], [[0, 2, 1], [0, 3, 2]]
+        ),
+        "panel": trimesh.Trimesh(
+            [[-0.3, 2, -0.3], [0.3, 2, -0.3], [0.3, 2, 0.3], [-0.3, 2, 0.3]], [[0, 1, 2], [0, 2, 3]]
+        ),  # its normals face down, onto the sphere
+    }
+    for name, mesh in meshes.items():
+        mesh.export(data / "meshes" / f"{name}.ply", encoding="binary")
+
+    def ply(name: str, bsdf: dict, **extra) -> dict:
+        path = str(data / "meshes" / f"{name}.ply")
+        return {"type": "ply", "filename": path, "face_normals": True, "bsdf": bsdf, **extra}
+
+    rgb = lambda value: {"type": "rgb", "value": value}  # noqa: E731
+    scene: dict = {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": 4},
+        "sphere": ply(
+            "sphere",
+            {"type": "roughplastic", "distribution": "ggx", "alpha": ALPHA,
+             "diffuse_reflectance": rgb(SPHERE_COLOUR)},
+        ),
+        "floor": ply("floor", {"type": "diffuse", "reflectance": rgb(FLOOR_COLOUR)}),
+        "panel": ply(
+            "panel",
+            {"type": "diffuse", "reflectance": rgb([0.0, 0.0, 0.0])},
+            emitter={"type": "area", "radiance": rgb(PANEL_RADIANCE)},
+        ),
+        "bulb": {"type": "point", "position": BULB["position"],
+                 "intensity": rgb(BULB["intensity"])},
+    }  # fmt: skip
+    for name, origin in CAMERAS.items():
+        scene[name] = {
+            "type": "perspective",
+            "fov": FOV_Y,
+            "fov_axis": "y",
+            "to_world": mi.ScalarTransform4f().look_at(
+                origin=origin, target=[0, 0, 0], up=[0, 1, 0]
+            ),
+            "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE, "rfilter": {"type": "box"},
+                     "pixel_format": "rgb", "component_format": "float32"},
+            "sampler": {"type": "independent"},
+        }  # fmt: skip
+    loaded = mi.load_dict(scene)
+    cameras = []
+    for index, name in enumerate(CAMERAS):
+        write_exr(data / "images" / f"{name}.exr", render(mi, loaded, index, SPP, index))
+        reference = render(mi, loaded, index, REFERENCE_SPP, 100 + index)
+        write_exr(data / "reference" / f"{name}.exr", reference, half=True)
+        to_world = np.array(loaded.sensors()[index].world_transform().matrix).reshape(4, 4)
+        cameras.append(
+            {
+                "name": name,
+                "image": f"../data/glossy_sphere/images/{name}.exr",
+                "reference": f"../data/glossy_sphere/reference/{name}.exr",
+                "to_world": [[round(float(v), 7) for v in row] for row in to_world],
+                "fov_y": FOV_Y,
+            }
+        )
+    config = {
+        "luminance_scale": 1.0,
+        "objects": [
+            {"name": n, "mesh": f"../data/glossy_sphere/meshes/{n}.ply"}
+            for n in ("sphere", "floor")
+        ],
+        "lights": [
+            {"name": "panel", "type": "area", "mesh": "../data/glossy_sphere/meshes/panel.ply",
+             "radiance": PANEL_RADIANCE},
+            {"name": "bulb", "type": "point", **BULB},
+        ],
+        "cameras": {"convention": "mitsuba", "list": cameras},
+    }  # fmt: skip
+    header = "# Glossy sphere (roughplastic GGX 0.08), written by scripts/render_glossy_sphere.py\n"
+    (ROOT / "configs" / "glossy_sphere.yaml").write_text(
+        header + yaml.safe_dump(config, sort_keys=False, width=100, default_flow_style=None)
+    )
+    materials = {
+        "sphere": {"bsdf": "roughplastic", "alpha": ALPHA, "diffuse_reflectance": SPHERE_COLOUR},
+        "floor": {"bsdf": "diffuse", "reflectance": FLOOR_COLOUR},
+    }
+    (data / "materials.json").write_text(
+        json.dumps({"spp": SPP, "reference_spp": REFERENCE_SPP, "objects": materials}, indent=2)
+    )
+    print(f"wrote configs/glossy_sphere.yaml and {data.relative_to(ROOT)}/")
+
+
+if __name__ == "__main__":
+    main()
