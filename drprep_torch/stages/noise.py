@@ -69,9 +69,9 @@ class NoiseConfig:
             the dimmest patch among its point's views: a highlight seen against the view
             that does not see it, measured on patches rather than on single noisy pixels.
         patch_ratio: a highlight lights a patch: the mean luminance of the 8 pixels around
-            the observation in its camera that show the same object must be this many times
-            the dimmest such patch among its point's views, or the observation is a firefly
-            that happens to lie in a light's mirror cone (it is then noise, and denoised).
+            the observation in its camera must be this many times the dimmest such
+            surroundings among its point's views, or the observation is a firefly that
+            happens to lie in a light's mirror cone (it is then noise, and denoised).
     """
 
     neighbourhood: NeighbourhoodConfig = field(
@@ -180,19 +180,20 @@ def detect_noise(
     varies = (variation > config.variation)[point]
 
     seen_twice = (points.obs_count >= 2)[point]
-    patch = _patch_images(points) if points.views else y_obs
-    dimmest = torch.full((points.num_points,), math.inf, device=points.device)
-    dimmest = dimmest.scatter_reduce(0, point, patch, "amin")
-    brighter = seen_twice & (
-        (judged[point] & (y_obs >= config.highlight_ratio * median[point]))
-        | (patch >= config.view_ratio * dimmest[point])
-    )
-    suspects = torch.nonzero((outlier & varies) | brighter).squeeze(1)  # may be highlights
+    brighter = seen_twice & judged[point] & (y_obs >= config.highlight_ratio * median[point])
+    candidates = (outlier & varies) | brighter
+    if points.views:
+        patch, surround = _patches(points)
+        lowest = torch.full((points.num_points,), math.inf, device=points.device)
+        dim_patch = lowest.scatter_reduce(0, point, patch, "amin")
+        dim_surround = lowest.scatter_reduce(0, point, surround, "amin")
+        candidates |= seen_twice & (patch >= config.view_ratio * dim_patch[point])
+        # A highlight lights a patch; a lone bright pixel leaves its surroundings as dim as
+        # the point's other views': a firefly, even in a light's mirror cone.
+        candidates &= surround >= config.patch_ratio * dim_surround[point]
+    suspects = torch.nonzero(candidates).squeeze(1)  # only these can be highlights
     highlight = torch.zeros(points.num_observations, dtype=torch.uint8, device=points.device)
     highlight[suspects] = highlight_codes(points, lights, config, suspects).to(points.device)
-    flagged = torch.nonzero(highlight != HIGHLIGHT_NONE).squeeze(1)
-    if flagged.numel() and points.views:
-        highlight[flagged[_fireflies(points, flagged, config)]] = HIGHLIGHT_NONE
     noisy = outlier & (highlight == HIGHLIGHT_NONE)
     return points.replace(obs_noisy=noisy, obs_highlight=highlight)
 
@@ -239,59 +240,22 @@ def _robust_summary(values: torch.Tensor, fence: float):
     return median, torch.where(good > 0, mean, float("nan")), good_iqr, good
 
 
-def _patch_images(points: DRPoints) -> torch.Tensor:
-    """``(M,)`` the mean luminance of the 3x3 pixels around every observation in its camera
-    (a box filter of each camera's luminance: the view of a patch, not of one noisy pixel)."""
-    out = torch.empty(points.num_observations, device=points.device)
+def _patches(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(M,)`` twice: the mean luminance of the 3x3 pixels around every observation in its
+    camera (a box filter: the view of a patch, not of one noisy pixel), and of the 8 around
+    it without its own (what a firefly there does not light)."""
+    patch = torch.empty(points.num_observations, device=points.device)
+    surround = torch.empty(points.num_observations, device=points.device)
     for c, view in enumerate(points.views):
         index, pixel = points.pixels_of(c)
         y = luminance(view.radiance).reshape(1, 1, *view.shape)
-        blurred = torch.nn.functional.avg_pool2d(y, 3, stride=1, padding=1, count_include_pad=False)
-        out[index] = blurred.reshape(-1)[pixel]
-    return out
-
-
-def _fireflies(points: DRPoints, flagged: torch.Tensor, config: NoiseConfig) -> torch.Tensor:
-    """``(k,) bool``: which flagged observations are no highlight, by the pixels around each
-    in its camera. A highlight's surroundings are ``patch_ratio`` times as bright as the
-    dimmest surroundings among its point's views; a lone bright pixel leaves its own as dim
-    as the other views'."""
-    point = points.obs_point[flagged]
-    owners, local = torch.unique(point, return_inverse=True)
-    first, count = points.obs_offsets[owners], points.obs_count[owners]
-    rows = torch.repeat_interleave(torch.arange(len(owners), device=point.device), count)
-    starts = torch.repeat_interleave(first - torch.cumsum(count, 0) + count, count)
-    every = starts + torch.arange(len(rows), device=point.device)  # their observations
-    patch = _patch_luminance(points, every)
-    dimmest = torch.full((len(owners),), math.inf, device=point.device)
-    dimmest = dimmest.scatter_reduce(0, rows, torch.nan_to_num(patch, nan=math.inf), "amin")
-    mine = _patch_luminance(points, flagged)
-    return mine < config.patch_ratio * dimmest[local]  # NaN (no patch): kept
-
-
-def _patch_luminance(points: DRPoints, observations: torch.Tensor) -> torch.Tensor:
-    """``(k,)`` mean luminance of the 8 pixels around each observation in its own camera that
-    show the same object with a valid radiance (not the observation's own: a firefly there
-    must not light its patch); NaN where fewer than three do."""
-    out = torch.full((len(observations),), math.nan, device=points.device)
-    cameras = points.obs_camera[observations].long()
-    offsets = torch.tensor(
-        [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx], device=points.device
-    )
-    for c in torch.unique(cameras).tolist():
-        mine = torch.nonzero(cameras == c).squeeze(1)
-        view = points.views[c]
-        height, width = view.shape
-        xy = points.obs_pixel[observations[mine]].floor().long()
-        row = (xy[:, 1:2] + offsets[:, 0]).clamp(0, height - 1)
-        column = (xy[:, 0:1] + offsets[:, 1]).clamp(0, width - 1)
-        obj = points.object_id[points.obs_point[observations[mine]]][:, None]
-        same = (view.object_id[row, column] == obj) & view.valid[row, column]
-        y = torch.where(same, luminance(view.radiance[row, column]), 0.0)
-        count = same.sum(dim=1)
-        mean = y.sum(dim=1) / count.clamp(min=1)
-        out[mine] = torch.where(count >= 3, mean, torch.full_like(mean, math.nan))
-    return out
+        ones = torch.ones_like(y)
+        total = torch.nn.functional.avg_pool2d(y, 3, 1, 1, divisor_override=1).reshape(-1)
+        count = torch.nn.functional.avg_pool2d(ones, 3, 1, 1, divisor_override=1).reshape(-1)
+        own = y.reshape(-1)[pixel]
+        patch[index] = total[pixel] / count[pixel]
+        surround[index] = (total[pixel] - own) / (count[pixel] - 1)
+    return patch, surround
 
 
 def highlight_codes(
