@@ -21,6 +21,7 @@ called noise, and denoising leaves it as observed.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +37,8 @@ from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, 
 
 #: Points along a light's outline against which a reflected ray's angular distance is taken.
 OUTLINE_POINTS = 64
+#: Observations whose highlight code is computed at once (bounds the per-outline temporaries).
+CODES_CHUNK = 1 << 16
 HIGHLIGHT_RATIO = 1.25
 PATCH_RATIO = 1.3
 
@@ -183,14 +186,19 @@ def detect_noise(
     brighter = seen_twice & judged[point] & (y_obs >= config.highlight_ratio * median[point])
     candidates = (outlier & varies) | brighter
     if points.views:
-        patch, surround = _patches(points)
-        lowest = torch.full((points.num_points,), math.inf, device=points.device)
-        dim_patch = lowest.scatter_reduce(0, point, patch, "amin")
-        dim_surround = lowest.scatter_reduce(0, point, surround, "amin")
-        candidates |= seen_twice & (patch >= config.view_ratio * dim_patch[point])
-        # A highlight lights a patch; a lone bright pixel leaves its surroundings as dim as
-        # the point's other views': a firefly, even in a light's mirror cone.
-        candidates &= surround >= config.patch_ratio * dim_surround[point]
+        dim_patch = torch.full((points.num_points,), math.inf, device=points.device)
+        dim_surround = dim_patch.clone()
+        for index, patch, surround in _patches(points, tables):  # camera by camera
+            dim_patch.scatter_reduce_(0, point[index], patch, "amin")
+            dim_surround.scatter_reduce_(0, point[index], surround, "amin")
+        for index, patch, surround in _patches(points, tables):
+            owner = point[index]
+            seen = candidates[index] | (
+                seen_twice[index] & (patch >= config.view_ratio * dim_patch[owner])
+            )
+            # A highlight lights a patch; a lone bright pixel leaves its surroundings as dim
+            # as the point's other views': a firefly, even in a light's mirror cone.
+            candidates[index] = seen & (surround >= config.patch_ratio * dim_surround[owner])
     suspects = torch.nonzero(candidates).squeeze(1)  # only these can be highlights
     highlight = torch.zeros(points.num_observations, dtype=torch.uint8, device=points.device)
     highlight[suspects] = highlight_codes(points, lights, config, suspects).to(points.device)
@@ -240,22 +248,24 @@ def _robust_summary(values: torch.Tensor, fence: float):
     return median, torch.where(good > 0, mean, float("nan")), good_iqr, good
 
 
-def _patches(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(M,)`` twice: the mean luminance of the 3x3 pixels around every observation in its
-    camera (a box filter: the view of a patch, not of one noisy pixel), and of the 8 around
-    it without its own (what a firefly there does not light)."""
-    patch = torch.empty(points.num_observations, device=points.device)
-    surround = torch.empty(points.num_observations, device=points.device)
+def _patches(
+    points: DRPoints, tables: NeighbourTables
+) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Per camera: its observations ``(k,)`` (from the tables' pixel-to-observation map), the
+    mean luminance of the 3x3 pixels around each (a box filter: the view of a patch, not of
+    one noisy pixel) and of the 8 around it without its own (what a firefly there does not
+    light), each ``(k,)``."""
     for c, view in enumerate(points.views):
-        index, pixel = points.pixels_of(c)
+        held = tables.obs_map[tables.cam_offset[c] : tables.cam_offset[c + 1]]
+        pixel = torch.nonzero(held >= 0).squeeze(1)
+        index = held[pixel].long()
         y = luminance(view.radiance).reshape(1, 1, *view.shape)
-        ones = torch.ones_like(y)
         total = torch.nn.functional.avg_pool2d(y, 3, 1, 1, divisor_override=1).reshape(-1)
-        count = torch.nn.functional.avg_pool2d(ones, 3, 1, 1, divisor_override=1).reshape(-1)
-        own = y.reshape(-1)[pixel]
-        patch[index] = total[pixel] / count[pixel]
-        surround[index] = (total[pixel] - own) / (count[pixel] - 1)
-    return patch, surround
+        count = torch.nn.functional.avg_pool2d(
+            torch.ones_like(y), 3, 1, 1, divisor_override=1
+        ).reshape(-1)
+        own, total, count = y.reshape(-1)[pixel], total[pixel], count[pixel]
+        yield index, total / count, (total - own) / (count - 1)
 
 
 def highlight_codes(
@@ -269,6 +279,9 @@ def highlight_codes(
     ``phong_angle``, else 0."""
     if observations is None:
         observations = torch.arange(points.num_observations, device=points.device)
+    if len(observations) > CODES_CHUNK:  # the angle to an area light is (n, outline) per chunk
+        parts = observations.split(CODES_CHUNK)
+        return torch.cat([highlight_codes(points, lights, config, part) for part in parts])
     point = points.obs_point[observations]
     position, normal = points.position[point], points.normal[point]
     centres = points.camera_to_world[points.obs_camera[observations].long(), :3, 3]
