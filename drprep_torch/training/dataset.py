@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
-from itertools import accumulate
 
 import numpy as np
 import torch
@@ -39,83 +37,14 @@ from ..stages.selection import (
     select,
     top_fraction_per_object,
 )
-
-#: Float columns of a sample row: name -> width (weight is the last, a scalar).
-_FLOATS = {"origin": 3, "direction": 3, "pixel": 2, "radiance": 3, "weight": 1}
-_FLOAT_BYTES = 4 * sum(_FLOATS.values())
-
-
-def _column_slices(widths: dict[str, int]) -> dict[str, slice]:
-    ends = list(accumulate(widths.values()))
-    return {name: slice(end - w, end) for (name, w), end in zip(widths.items(), ends, strict=True)}
-
-
-_FLOAT_SLICES = _column_slices(_FLOATS)
-#: Int64 columns of a sample row, after the floats.
-_INTS = {"camera": 0, "point": 1, "object": 2}
-
-
-@dataclass(frozen=True)
-class SampleWeights:
-    """Per-observation training weights.
-
-    Attributes:
-        mixed: weight of a mixed-pixel observation (its pixel blends surfaces, so it is no
-            target for one point): 0 leaves it out of the loss.
-        noisy: weight of an observation flagged noisy (its target is the denoised value, but
-            its neighbourhood disagreed with it).
-        clean: weight of every other observation (highlights included: they are kept).
-    """
-
-    mixed: float = 0.0
-    noisy: float = 0.5
-    clean: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("mixed", "noisy", "clean"):
-            value = getattr(self, name)
-            require(is_real(value) and value >= 0, name, "a finite weight >= 0", value)
-
-
-def _sample_table(points: DRPoints, weights: SampleWeights) -> torch.Tensor:
-    """``(M, 72) uint8`` rows: the bytes of twelve float32 (origin, direction, pixel, target
-    RGB, weight), then of three int64 (camera, point, object): one record per row, whatever
-    the column types."""
-    rotation = points.camera_to_world[:, :3, :3].double()
-    centre = points.camera_to_world[:, :3, 3].double()
-    fx, fy, cx, cy = points.intrinsics.double().unbind(1)
-    cam = points.obs_camera.long()
-    pixel = points.obs_pixel.double()
-    local = torch.stack(
-        [
-            (pixel[:, 0] - cx[cam]) / fx[cam],
-            (pixel[:, 1] - cy[cam]) / fy[cam],
-            torch.ones_like(pixel[:, 0]),
-        ],
-        dim=1,
-    )
-    direction = torch.einsum("mij,mj->mi", rotation[cam], local)
-    direction = direction / direction.norm(dim=1, keepdim=True)
-    target = points.obs_denoised.float()
-    finite = torch.isfinite(target).all(dim=1)
-    weight = torch.full((points.num_observations,), weights.clean, dtype=torch.float32)
-    weight[points.obs_noisy] = weights.noisy
-    weight[points.obs_mixed] = weights.mixed
-    weight[~finite] = 0.0
-    floats = torch.cat(
-        [
-            centre[cam].float(),
-            direction.float(),
-            points.obs_pixel.float(),
-            torch.where(finite[:, None], target, torch.zeros_like(target)),
-            weight[:, None],
-        ],
-        dim=1,
-    )
-    obs_point = points.obs_point
-    ints = torch.stack([cam, obs_point, points.object_id.long()[obs_point]], dim=1)
-    table = torch.cat([floats.contiguous().view(torch.uint8), ints.view(torch.uint8)], dim=1)
-    return table.contiguous()
+from .sample_table import (
+    FLOAT_BYTES,
+    FLOAT_COLUMNS,
+    FLOAT_SLICES,
+    INT_COLUMNS,
+    SampleWeights,
+    sample_table,
+)
 
 
 class DRPointDataset(torch.utils.data.Dataset):
@@ -165,10 +94,10 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.camera_names = list(points.camera_names)
         self.image_shapes = [(h, w) for w, h in points.image_sizes.tolist()]
         self.object_names = list(points.object_names)
-        self._table = _sample_table(points, self.weights).to(self.device)
+        self._table = sample_table(points, self.weights).to(self.device)
         # Views of the one table, no copies.
-        self._floats = self._table[:, :_FLOAT_BYTES].view(torch.float32)
-        self._ints = self._table[:, _FLOAT_BYTES:].view(torch.int64)
+        self._floats = self._table[:, :FLOAT_BYTES].view(torch.float32)
+        self._ints = self._table[:, FLOAT_BYTES:].view(torch.int64)
         self._point_object = points.object_id.long().to(self.device)
         # Per point, gathered by a batch's points: position, normal, irradiance per light.
         self.num_lights = points.irradiance.shape[1]
@@ -192,7 +121,7 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     def _apply_selection(self, selected_points: torch.Tensor) -> float:
         previous = self._point_selected.clone()
-        chosen = torch.nonzero(selected_points[self._ints[:, _INTS["point"]]]).squeeze(1)
+        chosen = torch.nonzero(selected_points[self._ints[:, INT_COLUMNS["point"]]]).squeeze(1)
         if chosen.numel():
             m = self._order.numel()
             self._order.copy_(chosen.repeat(-(-m // chosen.numel()))[:m])
@@ -244,8 +173,8 @@ class DRPointDataset(torch.utils.data.Dataset):
                     "radiance: a render must be finite and >= 0"
                 )
             images.append(rgb)
-        pixel = self._floats[:, _FLOAT_SLICES["pixel"]].floor().long()
-        camera = self._ints[:, _INTS["camera"]]
+        pixel = self._floats[:, FLOAT_SLICES["pixel"]].floor().long()
+        camera = self._ints[:, INT_COLUMNS["camera"]]
         out = torch.zeros(len(camera), 3, device=self.device)
         for c, rgb in enumerate(images):
             mine = torch.nonzero(camera == c).squeeze(1)
@@ -254,11 +183,11 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     def observation_weights(self) -> torch.Tensor:
         """``(M,) float32`` the sample weight of every observation (selected or not)."""
-        return self._floats[:, _FLOAT_SLICES["weight"]].squeeze(1)
+        return self._floats[:, FLOAT_SLICES["weight"]].squeeze(1)
 
     def observation_targets(self) -> torch.Tensor:
         """``(M, 3) float32`` the target RGB of every observation (selected or not)."""
-        return self._floats[:, _FLOAT_SLICES["radiance"]]
+        return self._floats[:, FLOAT_SLICES["radiance"]]
 
     def reselect(self, observation_values: torch.Tensor, fraction: float | None = None) -> float:
         """Select again, ranking points by ``observation_values: (M,)`` (with the camera
@@ -282,7 +211,7 @@ class DRPointDataset(torch.utils.data.Dataset):
             raise ValueError("observation_values must be finite numbers (no NaN or Inf)")
         scores = camera_weighted_scores(
             values.to(self.device),
-            self._ints[:, _INTS["point"]],
+            self._ints[:, INT_COLUMNS["point"]],
             self.num_points,
             self.num_cameras,
             self.selection.camera_weight,
@@ -329,10 +258,12 @@ class DRPointDataset(torch.utils.data.Dataset):
         except IndexError:  # negative or past the table: wrap explicitly
             rows = torch.index_select(self._order, 0, indices.remainder(count))
         packed = torch.index_select(self._table, 0, rows)
-        floats = packed[:, :_FLOAT_BYTES].view(torch.float32).split(list(_FLOATS.values()), 1)
-        batch = dict(zip(_FLOATS, floats, strict=True))
+        floats = packed[:, :FLOAT_BYTES].view(torch.float32).split(list(FLOAT_COLUMNS.values()), 1)
+        batch = dict(zip(FLOAT_COLUMNS, floats, strict=True))
         batch["weight"] = batch["weight"].squeeze(1)
-        batch.update(zip(_INTS, packed[:, _FLOAT_BYTES:].view(torch.int64).unbind(1), strict=True))
+        batch.update(
+            zip(INT_COLUMNS, packed[:, FLOAT_BYTES:].view(torch.int64).unbind(1), strict=True)
+        )
         batch["observation"] = rows
         geometry = torch.index_select(self._point_floats, 0, batch["point"])
         batch["position"], batch["normal"] = geometry[:, :3], geometry[:, 3:6]
@@ -377,7 +308,7 @@ class DRPointDataset(torch.utils.data.Dataset):
                 f"{shown(self.camera_names)}), got {shown(camera)}"
             )
         rows = self._order[: len(self)]
-        mine = torch.nonzero(self._ints[rows, _INTS["camera"]] == camera).squeeze(1)
+        mine = torch.nonzero(self._ints[rows, INT_COLUMNS["camera"]] == camera).squeeze(1)
         return self.fetch(mine)
 
     def per_camera(self) -> Iterator[tuple[int, dict[str, torch.Tensor]]]:
