@@ -44,7 +44,6 @@ def build_report(
     """
     object_id = points.object_id.cpu().numpy()
     obs_count = points.obs_count.cpu().numpy()
-    obs_object = np.repeat(object_id, obs_count)
     per_camera = torch.bincount(points.obs_camera.long(), minlength=len(scene.cameras)).tolist()
     cameras = {}
     views = zip(scene.cameras, points.views, scene.invalid_counts, per_camera, strict=True)
@@ -67,13 +66,15 @@ def build_report(
     objects = {}
     k = len(scene.objects)
     points_of = np.bincount(object_id, minlength=k)
-    observations_of = np.bincount(obs_object, minlength=k)
+    # A point's observations are its cameras: summed per object, they are its observations.
+    observations_of = np.bincount(object_id, weights=obs_count, minlength=k).astype(np.int64)
     for index, obj in enumerate(scene.objects):
-        mine = object_id == index
         objects[obj.name] = {
             "points": int(points_of[index]),
             "observations": int(observations_of[index]),
-            "mean_cameras_per_point": float(obs_count[mine].mean()) if mine.any() else 0.0,
+            "mean_cameras_per_point": (
+                float(observations_of[index] / points_of[index]) if points_of[index] else 0.0
+            ),
             "triangles": len(obj.mesh.faces),
             "dropped_degenerate_triangles": int(obj.mesh.dropped_faces),
         }

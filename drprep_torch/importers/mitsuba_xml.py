@@ -102,8 +102,10 @@ def load_mitsuba_scene(
     lights += _emitters(mi, mitsuba_scene, xml)
     if not lights:
         raise InputError(xml, "emitter", "the scene has no area, point or directional light")
-    cameras = _sensors(mi, mitsuba_scene, xml, images, references, base or Path.cwd(), named_in)
-    where_of = [(named_in, "images" if named_in is not None else "--images")] * len(cameras)
+    field = "images" if named_in is not None else "--images"  # the YAML's key, or the option
+    base = base or Path.cwd()
+    cameras = _sensors(mi, mitsuba_scene, xml, images, references, base, named_in, field)
+    where_of = [(named_in, field)] * len(cameras)
     files = [f for f in (named_in, xml) if f is not None]
     return assemble_scene(objects, lights, cameras, where_of, luminance_scale, xml, files)
 
@@ -238,7 +240,7 @@ def _scalar(value) -> float:
     return float(np.array(value, np.float64).reshape(-1)[0])
 
 
-def _sensors(mi, scene, xml, images, references, base, named_in) -> list[Camera]:
+def _sensors(mi, scene, xml, images, references, base, named_in, field) -> list[Camera]:
     cameras = []
     seen: dict[str, str] = {}
     for index, sensor in enumerate(scene.sensors()):
@@ -270,7 +272,6 @@ def _sensors(mi, scene, xml, images, references, base, named_in) -> list[Camera]
         check_intrinsics(fx, fx, cx, cy, width, height, xml, where)
         matrix = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
         to_world = to_opencv(check_rigid(matrix.tolist(), xml, f"{where} to_world"), "mitsuba")
-        field = "images" if named_in is not None else "--images"
         image = _image(images, name, base, named_in, field)
         size = exr_size(image, f"{field} ({name})")
         if size != (width, height):
@@ -280,7 +281,7 @@ def _sensors(mi, scene, xml, images, references, base, named_in) -> list[Camera]
                 f"is {size[0]}x{size[1]} pixels but sensor {shown(name)}'s film (crop) is "
                 f"{width}x{height}",
             )
-        ref_field = "references" if named_in is not None else "--references"
+        ref_field = field.replace("images", "references")
         reference = _image(references, name, base, named_in, ref_field)
         if reference is not None and exr_size(reference, f"{ref_field} ({name})") != size:
             raise InputError(reference, f"{ref_field} ({name})", "is not the image's size")

@@ -188,7 +188,9 @@ def detect_noise(
     if points.views:
         dim_patch = torch.full((points.num_points,), math.inf, device=points.device)
         dim_surround = dim_patch.clone()
-        for index, patch, surround in _patches(points, tables):  # camera by camera
+        # Two passes over the cameras, the box filter run again in the second: holding the
+        # (M,) patches between them would cost more memory than the filter costs time.
+        for index, patch, surround in _patches(points, tables):
             dim_patch.scatter_reduce_(0, point[index], patch, "amin")
             dim_surround.scatter_reduce_(0, point[index], surround, "amin")
         for index, patch, surround in _patches(points, tables):
