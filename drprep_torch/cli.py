@@ -125,6 +125,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         area_samples=args.light_samples,
         penumbra_samples=args.penumbra_samples,
         penumbra_outline_samples=args.penumbra_outline_samples,
+        partial_samples=args.partial_samples,
         cos_min=args.cos_min,
         seed=args.seed,
     )
@@ -231,6 +232,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_COUNT,
         default=defaults.penumbra_outline_samples,
         help="samples along the light's outline for shadow-boundary points (default %(default)s)",
+    )
+    pre.add_argument(
+        "--partial-samples",
+        type=_SQUARE_OR_ZERO,
+        default=defaults.partial_samples,
+        help="area samples again for partly shadowed points, a perfect square or 0 "
+        "(default %(default)s)",
     )
     pre.add_argument(
         "--cos-min",

@@ -95,7 +95,7 @@ def preprocess(
         stages.update(
             mixed=DetectMixedPixels(config.mixed),
             noise=DetectNoise(scene.lights, config.noise, shared),
-            denoise=Denoise(config.denoise, shared),
+            denoise=Denoise(config.denoise, shared, scene),
             mixed_reconstruction=ReconstructMixed(scene, mixed_config=config.mixed, tables=shared),
         )
     if config.selection is not None:

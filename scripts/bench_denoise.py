@@ -1,13 +1,16 @@
 """Benchmark the multi-view denoiser against Intel Open Image Denoise and a bilateral filter.
 
-    python scripts/bench_denoise.py [configs/cornell_box.yaml]
+    python scripts/bench_denoise.py [CONFIG ...]   (default: the three fixtures)
 
 On the same noisy fixture images it runs: this package's stages (mixed pixels, noise and
 highlights, multi-view denoising, the blend of mixed pixels), OIDN (pyoidn, HDR mode) on colour
 alone and with albedo and normal buffers from the hit buffers, and kornia's bilateral filter.
 Every result is compared with the reference images over the direct-lit pixels (relMSE, PSNR)
-and per wall and floor (mean bias, RMSE ratio to the reference's, chromaticity error). Prints
-JSON; seconds are per image, the median of ``--repeat`` runs.
+and per object and camera (mean bias, RMSE ratio to the reference's, chromaticity error,
+relMSE, beside the noisy input's relMSE). The worst-case figures are over the object regions
+of at least ``--min-pixels`` direct-lit pixels (smaller ones are listed, not ranked); an
+object whose relMSE exceeds the noisy input's is listed in ``worse_than_noisy``. Prints JSON;
+seconds are per image, the median of ``--repeat`` runs.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-REGIONS = ("floor", "back_wall", "green_wall", "red_wall")
+SCENES = ("cornell_box.yaml", "still_life.yaml", "glossy_sphere.yaml")
 
 
 def timed(fn, repeat: int):
@@ -39,29 +42,34 @@ def timed(fn, repeat: int):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("config", nargs="?", default=str(ROOT / "configs" / "cornell_box.yaml"))
+    parser.add_argument("configs", nargs="*", default=[str(ROOT / "configs" / n) for n in SCENES])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--min-pixels", type=int, default=200)
     args = parser.parse_args()
+    scenes = {Path(c).stem: bench_scene(c, args.repeat, args.min_pixels) for c in args.configs}
+    print(json.dumps({"scenes": scenes}, indent=2))
 
+
+def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
     import kornia
     import pyoidn
 
     from drprep_torch import PreprocessConfig, load_scene, preprocess
     from drprep_torch.imageio import read_exr
     from drprep_torch.region_stats import region_statistics
-    from drprep_torch.stages.denoising import denoise, denoised_images
+    from drprep_torch.stages.denoising import Denoise, denoised_images
     from drprep_torch.stages.mixed_pixels import detect_mixed
     from drprep_torch.stages.mixed_reconstruction import reconstruct_mixed
     from drprep_torch.stages.noise import detect_noise
 
-    scene = load_scene(args.config)
+    scene = load_scene(config)
     formed = preprocess(scene, PreprocessConfig(multi_view=False), progress=False)
     cameras = len(scene.cameras)
     noisy = [torch.from_numpy(image) for image in scene.images]
     references = [torch.from_numpy(read_exr(c.reference)) for c in scene.cameras]
 
     def ours():
-        denoised = denoise(detect_noise(detect_mixed(formed), scene.lights))
+        denoised = Denoise(scene=scene)(detect_noise(detect_mixed(formed), scene.lights))
         return denoised_images(reconstruct_mixed(denoised, scene))
 
     def oidn(aux: bool):
@@ -102,38 +110,56 @@ def main() -> None:
         "kornia_bilateral": bilateral,
         "noisy_input": lambda: noisy,
     }
-    results = {}
-    for name, fn in methods.items():
-        images, seconds = timed(fn, args.repeat)
-        per_camera, per_region = [], {}
+
+    def regions():
+        """(camera, object name, mask) of every object's direct-lit pixels in every camera."""
         for c, camera in enumerate(scene.cameras):
             view = formed.views[c]
-            direct = view.direct
+            for o, name in enumerate(scene.object_names):
+                mask = view.direct & (view.object_id == o)
+                if mask.any():
+                    yield c, f"{camera.name}/{name}", mask
+
+    noisy_relmse = {
+        key: region_statistics(noisy[c][mask], references[c][mask])["relmse"]
+        for c, key, mask in regions()
+    }
+    results = {}
+    for name, fn in methods.items():
+        images, seconds = timed(fn, repeat)
+        per_camera, per_object = [], {}
+        for c, camera in enumerate(scene.cameras):
+            direct = formed.views[c].direct
             stats = region_statistics(images[c][direct], references[c][direct])
             per_camera.append(
                 {"camera": camera.name, "relmse": stats["relmse"], "psnr": stats["psnr"]}
             )
-            for region in REGIONS:
-                mask = direct & (view.object_id == scene.object_names.index(region))
-                got = region_statistics(images[c][mask], references[c][mask])
-                ref = region_statistics(references[c][mask])
-                per_region[f"{camera.name}/{region}"] = {
-                    "mean_bias": got["mean"] / ref["mean"] - 1.0,
-                    "rmse_ratio": got["rmse"] / ref["rmse"],
-                    "xy_error": max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])),
-                    "relmse": got["relmse"],
-                }
+        for c, key, mask in regions():
+            got = region_statistics(images[c][mask], references[c][mask])
+            ref = region_statistics(references[c][mask])
+            per_object[key] = {
+                "pixels": int(mask.sum()),
+                "mean_bias": got["mean"] / ref["mean"] - 1.0,
+                "rmse_ratio": got["rmse"] / ref["rmse"],
+                "xy_error": max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])),
+                "relmse": got["relmse"],
+                "noisy_relmse": noisy_relmse[key],
+            }
+        ranked = [r for r in per_object.values() if r["pixels"] >= min_pixels]
         results[name] = {
             "seconds_per_image": seconds / cameras,
             "relmse_direct": statistics.median(p["relmse"] for p in per_camera),
             "psnr_direct": statistics.median(p["psnr"] for p in per_camera),
-            "worst_abs_mean_bias": max(abs(r["mean_bias"]) for r in per_region.values()),
-            "worst_rmse_ratio_error": max(abs(r["rmse_ratio"] - 1) for r in per_region.values()),
-            "worst_xy_error": max(r["xy_error"] for r in per_region.values()),
+            "worst_abs_mean_bias": max(abs(r["mean_bias"]) for r in ranked),
+            "worst_rmse_ratio_error": max(abs(r["rmse_ratio"] - 1) for r in ranked),
+            "worst_xy_error": max(r["xy_error"] for r in ranked),
+            "worse_than_noisy": [
+                k for k, r in per_object.items() if r["relmse"] > r["noisy_relmse"]
+            ],
             "per_camera": per_camera,
-            "per_region": per_region,
+            "per_object": per_object,
         }
-    print(json.dumps({"scene": args.config, "methods": results}, indent=2))
+    return {"config": config, "methods": results}
 
 
 if __name__ == "__main__":

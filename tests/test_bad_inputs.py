@@ -485,6 +485,7 @@ CLI_CASES = {
     "--light-samples 15": (_OK, ["--light-samples", "15"], ["--light-samples", "got '15'"]),
     "--light-samples text": (_OK, ["--light-samples", "many"], ["--light-samples", "'many'"]),
     "--penumbra-samples 3": (_OK, ["--penumbra-samples", "3"], ["--penumbra-samples", "square"]),
+    "--partial-samples 8": (_OK, ["--partial-samples", "8"], ["--partial-samples", "square"]),
     "--penumbra-outline-samples -1": (
         _OK,
         ["--penumbra-outline-samples", "-1"],
@@ -704,6 +705,16 @@ API_CASES = {
         "camera_weight",
     ),
     "denoise scale 0": (lambda ds: DenoiseConfig(distance_scale=0), ValueError, "distance_scale"),
+    "denoise ridge -1": (
+        lambda ds: DenoiseConfig(irradiance_ridge=-1),
+        ValueError,
+        "irradiance_ridge must be >= 0",
+    ),
+    "partial samples 8": (
+        lambda ds: LightSamplingConfig(partial_samples=8),
+        ValueError,
+        "partial_samples",
+    ),
     "noise fence NaN": (lambda ds: NoiseConfig(fence=math.nan), ValueError, "fence must be > 0"),
     "neighbourhood window -1": (lambda ds: NeighbourhoodConfig(window=-1), ValueError, "window"),
     "crease angle 0": (lambda ds: MixedPixelConfig(crease_angle=0), ValueError, "crease_angle"),

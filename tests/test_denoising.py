@@ -35,15 +35,17 @@ def test_noise_falls_with_the_number_of_samples_and_the_mean_stays(tmp_path, rng
     points = detect_mixed(form_points(load_scene(path), progress=False))
     config = DenoiseConfig()
     clean = denoise(points, config)
-    tables = NeighbourTables.of(points, config.neighbourhood)
+    tables = NeighbourTables.of(points)
     nb = gather(tables, config.neighbourhood, 0, points.num_points)
     counts = torch.bincount(nb.point, minlength=points.num_points).float()
     inner = ~clean.obs_mixed
     before = points.obs_radiance[inner].std(dim=0)
     after = clean.obs_denoised[inner].std(dim=0)
     averaged = counts[clean.obs_point[inner]].median()
-    assert averaged >= 20
-    assert (before / after >= torch.sqrt(averaged / 2)).all(), (before / after, averaged)
+    assert averaged >= 100
+    # The ideal mean of N equal weights divides the std by sqrt(N); unequal weights and the
+    # fitted slope (the bulb's fall-off spreads the irradiance) cost part of that.
+    assert (before / after >= torch.sqrt(averaged / 3)).all(), (before / after, averaged)
     torch.testing.assert_close(
         clean.obs_denoised[inner].mean(dim=0), torch.full((3,), level), atol=3e-3, rtol=0
     )

@@ -253,9 +253,13 @@ def test_no_self_intersection_at_any_scene_scale(cornell_scene, cornell_points, 
     for view, reference in zip(points.views, cornell_points.views, strict=True):
         agreement = (view.direct == reference.direct).float().mean().item()
         assert agreement > 0.998, f"scale {scale}: masks agree on {agreement:.4f}"
-        # Self-intersection shows as shadow where the light is fully visible; rounding moves a
-        # few shadow-boundary pixels in or out of penumbra, no more.
-        fully = visibility_image(cornell_points, reference) == 1.0
+        # Self-intersection shows as shadow where the light is fully visible, inside fully
+        # lit regions too; rounding moves a few shadow-boundary pixels in or out of penumbra
+        # (where the random jitter decides), so the test keeps pixels whose 8 neighbours are
+        # fully lit as well.
+        lit = torch.from_numpy(visibility_image(cornell_points, reference) == 1.0).float()
+        inner = -torch.nn.functional.max_pool2d(-lit[None, None], 3, stride=1, padding=1)
+        fully = inner[0, 0].numpy() == 1.0
         still = visibility_image(points, view)[fully] == 1.0
         assert still.mean() > 0.998, f"scale {scale}: {(~still).sum()} fully lit pixels shadowed"
     # Irradiance from an area light is radiance times a projected solid angle: scale-free.

@@ -11,8 +11,9 @@ import torch
 from drprep_torch.colour import luminance
 from drprep_torch.stages.denoising import (
     DenoiseConfig,
-    _weighted_average_kernel,
-    weighted_average_torch,
+    irradiance_fit_kernel,
+    irradiance_fit_torch,
+    view_weight,
 )
 from drprep_torch.stages.neighbour_kernels import order_by_point
 from drprep_torch.stages.neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
@@ -21,7 +22,7 @@ from drprep_torch.stages.noise import NoiseConfig, luminance_summary, luminance_
 
 def test_luminance_summary_kernel_equals_the_torch_reference(cornell_points):
     config = NoiseConfig()
-    tables = NeighbourTables.of(cornell_points, config.neighbourhood)
+    tables = NeighbourTables.of(cornell_points)
     y = luminance(cornell_points.obs_radiance)
     fast = luminance_summary(cornell_points, tables, config, y)
     slow = luminance_summary_torch(cornell_points, tables, config, y)
@@ -29,15 +30,18 @@ def test_luminance_summary_kernel_equals_the_torch_reference(cornell_points):
         torch.testing.assert_close(a.double(), b.double(), rtol=1e-5, atol=1e-6, equal_nan=True)
 
 
-def test_weighted_average_kernel_equals_the_torch_reference(cornell_points):
+def test_irradiance_fit_kernel_equals_the_torch_reference(cornell_points):
     config = DenoiseConfig()
-    tables = NeighbourTables.of(cornell_points, config.neighbourhood)
-    weight = torch.where(cornell_points.obs_noisy, 0.5, 1.0)
-    log_e = torch.log(luminance(cornell_points.irradiance.sum(dim=1)).clamp(min=1e-30))
-    fast = _weighted_average_kernel(cornell_points, tables, config, weight, log_e)
-    slow = weighted_average_torch(cornell_points, tables, config, weight, log_e)
+    tables = NeighbourTables.of(cornell_points)
+    weight = view_weight(cornell_points, config) * torch.where(cornell_points.obs_noisy, 0.5, 1.0)
+    irradiance = luminance(cornell_points.irradiance.sum(dim=1)).clamp(min=1e-30)
+    ratio = torch.ones(cornell_points.num_observations)
+    ratio[::7] = torch.linspace(0.2, 3.0, len(ratio[::7]))  # as on hard shadow edges
+    fast = irradiance_fit_kernel(cornell_points, tables, config, weight, irradiance, ratio)
+    slow = irradiance_fit_torch(cornell_points, tables, config, weight, irradiance, ratio)
+    assert torch.isfinite(fast[0]).all(dim=1).float().mean() > 0.99
     for a, b in zip(fast, slow, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-9)
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, equal_nan=True)
 
 
 def test_gathering_stops_after_the_window_that_reaches_max_neighbours(cornell_points):
@@ -45,7 +49,7 @@ def test_gathering_stops_after_the_window_that_reaches_max_neighbours(cornell_po
     bounded = dataclasses.replace(full, max_neighbours=20)
     n = cornell_points.num_points
     for config in (full, bounded):
-        tables = NeighbourTables.of(cornell_points, config)
+        tables = NeighbourTables.of(cornell_points)
         nb = gather(tables, config, 0, n)
         counts = torch.bincount(nb.point, minlength=n)
         assert int(counts.max()) < config.max_neighbours + (2 * config.window + 1) ** 2
@@ -62,7 +66,7 @@ def test_gathering_stops_after_the_window_that_reaches_max_neighbours(cornell_po
 def test_points_are_visited_best_view_first(cornell_points):
     from drprep_torch.stages.neighbourhoods import footprints
 
-    tables = NeighbourTables.of(cornell_points, NeighbourhoodConfig())
+    tables = NeighbourTables.of(cornell_points)
     point = cornell_points.obs_point[tables.visit]
     assert torch.equal(point, torch.sort(point).values)  # grouped by point, in CSR order
     footprint = footprints(cornell_points)[tables.visit]

@@ -1,12 +1,22 @@
-"""Multi-view denoising (the paper's step 5): a geometry-weighted average over all cameras.
+"""Multi-view denoising (the paper's step 5): a geometry-weighted fit over all cameras.
 
-A direct-lit point's denoised radiance is the weighted mean of the radiance of its
-neighbourhood (:mod:`drprep_torch.stages.neighbourhoods`) in every camera that sees it. Weights fall
-exponentially with the world distance to the point, with the angle between the neighbour's
-normal and its view direction (grazing views are least reliable) and with the angle between
-the neighbour's and the point's normals (so creases stay sharp). The weights depend on geometry
-only, and each colour channel is averaged with the same weights, so the mean colour is kept.
-Radiance is unbounded: nothing is clipped.
+A direct-lit point's neighbourhood (:mod:`drprep_torch.stages.neighbourhoods`) holds the pixels
+around it in every camera that sees it. Weights fall exponentially with the world distance to
+the point, with the angle between the neighbour's normal and its view direction (grazing views
+are least reliable) and with the angle between the neighbour's and the point's normals (so
+creases stay sharp), as the paper's average does.
+
+Where the paper takes the weighted mean, this takes the weighted least-squares line of the
+neighbours' radiance against their direct irradiance relative to the point's,
+``L = a + b E_q / E_n``, at ``E_q = E_n``. A diffuse surface reflects
+``rho / pi (E_direct + E_indirect)``: where the albedo and the indirect light vary slowly, the
+radiance is a straight line in the direct irradiance, which the lighting stage computes without
+image noise. The line follows light fall-off and penumbrae that a mean blurs, so a wider
+neighbourhood can be averaged without bias. The fitted value is a linear combination of the
+neighbours' radiance with coefficients that depend on geometry and irradiance only, the same for
+the three channels, so the mean colour is kept; where the line's value leaves the range of the
+neighbours' luminance (a fit on little spread), the mean is taken. Radiance is unbounded:
+nothing is clipped.
 """
 
 from __future__ import annotations
@@ -20,13 +30,20 @@ import torch
 from ..colour import luminance
 from ..errors import is_real, require
 from ..points import DRPoints
+from ..scene import Scene
 from . import neighbour_kernels
 from .neighbourhoods import NeighbourhoodConfig, SharedTables, gather
+from .shadow_edges import pixel_irradiance
+
+#: The denoiser's neighbourhood: the fit has two unknowns and follows the lighting, so it
+#: averages a disc of 6 footprints (~110 pixels a camera) where the paper's mean took 2.5,
+#: from the two best views (200 neighbours; 320 gain 3 % of relMSE for 60 % more time).
+DENOISE_NEIGHBOURHOOD = NeighbourhoodConfig(window=7, radius_footprints=6.0, max_neighbours=200)
 
 
 @dataclass(frozen=True)
 class DenoiseConfig:
-    """Weights of the multi-view average.
+    """Weights of the multi-view fit.
 
     Attributes:
         neighbourhood: which pixels are averaged.
@@ -37,8 +54,12 @@ class DenoiseConfig:
         normal_angle_scale: weight ``exp(-theta_normal / scale)``, radians, between the
             neighbour's and the point's normals.
         irradiance_scale: weight ``exp(-|log(E_q / E_n)| / scale)`` in the ratio of the direct
-            irradiance of the neighbour's point to the point's own, so a penumbra or a light
-            fall-off is not averaged across.
+            irradiance of the neighbour's point to the point's own. The line follows the
+            irradiance, so this only keeps the fit where the line is short: a neighbour
+            lit e^2 times more (or less) than the point counts 1/e.
+        irradiance_ridge: added to the variance of the relative irradiance in the slope
+            ``cov / (var + ridge)``: a neighbourhood whose irradiance spreads by less than
+            ~3 % gets its mean, not a line fitted to noise.
         noisy_weight: factor on the weight of a pixel whose observation was flagged noisy
             (:mod:`drprep_torch.stages.noise`). 1 keeps the average unbiased for Monte-Carlo noise,
             whose fireflies carry energy (0.1 darkens the Cornell box's walls by about 1 %);
@@ -46,11 +67,12 @@ class DenoiseConfig:
             always gets weight 0.
     """
 
-    neighbourhood: NeighbourhoodConfig = field(default_factory=NeighbourhoodConfig)
+    neighbourhood: NeighbourhoodConfig = field(default_factory=lambda: DENOISE_NEIGHBOURHOOD)
     distance_scale: float = 1.0
     view_angle_scale: float = math.radians(30.0)
     normal_angle_scale: float = math.radians(10.0)
-    irradiance_scale: float = 0.1
+    irradiance_scale: float = 2.0
+    irradiance_ridge: float = 1e-3
     noisy_weight: float = 1.0
 
     def __post_init__(self) -> None:
@@ -62,19 +84,27 @@ class DenoiseConfig:
         ):
             value = getattr(self, name)
             require(is_real(value) and value > 0, name, "> 0", value)
-        weight = self.noisy_weight
-        require(is_real(weight) and weight >= 0, "noisy_weight", ">= 0", weight)
+        for name in ("irradiance_ridge", "noisy_weight"):
+            value = getattr(self, name)
+            require(is_real(value) and value >= 0, name, ">= 0", value)
 
 
 def denoise(
-    points: DRPoints, config: DenoiseConfig | None = None, tables: SharedTables | None = None
+    points: DRPoints,
+    config: DenoiseConfig | None = None,
+    tables: SharedTables | None = None,
+    pixel_irradiance: torch.Tensor | None = None,
 ) -> DRPoints:
-    """Fill ``obs_denoised`` with the multi-view weighted average of each point.
+    """Fill ``obs_denoised`` with the multi-view fit of each point.
 
     Args:
         points: DRPoints with their camera views, ``obs_mixed`` set (mixed observations'
-            pixels are left out of every average) and, optionally, the noise flags.
+            pixels are left out of every fit) and, optionally, the noise flags.
         config: weights (defaults documented on :class:`DenoiseConfig`).
+        tables: the neighbourhood tables, shared with the other stages.
+        pixel_irradiance: ``(M,) float32`` the direct irradiance each observation's pixel
+            receives, over its point's (:func:`drprep_torch.stages.shadow_edges.pixel_irradiance`:
+            other than 1 where a hard shadow's edge crosses the pixel). None: 1 everywhere.
 
     Returns:
         A copy of ``points`` with ``obs_denoised: (M, 3) float32``. A highlight observation
@@ -84,24 +114,23 @@ def denoise(
         other surfaces its pixel covers, as a clean render of that pixel does.
     """
     config = config or DenoiseConfig()
-    tables = (tables or SharedTables())(points, config.neighbourhood)
-    # Noisy observations count less, highlights not at all, as neighbours.
-    weight = torch.ones(points.num_observations, device=points.device)
-    weight[points.obs_noisy] = config.noisy_weight
+    tables = (tables or SharedTables())(points)
+    # Grazing views count less, noisy observations as configured, highlights not at all.
+    weight = view_weight(points, config)
+    weight[points.obs_noisy] *= config.noisy_weight
     weight[points.obs_highlight > 0] = 0.0
-    # Direct irradiance (luminance of the sum over lights) of each point: the edge-stopping key.
-    log_irradiance = torch.log(luminance(points.irradiance.sum(dim=1)).clamp(min=1e-30))
-    if points.device.type == "cpu":
-        numerator, denominator = _weighted_average_kernel(
-            points, tables, config, weight, log_irradiance
-        )
-    else:
-        numerator, denominator = weighted_average_torch(
-            points, tables, config, weight, log_irradiance
-        )
-    value = (numerator / denominator.clamp(min=1e-300)[:, None]).float()
-    averaged = (denominator > 0)[points.obs_point] & (points.obs_highlight == 0)
-    denoised = torch.where(averaged[:, None], value[points.obs_point], points.obs_radiance)
+    # Direct irradiance (luminance of the sum over lights) of each point: the regressor.
+    irradiance = luminance(points.irradiance.sum(dim=1)).clamp(min=1e-30)
+    if pixel_irradiance is None:
+        pixel_irradiance = torch.ones(points.num_observations, device=points.device)
+    fit = irradiance_fit_kernel if points.device.type == "cpu" else irradiance_fit_torch
+    value, slope, total = fit(points, tables, config, weight, irradiance, pixel_irradiance)
+    point = points.obs_point
+    fitted = value[point]
+    # Moved along the line to the irradiance the observation's pixel receives.
+    fitted = fitted + slope[point] * (pixel_irradiance - 1.0)[:, None]
+    averaged = (total > 0)[point] & (points.obs_highlight == 0)
+    denoised = torch.where(averaged[:, None], fitted, points.obs_radiance)
     return points.replace(obs_denoised=denoised)
 
 
@@ -125,45 +154,90 @@ def view_weight(points: DRPoints, config: DenoiseConfig) -> torch.Tensor:
     return out
 
 
-def _weighted_average_kernel(points, tables, config, weight, log_irradiance):
+def irradiance_fit_kernel(points, tables, config, weight, irradiance, pixel_irradiance):
+    """:func:`irradiance_fit_torch` compiled (CPU): the same ``value, slope, total``."""
+
     def array(t: torch.Tensor, dtype=np.float32) -> np.ndarray:
         return np.ascontiguousarray(t.numpy(), dtype=dtype)
 
-    numerator, denominator = neighbour_kernels.weighted_average(
+    value, slope, total = neighbour_kernels.irradiance_fit(
         *tables.kernel_arguments(),
         array(points.normal),
-        array(log_irradiance),
+        array(irradiance, np.float64),
+        array(torch.log(irradiance.double()), np.float64),
+        array(pixel_irradiance),
         array(points.obs_radiance),
+        array(luminance(points.obs_radiance)),
         array(weight),
-        config.neighbourhood.window,
-        config.neighbourhood.max_neighbours,
+        *config.neighbourhood.kernel_bounds(),
         1.0 / config.distance_scale,
         1.0 / config.normal_angle_scale,
         1.0 / config.irradiance_scale,
+        float(config.irradiance_ridge),
     )
-    return torch.from_numpy(numerator), torch.from_numpy(denominator)
+    return torch.from_numpy(value), torch.from_numpy(slope), torch.from_numpy(total)
 
 
-def weighted_average_torch(points, tables, config, weight, log_irradiance):
-    """The weighted sums of :func:`denoise` in plain torch (any device), a block of points at
-    a time: ``numerator (N, 3) float64`` and ``denominator (N,) float64``; ``weight`` is the
-    per-observation factor (:func:`view_weight` times the noise flags' weight)."""
+def irradiance_fit_torch(points, tables, config, weight, irradiance, pixel_irradiance):
+    """The fit of :func:`denoise` in plain torch (any device), a block of points at a time.
+
+    Args:
+        weight: ``(M,)`` the per-observation factor (:func:`view_weight` times the noise
+            flags' weight). irradiance: ``(N,)`` each point's direct irradiance (luminance).
+        pixel_irradiance: ``(M,)`` each observation's pixel irradiance over its point's.
+
+    Returns:
+        ``value: (N, 3) float32`` (NaN without neighbours), ``slope: (N, 3) float32`` (the
+        change of the value per unit of relative irradiance, shrunk toward proportional) and
+        ``total: (N,) float64``, the sum of the weights.
+    """
     n, device = points.num_points, points.device
-    numerator = torch.zeros(n, 3, dtype=torch.float64, device=device)
-    denominator = torch.zeros(n, dtype=torch.float64, device=device)
+    value = torch.full((n, 3), float("nan"), device=device)
+    slope = torch.zeros(n, 3, device=device)
+    total = torch.zeros(n, dtype=torch.float64, device=device)
+    y_obs = luminance(points.obs_radiance)
     step = config.neighbourhood.chunk_points
     for first in range(0, n, step):
-        nb = gather(tables, config.neighbourhood, first, min(first + step, n))
+        stop = min(first + step, n)
+        nb = gather(tables, config.neighbourhood, first, stop)
         their = points.obs_point[nb.observation]
         cos_normal = (points.normal[their] * points.normal[nb.point]).sum(-1)
-        exponent = nb.distance / config.distance_scale
-        exponent = exponent + torch.arccos(cos_normal.clamp(-1, 1)) / config.normal_angle_scale
-        change = (log_irradiance[their] - log_irradiance[nb.point]).abs()
-        exponent = exponent + change / config.irradiance_scale
-        w = (torch.exp(-exponent.double()) * weight[nb.observation]).double()
-        numerator.index_add_(0, nb.point, points.obs_radiance[nb.observation].double() * w[:, None])
-        denominator.index_add_(0, nb.point, w)
-    return numerator, denominator
+        x = irradiance[their].double() * pixel_irradiance[nb.observation].double()
+        x = x / irradiance[nb.point].double()
+        exponent = nb.distance.double() / config.distance_scale
+        exponent += torch.arccos(cos_normal.clamp(-1, 1)).double() / config.normal_angle_scale
+        exponent += torch.log(x).abs() / config.irradiance_scale
+        w = torch.exp(-exponent) * weight[nb.observation].double()
+        row = nb.point - first
+        rgb = points.obs_radiance[nb.observation].double()
+        y = y_obs[nb.observation].double()
+
+        def per_point(values: torch.Tensor, row=row, stop=stop, first=first) -> torch.Tensor:
+            out = torch.zeros(stop - first, *values.shape[1:], dtype=torch.float64, device=device)
+            return out.index_add_(0, row, values)
+
+        sw = per_point(w)
+        safe = sw.clamp(min=1e-300)
+        mean_x, mean_y = per_point(w * x) / safe, per_point(w * y) / safe
+        ridge = config.irradiance_ridge
+        spread = (per_point(w * x * x) / safe - mean_x**2).clamp(min=0) + ridge
+        cov_y = per_point(w * x * y) / safe - mean_x * mean_y
+        fit = _within(cov_y / spread, mean_y / mean_x)
+        at_one = mean_y + fit * cov_y / spread * (1 - mean_x)
+        shrunk = _within((cov_y + ridge * mean_y) / spread, at_one)
+        mean_rgb = per_point(w[:, None] * rgb) / safe[:, None]
+        cov = per_point((w * x)[:, None] * rgb) / safe[:, None] - mean_x[:, None] * mean_rgb
+        fitted = mean_rgb + (fit * (1 - mean_x) / spread)[:, None] * cov
+        value[first:stop] = torch.where((sw > 0)[:, None], fitted, math.nan).float()
+        slope[first:stop] = ((shrunk / spread)[:, None] * (cov + ridge * mean_rgb)).float()
+        total[first:stop] = sw
+    return value, slope, total
+
+
+def _within(slope: torch.Tensor, most: torch.Tensor) -> torch.Tensor:
+    """The factor that brings ``slope`` into ``[0, most]`` (elementwise)."""
+    inside = (most / slope.where(slope > 0, 1.0)).clamp(max=1.0)
+    return torch.where((slope > 0) & (most > 0), inside, 0.0)
 
 
 def denoised_images(points: DRPoints) -> list[torch.Tensor]:
@@ -182,16 +256,23 @@ def observation_masks(points: DRPoints, camera: int) -> tuple[torch.Tensor, torc
 
 
 class Denoise:
-    """Transform: :func:`denoise` with a fixed configuration."""
+    """Transform: :func:`denoise` with a fixed configuration; given the scene, observations on
+    a hard shadow's edge are moved to their pixel's irradiance
+    (:func:`drprep_torch.stages.shadow_edges.pixel_irradiance`)."""
 
     def __init__(
-        self, config: DenoiseConfig | None = None, tables: SharedTables | None = None
+        self,
+        config: DenoiseConfig | None = None,
+        tables: SharedTables | None = None,
+        scene: Scene | None = None,
     ) -> None:
         self.config = config or DenoiseConfig()
         self.tables = tables
+        self.scene = scene
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return denoise(points, self.config, self.tables)
+        ratio = None if self.scene is None else pixel_irradiance(points, self.scene)
+        return denoise(points, self.config, self.tables, ratio)
 
     def __repr__(self) -> str:
         return f"Denoise({self.config})"

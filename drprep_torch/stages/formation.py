@@ -145,6 +145,7 @@ def form_points(
                 "area_samples": config.lighting.area_samples,
                 "penumbra_samples": config.lighting.penumbra_samples,
                 "penumbra_outline_samples": config.lighting.penumbra_outline_samples,
+                "partial_samples": config.lighting.partial_samples,
                 "cos_min": config.lighting.cos_min,
                 "seed": config.lighting.seed,
                 "chunk_rays": config.chunk_rays,
@@ -251,6 +252,21 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
             outline_samples=lighting.penumbra_outline_samples,
             geometry=geometry,
         )
+    partial = np.flatnonzero(((visibility > 0) & (visibility < 1)).any(axis=1))
+    if lighting.partial_samples and partial.size:
+        finer = dataclasses.replace(lighting, area_samples=lighting.partial_samples)
+        vis, irr = direct_illumination(
+            tracer,
+            position[partial],
+            normal[partial],
+            scene.lights,
+            finer,
+            stream=2 * len(scene.cameras) + k,
+            geometry=geometry,
+        )
+        # A point lit through a sliver that the finer grid misses keeps what found it.
+        seen = (vis > 0).any(axis=1)
+        visibility[partial[seen]], irradiance[partial[seen]] = vis[seen], irr[seen]
     timings["direct_light"] += time.perf_counter() - start
     lit = (visibility > 0).any(axis=1)
     pix = candidates[lit]

@@ -24,7 +24,6 @@ from . import pixel_kernels
 from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
 from .neighbourhoods import (
     MAX_FOOTPRINT_STRETCH,
-    NeighbourhoodConfig,
     NeighbourTables,
     SharedTables,
 )
@@ -77,7 +76,7 @@ def reconstruct_mixed(
         return points
     denoised = points.obs_denoised.clone()
     sub = subpixel_pattern(samples)  # (S, 2)
-    lookup = _OtherCameras.of(points, (tables or SharedTables())(points, NeighbourhoodConfig()))
+    lookup = _OtherCameras.of(points, (tables or SharedTables())(points))
     with RayTracer(scene) as tracer:
         for c, camera in enumerate(scene.cameras):
             index, _ = points.pixels_of(c)

@@ -43,16 +43,17 @@ def _gather(
     cam_height,
     position,
     object_id,
-    radius,
+    footprint,
     window,
     max_neighbours,
+    radius_footprints,
     out_obs,
     out_dist,
 ):
     """Fill ``out_*`` with point ``n``'s neighbours; returns how many (<= len(out_obs))."""
     count = 0
     px, py, pz = position[n, 0], position[n, 1], position[n, 2]
-    r = radius[n]
+    r = footprint[n] * radius_footprints
     obj = object_id[n]
     for k in range(offsets[n], offsets[n + 1]):
         if count >= max_neighbours:
@@ -113,10 +114,11 @@ def luminance_summary(
     cam_height,
     position,
     object_id,
-    radius,
+    footprint,
     luminance,
     window,
     max_neighbours,
+    radius_footprints,
     fence,
 ):
     """Per point, the robust summary of its neighbours' luminance: median, mean and IQR of the
@@ -135,8 +137,8 @@ def luminance_summary(
         dist = np.empty(slots, np.float32)
         count = _gather(
             n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
-            cam_offset, cam_width, cam_height, position, object_id, radius, window,
-            max_neighbours, nb, dist,
+            cam_offset, cam_width, cam_height, position, object_id, footprint, window,
+            max_neighbours, radius_footprints, nb, dist,
         )  # fmt: skip
         if count == 0:
             continue
@@ -163,8 +165,16 @@ def luminance_summary(
     return median, mean, good_iqr, good
 
 
+@numba.njit(**_NUMBA)
+def _within(slope, most):
+    """The factor that brings a slope into ``[0, most]``: 1 inside, else the bound over it."""
+    if slope <= 0.0 or most <= 0.0:
+        return 0.0
+    return min(1.0, most / slope)
+
+
 @numba.njit(parallel=True, **_NUMBA)
-def weighted_average(
+def irradiance_fit(
     offsets,
     visit,
     obs_camera,
@@ -178,40 +188,60 @@ def weighted_average(
     cam_height,
     position,
     object_id,
-    radius,
+    footprint,
     normal,
+    irradiance,
     log_irradiance,
+    obs_irradiance,
     radiance,
+    luminance,
     obs_factor,
     window,
     max_neighbours,
+    radius_footprints,
     inv_distance_scale,
     inv_normal_scale,
     inv_irradiance_scale,
+    ridge,
 ):
-    """Per point, the geometry-weighted sum of its neighbours' radiance and of the weights.
+    """Per point, the weighted least-squares line through its neighbours' radiance against
+    their irradiance relative to the point's, ``L = a + b x`` with ``x = E_q / E_n``, at
+    ``x = 1``. A neighbour's ``E_q`` is what its pixel receives: its point's irradiance times
+    ``obs_irradiance`` (other than 1 on a hard shadow's edge).
 
     A neighbour ``q``'s weight is ``obs_factor[q] * exp(-(d / s_d + theta_normal / s_n +
-    |log E_q - log E_n| / s_E))``, with ``d`` its distance over the radius and
-    ``theta_normal`` the angle between its normal and the point's; ``obs_factor`` carries
-    what depends on the neighbour alone (its view angle, its noise flags).
+    |log x| / s_E))``, with ``d`` its distance over the radius and ``theta_normal`` the angle
+    between its normal and the point's; ``obs_factor`` carries what depends on the neighbour
+    alone (its view angle, its noise flags). The slope is ``cov(x, L) / (var(x) + ridge)``,
+    kept physical: between 0 (radiance that ignores the direct light) and the proportional
+    line through the mean (no light without it). The bounds are taken on the luminance and
+    the three channels' slopes scaled alike, so every channel is the same combination of the
+    neighbours' radiance.
 
-    Returns ``numerator: (N, 3) float64`` and ``denominator: (N,) float64``.
+    Returns ``value: (N, 3) float32`` (NaN without neighbours); ``slope: (N, 3) float32``,
+    the change of the value per unit of ``x``, shrunk toward proportional,
+    ``(cov + ridge mean) / (var + ridge)``, within the same bounds at ``x = 1`` (to move the
+    value to another irradiance: ``value + slope (x - 1)``); and ``weight: (N,) float64``, the
+    sum of the weights.
     """
     n_points = offsets.shape[0] - 1
     slots = max_neighbours + (2 * window + 1) ** 2
-    numerator = np.zeros((n_points, 3), np.float64)
-    denominator = np.zeros(n_points, np.float64)
+    value = np.full((n_points, 3), np.nan, np.float32)
+    slope = np.zeros((n_points, 3), np.float32)
+    total = np.zeros(n_points, np.float64)
     for n in numba.prange(n_points):
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
         count = _gather(
             n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
-            cam_offset, cam_width, cam_height, position, object_id, radius, window,
-            max_neighbours, nb, dist,
+            cam_offset, cam_width, cam_height, position, object_id, footprint, window,
+            max_neighbours, radius_footprints, nb, dist,
         )  # fmt: skip
         nx, ny, nz = normal[n, 0], normal[n, 1], normal[n, 2]
-        total_r, total_g, total_b, total_w = 0.0, 0.0, 0.0, 0.0
+        own = irradiance[n]
+        sw = sx = sxx = sy = sxy = 0.0
+        sr = np.zeros(3)
+        sxr = np.zeros(3)
         for i in range(count):
             q = nb[i]
             factor = obs_factor[q]
@@ -219,19 +249,39 @@ def weighted_average(
                 continue
             p = obs_point[q]
             cos_normal = normal[p, 0] * nx + normal[p, 1] * ny + normal[p, 2] * nz
+            pixel = obs_irradiance[q]  # its pixel's irradiance over its point's
+            x = irradiance[p] * pixel / own
+            change = log_irradiance[p] - log_irradiance[n]
+            if pixel != 1.0:
+                change += math.log(max(pixel, 1e-30))
             exponent = dist[i] * inv_distance_scale
             exponent += math.acos(min(max(cos_normal, -1.0), 1.0)) * inv_normal_scale
-            exponent += abs(log_irradiance[p] - log_irradiance[n]) * inv_irradiance_scale
-            weight = math.exp(-exponent) * factor
-            total_r += weight * radiance[q, 0]
-            total_g += weight * radiance[q, 1]
-            total_b += weight * radiance[q, 2]
-            total_w += weight
-        numerator[n, 0] = total_r
-        numerator[n, 1] = total_g
-        numerator[n, 2] = total_b
-        denominator[n] = total_w
-    return numerator, denominator
+            exponent += abs(change) * inv_irradiance_scale
+            w = math.exp(-exponent) * factor
+            sw += w
+            sx += w * x
+            sxx += w * x * x
+            y = luminance[q]
+            sy += w * y
+            sxy += w * x * y
+            for k in range(3):
+                sr[k] += w * radiance[q, k]
+                sxr[k] += w * x * radiance[q, k]
+        total[n] = sw
+        if sw <= 0.0:
+            continue
+        mean_x, mean_y = sx / sw, sy / sw
+        spread = max(sxx / sw - mean_x * mean_x, 0.0) + ridge
+        cov_y = sxy / sw - mean_x * mean_y
+        fit = _within(cov_y / spread, mean_y / mean_x)
+        at_one = mean_y + fit * cov_y / spread * (1.0 - mean_x)
+        shrunk = _within((cov_y + ridge * mean_y) / spread, at_one)
+        for k in range(3):
+            mean_r = sr[k] / sw
+            cov = sxr[k] / sw - mean_x * mean_r
+            value[n, k] = mean_r + fit * cov / spread * (1.0 - mean_x)
+            slope[n, k] = shrunk * (cov + ridge * mean_r) / spread
+    return value, slope, total
 
 
 @numba.njit(parallel=True, **_NUMBA)

@@ -60,6 +60,11 @@ class NeighbourhoodConfig:
         chunk = self.chunk_points
         require(is_count(chunk) and chunk >= 1, "chunk_points", "an integer >= 1", chunk)
 
+    def kernel_bounds(self) -> tuple[int, int, float]:
+        """``window, max_neighbours, radius_footprints``, as the compiled kernels take them
+        after the tables."""
+        return self.window, self.max_neighbours, float(self.radius_footprints)
+
 
 def footprints(points: DRPoints) -> torch.Tensor:
     """``(M,) float32`` world size of a pixel at each observation (depth / f, widened for
@@ -133,8 +138,10 @@ class SharedTables:
     """Builds :class:`NeighbourTables` once for stages that leave what they read unchanged
     (noise detection, denoising and the mixed-pixel blend change flags and values only).
 
-    A stage calls ``tables(points, config)``; the tables are rebuilt whenever one of the
-    tensors they are made from is another object than last time, or the config differs.
+    A stage calls ``tables(points)``; the tables are rebuilt whenever one of the tensors they
+    are made from is another object than last time. They hold no stage's bounds (window,
+    radius, number of neighbours are the kernels' arguments), so stages with different
+    neighbourhoods share them.
     """
 
     _READ = ("obs_offsets", "obs_camera", "obs_pixel", "obs_mixed", "position", "normal",
@@ -144,13 +151,10 @@ class SharedTables:
         self._key: tuple | None = None
         self._tables: NeighbourTables | None = None
 
-    def __call__(self, points: DRPoints, config: NeighbourhoodConfig) -> NeighbourTables:
-        # Of the config, only the radius goes into the tables (the window and the bound on
-        # neighbours are the kernels' arguments), so stages with other bounds share them.
-        key = (config.radius_footprints, *(getattr(points, name) for name in self._READ))
-        same = self._key is not None and self._key[0] == key[0]
-        if not (same and all(a is b for a, b in zip(key[1:], self._key[1:], strict=True))):
-            self._key, self._tables = key, NeighbourTables.of(points, config)
+    def __call__(self, points: DRPoints) -> NeighbourTables:
+        key = tuple(getattr(points, name) for name in self._READ)
+        if self._key is None or not all(a is b for a, b in zip(key, self._key, strict=True)):
+            self._key, self._tables = key, NeighbourTables.of(points)
         return self._tables
 
 
@@ -175,10 +179,10 @@ class NeighbourTables:
     cam_height: torch.Tensor  # (C,) int64
     position: torch.Tensor  # (N, 3) float32
     object_id: torch.Tensor  # (N,) int32
-    radius: torch.Tensor  # (N,) float32, the neighbourhood's world radius
+    footprint: torch.Tensor  # (N,) float32, mean pixel footprint: the radius's unit
 
     @classmethod
-    def of(cls, points: DRPoints, config: NeighbourhoodConfig) -> NeighbourTables:
+    def of(cls, points: DRPoints) -> NeighbourTables:
         visit, mean_footprint = _visit_order(points)
         mapping, offset = observation_map(points)
         xy = points.obs_pixel.floor().int()
@@ -197,14 +201,15 @@ class NeighbourTables:
             cam_height=sizes[:, 1].contiguous(),
             position=points.position.contiguous(),
             object_id=points.object_id,
-            radius=config.radius_footprints * mean_footprint,
+            footprint=mean_footprint,
         )
 
     def kernel_arguments(self) -> tuple[np.ndarray, ...]:
         """The tables as numpy arrays, in the order the compiled kernels take them."""
         names = (
             "offsets", "visit", "obs_camera", "obs_x", "obs_y", "obs_point", "obs_usable",
-            "obs_map", "cam_offset", "cam_width", "cam_height", "position", "object_id", "radius",
+            "obs_map", "cam_offset", "cam_width", "cam_height", "position", "object_id",
+            "footprint",
         )  # fmt: skip
         return tuple(np.ascontiguousarray(getattr(self, name).cpu().numpy()) for name in names)
 
@@ -252,7 +257,8 @@ def gather(tables: NeighbourTables, config: NeighbourhoodConfig, first: int, sto
     their_point = tables.obs_point[neighbour]
     ok &= tables.object_id[their_point] == tables.object_id[point][:, None]
     offset = tables.position[their_point] - tables.position[point][:, None]
-    distance = torch.linalg.norm(offset, dim=-1) / tables.radius[point][:, None]
+    radius = tables.footprint[point] * config.radius_footprints
+    distance = torch.linalg.norm(offset, dim=-1) / radius[:, None]
     ok &= distance <= 1.0
     # A window is gathered while fewer than max_neighbours were found before it.
     found = ok.sum(dim=1)

@@ -122,8 +122,7 @@ def luminance_summary(
     median, mean, iqr, good = neighbour_kernels.luminance_summary(
         *tables.kernel_arguments(),
         np.ascontiguousarray(y_obs.numpy(), dtype=np.float32),
-        config.neighbourhood.window,
-        config.neighbourhood.max_neighbours,
+        *config.neighbourhood.kernel_bounds(),
         float(config.fence),
     )
     return tuple(torch.from_numpy(a) for a in (median, mean, iqr, good))
@@ -166,7 +165,7 @@ def detect_noise(
         tables: the neighbourhood tables, shared with the stages that follow.
     """
     config = config or NoiseConfig()
-    tables = (tables or SharedTables())(points, config.neighbourhood)
+    tables = (tables or SharedTables())(points)
     y_obs = luminance(points.obs_radiance)
     median, mean, good_iqr, good_count = luminance_summary(points, tables, config, y_obs)
     band = config.threshold * good_iqr + (mean - median).abs()

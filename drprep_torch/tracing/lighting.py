@@ -12,10 +12,13 @@ light, so the irradiance is the closed-form unoccluded irradiance
 the shadows (the "analytic direct illumination with stochastic shadows" ratio estimator of
 Heitz et al., 2018).
 
-Unlit points next to lit ones are sampled again by point formation, with extra samples along
-the light's outline (``outline_samples``), where a sliver of visible light always lies; for
-those points the weighted fraction mixes area and outline samples, a slight bias accepted on
-the edge of a shadow.
+Point formation samples two kinds of points again. Unlit points next to lit ones get extra
+samples along the light's outline (``outline_samples``), where a sliver of visible light always
+lies; for those points the weighted fraction mixes area and outline samples, a slight bias
+accepted on the edge of a shadow. Partly shadowed points get a finer grid
+(``partial_samples``): 16 samples give their irradiance in steps of 1/16, noise that the
+denoiser, which compares neighbours by their irradiance, would otherwise carry into every
+penumbra.
 
 A sample counts only where it passes the paper's rules: the cosine between the receiver's normal
 (turned toward its camera) and the light direction exceeds ``cos_min`` (grazing light excluded,
@@ -54,6 +57,10 @@ class LightSamplingConfig:
         penumbra_outline_samples: samples along the light's outline in that second pass; a
             sliver of visible light always touches the outline (unless a gap between two
             occluders lets it through the middle).
+        partial_samples: area samples for points that the passes above find partly
+            shadowed by an area light (a perfect square; 0 keeps their estimate), taken where
+            they find light. Their irradiance is the denoiser's regressor, and 64 samples take
+            its error in a penumbra from ~6 % to ~2 %.
         cos_min: the paper's grazing cut-off: a light direction counts only where
             ``cos(normal, light) > cos_min`` (0.01 in the paper).
         seed: seed of the jitter, so two runs give the same bits.
@@ -62,11 +69,12 @@ class LightSamplingConfig:
     area_samples: int = 16
     penumbra_samples: int = 16
     penumbra_outline_samples: int = 32
+    partial_samples: int = 64
     cos_min: float = 0.01
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name, least in (("area_samples", 1), ("penumbra_samples", 0)):
+        for name, least in (("area_samples", 1), ("penumbra_samples", 0), ("partial_samples", 0)):
             value = getattr(self, name)
             square = is_count(value) and value >= least and math.isqrt(value) ** 2 == value
             require(square, name, f"a perfect square >= {least}", value)
