@@ -1,4 +1,5 @@
-"""Shared fixtures: the shipped Cornell box, a seeded RNG and Mitsuba (llvm variant)."""
+"""Shared fixtures: the shipped Cornell box and still life, a seeded RNG and Mitsuba (llvm
+variant)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import drprep_torch
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL_BOX = ROOT / "configs" / "cornell_box.yaml"
+STILL_LIFE = ROOT / "configs" / "still_life.yaml"
 
 
 @pytest.fixture
@@ -27,6 +29,16 @@ def cornell_scene() -> drprep_torch.Scene:
 @pytest.fixture(scope="session")
 def cornell_points(cornell_scene) -> drprep_torch.DRPoints:
     return drprep_torch.preprocess(cornell_scene, progress=False)
+
+
+@pytest.fixture(scope="session")
+def still_life_scene() -> drprep_torch.Scene:
+    return drprep_torch.load_scene(STILL_LIFE)
+
+
+@pytest.fixture(scope="session")
+def still_life_points(still_life_scene) -> drprep_torch.DRPoints:
+    return drprep_torch.preprocess(still_life_scene, progress=False)
 
 
 @pytest.fixture(scope="session")

@@ -160,20 +160,7 @@ REGIONS = ("floor", "back_wall", "green_wall", "red_wall")
 @pytest.fixture(scope="module")
 def cornell_regions(cornell_scene, cornell_points):
     """Per camera and wall: region statistics of the denoised, noisy and reference pixels."""
-    images = denoised_images(cornell_points)
-    rows = {}
-    for c, camera in enumerate(cornell_scene.cameras):
-        view = cornell_points.views[c]
-        reference = torch.from_numpy(read_exr(camera.reference))
-        noisy = view.radiance
-        for region in REGIONS:
-            mask = view.direct & (view.object_id == cornell_scene.object_names.index(region))
-            rows[camera.name, region] = (
-                region_statistics(images[c][mask], reference[mask]),
-                region_statistics(noisy[mask], reference[mask]),
-                region_statistics(reference[mask]),
-            )
-    return rows
+    return _regions(cornell_scene, cornell_points, REGIONS)
 
 
 def test_cornell_box_denoised_walls_keep_the_reference_mean_noise_level_and_colour(
@@ -188,3 +175,79 @@ def test_cornell_box_denoised_walls_keep_the_reference_mean_noise_level_and_colo
         assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
         assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
         assert got["relmse"] * 4 < noisy["relmse"], where
+
+
+@pytest.fixture(scope="module")
+def box_regions(cornell_scene, cornell_points):
+    return _regions(cornell_scene, cornell_points, ("short_box", "tall_box"))
+
+
+def _regions(scene, points, names):
+    """``{(camera, object): (denoised, noisy, reference statistics)}`` over the direct-lit
+    pixels of each named object, where a camera sees at least 100 of them."""
+    images = denoised_images(points)
+    rows = {}
+    for c, camera in enumerate(scene.cameras):
+        view = points.views[c]
+        reference = torch.from_numpy(read_exr(camera.reference))
+        for name in names:
+            mask = view.direct & (view.object_id == scene.object_names.index(name))
+            if mask.sum() >= 100:
+                rows[camera.name, name] = (
+                    region_statistics(images[c][mask], reference[mask]),
+                    region_statistics(view.radiance[mask], reference[mask]),
+                    region_statistics(reference[mask]),
+                )
+    return rows
+
+
+def test_cornell_box_denoised_boxes_keep_the_reference_mean_noise_level_and_colour(box_regions):
+    """The boxes are small and seen edge-on: a larger share of their pixels is mixed, blended
+    from sub-pixel rays, so their mean is held to 2 %."""
+    assert len(box_regions) >= 5
+    for (camera, region), (got, noisy, ref) in box_regions.items():
+        where = f"{camera}/{region}"
+        assert abs(got["mean"] / ref["mean"] - 1) < 0.02, where
+        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
+        assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
+        assert got["relmse"] * 4 < noisy["relmse"], where
+
+
+def test_still_life_denoised_floor_and_wall_keep_the_reference_mean_and_colour(
+    still_life_scene, still_life_points
+):
+    rows = _regions(still_life_scene, still_life_points, ("floor", "wall"))
+    assert len(rows) == 8
+    for (camera, region), (got, noisy, ref) in rows.items():
+        where = f"{camera}/{region}"
+        assert abs(got["mean"] / ref["mean"] - 1) < 0.005, where
+        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
+        assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
+        assert got["relmse"] * 10 < noisy["relmse"], where
+
+
+@pytest.mark.parametrize("fixture", ["cornell", "still_life"])
+def test_no_object_is_worse_than_its_noisy_input_on_any_camera(request, fixture):
+    scene = request.getfixturevalue(f"{fixture}_scene")
+    points = request.getfixturevalue(f"{fixture}_points")
+    for (camera, name), (got, noisy, _) in _regions(scene, points, scene.object_names).items():
+        assert got["relmse"] < noisy["relmse"], f"{camera}/{name}"
+
+
+@pytest.mark.parametrize("fixture", ["cornell", "still_life"])
+def test_denoised_direct_pixels_are_closer_to_the_reference_than_open_image_denoise(
+    request, fixture
+):
+    """Intel Open Image Denoise (HDR, colour only) on the same noisy images, the same pixels:
+    the median over cameras of the direct-lit pixels' relMSE is lower."""
+    pyoidn = pytest.importorskip("pyoidn")
+    scene = request.getfixturevalue(f"{fixture}_scene")
+    points = request.getfixturevalue(f"{fixture}_points")
+    ours, theirs = [], []
+    for c, (camera, image) in enumerate(zip(scene.cameras, denoised_images(points), strict=True)):
+        reference = torch.from_numpy(read_exr(camera.reference))
+        direct = points.views[c].direct
+        oidn = torch.from_numpy(pyoidn.denoise(scene.images[c], hdr=True))
+        ours.append(region_statistics(image[direct], reference[direct])["relmse"])
+        theirs.append(region_statistics(oidn[direct], reference[direct])["relmse"])
+    assert np.median(ours) < np.median(theirs), (ours, theirs)

@@ -122,9 +122,11 @@ def test_nine_in_ten_real_highlights_of_a_glossy_sphere_are_flagged():
     assert not (flagged & floor).any()  # the diffuse floor has none
 
 
-def test_an_all_diffuse_scene_has_almost_no_highlights(cornell_points):
-    flagged = (cornell_points.obs_highlight > 0).sum()
-    assert flagged / cornell_points.num_observations <= 2e-4
+@pytest.mark.parametrize("fixture", ["cornell_points", "still_life_points"])
+def test_an_all_diffuse_scene_has_almost_no_highlights(request, fixture):
+    points = request.getfixturevalue(fixture)
+    flagged = (points.obs_highlight > 0).sum()
+    assert flagged / points.num_observations <= 2e-4
 
 
 def test_a_firefly_in_a_mirror_cone_is_noise_not_a_highlight(cornell_scene, cornell_points):

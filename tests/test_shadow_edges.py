@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from drprep_torch import form_points, load_scene, preprocess
+from drprep_torch import form_points, load_scene
 from drprep_torch.colour import luminance
 from drprep_torch.imageio import read_exr, write_exr
 from drprep_torch.region_stats import region_statistics
@@ -17,7 +17,6 @@ from drprep_torch.stages.shadow_edges import hard_lights, pixel_irradiance, shad
 from drprep_torch.tracing.lighting import LightSamplingConfig, direct_illumination
 from drprep_torch.tracing.raytracing import RayTracer
 
-from .conftest import ROOT
 from .scenes import look_at, quad, write_scene
 
 ALBEDO = 0.6
@@ -136,11 +135,11 @@ def test_denoised_edge_pixels_keep_their_partial_light(blocker):
         assert before.median() > 3 * error.median()
 
 
-@pytest.mark.slow
-def test_hard_shadow_edges_of_a_mitsuba_render_are_denoised_to_its_reference():
+def test_hard_shadow_edges_of_a_mitsuba_render_are_denoised_to_its_reference(
+    still_life_scene, still_life_points
+):
     """The still life: a point light's shadows on the floor, 8 spp against 1024 spp."""
-    scene = load_scene(ROOT / "configs" / "still_life.yaml")
-    points = preprocess(scene, progress=False)
+    scene, points = still_life_scene, still_life_points
     for c, camera in enumerate(scene.cameras):
         reference = torch.from_numpy(read_exr(camera.reference))
         noisy = torch.from_numpy(scene.images[c])
