@@ -17,6 +17,7 @@ from .scene import AreaLight, DirectionalLight, PointLight, Scene, SceneObject, 
 from .stages.denoising import Denoise, DenoiseConfig, denoise, denoised_images
 from .stages.formation import FormationConfig, FormPoints, form_points
 from .stages.mixed_pixels import DetectMixedPixels, MixedPixelConfig, detect_mixed
+from .stages.mixed_reconstruction import ReconstructMixed
 from .stages.neighbourhoods import NeighbourhoodConfig
 from .stages.noise import DetectNoise, NoiseConfig, detect_noise
 from .stages.selection import Select, SelectionConfig, select
@@ -54,6 +55,7 @@ __all__ = [
     "PointLight",
     "PreprocessConfig",
     "RayTracer",
+    "ReconstructMixed",
     "ReselectOnPlateau",
     "Reselection",
     "SampleWeights",

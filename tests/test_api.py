@@ -1,5 +1,7 @@
 """The public names a user imports: removing one is a breaking change, so it is pinned."""
 
+import torch
+
 import drprep_torch
 
 PUBLIC = {
@@ -26,6 +28,7 @@ PUBLIC = {
     "PointLight",
     "PreprocessConfig",
     "RayTracer",
+    "ReconstructMixed",
     "ReselectOnPlateau",
     "Reselection",
     "SampleWeights",
@@ -58,3 +61,16 @@ def test_input_error_is_a_value_error_naming_file_and_field():
     error = drprep_torch.InputError("scene.yaml", "lights", "no lights")
     assert isinstance(error, ValueError)
     assert str(error) == "scene.yaml: lights: no lights"
+
+
+def test_the_stages_composed_by_hand_give_what_preprocess_gives(cornell_scene, cornell_points):
+    scene = cornell_scene
+    points = drprep_torch.FormPoints(progress=False)(scene)
+    for stage in (
+        drprep_torch.DetectMixedPixels(),
+        drprep_torch.DetectNoise(scene.lights),
+        drprep_torch.Denoise(scene=scene),
+        drprep_torch.ReconstructMixed(scene),
+    ):
+        points = stage(points)
+    assert torch.equal(points.obs_denoised, cornell_points.obs_denoised)

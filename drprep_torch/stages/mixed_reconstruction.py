@@ -189,6 +189,9 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed,
     view = points.views[c]
     # Pixels without an observation have no obs_mixed flag: the geometric test decides there.
     mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed_config))
+    # A pixel shows its observation's point, which at a crease seen edge-on may lie on the
+    # other face than the pixel's centre ray: the face test reads the point's normal there.
+    shown = points.paint(c, points.normal[points.obs_point], view.normal.clone())
     radiance = np.zeros((len(scene.lights), 3))
     two_sided = np.zeros(len(scene.lights), bool)
     for i, light in enumerate(scene.lights):
@@ -204,7 +207,7 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed,
         np.ascontiguousarray(observed.numpy(), np.float32),
         view.object_id.numpy(),
         view.valid.numpy(),
-        np.ascontiguousarray(view.normal.numpy(), np.float32),
+        np.ascontiguousarray(shown.numpy(), np.float32),
         np.ascontiguousarray(image.numpy(), np.float32),
         mixed_image.numpy(),
         radiance,
