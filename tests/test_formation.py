@@ -125,6 +125,35 @@ def test_direct_mask_agrees_with_mitsuba_ray_queries(mi, cornell_scene, cornell_
 
 
 @pytest.mark.mitsuba
+@pytest.mark.slow
+def test_partly_shadowed_points_see_the_share_of_the_light_mitsuba_sees(
+    mi, cornell_scene, cornell_points
+):
+    """In a penumbra the visible share of the light, counted by Mitsuba's ray tests with 1024
+    samples a pixel, against each pixel's own point: the finer second pass (64 samples) about
+    halves the error of the first pass's 16 (0.034 against 0.066 on camera 0)."""
+    mscene = _mitsuba_scene(mi, cornell_scene)
+    shadows = _mitsuba_scene(mi, cornell_scene, with_lights=False)
+    camera = cornell_scene.cameras[0]
+    _, fraction = _mitsuba_direct_mask(mi, mscene, shadows, camera, cornell_scene.lights[0])
+    coarse_config = FormationConfig(lighting=LightSamplingConfig(partial_samples=0))
+    coarse = form_points(cornell_scene, coarse_config, progress=False)
+    errors = {}
+    for name, points in (("fine", cornell_points), ("coarse", coarse)):
+        owner = points.views[0].point.numpy()
+        own = ~_held_through_other_camera(points, points.views[0], camera) & (owner >= 0)
+        penumbra = own & (fraction > 0.05) & (fraction < 0.95)
+        ours = points.light_visibility.numpy()[owner[penumbra], 0]
+        errors[name] = np.abs(ours - fraction[penumbra])
+    assert len(errors["fine"]) > 1000
+    # Mitsuba's own 1024 random samples are off by ~0.012 on average.
+    assert errors["fine"].mean() < 0.045, errors["fine"].mean()
+    assert errors["fine"].mean() < 0.6 * errors["coarse"].mean(), {
+        k: v.mean() for k, v in errors.items()
+    }
+
+
+@pytest.mark.mitsuba
 def test_every_observation_retraced_hits_its_own_point(mi, cornell_scene, cornell_points):
     """Mitsuba traces each observation's camera ray through its pixel coordinates."""
     mscene = _mitsuba_scene(mi, cornell_scene)

@@ -12,11 +12,12 @@ neighbours' radiance against their direct irradiance relative to the point's,
 ``rho / pi (E_direct + E_indirect)``: where the albedo and the indirect light vary slowly, the
 radiance is a straight line in the direct irradiance, which the lighting stage computes without
 image noise. The line follows light fall-off and penumbrae that a mean blurs, so a wider
-neighbourhood can be averaged without bias. The fitted value is a linear combination of the
-neighbours' radiance with coefficients that depend on geometry and irradiance only, the same for
-the three channels, so the mean colour is kept; where the line's value leaves the range of the
-neighbours' luminance (a fit on little spread), the mean is taken. Radiance is unbounded:
-nothing is clipped.
+neighbourhood can be averaged without bias. The slope is kept physical, between a radiance
+that ignores the direct light and one proportional to it. The fitted value is a linear
+combination of the neighbours' radiance with coefficients that depend on geometry and
+irradiance only, the same for the three channels, so the mean colour is kept. An observation
+whose pixel a hard shadow's edge crosses reads the line at its pixel's irradiance
+(:mod:`drprep_torch.stages.shadow_edges`). Radiance is unbounded: nothing is clipped.
 """
 
 from __future__ import annotations

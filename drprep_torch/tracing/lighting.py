@@ -17,8 +17,7 @@ samples along the light's outline (``outline_samples``), where a sliver of visib
 lies; for those points the weighted fraction mixes area and outline samples, a slight bias
 accepted on the edge of a shadow. Partly shadowed points get a finer grid
 (``partial_samples``): 16 samples give their irradiance in steps of 1/16, noise that the
-denoiser, which compares neighbours by their irradiance, would otherwise carry into every
-penumbra.
+denoiser, which fits radiance against irradiance, would otherwise carry into every penumbra.
 
 A sample counts only where it passes the paper's rules: the cosine between the receiver's normal
 (turned toward its camera) and the light direction exceeds ``cos_min`` (grazing light excluded,
