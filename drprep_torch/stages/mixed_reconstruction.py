@@ -191,7 +191,9 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed,
     mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed_config))
     # A pixel shows its observation's point, which at a crease seen edge-on may lie on the
     # other face than the pixel's centre ray: the face test reads the point's normal there.
-    shown = points.paint(c, points.normal[points.obs_point], view.normal.clone())
+    index, pixel = points.pixels_of(c)
+    shown = view.normal.clone()
+    shown.view(-1, 3)[pixel] = points.normal[points.obs_point[index]]
     radiance = np.zeros((len(scene.lights), 3))
     two_sided = np.zeros(len(scene.lights), bool)
     for i, light in enumerate(scene.lights):
