@@ -128,8 +128,10 @@ def denoise(
     value, slope, total = fit(points, tables, config, weight, irradiance, pixel_irradiance)
     point = points.obs_point
     fitted = value[point]
-    # Moved along the line to the irradiance the observation's pixel receives.
-    fitted = fitted + slope[point] * (pixel_irradiance - 1.0)[:, None]
+    # Moved along the line to the irradiance the observation's pixel receives (a few).
+    moved = torch.nonzero(pixel_irradiance != 1.0).squeeze(1)
+    shift = (pixel_irradiance[moved] - 1.0)[:, None]
+    fitted[moved] += slope[point[moved]] * shift
     averaged = (total > 0)[point] & (points.obs_highlight == 0)
     denoised = torch.where(averaged[:, None], fitted, points.obs_radiance)
     return points.replace(obs_denoised=denoised)

@@ -68,10 +68,12 @@ def pixel_irradiance(
     pixel the mixed-pixel stage blends from its surfaces, and points without camera views
     keep 1.
     """
-    ratio = torch.ones(points.num_observations)
     lights = hard_lights(scene)
     if not lights or not points.views:
-        return ratio
+        return torch.ones(points.num_observations, device=points.device)
+    if points.device.type != "cpu":  # Embree traces on the CPU
+        return pixel_irradiance(points.to("cpu"), scene, samples, lighting).to(points.device)
+    ratio = torch.ones(points.num_observations)
     lighting = lighting or LightSamplingConfig()
     subset = [scene.lights[i] for i in lights]
     total = luminance(points.irradiance.sum(dim=1).double()).numpy()
