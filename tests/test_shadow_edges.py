@@ -111,11 +111,9 @@ def test_pixel_irradiance_is_the_lit_share_of_the_pixel(blocker):
         assert moved.sum() > 20
         index, rows, cols = index[moved], rows[moved].numpy(), cols[moved].numpy()
         whole = floor[rows, cols] == 1
-        point = points.obs_point[index].numpy()
-        point_lit = points.light_visibility[point, 0].numpy() > 0
-        # A pixel whose point is lit: ratio = lit share; one whose point is dark has no point.
-        expected = lit[rows, cols]
-        errors.append((ratio[index].numpy() - expected)[whole & point_lit])
+        # With one light every point is lit by it, so the ratio is the pixel's lit share.
+        assert (points.light_visibility[points.obs_point[index], 0] > 0).all()
+        errors.append((ratio[index].numpy() - lit[rows, cols])[whole])
     errors = np.concatenate(errors)
     assert np.abs(errors).mean() < 0.04 and np.abs(errors).max() < 0.2, np.abs(errors).max()
 
