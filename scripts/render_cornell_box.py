@@ -96,23 +96,9 @@ def build_render_scene(
         "emitter": {"type": "area", "radiance": light["emitter"]["radiance"]},
     }
     for name, (origin, target) in (cameras or CAMERAS).items():
-        scene[name] = {
-            "type": "perspective",
-            "fov": FOV_Y,
-            "fov_axis": "y",
-            "near_clip": 0.001,
-            "far_clip": 100.0,
-            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=[0, 1, 0]),
-            "film": {
-                "type": "hdrfilm",
-                "width": size,
-                "height": size,
-                "pixel_format": "rgb",
-                "component_format": "float32",
-                "rfilter": {"type": "box"},
-            },
-            "sampler": {"type": "independent"},
-        }
+        scene[name] = perspective_sensor(
+            mi, origin, target, size, FOV_Y, near_clip=0.001, far_clip=100.0
+        )
     if integrator == "path":
         scene["integrator"] = {"type": "path", "max_depth": 8}
     else:
@@ -195,6 +181,55 @@ def render(mi, scene, sensor: int, spp: int, seed: int, batch: int = 64) -> np.n
     return (total / spp).astype(np.float32)
 
 
+def perspective_sensor(mi, origin, target, size: int, fov_y: float, **extra) -> dict:
+    """A Mitsuba perspective sensor looking from ``origin`` at ``target`` (+y up): a square
+    float32 RGB film with a box pixel filter, the vertical field of view ``fov_y`` degrees;
+    ``extra`` adds sensor parameters (clip planes)."""
+    return {
+        "type": "perspective",
+        "fov": fov_y,
+        "fov_axis": "y",
+        **extra,
+        "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=[0, 1, 0]),
+        "film": {
+            "type": "hdrfilm",
+            "width": size,
+            "height": size,
+            "pixel_format": "rgb",
+            "component_format": "float32",
+            "rfilter": {"type": "box"},
+        },
+        "sampler": {"type": "independent"},
+    }
+
+
+def render_views(
+    mi, scene, names, name: str, spp: int, reference_spp: int, seed: int, fov_y: float
+) -> list[dict]:
+    """Render every sensor of ``scene`` (``names``, in sensor order) into ``data/<name>/``: a
+    noisy image at ``spp`` and a half-float reference at ``reference_spp``, seeded by
+    ``seed`` and the sensor's index. Returns the scene YAML's camera entries."""
+    data = ROOT / "data" / name
+    cameras = []
+    for index, cam_name in enumerate(names):
+        noisy = render(mi, scene, index, spp, seed + index)
+        reference = render(mi, scene, index, reference_spp, seed + 100 + index)
+        write_exr(data / "images" / f"{cam_name}.exr", noisy)
+        write_exr(data / "reference" / f"{cam_name}.exr", reference, half=True)
+        to_world = np.array(scene.sensors()[index].world_transform().matrix, dtype=np.float64)
+        cameras.append(
+            {
+                "name": cam_name,
+                "image": f"../data/{name}/images/{cam_name}.exr",
+                "reference": f"../data/{name}/reference/{cam_name}.exr",
+                "to_world": [[round(float(v), 7) for v in row] for row in to_world.reshape(4, 4)],
+                "fov_y": fov_y,
+            }
+        )
+        print(f"{cam_name}: noisy {spp} spp, reference {reference_spp} spp")
+    return cameras
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--integrator", choices=["path", "direct"], default="path")
@@ -231,24 +266,7 @@ def main() -> None:
             }
     scene = mi.load_dict(build_render_scene(mi, box, meshes_dir, args.integrator, args.size))
 
-    cameras = []
-    for index, (cam_name, _) in enumerate(CAMERAS.items()):
-        noisy = render(mi, scene, index, args.spp, args.seed + index)
-        reference = render(mi, scene, index, args.ref_spp, args.seed + 100 + index)
-        write_exr(data_dir / "images" / f"{cam_name}.exr", noisy)
-        write_exr(data_dir / "reference" / f"{cam_name}.exr", reference, half=True)
-        to_world = np.array(scene.sensors()[index].world_transform().matrix, dtype=np.float64)
-        to_world = to_world.reshape(4, 4)
-        cameras.append(
-            {
-                "name": cam_name,
-                "image": f"../data/{name}/images/{cam_name}.exr",
-                "reference": f"../data/{name}/reference/{cam_name}.exr",
-                "to_world": [[round(float(v), 7) for v in row] for row in to_world],
-                "fov_y": FOV_Y,
-            }
-        )
-        print(f"{cam_name}: noisy {args.spp} spp, reference {args.ref_spp} spp")
+    cameras = render_views(mi, scene, CAMERAS, name, args.spp, args.ref_spp, args.seed, FOV_Y)
 
     radiance = [float(v) for v in box[LIGHT_KEY]["emitter"]["radiance"]["value"]]
     config = {

@@ -24,9 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from render_cornell_box import render  # noqa: E402
+from render_cornell_box import perspective_sensor, render_views  # noqa: E402
 
-from drprep_torch.imageio import write_exr  # noqa: E402
 from drprep_torch.training.mitsuba_render import import_mitsuba  # noqa: E402
 
 SIZE, SPP, REFERENCE_SPP, FOV_Y = 128, 8, 1024, 40.0
@@ -82,33 +81,9 @@ def main() -> None:
                  "intensity": rgb(BULB["intensity"])},
     }  # fmt: skip
     for name, origin in CAMERAS.items():
-        scene[name] = {
-            "type": "perspective",
-            "fov": FOV_Y,
-            "fov_axis": "y",
-            "to_world": mi.ScalarTransform4f().look_at(
-                origin=origin, target=[0, 0, 0], up=[0, 1, 0]
-            ),
-            "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE, "rfilter": {"type": "box"},
-                     "pixel_format": "rgb", "component_format": "float32"},
-            "sampler": {"type": "independent"},
-        }  # fmt: skip
+        scene[name] = perspective_sensor(mi, origin, [0, 0, 0], SIZE, FOV_Y)
     loaded = mi.load_dict(scene)
-    cameras = []
-    for index, name in enumerate(CAMERAS):
-        write_exr(data / "images" / f"{name}.exr", render(mi, loaded, index, SPP, index))
-        reference = render(mi, loaded, index, REFERENCE_SPP, 100 + index)
-        write_exr(data / "reference" / f"{name}.exr", reference, half=True)
-        to_world = np.array(loaded.sensors()[index].world_transform().matrix).reshape(4, 4)
-        cameras.append(
-            {
-                "name": name,
-                "image": f"../data/glossy_sphere/images/{name}.exr",
-                "reference": f"../data/glossy_sphere/reference/{name}.exr",
-                "to_world": [[round(float(v), 7) for v in row] for row in to_world],
-                "fov_y": FOV_Y,
-            }
-        )
+    cameras = render_views(mi, loaded, CAMERAS, "glossy_sphere", SPP, REFERENCE_SPP, 0, FOV_Y)
     config = {
         "luminance_scale": 1.0,
         "objects": [

@@ -168,18 +168,25 @@ def test_cornell_box_denoised_walls_keep_the_reference_mean_noise_level_and_colo
 ):
     """Against Mitsuba's 1024 spp references (the paper's step 5 acceptance): mean within 0.5 %,
     RMSE within 15 % of the reference's, CIE xy within 5e-4, relMSE 4x lower than the input's."""
-    for (camera, region), (got, noisy, ref) in cornell_regions.items():
-        where = f"{camera}/{region}"
-        assert got["pixels"] > 1000, where
-        assert abs(got["mean"] / ref["mean"] - 1) < 0.005, where
-        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
-        assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
-        assert got["relmse"] * 4 < noisy["relmse"], where
+    assert len(cornell_regions) == 3 * len(REGIONS)
+    assert all(got["pixels"] > 1000 for got, _, _ in cornell_regions.values())
+    _assert_like_the_reference(cornell_regions, mean_within=0.005, relmse_below=4)
 
 
 @pytest.fixture(scope="module")
 def box_regions(cornell_scene, cornell_points):
     return _regions(cornell_scene, cornell_points, ("short_box", "tall_box"))
+
+
+def _assert_like_the_reference(rows, mean_within: float, relmse_below: float) -> None:
+    """Every region of :func:`_regions`: mean within ``mean_within`` of the reference's, RMSE
+    within 15 %, CIE xy within 5e-4, relMSE ``relmse_below`` times lower than the input's."""
+    for (camera, region), (got, noisy, ref) in rows.items():
+        where = f"{camera}/{region}"
+        assert abs(got["mean"] / ref["mean"] - 1) < mean_within, where
+        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
+        assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
+        assert got["relmse"] * relmse_below < noisy["relmse"], where
 
 
 def _regions(scene, points, names):
@@ -205,12 +212,7 @@ def test_cornell_box_denoised_boxes_keep_the_reference_mean_noise_level_and_colo
     """The boxes are small and seen edge-on: a larger share of their pixels is mixed, blended
     from sub-pixel rays, so their mean is held to 2 %."""
     assert len(box_regions) >= 5
-    for (camera, region), (got, noisy, ref) in box_regions.items():
-        where = f"{camera}/{region}"
-        assert abs(got["mean"] / ref["mean"] - 1) < 0.02, where
-        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
-        assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
-        assert got["relmse"] * 4 < noisy["relmse"], where
+    _assert_like_the_reference(box_regions, mean_within=0.02, relmse_below=4)
 
 
 def test_still_life_denoised_floor_and_wall_keep_the_reference_mean_and_colour(
@@ -218,12 +220,7 @@ def test_still_life_denoised_floor_and_wall_keep_the_reference_mean_and_colour(
 ):
     rows = _regions(still_life_scene, still_life_points, ("floor", "wall"))
     assert len(rows) == 8
-    for (camera, region), (got, noisy, ref) in rows.items():
-        where = f"{camera}/{region}"
-        assert abs(got["mean"] / ref["mean"] - 1) < 0.005, where
-        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
-        assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
-        assert got["relmse"] * 10 < noisy["relmse"], where
+    _assert_like_the_reference(rows, mean_within=0.005, relmse_below=10)
 
 
 @pytest.mark.parametrize("fixture", ["cornell", "still_life"])
