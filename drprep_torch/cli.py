@@ -8,6 +8,9 @@ naming the file and the field, with exit status 2, before any ray is traced. ``-
 only a previous drprep output (:mod:`drprep_torch.output_folder`); the new one is written under
 a temporary name and renamed only when complete. SIGINT and SIGTERM remove the temporary folder
 and exit with 130 and 143, without a traceback.
+
+The pipeline's modules (torch, numba, Embree) are imported only once a command runs, so
+``--help``, ``--version`` and option errors answer at once.
 """
 
 from __future__ import annotations
@@ -23,19 +26,13 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import InputError, resolved, shown
-from .imageio import write_exr, write_mask_png
-from .importers.yaml_scene import load_scene
-from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
-from .pipeline import PreprocessConfig, preprocess
-from .progress import progress_bar
-from .report import build_report, camera_regions, check_report, format_report, write_report
-from .stages.denoising import observation_masks
-from .stages.formation import FormationConfig
-from .stages.selection import SelectionConfig, selected_mask
-from .tracing.lighting import LightSamplingConfig
-from .tracing.raytracing import DEFAULT_CHUNK_RAYS
+from .tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig
+
+if TYPE_CHECKING:
+    from .pipeline import PreprocessConfig
 
 POINTS_FILE = "points.safetensors"
 _STARTED = time.perf_counter()
@@ -49,14 +46,16 @@ def run_preprocess(
     config: PreprocessConfig | None = None,
     progress: bool | None = None,
     keep_views: bool = False,
-    images: str | None = None,
-    references: str | None = None,
+    images: str | list[str] | None = None,
+    references: str | list[str] | None = None,
+    defines: dict[str, str] | None = None,
 ) -> dict:
     """Load a scene, preprocess it and write ``out/`` (points, masks, report).
 
     ``keep_views`` also saves every camera's per-pixel buffers in the points file (needed to
-    run the multi-view stages again from the file; the Dataset needs none). ``images`` and
-    ``references`` are the image patterns of a Mitsuba XML scene (:func:`load_scene`).
+    run the multi-view stages again from the file; the Dataset, the selection and the
+    reselection hook need none). ``images``, ``references`` and ``defines`` are those of a
+    Mitsuba XML scene (:func:`~drprep_torch.load_scene`).
 
     ``out`` is checked against the scene's inputs before any ray is traced, and temporaries
     that killed runs left beside it are swept.
@@ -64,9 +63,14 @@ def run_preprocess(
     Returns:
         The report that was written to ``out/report.json``.
     """
+    from .importers.yaml_scene import load_scene
+    from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
+    from .pipeline import preprocess
+    from .report import build_report, write_report
+
     start = time.perf_counter()
     check_output_folder(out, [resolved(config_path, None, "")])  # before reading any image
-    scene = load_scene(config_path, images, references)
+    scene = load_scene(config_path, images, references, defines)
     check_output_folder(out, scene.files)
     sweep_stale(out)
     loaded = time.perf_counter()
@@ -85,10 +89,19 @@ def run_preprocess(
     return report
 
 
-def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> dict | None:
-    """Masks per camera (direct light; noise and highlights after denoising) and, after the
-    multi-view stages, the denoised radiance images and their region statistics, camera by
-    camera on a few threads (the encoders release the GIL; one image per thread in memory)."""
+def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> dict:
+    """Masks per camera (direct light; noise and highlights after denoising), after the
+    multi-view stages the denoised radiance images, and the region statistics of every camera
+    (of the denoised images beside the noisy and reference ones where there are any), camera
+    by camera on a few threads (the encoders release the GIL; one image per thread in
+    memory)."""
+    from .imageio import write_exr, write_mask_png
+    from .output_folder import writer_pool
+    from .progress import progress_bar
+    from .report import camera_regions
+    from .stages.denoising import observation_masks
+    from .stages.selection import selected_mask
+
     (folder / "masks").mkdir()
     if multi_view:
         (folder / "denoised").mkdir()
@@ -102,7 +115,7 @@ def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> di
             write_mask_png(
                 folder / "masks" / f"selected_{name}.png", selected_mask(points, c).numpy()
             )
-        regions = None
+        image = None
         if multi_view:
             noisy, highlight = observation_masks(points, c)
             # As the paper's Fig. 9: direct-lit pixels white, noisy ones black.
@@ -110,17 +123,21 @@ def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> di
             write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())
             image = points.paint(c, points.obs_denoised, view.radiance.clone())
             write_exr(folder / "denoised" / f"{name}.exr", image.cpu().numpy(), compression="rle")
-            regions = camera_regions(scene, points, c, image)
+        regions = camera_regions(scene, points, c, image)
         bar.update()
         return regions
 
     with writer_pool(min(os.cpu_count() or 1, 4)) as pool:
         written = list(pool.map(write, range(len(scene.cameras))))
     bar.close()
-    return dict(zip(scene.camera_names, written, strict=True)) if multi_view else None
+    return dict(zip(scene.camera_names, written, strict=True))
 
 
 def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
+    from .pipeline import PreprocessConfig
+    from .stages.formation import FormationConfig
+    from .stages.selection import SelectionConfig
+
     lighting = LightSamplingConfig(
         area_samples=args.light_samples,
         penumbra_samples=args.penumbra_samples,
@@ -137,6 +154,8 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
 
 
 def _read_report(folder: Path) -> dict:
+    from .report import check_report
+
     path = Path(folder) / "report.json"
     if not path.is_file():
         raise InputError(path, "", "no report.json here: run `drprep preprocess` first")
@@ -178,6 +197,14 @@ _COSINE = _checked(float, lambda v: -1.0 <= v < 1.0, "a number in [-1, 1)")
 _FRACTION = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
 
 
+def _definition(text: str) -> tuple[str, str]:
+    """An argparse ``type`` for ``--define NAME=VALUE``."""
+    name, equals, value = text.partition("=")
+    if not equals or not name.strip():
+        raise argparse.ArgumentTypeError(f"must be NAME=VALUE, got {shown(text)}")
+    return name.strip(), value
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, with its errors as one line (no usage block) and exit status 2."""
 
@@ -199,13 +226,28 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("config", type=Path, help="scene YAML, or a Mitsuba 3 scene XML")
     pre.add_argument(
         "--images",
-        metavar="PATTERN",
-        help="Mitsuba XML only: each sensor's image, {name} its id (e.g. 'images/{name}.exr')",
+        metavar="PATH",
+        nargs="+",
+        help="Mitsuba XML only: each sensor's image, as a pattern with {name} (the sensor's "
+        "id, or sensor0, sensor1, ... for sensors without one: 'images/{name}.exr'), one file "
+        "for a single sensor, or one file per sensor in sensor order; relative to the "
+        "current folder",
     )
     pre.add_argument(
         "--references",
-        metavar="PATTERN",
+        metavar="PATH",
+        nargs="+",
         help="Mitsuba XML only: clean reference images for the report, like --images",
+    )
+    pre.add_argument(
+        "-D",
+        "--define",
+        metavar="NAME=VALUE",
+        type=_definition,
+        action="append",
+        default=[],
+        help="Mitsuba XML only: set a <default> parameter of the scene file, as mitsuba -D "
+        "does (e.g. --define res=128); repeat for several",
     )
     pre.add_argument(
         "--out",
@@ -307,8 +349,15 @@ def _signals_interrupt() -> Iterator[None]:
             signal.signal(s, handler)
 
 
+def _one_or_list(paths: list[str] | None) -> str | list[str] | None:
+    """``--images a.exr`` is one file or a pattern; ``--images a.exr b.exr`` a list."""
+    return paths[0] if paths is not None and len(paths) == 1 else paths
+
+
 def _run(args: argparse.Namespace) -> None:
     if args.command == "report":
+        from .report import format_report
+
         print(format_report(_read_report(args.folder)))
         return
     config = _preprocess_config(args)
@@ -319,8 +368,9 @@ def _run(args: argparse.Namespace) -> None:
         config,
         progress=progress,
         keep_views=args.keep_views,
-        images=args.images,
-        references=args.references,
+        images=_one_or_list(args.images),
+        references=_one_or_list(args.references),
+        defines=dict(args.define),
     )
     counts = report["counts"]
     print(

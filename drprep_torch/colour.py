@@ -14,9 +14,16 @@ LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
 
 
 def luminance(rgb: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
-    """``(..., 3)`` linear RGB -> ``(...)`` luminance, times ``scale``."""
-    weights = torch.tensor(LUMINANCE_WEIGHTS, dtype=rgb.dtype, device=rgb.device)
-    return (rgb @ weights) * scale
+    """``(..., 3)`` linear RGB -> ``(...)`` luminance, times ``scale``.
+
+    Written as elementwise products and sums in a fixed order rather than a matrix product:
+    each element is then rounded the same way on every machine and whatever the tensor's
+    shape (a BLAS product picks its kernel, and so its rounding, by CPU and by size), which
+    is what makes a ranking by luminance reproducible.
+    """
+    wr, wg, wb = LUMINANCE_WEIGHTS
+    y = rgb[..., 0] * wr + rgb[..., 1] * wg + rgb[..., 2] * wb
+    return y * scale
 
 
 def chromaticity(rgb: torch.Tensor) -> torch.Tensor:

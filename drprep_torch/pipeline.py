@@ -15,10 +15,11 @@ from dataclasses import asdict, dataclass, field
 from .errors import InputError
 from .memory import release_free_memory
 from .points import DRPoints
-from .progress import progress_bar
+from .progress import progress_bar, progress_note
 from .scene import Scene
 from .stages.denoising import Denoise, DenoiseConfig
 from .stages.formation import FormationConfig, FormPoints
+from .stages.kernel_cache import uncompiled_kernels
 from .stages.mixed_pixels import DetectMixedPixels, MixedPixelConfig
 from .stages.mixed_reconstruction import ReconstructMixed
 from .stages.neighbourhoods import SharedTables
@@ -84,6 +85,13 @@ def preprocess(
         InputError: no direct-lit point was formed (the message says what to check).
     """
     config = config or PreprocessConfig()
+    uncompiled = uncompiled_kernels()
+    if uncompiled:
+        progress_note(
+            f"drprep: compiling {len(uncompiled)} kernels with numba; this happens once after "
+            "an install (about a minute on two cores), later runs load them from its cache",
+            progress,
+        )
     points = FormPoints(config.formation, progress=progress)(scene)
     release_free_memory()
     if points.num_points == 0:

@@ -20,6 +20,11 @@ from .points_file import load_points, save_points
 HIGHLIGHT_NONE, HIGHLIGHT_PHONG, HIGHLIGHT_MIRROR = 0, 1, 2
 
 
+class MissingViewsError(ValueError):
+    """A per-pixel stage was given DRPoints without their camera views (loaded from a
+    points file saved without them)."""
+
+
 @dataclass
 class CameraView:
     """One camera's per-pixel buffers, ``(H, W)`` in raster order (row ``j``, column ``i``).
@@ -101,8 +106,8 @@ class DRPoints:
         denoising runs).
 
     Cameras (C) and provenance:
-        views: one :class:`CameraView` per camera (empty when loaded from a file saved
-            without them).
+        views: one :class:`CameraView` per camera, or none when loaded from a file saved
+            without them (:attr:`has_views`; only the per-pixel stages need them).
         camera_to_world: ``(C, 4, 4) float32`` OpenCV-convention camera-to-world.
         intrinsics: ``(C, 4) float32`` ``fx, fy, cx, cy`` in pixels.
         image_sizes: ``(C, 2) int64`` width and height of each camera's image.
@@ -145,6 +150,27 @@ class DRPoints:
     @property
     def num_observations(self) -> int:
         return int(self.obs_camera.shape[0])
+
+    @property
+    def num_cameras(self) -> int:
+        """C, the cameras the points were formed from (with or without their views)."""
+        return len(self.camera_names)
+
+    @property
+    def has_views(self) -> bool:
+        """Whether every camera's per-pixel buffers are here (a points file saved without
+        them loads with ``views == []``: everything but the per-pixel stages works)."""
+        return len(self.views) == self.num_cameras
+
+    def require_views(self, needed_by: str) -> None:
+        """Raise :class:`MissingViewsError` naming ``needed_by`` unless :attr:`has_views`."""
+        if not self.has_views:
+            raise MissingViewsError(
+                f"{needed_by} reads each camera's per-pixel buffers, which these DRPoints do "
+                "not hold: they were loaded from a points file saved without them; run "
+                "`drprep preprocess --keep-views` (or DRPoints.save(path, views=True)) to keep "
+                "them. The Dataset, the selection and the reselection hook need none."
+            )
 
     @property
     def device(self) -> torch.device:
@@ -243,8 +269,9 @@ class DRPoints:
     def __repr__(self) -> str:
         return (
             f"DRPoints({self.num_points} points, {self.num_observations} observations, "
-            f"{len(self.camera_names)} cameras, {len(self.object_names)} objects, "
-            f"{len(self.light_names)} lights, device={self.device})"
+            f"{self.num_cameras} cameras{'' if self.has_views else ' (no camera views)'}, "
+            f"{len(self.object_names)} objects, {len(self.light_names)} lights, "
+            f"device={self.device})"
         )
 
     # ---------------------------------------------------------------------------------------

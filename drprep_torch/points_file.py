@@ -272,6 +272,7 @@ def _check_tensor(path: Path, where: str, t: object, dtype: torch.dtype, shape: 
 
 def _check_indices(path: Path, tensors: dict, views: list[dict], meta: dict) -> None:
     """Offsets partition the observations; every index lies inside the table it indexes."""
+    _check_cameras(path, tensors)
     n, m = tensors["position"].shape[0], tensors["obs_camera"].shape[0]
     offsets = tensors["obs_offsets"]
     if int(offsets[0]) != 0 or int(offsets[-1]) != m or bool((offsets[1:] < offsets[:-1]).any()):
@@ -300,3 +301,37 @@ def _check_indices(path: Path, tensors: dict, views: list[dict], meta: dict) -> 
         raise InputError(path, "tensors.obs_pixel", "holds coordinates outside their image")
     for c, view in enumerate(views):
         within(f"views[{c}].point", view["point"], -1, n, "point indices (or -1)")
+
+
+#: How far from orthonormal a saved camera rotation may be (float32 rounding is ~1e-7).
+ROTATION_TOLERANCE = 1e-4
+
+
+def _check_cameras(path: Path, tensors: dict) -> None:
+    """What the Dataset and the hook build rays and read renders from: positive image sizes,
+    finite positive focal lengths and a finite principal point, rigid camera-to-world
+    matrices."""
+    sizes = tensors["image_sizes"]
+    if sizes.numel() and int(sizes.min()) < 1:
+        raise InputError(path, "tensors.image_sizes", "holds an image size below 1 pixel")
+    intrinsics = tensors["intrinsics"].double()
+    if not bool(torch.isfinite(intrinsics).all()) or bool((intrinsics[:, :2] <= 0).any()):
+        raise InputError(path, "tensors.intrinsics", "must be finite with focal lengths fx, fy > 0")
+    matrix = tensors["camera_to_world"].double()
+    rotation = matrix[:, :3, :3]
+    identity = torch.eye(3, dtype=torch.float64)
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64)
+    rigid = (
+        bool(torch.isfinite(matrix).all())
+        and bool((matrix[:, 3] == bottom).all())
+        and bool(
+            ((rotation @ rotation.transpose(1, 2) - identity).abs() <= ROTATION_TOLERANCE).all()
+        )
+        and bool((torch.linalg.det(rotation) > 0).all())
+    )
+    if not rigid:
+        raise InputError(
+            path,
+            "tensors.camera_to_world",
+            "must hold finite rigid camera-to-world matrices (a rotation and a translation)",
+        )

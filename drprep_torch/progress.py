@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from tqdm.auto import tqdm
 
 
@@ -10,3 +12,11 @@ def progress_bar(total: int, description: str, unit: str, progress: bool | None)
     standard error is a terminal."""
     disable = None if progress is None else not progress
     return tqdm(total=total, desc=description, unit=unit, disable=disable, leave=False)
+
+
+def progress_note(message: str, progress: bool | None) -> None:
+    """One line on standard error where the bars are shown (``progress`` as for
+    :func:`progress_bar`), written so that it does not break a bar."""
+    if progress is False or (progress is None and not sys.stderr.isatty()):
+        return
+    tqdm.write(message, file=sys.stderr)

@@ -1,8 +1,9 @@
 """Region statistics of HDR images, as the paper's Tables 1-2 report them.
 
 One function computes them, so the report and the tests measure the same thing: max, min,
-mean and RMSE (the standard deviation over the region, as the paper uses the word) of the
-luminance, the CIE xy of the region's mean colour and, against a reference, relMSE and PSNR.
+mean and standard deviation of the luminance over the region (what the paper's tables call
+"RMSE"), the CIE xy of the region's mean colour and, against a reference, the root mean
+square error, relMSE and PSNR.
 """
 
 from __future__ import annotations
@@ -28,9 +29,12 @@ def region_statistics(
         luminance_scale: factor from ``Y`` to the reported luminance unit.
 
     Returns:
-        ``pixels, max, min, mean, rmse, x, y`` and, with a reference, ``relmse`` (mean of
+        ``pixels, max, min, mean, std, x, y`` (``std``: the standard deviation of the
+        luminance over the region, the paper's "RMSE") and, with a reference, ``rmse`` (the
+        root mean square of ``Y - Y_ref``), ``relmse`` (mean of
         ``(Y - Y_ref)^2 / (Y_ref^2 + eps)``) and ``psnr`` (dB, peak = the reference's max).
-        Empty regions give ``pixels = 0`` and NaN elsewhere.
+        Luminance is ``Y`` times ``luminance_scale``. Empty regions give ``pixels = 0`` and
+        NaN elsewhere.
     """
     rgb = torch.as_tensor(rgb)
     if rgb.ndim != 2 or rgb.shape[1] != 3:
@@ -59,8 +63,8 @@ def grouped_region_statistics(
     if rgb.ndim != 2 or rgb.shape[1] != 3:
         raise ValueError(f"region_statistics expects (N, 3) RGB, got shape {tuple(rgb.shape)}")
     labels = labels.long()
-    keys = ["max", "min", "mean", "rmse", "x", "y"] + (
-        ["relmse", "psnr"] if reference is not None else []
+    keys = ["max", "min", "mean", "std", "x", "y"] + (
+        ["rmse", "relmse", "psnr"] if reference is not None else []
     )
     count = torch.bincount(labels, minlength=regions).double()
     safe = count.clamp(min=1)
@@ -83,7 +87,7 @@ def grouped_region_statistics(
         "max": extreme(y, "amax"),
         "min": extreme(y, "amin"),
         "mean": mean,
-        "rmse": variance.sqrt(),
+        "std": variance.sqrt(),
         "x": xy[:, 0],
         "y": xy[:, 1],
     }
@@ -95,6 +99,7 @@ def grouped_region_statistics(
         error = (y - y_ref) ** 2
         columns["relmse"] = per_region(error / (y_ref**2 + RELMSE_EPSILON)) / safe
         mse = per_region(error) / safe
+        columns["rmse"] = mse.sqrt()
         peak = extreme(y_ref, "amax")
         with torch.no_grad():
             psnr = 10.0 * torch.log10(peak**2 / mse)

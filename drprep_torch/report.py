@@ -24,6 +24,22 @@ from .scene import Scene
 from .stages.selection import selected_counts
 from .tracing.raytracing import HIT_LIGHT
 
+#: What the report's numbers are measured in.
+UNITS = {
+    "luminance": (
+        "max, min, mean, std and rmse of a region: Y = 0.2126 R + 0.7152 G + 0.0722 B of the "
+        "images' linear RGB times luminance_scale, in the images' radiance unit times that "
+        "scale (cd/m^2 where the scale makes it so)"
+    ),
+    "std": "standard deviation of the luminance over the region's pixels (the paper's RMSE)",
+    "rmse": "root mean square of the luminance's difference to the reference image",
+    "x, y": "CIE 1931 chromaticity of the region's mean colour",
+    "relmse": "mean of (Y - Y_ref)^2 / (Y_ref^2 + 1e-4), no unit",
+    "psnr": "dB, the peak being the reference's largest luminance in the region",
+    "seconds": "wall-clock seconds",
+    "memory": "bytes",
+}
+
 
 def build_report(
     scene: Scene,
@@ -84,6 +100,8 @@ def build_report(
     report = {
         "scene": str(scene.path) if scene.path else None,
         "scene_hash": scene.content_hash,
+        "luminance_scale": float(scene.luminance_scale),
+        "units": UNITS,
         "counts": {
             "points": points.num_points,
             "observations": points.num_observations,
@@ -117,19 +135,21 @@ def build_report(
     return report
 
 
-def camera_regions(scene: Scene, points: DRPoints, c: int, denoised: torch.Tensor) -> dict:
+def camera_regions(
+    scene: Scene, points: DRPoints, c: int, denoised: torch.Tensor | None = None
+) -> dict:
     """One camera's region statistics: per object (its direct-lit pixels) and over all
-    direct-lit pixels, of the noisy, denoised (``(H, W, 3)``) and reference images
-    (:func:`grouped_region_statistics`). One camera at a time, so no run holds every image."""
+    direct-lit pixels, of the noisy, the denoised (``(H, W, 3)``, when the multi-view stages
+    ran) and the reference images (:func:`grouped_region_statistics`). One camera at a time,
+    so no run holds every image."""
     camera, view = scene.cameras[c], points.views[c]
     direct = view.direct.reshape(-1)
     objects = view.object_id.reshape(-1)[direct].long()
     everything = torch.zeros_like(objects)
     k = len(scene.object_names)
-    images = {
-        "noisy": torch.from_numpy(scene.images[c]).reshape(-1, 3)[direct],
-        "denoised": denoised.reshape(-1, 3)[direct],
-    }
+    images = {"noisy": torch.from_numpy(scene.images[c]).reshape(-1, 3)[direct]}
+    if denoised is not None:
+        images["denoised"] = denoised.reshape(-1, 3)[direct]
     ref = None
     if camera.reference is not None:
         ref = torch.from_numpy(read_exr(camera.reference, "reference")).reshape(-1, 3)[direct]
@@ -176,7 +196,9 @@ def _version() -> str:
 
 # -- reading a report back (drprep report) -------------------------------------------------
 
-_STAT_KEYS = ("pixels", "max", "min", "mean", "rmse", "x", "y")
+_STAT_KEYS = ("pixels", "max", "min", "mean", "std", "x", "y")
+#: Statistics present only against a reference.
+_REFERENCE_KEYS = ("rmse", "relmse", "psnr")
 
 
 def _number(value: object) -> str:
@@ -185,20 +207,28 @@ def _number(value: object) -> str:
 
 def format_report(report: dict) -> str:
     """The region statistics of a ``report.json`` (checked by :func:`check_report`) as a
-    table: a row per camera, region and image (noisy, denoised, reference)."""
+    table: a row per camera, region and image (noisy, denoised, reference), under a line
+    that says the units."""
+    scale = report.get("luminance_scale", 1.0)
+    lines = [
+        f"luminance (max, min, mean, std, rmse): Y of the linear RGB times luminance_scale "
+        f"{_number(scale)}, in the images' units; std: over the region's pixels; rmse, "
+        "relMSE and PSNR (dB): against the reference image",
+    ]
     header = f"{'camera':8} {'region':12} {'image':9} {'pixels':>7} {'max':>9} {'min':>9} "
-    header += f"{'mean':>9} {'RMSE':>9} {'x':>7} {'y':>7} {'relMSE':>8} {'PSNR':>6}"
-    lines = [header, "-" * len(header)]
+    header += f"{'mean':>9} {'std':>9} {'x':>7} {'y':>7} {'rmse':>9} {'relMSE':>8} {'PSNR':>6}"
+    lines += [header, "-" * len(header)]
     for camera, regions in report.get("regions", {}).items():
         for region, images in regions.items():
             for image, st in images.items():
                 if not st["pixels"]:
                     continue
                 row = f"{camera:8} {region:12} {image:9} {st['pixels']:7d} "
-                row += " ".join(f"{_number(st[k]):>9}" for k in ("max", "min", "mean", "rmse"))
+                row += " ".join(f"{_number(st[k]):>9}" for k in ("max", "min", "mean", "std"))
                 row += " " + " ".join(f"{_number(st[k]):>7}" for k in ("x", "y"))
                 if "relmse" in st:
-                    row += f" {_number(st['relmse']):>8} {_number(st.get('psnr')):>6}"
+                    row += f" {_number(st.get('rmse')):>9} {_number(st['relmse']):>8}"
+                    row += f" {_number(st.get('psnr')):>6}"
                 lines.append(row)
     counts = report["counts"]
     lines.append(
@@ -249,7 +279,7 @@ def check_report(report: object, path: Path) -> dict:
                 where = f"regions.{camera}.{region}.{image}"
                 need(st, dict, where, "an object")
                 count(st.get("pixels"), f"{where}.pixels")
-                keys = _STAT_KEYS[1:] + (("relmse",) if "relmse" in st else ())
+                keys = _STAT_KEYS[1:] + tuple(k for k in _REFERENCE_KEYS if k in st)
                 for key in keys:
                     if st["pixels"] and st.get(key) is not None:
                         need(st.get(key), int | float, f"{where}.{key}", "a number or null")

@@ -6,10 +6,11 @@ On the same noisy fixture images it runs: this package's stages (mixed pixels, n
 highlights, multi-view denoising, the blend of mixed pixels), OIDN (pyoidn, HDR mode) on colour
 alone and with albedo and normal buffers from the hit buffers, and kornia's bilateral filter.
 Every result is compared with the reference images over the direct-lit pixels (relMSE, PSNR)
-and per object and camera (mean bias, RMSE ratio to the reference's, chromaticity error,
-relMSE, beside the noisy input's relMSE). The worst-case figures are over the object regions
-of at least ``--min-pixels`` direct-lit pixels (smaller ones are listed, not ranked); an
-object whose relMSE exceeds the noisy input's is listed in ``worse_than_noisy``. Prints JSON;
+and per object and camera (mean bias, ratio of the standard deviation to the reference's,
+chromaticity error, relMSE, beside the noisy input's relMSE). The worst-case figures are over
+the object regions of at least ``--min-pixels`` direct-lit pixels (smaller ones are listed,
+not ranked); an object whose relMSE exceeds the noisy input's is listed in
+``worse_than_noisy``. Prints JSON;
 seconds are per image, the median of ``--repeat`` runs.
 """
 
@@ -140,7 +141,7 @@ def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
             per_object[key] = {
                 "pixels": int(mask.sum()),
                 "mean_bias": got["mean"] / ref["mean"] - 1.0,
-                "rmse_ratio": got["rmse"] / ref["rmse"],
+                "std_ratio": got["std"] / ref["std"],
                 "xy_error": max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])),
                 "relmse": got["relmse"],
                 "noisy_relmse": noisy_relmse[key],
@@ -151,7 +152,7 @@ def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
             "relmse_direct": statistics.median(p["relmse"] for p in per_camera),
             "psnr_direct": statistics.median(p["psnr"] for p in per_camera),
             "worst_abs_mean_bias": max(abs(r["mean_bias"]) for r in ranked),
-            "worst_rmse_ratio_error": max(abs(r["rmse_ratio"] - 1) for r in ranked),
+            "worst_std_ratio_error": max(abs(r["std_ratio"] - 1) for r in ranked),
             "worst_xy_error": max(r["xy_error"] for r in ranked),
             "worse_than_noisy": [
                 k for k, r in per_object.items() if r["relmse"] > r["noisy_relmse"]

@@ -67,7 +67,7 @@ def render_scene(cache: Path, cameras: int, size: int, spp: int) -> Path:
         from render_cornell_box import build_render_scene, render
 
         from drprep_torch.imageio import write_exr
-        from drprep_torch.training.mitsuba_render import import_mitsuba
+        from drprep_torch.mitsuba_loader import import_mitsuba
 
         mi = import_mitsuba("llvm_ad_rgb")
         box = mi.cornell_box()

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from render_cornell_box import perspective_sensor, render_views  # noqa: E402
 
-from drprep_torch.training.mitsuba_render import import_mitsuba  # noqa: E402
+from drprep_torch.mitsuba_loader import import_mitsuba  # noqa: E402
 
 SIZE, SPP, REFERENCE_SPP, FOV_Y = 128, 8, 1024, 40.0
 ALPHA = 0.08

@@ -48,7 +48,7 @@ def mi():
     Skipped where Mitsuba is not installed; under CI (``CI=true``) a missing Mitsuba or
     libLLVM fails instead, so the external-truth tests cannot vanish silently.
     """
-    from drprep_torch.training.mitsuba_render import import_mitsuba
+    from drprep_torch.mitsuba_loader import import_mitsuba
 
     try:
         mitsuba = import_mitsuba("llvm_ad_rgb")

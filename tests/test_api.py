@@ -1,5 +1,9 @@
 """The public names a user imports: removing one is a breaking change, so it is pinned."""
 
+import os
+import subprocess
+import sys
+
 import torch
 
 import drprep_torch
@@ -74,3 +78,27 @@ def test_the_stages_composed_by_hand_give_what_preprocess_gives(cornell_scene, c
     ):
         points = stage(points)
     assert torch.equal(points.obs_denoised, cornell_points.obs_denoised)
+
+
+def test_the_first_run_says_it_compiles_the_kernels(cornell_scene, monkeypatch, capsys):
+    from drprep_torch import pipeline
+
+    monkeypatch.setattr(pipeline, "uncompiled_kernels", lambda: ["neighbour_kernels.fit"])
+    config = drprep_torch.PreprocessConfig(multi_view=False)
+    drprep_torch.preprocess(cornell_scene, config, progress=True)
+    assert "compiling 1 kernels with numba; this happens once" in capsys.readouterr().err
+    drprep_torch.preprocess(cornell_scene, config, progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_an_empty_numba_cache_lists_every_kernel(tmp_path):
+    probe = (
+        "from drprep_torch.stages.kernel_cache import uncompiled_kernels\n"
+        "print(' '.join(uncompiled_kernels()))\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True
+    )
+    names = out.stdout.split()
+    assert "neighbour_kernels.irradiance_fit" in names and "pixel_kernels.free_pixels" in names

@@ -153,10 +153,26 @@ def test_no_denoise_stops_after_point_formation(scene_path, tmp_path):
         == 0
     )
     points = DRPoints.load(out / "points.safetensors")
-    assert not (out / "denoised").exists() and "regions" not in json.loads(
-        (out / "report.json").read_text()
-    )
+    assert not (out / "denoised").exists()
     assert torch.equal(points.obs_denoised, points.obs_radiance)
+    regions = json.loads((out / "report.json").read_text())["regions"]
+    assert {image for camera in regions.values() for r in camera.values() for image in r} == {
+        "noisy"
+    }
+
+
+def test_a_no_denoise_report_keeps_the_noisy_images_against_their_references(tmp_path, capsys):
+    from .conftest import CORNELL_BOX
+
+    out = tmp_path / "out"
+    argv = ["preprocess", str(CORNELL_BOX), "--out", str(out), "--no-progress", "--no-denoise"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[3:-1]]
+    assert {r[2] for r in rows} == {"noisy", "reference"}
+    noisy = [r for r in rows if r[2] == "noisy"]
+    assert len(noisy) == 3 * 7 and all(float(r[12]) > 0 for r in noisy)  # relMSE
 
 
 def test_report_command_prints_a_table_of_the_region_statistics(tmp_path, capsys):
@@ -167,8 +183,12 @@ def test_report_command_prints_a_table_of_the_region_statistics(tmp_path, capsys
     capsys.readouterr()
     assert main(["report", str(out)]) == 0
     table = capsys.readouterr().out.splitlines()
-    assert table[0].split()[:4] == ["camera", "region", "image", "pixels"]
-    rows = [line.split() for line in table[2:-1]]
+    assert "luminance" in table[0] and "luminance_scale 1" in table[0]  # the units
+    assert table[1].split() == [
+        "camera", "region", "image", "pixels", "max", "min", "mean", "std", "x", "y", "rmse",
+        "relMSE", "PSNR",
+    ]  # fmt: skip
+    rows = [line.split() for line in table[3:-1]]
     assert {r[2] for r in rows} == {"noisy", "denoised", "reference"}
     red = {r[2]: r for r in rows if r[0] == "cam0" and r[1] == "red_wall"}
     report = json.loads((out / "report.json").read_text())
@@ -262,3 +282,65 @@ def test_points_file_leaves_the_pixel_buffers_out_unless_asked(scene_path, tmp_p
     assert saved >= 30 * pixels  # the buffers are what makes a file large
     a, b = DRPointDataset(without, fraction=0.5), DRPointDataset(with_views, fraction=0.5)
     assert torch.equal(a[torch.arange(len(a))]["direction"], b[torch.arange(len(b))]["direction"])
+
+
+def test_help_version_and_option_errors_load_none_of_the_pipeline():
+    """What makes them answer at once: torch, numba, Embree and kornia stay unimported."""
+    probe = (
+        "import sys\n"
+        "from drprep_torch.cli import main\n"
+        "codes = [main(['--help']), main(['--version']), main(['preprocess', 'x', '--bogus'])]\n"
+        "heavy = {'torch', 'numba', 'embreex', 'kornia', 'trimesh', 'mitsuba'} & set(sys.modules)\n"
+        "print(codes, sorted(heavy), file=sys.stderr)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert result.stderr.strip().splitlines()[-1] == "[0, 0, 2] []", result.stderr
+
+
+def test_report_json_says_its_units(scene_path, tmp_path):
+    out = tmp_path / "out"
+    assert main(["preprocess", str(scene_path), "--out", str(out), "--no-progress"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["luminance_scale"] == 1.0
+    assert "luminance_scale" in report["units"]["luminance"] and "dB" in report["units"]["psnr"]
+    stats = next(iter(next(iter(report["regions"].values())).values()))["noisy"]
+    assert "std" in stats and "rmse" not in stats  # no reference: no error to measure
+
+
+FIXTURES = {
+    "cornell_box": ["configs/cornell_box.yaml"],
+    "cornell_box_direct": ["configs/cornell_box_direct.yaml"],
+    "still_life": ["configs/still_life.yaml"],
+    "glossy_sphere": ["configs/glossy_sphere.yaml"],
+    "mitsuba_cbox": [
+        "data/mitsuba_cbox/cbox.xml",
+        "--define",
+        "res=96",
+        "--images",
+        "data/mitsuba_cbox/images/{name}.exr",
+    ],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fixture", list(FIXTURES))
+def test_no_output_is_negative_or_not_finite(fixture, tmp_path, monkeypatch):
+    """Radiance is never negative: not in the points file, not in any denoised image."""
+    from drprep_torch.imageio import read_exr
+
+    from .conftest import ROOT
+
+    if fixture == "mitsuba_cbox":
+        pytest.importorskip("mitsuba")
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "out"
+    assert main(["preprocess", *FIXTURES[fixture], "--out", str(out), "--no-progress"]) == 0
+    points = DRPoints.load(out / "points.safetensors")
+    for name in ("obs_radiance", "obs_denoised"):
+        values = getattr(points, name)
+        assert bool(torch.isfinite(values).all()) and float(values.min()) >= 0.0, name
+    images = sorted((out / "denoised").glob("*.exr"))
+    assert len(images) == points.num_cameras
+    for image in images:
+        pixels = read_exr(image, "denoised")
+        assert np.isfinite(pixels).all() and pixels.min() >= 0.0, image.name

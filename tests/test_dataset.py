@@ -167,6 +167,34 @@ def test_the_selection_round_trips_through_state_dict(cornell_points):
         resumed.load_state_dict(other)
 
 
+def test_a_dataset_from_a_file_without_views_works_per_camera_as_in_process(
+    cornell_points, tmp_path
+):
+    """``drprep preprocess`` saves no per-pixel buffers: every per-camera feature of the
+    Dataset and of the reselection hook must work from that file as from the points in
+    memory."""
+    from drprep_torch.training.reselection import ReselectOnPlateau
+
+    path = cornell_points.save(tmp_path / "points.safetensors", views=False)
+    loaded, live = DRPointDataset(DRPoints.load(path), 0.1), DRPointDataset(cornell_points, 0.1)
+    assert loaded.num_cameras == live.num_cameras == 3
+    assert loaded.image_shapes == live.image_shapes == [(256, 256)] * 3
+    for c in range(3):
+        a, b = loaded.camera_samples(c), live.camera_samples(c)
+        assert a["camera"].numel() > 0 and all(torch.equal(a[k], b[k]) for k in b)
+    assert [c for c, _ in loaded.per_camera()] == [0, 1, 2]
+    renders = [view.radiance for view in cornell_points.views]
+    assert torch.equal(loaded.render_at_observations(renders), live.render_at_observations(renders))
+    hooks = [ReselectOnPlateau(ds, lambda: renders, patience=1) for ds in (loaded, live)]
+    assert hooks[0].full_image_loss(renders) == hooks[1].full_image_loss(renders)
+    for hook in hooks:
+        assert hook.step() is False and hook.step() is True  # a plateau: reselects
+    assert torch.equal(loaded.selected_points, live.selected_points)
+    resumed = DRPointDataset(DRPoints.load(path), 0.1)
+    resumed.load_state_dict(loaded.state_dict())
+    assert torch.equal(resumed.selected_points, live.selected_points)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -167,7 +167,8 @@ def test_cornell_box_denoised_walls_keep_the_reference_mean_noise_level_and_colo
     cornell_regions,
 ):
     """Against Mitsuba's 1024 spp references (the paper's step 5 acceptance): mean within 0.5 %,
-    RMSE within 15 % of the reference's, CIE xy within 5e-4, relMSE 4x lower than the input's."""
+    standard deviation (the paper's RMSE) within 15 % of the reference's, CIE xy within 5e-4,
+    relMSE 4x lower than the input's."""
     assert len(cornell_regions) == 3 * len(REGIONS)
     assert all(got["pixels"] > 1000 for got, _, _ in cornell_regions.values())
     _assert_like_the_reference(cornell_regions, mean_within=0.005, relmse_below=4)
@@ -179,12 +180,13 @@ def box_regions(cornell_scene, cornell_points):
 
 
 def _assert_like_the_reference(rows, mean_within: float, relmse_below: float) -> None:
-    """Every region of :func:`_regions`: mean within ``mean_within`` of the reference's, RMSE
-    within 15 %, CIE xy within 5e-4, relMSE ``relmse_below`` times lower than the input's."""
+    """Every region of :func:`_regions`: mean within ``mean_within`` of the reference's,
+    standard deviation within 15 %, CIE xy within 5e-4, relMSE ``relmse_below`` times lower
+    than the input's."""
     for (camera, region), (got, noisy, ref) in rows.items():
         where = f"{camera}/{region}"
         assert abs(got["mean"] / ref["mean"] - 1) < mean_within, where
-        assert abs(got["rmse"] / ref["rmse"] - 1) < 0.15, where
+        assert abs(got["std"] / ref["std"] - 1) < 0.15, where
         assert max(abs(got["x"] - ref["x"]), abs(got["y"] - ref["y"])) < 5e-4, where
         assert got["relmse"] * relmse_below < noisy["relmse"], where
 
@@ -248,3 +250,25 @@ def test_denoised_direct_pixels_are_closer_to_the_reference_than_open_image_deno
         ours.append(region_statistics(image[direct], reference[direct])["relmse"])
         theirs.append(region_statistics(oidn[direct], reference[direct])["relmse"])
     assert np.median(ours) < np.median(theirs), (ours, theirs)
+
+
+def test_a_channel_that_falls_toward_the_point_is_never_fitted_below_zero(cornell_points):
+    """Each channel follows its own line. A dim channel that rises only where the light is
+    strong (a hinge in the irradiance) has a least-squares line below zero at the hinge's
+    dark end; the radiance there is zero, not negative."""
+    from drprep_torch.colour import luminance
+
+    irradiance = luminance(cornell_points.irradiance.sum(dim=1))[cornell_points.obs_point]
+    knee = irradiance.median()
+    bright = torch.full_like(irradiance, 10.0)
+    hinge = (irradiance - knee).clamp(min=0) / knee
+    points = cornell_points.replace(
+        obs_radiance=torch.stack([bright, hinge, bright], dim=1),
+        obs_noisy=torch.zeros_like(cornell_points.obs_noisy),
+        obs_highlight=torch.zeros_like(cornell_points.obs_highlight),
+    )
+    denoised = denoise(points).obs_denoised
+    assert float(denoised.min()) == 0.0  # reached: the line would cross zero here
+    dark = hinge == 0
+    assert (denoised[dark, 1] == 0).float().mean() > 0.01
+    torch.testing.assert_close(denoised[:, 0], bright, rtol=1e-4, atol=0)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from drprep_torch.scene import DirectionalLight
+from drprep_torch.tracing.config import LightSamplingConfig
 from drprep_torch.tracing.light_geometry import sample_area_light
-from drprep_torch.tracing.lighting import LightSamplingConfig, direct_illumination
+from drprep_torch.tracing.lighting import direct_illumination
 from drprep_torch.tracing.raytracing import RayTracer
 
 from .scenes import area_light, memory_scene, point_light, quad

@@ -92,3 +92,38 @@ def test_shapes_that_share_a_bsdf_share_one_parameter(mi, tmp_path):
     model = MitsubaRays(tmp_path / "scene.xml")
     assert model.keys == ["white.reflectance.value"]
     torch.testing.assert_close(model.values[0].detach(), torch.tensor([0.8, 0.7, 0.6]))
+
+
+CBOX = ROOT / "data" / "mitsuba_cbox" / "cbox.xml"
+
+
+def test_default_keys_leave_out_the_bsdfs_only_emitting_shapes_use(mi):
+    """The luminaire of Mitsuba's Cornell box has a BSDF of its own (``light``) and takes its
+    emitter by ``<ref>``: nothing in the images constrains that reflectance."""
+    model = MitsubaRays(CBOX, defines={"res": 96})
+    assert model.keys == [
+        "white.reflectance.value",
+        "green.reflectance.value",
+        "red.reflectance.value",
+        "box.reflectance.value",
+    ]
+    assert "light.reflectance.value" in model.params  # there, but not fitted
+
+
+def test_unnamed_shapes_give_stable_keys_after_their_mesh_file(mi, tmp_path):
+    (tmp_path / "quad.obj").write_text("v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nf 1 2 3\nf 1 3 4\n")
+    (tmp_path / "scene.xml").write_text(
+        """<scene version="3.0.0">
+        <shape type="obj"><string name="filename" value="quad.obj"/>
+          <bsdf type="twosided"><bsdf type="diffuse">
+            <rgb name="reflectance" value="0.2, 0.4, 0.6"/></bsdf></bsdf></shape>
+        <shape type="rectangle">
+          <transform name="to_world"><translate z="2"/></transform>
+          <emitter type="area"><rgb name="radiance" value="1, 1, 1"/></emitter>
+        </shape>
+        <sensor type="perspective"><film type="hdrfilm"/></sensor>
+        </scene>"""
+    )
+    model = MitsubaRays(tmp_path / "scene.xml")
+    assert model.keys == ["quad.bsdf.brdf_0.reflectance.value"]
+    torch.testing.assert_close(model.values[0].detach(), torch.tensor([0.2, 0.4, 0.6]))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import pytest
@@ -247,6 +248,43 @@ def test_load_refuses_a_damaged_file_naming_the_field(cornell_points, tmp_path, 
     assert message in str(info.value), str(info.value)
 
 
+#: Camera tables a faulty writer could leave in a points file: what the Dataset builds rays from.
+BAD_CAMERAS = {
+    "a camera pose that is not finite": (
+        _tensor("camera_to_world", lambda t: torch.where(torch.eye(4).bool()[None], math.nan, t)),
+        "tensors.camera_to_world",
+        "finite rigid",
+    ),
+    "a camera pose that scales": (
+        _tensor("camera_to_world", lambda t: t * torch.tensor([2.0, 2.0, 2.0, 1.0])[:, None]),
+        "tensors.camera_to_world",
+        "finite rigid",
+    ),
+    "a focal length of zero": (
+        _tensor("intrinsics", lambda t: torch.where(torch.arange(4) == 0, 0.0, t)),
+        "tensors.intrinsics",
+        "fx, fy > 0",
+    ),
+    "an image of no pixels": (
+        _tensor("image_sizes", lambda t: torch.where(torch.arange(2) == 1, 0, t)),
+        "tensors.image_sizes",
+        "below 1 pixel",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CAMERAS))
+def test_load_refuses_camera_tables_no_ray_can_be_built_from(cornell_points, tmp_path, case):
+    change, field, message = BAD_CAMERAS[case]
+    path = cornell_points.save(tmp_path / "points.safetensors", views=False)
+    payload = _load_payload(path)
+    change(payload)
+    _save_payload(path, payload)
+    with pytest.raises(InputError, match=message) as info:
+        DRPoints.load(path)
+    assert f"{path}: {field}" in str(info.value)
+
+
 def test_load_refuses_a_file_with_a_flipped_byte_anywhere(cornell_points, tmp_path):
     path = cornell_points.save(tmp_path / "points.safetensors")
     raw = path.read_bytes()
@@ -290,3 +328,18 @@ def test_to_cuda_moves_every_tensor(cornell_points):
     assert all(v.point.is_cuda and v.radiance.is_cuda for v in moved.views)
     assert moved.obs_offsets.is_cuda and moved.camera_to_world.is_cuda
     _assert_same(cornell_points, moved.to("cpu"))
+
+
+def test_a_file_without_views_keeps_its_cameras_and_names_what_it_lacks(cornell_points, tmp_path):
+    path = cornell_points.save(tmp_path / "points.safetensors", views=False)
+    loaded = DRPoints.load(path)
+    assert loaded.views == [] and not loaded.has_views and cornell_points.has_views
+    assert loaded.num_cameras == cornell_points.num_cameras == 3
+    assert "3 cameras (no camera views)" in repr(loaded)
+    for name in ("camera_to_world", "intrinsics", "image_sizes"):
+        assert torch.equal(getattr(loaded, name), getattr(cornell_points, name))
+    from drprep_torch.points import MissingViewsError
+    from drprep_torch.stages.mixed_pixels import detect_mixed
+
+    with pytest.raises(MissingViewsError, match="mixed-pixel detection reads each camera"):
+        detect_mixed(loaded)

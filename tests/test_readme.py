@@ -1,31 +1,64 @@
-"""The README's training example runs as printed and recovers the scene's reflectances."""
+"""The README's training examples run as printed and recover the scene's reflectances."""
 
 from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from .conftest import ROOT
 
+HEADING = "## Training on the selected points"
+ROW = re.compile(r"^(\S+)\s+\[([^\]]+)\] \(scene: \[([^\]]+)\]\)$", re.M)
 
-def _block_after(heading: str) -> str:
+
+def _blocks(language: str) -> list[str]:
     text = (ROOT / "README.md").read_text()
-    section = text[text.index(heading) :]
-    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    section = text[text.index(HEADING) :]
+    section = section[: section.index("\n## ", len(HEADING))]
+    return re.findall(rf"```{language}\n(.*?)```", section, re.S)
+
+
+def _run_python(code: str) -> str:
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(code, "README.md", "exec"), {})
+    return printed.getvalue()
+
+
+def _assert_within(printed: str, rows: int, rtol: float) -> None:
+    found = ROW.findall(printed)
+    assert len(found) == rows, printed
+    for key, fitted, truth in found:
+        fitted, truth = np.array(fitted.split(), float), np.array(truth.split(), float)
+        np.testing.assert_allclose(fitted, truth, rtol=rtol, atol=2e-3, err_msg=key)
 
 
 @pytest.mark.slow
-def test_the_training_example_recovers_every_lit_reflectance(mi, monkeypatch):
+def test_the_command_line_then_training_from_its_file_recovers_every_reflectance(
+    mi, monkeypatch, tmp_path
+):
+    """The common route: ``drprep preprocess`` in a shell, then training from its file. The
+    output folder is moved to a temporary one; nothing else is changed."""
     monkeypatch.chdir(ROOT)
-    printed = io.StringIO()
-    with contextlib.redirect_stdout(printed):
-        exec(compile(_block_after("## Training on the selected points"), "README.md", "exec"), {})
-    rows = re.findall(r"^(\S+)\s+\[([^\]]+)\] \(scene: \[([^\]]+)\]\)$", printed.getvalue(), re.M)
-    assert len(rows) == 6, printed.getvalue()  # every object but the unlit ceiling
-    for key, fitted, truth in rows:
-        fitted, truth = np.array(fitted.split(), float), np.array(truth.split(), float)
-        np.testing.assert_allclose(fitted, truth, rtol=0.02, atol=2e-3, err_msg=key)
+    (command,) = _blocks("bash")
+    command = command.replace("out/", f"{tmp_path}/")
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    training = _blocks("python")[0].replace("out/", f"{tmp_path}/")
+    _assert_within(_run_python(training), rows=4, rtol=0.02)
+
+
+@pytest.mark.slow
+def test_the_training_example_in_one_process_recovers_every_lit_reflectance(mi, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    # every object but the unlit ceiling
+    _assert_within(_run_python(_blocks("python")[1]), rows=6, rtol=0.02)

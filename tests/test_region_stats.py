@@ -17,7 +17,9 @@ def test_region_statistics_on_hand_made_numbers():
     stats = region_statistics(rgb, reference, luminance_scale=2.0)
     assert stats["pixels"] == 2
     assert stats["max"] == pytest.approx(6.0) and stats["min"] == pytest.approx(2.0)
-    assert stats["mean"] == pytest.approx(4.0) and stats["rmse"] == pytest.approx(2.0)
+    assert stats["mean"] == pytest.approx(4.0) and stats["std"] == pytest.approx(2.0)
+    # The error against the reference: 0 and 6 - 4.
+    assert stats["rmse"] == pytest.approx(math.sqrt((0.0 + 4.0) / 2.0))
     assert (stats["x"], stats["y"]) == pytest.approx((0.3127, 0.3290), abs=1e-4)  # D65 white
     # relMSE: errors 0 and (6 - 4)^2 / (4^2 + eps); PSNR: peak 4, MSE (0 + 4) / 2.
     assert stats["relmse"] == pytest.approx(0.5 * 4.0 / (16.0 + 1e-4))

@@ -42,13 +42,50 @@ def test_fires_after_patience_steps_without_improvement(cornell_points):
     assert 0 < record.changed <= 1 and record.samples == len(ds)
 
 
+def _at_observations(points, images):
+    """``(M, 3)`` each observation's pixel of its camera's image, read through ``obs_pixel``."""
+    xy = points.obs_pixel.floor().long()
+    stacked = torch.stack([image for image in images])  # every fixture camera is one size
+    return stacked[points.obs_camera.long(), xy[:, 1], xy[:, 0]]
+
+
 def test_reselects_by_the_render_luminance_like_the_selection_stage(cornell_points):
     ds = DRPointDataset(cornell_points, fraction=0.2)
-    hook = ReselectOnPlateau(ds, lambda: _column_images(cornell_points), patience=1)
+    images = _column_images(cornell_points)
+    hook = ReselectOnPlateau(ds, lambda: images, patience=1)
     hook.reselect()
-    column = cornell_points.obs_pixel[:, 0].floor()
-    expected = select(cornell_points, SelectionConfig(fraction=0.2), observation_values=column)
+    radiance = _at_observations(cornell_points, images)
+    expected = select(cornell_points, SelectionConfig(fraction=0.2), radiance=radiance)
     assert torch.equal(ds.selected_points, expected.selected)
+    # Ranking by the render's luminance is ranking by column here: within each object, no
+    # unselected point scores above a selected one.
+    score = expected.score
+    for o in cornell_points.object_id.unique():
+        mine = cornell_points.object_id == o
+        chosen, rest = score[mine & expected.selected], score[mine & ~expected.selected]
+        if rest.numel():
+            assert chosen.min() >= rest.max()
+
+
+def test_equal_scores_are_ranked_by_point_index_whatever_their_order_of_arrival(cornell_points):
+    """A flat render ties every point of equal coverage: the lower point index wins, and the
+    selection does not depend on how the values were computed or batched."""
+    ds = DRPointDataset(cornell_points, fraction=0.1)
+    flat = [torch.ones_like(image) for image in _column_images(cornell_points)]
+    ReselectOnPlateau(ds, lambda: flat, patience=1).reselect()
+    expected = select(
+        cornell_points,
+        SelectionConfig(fraction=0.1),
+        radiance=torch.ones(cornell_points.num_observations, 3),
+    )
+    assert torch.equal(ds.selected_points, expected.selected)
+    for o in cornell_points.object_id.unique():
+        mine = torch.nonzero(cornell_points.object_id == o).squeeze(1)
+        score = expected.score[mine]
+        best = mine[score == score.max()]
+        chosen = mine[expected.selected[mine]]
+        if len(best) >= len(chosen):  # the ties fill the share: the lowest indices win
+            assert torch.equal(chosen, best[: len(chosen)])
 
 
 def test_reselects_where_the_render_is_most_wrong(cornell_points):

@@ -21,6 +21,9 @@ from .conftest import ROOT
 FIXTURE = ROOT / "data" / "cornell_box_direct"
 XML = FIXTURE / "scene.xml"
 IMAGES = str(FIXTURE / "images" / "{name}.exr")
+#: A Cornell box written as published Mitsuba scenes are (scripts/render_mitsuba_cbox.py).
+CBOX = ROOT / "data" / "mitsuba_cbox"
+CBOX_IMAGES = str(CBOX / "images" / "{name}.exr")
 
 
 def test_xml_scene_is_the_shipped_yaml_scene(mi):
@@ -245,10 +248,6 @@ SENSORS = {
         '<float name="focus_distance" value="4"/><film type="hdrfilm"/></sensor>',
         ["sensor 'cam'", "not supported"],
     ),
-    "no id": (
-        '<sensor type="perspective"><film type="hdrfilm"/></sensor>',
-        ["sensor #0", "has no id"],
-    ),
     "image of another size": (
         _sensor_xml('<integer name="width" value="32"/><integer name="height" value="40"/>'),
         ["cam.exr", "32x40"],
@@ -297,3 +296,138 @@ def test_an_area_light_emits_on_the_side_mitsuba_says(mi, tmp_path, flip, lit):
     else:
         with pytest.raises(InputError, match="no direct-lit point"):
             preprocess(scene, progress=False)
+
+
+# -- scenes as their authors write them ---------------------------------------------------
+
+
+def test_a_scene_written_as_mitsuba_data_writes_them_loads_with_the_names_of_its_files(mi):
+    """Includes, <default> parameters, OBJ meshes in millimetres without ids, BSDFs and the
+    area emitter attached by <ref>, sensors without ids."""
+    scene = load_scene(CBOX / "cbox.xml", CBOX_IMAGES, defines={"res": 96})
+    assert scene.object_names == [
+        "cbox_floor",
+        "cbox_ceiling",
+        "cbox_back",
+        "cbox_greenwall",
+        "cbox_redwall",
+        "cbox_smallbox",
+        "cbox_largebox",
+    ]
+    assert scene.light_names == ["cbox_luminaire"]
+    assert scene.camera_names == ["sensor0", "sensor1", "sensor2", "sensor3"]
+    assert all((c.width, c.height) == (96, 96) for c in scene.cameras)
+    (light,) = scene.lights
+    np.testing.assert_allclose(light.radiance, [18.387, 13.9873, 6.75357], rtol=1e-6)
+    # The included fragments' shared BSDFs, by their ids.
+    materials = {o.name: o.material for o in scene.objects}
+    assert materials["cbox_smallbox"]["id"] == materials["cbox_largebox"]["id"] == "box"
+    assert materials["cbox_redwall"]["id"] == "red"
+    lo, hi = (
+        np.min([o.mesh.vertices.min(0) for o in scene.objects], 0),
+        np.max([o.mesh.vertices.max(0) for o in scene.objects], 0),
+    )
+    np.testing.assert_allclose(hi - lo, [556.0, 556.0, 556.0], rtol=0.01)  # millimetres
+
+
+def test_the_points_of_unnamed_sensors_lie_where_mitsuba_finds_the_surface(mi):
+    """Every observation's ray, built from the sensor drprep named and the DRPoints' camera
+    tables, hits Mitsuba's own scene on the observation's object, at its point."""
+    from drprep_torch import DRPointDataset
+    from drprep_torch.mitsuba_loader import load_mitsuba_file
+
+    scene = load_scene(CBOX / "cbox.xml", CBOX_IMAGES, defines={"res": 96})
+    points = form_points(scene, FormationConfig())
+    samples = DRPointDataset(points)[torch.arange(points.num_observations)]
+    theirs = load_mitsuba_file(mi, CBOX / "cbox.xml", {"res": 96})
+    origin, direction = samples["origin"].double().numpy(), samples["direction"].double().numpy()
+    hit = theirs.ray_intersect(mi.Ray3f(mi.Point3f(*origin.T), mi.Vector3f(*direction.T)))
+    assert bool(np.all(np.array(hit.is_valid())))
+    found = np.array(hit.p, np.float64).reshape(3, -1).T
+    distance = np.linalg.norm(found - samples["position"].double().numpy(), axis=1)
+    # Within a fraction of a millimetre in a 556 mm box: another camera sees the point through
+    # the ray to the point itself, its own camera through the pixel centre that found it.
+    assert np.median(distance) < 0.01 and np.quantile(distance, 0.99) < 0.5
+    shapes = {s.id(): s for s in theirs.shapes()}
+    lit = samples["object"].unique().tolist()
+    assert [scene.object_names[i] for i in lit] == scene.object_names[:1] + scene.object_names[2:]
+    for index in lit:  # every object but the ceiling, which no light reaches
+        name = scene.object_names[index]
+        on_it = np.array(hit.shape == mi.ShapePtr(shapes[name]))
+        assert np.mean(on_it[samples["object"].numpy() == index]) > 0.99, name
+
+
+def test_defines_set_the_files_default_parameters(mi, tmp_path):
+    with pytest.raises(InputError, match=r"is 96x96 pixels .* 256x256 .*--define"):
+        load_scene(CBOX / "cbox.xml", CBOX_IMAGES)
+    config = tmp_path / "scene.yaml"
+    config.write_text(
+        f"mitsuba: {CBOX / 'cbox.xml'}\nimages: {CBOX_IMAGES}\ndefines: {{res: 96}}\n"
+    )
+    assert load_scene(config).camera_names[0] == "sensor0"
+    files = [str(CBOX / "images" / f"sensor{i}.exr") for i in range(4)]
+    entry = {"mitsuba": str(CBOX / "cbox.xml"), "images": files, "defines": {"res": 96}}
+    config.write_text(yaml.safe_dump(entry))  # the images as a list, in sensor order
+    assert [str(c.image) for c in load_scene(config).cameras] == files
+    with pytest.raises(InputError, match="applies to a Mitsuba XML scene"):
+        load_scene(ROOT / "configs" / "cornell_box.yaml", defines={"res": 96})
+
+
+NAMING = """<scene version="3.0.0">
+  <bsdf type="diffuse" id="white"/>
+  <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="8"/>
+    <integer name="height" value="8"/></film></sensor>
+  <sensor type="perspective" id="front"><film type="hdrfilm"><integer name="width" value="8"/>
+    <integer name="height" value="8"/></film></sensor>
+  <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="8"/>
+    <integer name="height" value="8"/></film></sensor>
+  <shape type="obj"><string name="filename" value="meshes/quad.obj"/><ref id="white"/></shape>
+  <shape type="obj"><string name="filename" value="meshes/quad.obj"/>
+    <transform name="to_world"><translate z="-1"/></transform><ref id="white"/></shape>
+  <shape type="obj" id="named"><string name="filename" value="meshes/quad.obj"/>
+    <transform name="to_world"><translate z="-2"/></transform><bsdf type="diffuse"/></shape>
+  <shape type="rectangle"><transform name="to_world"><translate z="-3"/></transform>
+    <ref id="white"/></shape>
+  <shape type="rectangle"><transform name="to_world"><translate z="-4"/></transform>
+    <bsdf type="twosided"><bsdf type="diffuse"/></bsdf></shape>
+  <emitter type="point"><point name="position" x="0" y="0" z="2"/></emitter>
+</scene>"""
+
+
+def _naming_scene(folder):
+    (folder / "meshes").mkdir()
+    (folder / "meshes" / "quad.obj").write_text(
+        "v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nf 1 2 3\nf 1 3 4\n"
+    )
+    (folder / "scene.xml").write_text(NAMING)
+    (folder / "images").mkdir()
+    for name in ("sensor0", "front", "sensor2"):
+        write_exr(folder / "images" / f"{name}.exr", np.full((8, 8, 3), 0.1, np.float32))
+    return folder / "scene.xml"
+
+
+def test_unnamed_shapes_and_sensors_are_named_by_file_bsdf_and_place(mi, tmp_path):
+    xml = _naming_scene(tmp_path)
+    scene = load_scene(xml, str(tmp_path / "images" / "{name}.exr"))
+    assert scene.camera_names == ["sensor0", "front", "sensor2"]
+    assert scene.object_names == ["quad", "quad_2", "named", "white_3", "shape_4"]
+
+
+def test_images_are_a_pattern_one_file_a_list_or_a_mapping(mi, tmp_path):
+    xml = _naming_scene(tmp_path)
+    names = ["sensor0", "front", "sensor2"]
+    files = [str(tmp_path / "images" / f"{n}.exr") for n in names]
+    assert [str(c.image) for c in load_scene(xml, files).cameras] == files
+    by_name = dict(zip(names, files, strict=True))
+    assert [str(c.image) for c in load_scene(xml, by_name).cameras] == files
+    with pytest.raises(InputError, match="lists 2 files but the scene has 3 sensors"):
+        load_scene(xml, files[:2])
+    with pytest.raises(InputError, match=r"names one file.* has 3 sensors"):
+        load_scene(xml, files[0])
+    with pytest.raises(InputError, match=r"--images\.back: no sensor has this name"):
+        load_scene(xml, {**by_name, "back": files[0]})
+    with pytest.raises(InputError, match=r"must hold \{name\}"):
+        load_scene(xml, str(tmp_path / "images" / "{id}.exr"))
+    (tmp_path / "one").mkdir()
+    one, _ = _write_xml(tmp_path / "one", '<emitter type="point"/>')
+    assert load_scene(one, str(tmp_path / "one" / "images" / "cam.exr")).camera_names == ["cam"]

@@ -14,7 +14,8 @@ from drprep_torch.region_stats import region_statistics
 from drprep_torch.stages.denoising import denoise
 from drprep_torch.stages.mixed_pixels import detect_mixed
 from drprep_torch.stages.shadow_edges import hard_lights, pixel_irradiance, shadow_edge_mask
-from drprep_torch.tracing.lighting import LightSamplingConfig, direct_illumination
+from drprep_torch.tracing.config import LightSamplingConfig
+from drprep_torch.tracing.lighting import direct_illumination
 from drprep_torch.tracing.raytracing import RayTracer
 
 from .scenes import look_at, quad, write_scene

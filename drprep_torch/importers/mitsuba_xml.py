@@ -3,11 +3,15 @@
 Mitsuba parses the file (``optimize=False``: otherwise it merges the shapes that share a BSDF,
 and the per-object identity is lost), and the scene is read from its own objects:
 
-- objects: its triangle-mesh shapes, named by ``id``, with their world-space vertices (Mitsuba
-  has applied ``to_world``) and the BSDF type and parameters (:attr:`SceneObject.material`);
-- lights: ``area`` emitters on meshes (one-sided, uniform radiance), ``point`` and
-  ``directional`` emitters;
-- cameras: ``perspective`` sensors, named by ``id``, with the film's crop window as the image.
+- objects: its triangle-mesh shapes, with their world-space vertices (Mitsuba has applied
+  ``to_world``) and the BSDF type and parameters (:attr:`SceneObject.material`);
+- lights: ``area`` emitters on meshes (one-sided, uniform radiance; attached inline or by
+  ``<ref>``), ``point`` and ``directional`` emitters;
+- cameras: ``perspective`` sensors, with the film's crop window as the image.
+
+Shapes and sensors are named by ``id``, and those without one as
+:mod:`drprep_torch.mitsuba_loader` names them (``cbox_floor`` after its mesh file,
+``sensor0``), the names training finds them by.
 
 Anything else that changes what the cameras see (analytic shapes, instances, environment,
 spot or projector lights, textured emitters, other sensors) is refused with one line naming
@@ -18,7 +22,7 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +30,7 @@ import numpy as np
 from ..cameras import Camera, check_intrinsics, check_rigid, to_opencv
 from ..errors import InputError, resolved, shown
 from ..imageio import exr_size
+from ..mitsuba_loader import import_mitsuba, load_mitsuba_file
 from ..scene import (
     AreaLight,
     DirectionalLight,
@@ -59,32 +64,38 @@ PLUGIN_NAMES = {
 MAX_PARAMETER_VALUES = 16
 
 
+#: What names each sensor's image: a ``{name}`` pattern or one file (a single sensor), a list
+#: in sensor order, or a mapping from sensor name.
+ImageSpec = str | Path | Sequence[str | Path] | Mapping[str, str | Path]
+
+
 def load_mitsuba_scene(
     xml: str | Path,
-    images: str | Mapping[str, str],
-    references: str | Mapping[str, str] | None = None,
+    images: ImageSpec,
+    references: ImageSpec | None = None,
     luminance_scale: float = 1.0,
     base: Path | None = None,
     named_in: Path | None = None,
+    defines: Mapping[str, object] | None = None,
 ) -> Scene:
     """Load a Mitsuba XML scene and the image of each of its sensors.
 
     Args:
         xml: the scene file.
-        images: the image of each sensor: a pattern with ``{name}`` (the sensor's ``id``), or
-            a mapping from sensor id to file; relative paths resolve against ``base``.
+        images: the image of each sensor: a pattern with ``{name}`` (the sensor's name), one
+            file when the scene has one sensor, a list of files in sensor order, or a mapping
+            from sensor name to file; relative paths resolve against ``base``.
         references: clean images for reports, the same way; optional.
         luminance_scale: as the YAML's.
         base: folder relative image paths start from (default: the working folder).
         named_in: the scene YAML that gave ``images``, for error messages (default: they
             came from the command line's ``--images``).
+        defines: values for the file's ``<default>`` parameters (``--define res=128``).
 
     Raises:
         InputError: a file Mitsuba cannot load, an element drprep cannot represent, or a
             missing or mis-sized image, naming the file and the element.
     """
-    from ..training.mitsuba_render import import_mitsuba
-
     xml = resolved(Path(xml), named_in, "mitsuba")
     if not xml.is_file():
         what = "is a folder, not a scene file" if xml.is_dir() else "scene file not found"
@@ -94,7 +105,7 @@ def load_mitsuba_scene(
     except ImportError as exc:
         raise InputError(xml, "", f"{exc} (needed to read a Mitsuba scene)") from exc
     try:
-        mitsuba_scene = mi.load_file(str(xml), optimize=False)
+        mitsuba_scene = load_mitsuba_file(mi, xml, defines)
     except Exception as exc:  # Mitsuba raises RuntimeError with the parser's message
         lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
         raise InputError(xml, "", f"Mitsuba cannot load it: {shown(' '.join(lines))}") from exc
@@ -106,7 +117,7 @@ def load_mitsuba_scene(
     base = base or Path.cwd()
     cameras = _sensors(mi, mitsuba_scene, xml, images, references, base, named_in, field)
     where_of = [(named_in, field)] * len(cameras)
-    files = [f for f in (named_in, xml) if f is not None]
+    files = [f for f in (named_in, xml) if f is not None]  # includes are not listed
     return assemble_scene(objects, lights, cameras, where_of, luminance_scale, xml, files)
 
 
@@ -136,7 +147,7 @@ def _shapes(mi, scene, xml: Path) -> tuple[list[SceneObject], list[Light]]:
                 f"{shape.class_name()} is not a triangle mesh (analytic shapes and instances "
                 "are not traced): export it as a mesh (ply, obj)",
             )
-        name = shape.id() or f"shape_{index}"
+        name = shape.id()
         if name in names:
             raise InputError(xml, where, f"two shapes have the id {shown(name)}")
         names.add(name)
@@ -178,7 +189,7 @@ def _emitters(mi, scene, xml: Path) -> list[Light]:
         where = _element("emitter", index, emitter)
         name = emitter.id() or f"emitter_{index}"
         if kind == AREA:
-            continue  # read with its shape
+            continue  # read with its shape, whose name it takes
         if kind == POINT:
             position = np.array(mi.traverse(emitter)["position"], np.float64).reshape(3)
             intensity = _uniform(mi, emitter, "intensity", xml, where)
@@ -212,27 +223,67 @@ def _material(mi, bsdf) -> dict:
     return {"type": PLUGIN_NAMES.get(kind, kind), "id": bsdf.id(), "parameters": parameters}
 
 
-def _image(pattern, name: str, base: Path, named_in: Path | None, field: str) -> Path | None:
-    if pattern is None:
-        return None
-    if isinstance(pattern, Mapping):
-        if name not in pattern:
-            raise InputError(named_in, f"{field}.{name}", "no image for this sensor")
-        value = pattern[name]
-    else:
-        if not isinstance(pattern, str) or "{name}" not in pattern:
+def _sensor_images(
+    spec: ImageSpec | None, names: list[str], base: Path, named_in: Path | None, field: str
+) -> list[Path | None]:
+    """The file each sensor's image is in, in sensor order (all None without ``spec``)."""
+    if spec is None:
+        return [None] * len(names)
+    if isinstance(spec, Mapping):
+        unknown = sorted(str(k) for k in spec if k not in names)
+        if unknown:
+            raise InputError(
+                named_in,
+                f"{field}.{unknown[0]}",
+                f"no sensor has this name; the sensors are {', '.join(names)}",
+            )
+        missing = [n for n in names if n not in spec]
+        if missing:
+            raise InputError(named_in, f"{field}.{missing[0]}", "no image for this sensor")
+        files = [spec[n] for n in names]
+    elif isinstance(spec, str | Path) and "{" in str(spec):
+        pattern = str(spec)
+        if "{name}" not in pattern:
             raise InputError(
                 named_in,
                 field,
-                f"must be a pattern with {{name}} (the sensor id), got {shown(pattern)}",
+                f"pattern {shown(pattern)} must hold {{name}} (the sensor's name)",
             )
         try:
-            value = pattern.format(name=name)
-        except (KeyError, IndexError, ValueError) as exc:
+            files = [pattern.format(name=n) for n in names]
+        except (KeyError, IndexError, ValueError, AttributeError) as exc:
             raise InputError(
                 named_in, field, f"pattern {shown(pattern)}: only {{name}} may be replaced"
             ) from exc
-    return resolved(base / value, named_in, field)
+    elif isinstance(spec, str | Path):
+        if len(names) != 1:
+            raise InputError(
+                named_in,
+                field,
+                f"names one file, {shown(str(spec))}, but the scene has {len(names)} sensors "
+                f"({', '.join(names)}): give a {{name}} pattern or one file per sensor, in "
+                "sensor order",
+            )
+        files = [spec]
+    elif isinstance(spec, Sequence):
+        if len(spec) != len(names):
+            raise InputError(
+                named_in,
+                field,
+                f"lists {len(spec)} files but the scene has {len(names)} sensors "
+                f"({', '.join(names)}): one file per sensor, in sensor order",
+            )
+        files = list(spec)
+    else:
+        raise InputError(
+            named_in,
+            field,
+            f"must be a {{name}} pattern, a file, a list or a mapping, got {shown(spec)}",
+        )
+    for name, file in zip(names, files, strict=True):
+        if not isinstance(file, str | Path) or not str(file):
+            raise InputError(named_in, f"{field} ({name})", f"must be a file, got {shown(file)}")
+    return [resolved(base / str(f), named_in, field) for f in files]
 
 
 def _scalar(value) -> float:
@@ -241,9 +292,16 @@ def _scalar(value) -> float:
 
 
 def _sensors(mi, scene, xml, images, references, base, named_in, field) -> list[Camera]:
+    sensors = list(scene.sensors())
+    if not sensors:
+        raise InputError(xml, "sensor", "the scene has no sensor")
+    names = [sensor.id() for sensor in sensors]
+    ref_field = field.replace("images", "references")
+    image_files = _sensor_images(images, names, base, named_in, field)
+    reference_files = _sensor_images(references, names, base, named_in, ref_field)
     cameras = []
     seen: dict[str, str] = {}
-    for index, sensor in enumerate(scene.sensors()):
+    for index, sensor in enumerate(sensors):
         where = _element("sensor", index, sensor)
         if sensor.class_name() != PERSPECTIVE:
             raise InputError(
@@ -252,9 +310,7 @@ def _sensors(mi, scene, xml, images, references, base, named_in, field) -> list[
                 f"{sensor.class_name()} is not supported: drprep's cameras are pinholes "
                 "(perspective sensors)",
             )
-        name = sensor.id()
-        if not name:
-            raise InputError(xml, where, "has no id: the image of a sensor is named by its id")
+        name = names[index]
         check_file_name(name, xml, where)
         if name.casefold() in seen:
             raise InputError(xml, where, f"two sensors are named {shown(name)} (in any case)")
@@ -272,20 +328,18 @@ def _sensors(mi, scene, xml, images, references, base, named_in, field) -> list[
         check_intrinsics(fx, fx, cx, cy, width, height, xml, where)
         matrix = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
         to_world = to_opencv(check_rigid(matrix.tolist(), xml, f"{where} to_world"), "mitsuba")
-        image = _image(images, name, base, named_in, field)
+        image = image_files[index]
         size = exr_size(image, f"{field} ({name})")
         if size != (width, height):
             raise InputError(
                 image,
                 f"{field} ({name})",
                 f"is {size[0]}x{size[1]} pixels but sensor {shown(name)}'s film (crop) is "
-                f"{width}x{height}",
+                f"{width}x{height} (a film size given by a <default> parameter is set with "
+                "--define, e.g. --define res=128)",
             )
-        ref_field = field.replace("images", "references")
-        reference = _image(references, name, base, named_in, ref_field)
+        reference = reference_files[index]
         if reference is not None and exr_size(reference, f"{ref_field} ({name})") != size:
             raise InputError(reference, f"{ref_field} ({name})", "is not the image's size")
         cameras.append(Camera(name, to_world, fx, fx, cx, cy, width, height, image, reference))
-    if not cameras:
-        raise InputError(xml, "sensor", "the scene has no sensor")
     return cameras

@@ -9,6 +9,7 @@ references' headers too. README.md ("The scene file") describes the format.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from ..cameras import (
 from ..errors import InputError, resolved, shown
 from ..imageio import ENCODINGS, exr_size, image_size
 from ..scene import AreaLight, DirectionalLight, Light, PointLight, Scene, SceneObject, load_mesh
-from .mitsuba_xml import load_mitsuba_scene
+from .mitsuba_xml import ImageSpec, load_mitsuba_scene
 from .readers import FieldReader, assemble_scene, kind_of
 from .transforms_json import cameras_from_transforms
 
@@ -74,7 +75,7 @@ class _SceneLoader(yaml.SafeLoader):
 # --------------------------------------------------------------------------------------------
 
 _TOP_KEYS = {"luminance_scale", "objects", "lights", "cameras"}
-_MITSUBA_KEYS = {"mitsuba", "images", "references", "luminance_scale"}
+_MITSUBA_KEYS = {"mitsuba", "images", "references", "luminance_scale", "defines"}
 _OBJECT_KEYS = {"name", "mesh"}
 _AREA_KEYS = {"name", "type", "mesh", "radiance", "two_sided", "occluder"}
 _POINT_KEYS = {"name", "type", "position", "intensity"}
@@ -86,16 +87,21 @@ _INTRINSICS_KEYS = {"fx", "fy", "cx", "cy", "width", "height"}
 
 def load_scene(
     path: str | Path,
-    images: str | None = None,
-    references: str | None = None,
+    images: ImageSpec | None = None,
+    references: ImageSpec | None = None,
+    defines: Mapping[str, object] | None = None,
 ) -> Scene:
     """Load a scene, its meshes and its camera images.
 
     Args:
         path: a scene YAML (format in README.md, "The scene file"), which may name a Mitsuba
             scene (``mitsuba: scene.xml`` with ``images``), or a Mitsuba XML file.
-        images, references: for an XML file only, the image pattern of its sensors
-            (``images/{name}.exr``, ``{name}`` the sensor's id), relative to the working folder.
+        images, references: for an XML file only, each sensor's image: a pattern
+            (``images/{name}.exr``, ``{name}`` the sensor's name), one file when there is one
+            sensor, a list in sensor order or a mapping from sensor name; relative paths are
+            read from the working folder, as any command-line path is.
+        defines: for an XML file only, values of its ``<default>`` parameters (Mitsuba's
+            ``-D res=128``).
 
     Returns:
         The :class:`Scene`, with every camera's image read and its invalid pixels counted.
@@ -109,8 +115,12 @@ def load_scene(
             raise InputError(
                 path, "--images", "a Mitsuba scene needs its images: --images 'images/{name}.exr'"
             )
-        return load_mitsuba_scene(path, images, references)
-    for option, value in (("--images", images), ("--references", references)):
+        return load_mitsuba_scene(path, images, references, defines=defines)
+    for option, value in (
+        ("--images", images),
+        ("--references", references),
+        ("--define", defines or None),
+    ):
         if value is not None:
             raise InputError(
                 path, option, "applies to a Mitsuba XML scene; a YAML scene names its images"
@@ -140,8 +150,19 @@ def _load_mitsuba_entry(r: FieldReader, data: dict) -> Scene:
     xml = r.path(data["mitsuba"], "mitsuba")
     for key in ("images", "references"):
         value = data.get(key)
-        if value is not None and not isinstance(value, str | dict):
-            raise r.error(key, f"must be a {{name}} pattern or a mapping, got {kind_of(value)}")
+        if value is not None and not isinstance(value, str | dict | list):
+            raise r.error(
+                key,
+                f"must be a {{name}} pattern, a file, a list or a mapping, got {kind_of(value)}",
+            )
+    defines = data.get("defines", {})
+    if not isinstance(defines, dict):
+        raise r.error("defines", f"must be a mapping of names to values, got {kind_of(defines)}")
+    for key, value in defines.items():
+        if not isinstance(key, str) or not key:
+            raise r.error("defines", f"names must be non-empty strings, got {shown(key)}")
+        if isinstance(value, bool) or not isinstance(value, str | int | float):
+            raise r.error(f"defines.{key}", f"must be a string or a number, got {shown(value)}")
     return load_mitsuba_scene(
         xml,
         data["images"],
@@ -149,6 +170,7 @@ def _load_mitsuba_entry(r: FieldReader, data: dict) -> Scene:
         _luminance_scale(r, data),
         base=r.base,
         named_in=r.file,
+        defines=defines,
     )
 
 

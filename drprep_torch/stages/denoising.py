@@ -108,9 +108,9 @@ def denoise(
             other than 1 where a hard shadow's edge crosses the pixel). None: 1 everywhere.
 
     Returns:
-        A copy of ``points`` with ``obs_denoised: (M, 3) float32``. A highlight observation
-        keeps its observed radiance, and so does one whose point has no neighbour of positive
-        weight. A mixed observation gets its point's value, the pure surface;
+        A copy of ``points`` with ``obs_denoised: (M, 3) float32``, no channel below 0. A
+        highlight observation keeps its observed radiance, and so does one whose point has no
+        neighbour of positive weight. A mixed observation gets its point's value, the pure surface;
         :func:`drprep_torch.stages.mixed_reconstruction.reconstruct_mixed` then blends it with the
         other surfaces its pixel covers, as a clean render of that pixel does.
     """
@@ -132,6 +132,10 @@ def denoise(
     moved = torch.nonzero(pixel_irradiance != 1.0).squeeze(1)
     shift = (pixel_irradiance[moved] - 1.0)[:, None]
     fitted[moved] += slope[point[moved]] * shift
+    # The bounds keep the luminance's line physical, but each channel follows its own
+    # covariance: a dim channel whose line falls toward the point (a colour changing with
+    # the light, or noise) can cross zero there. Radiance is never negative.
+    fitted.clamp_(min=0.0)
     averaged = (total > 0)[point] & (points.obs_highlight == 0)
     denoised = torch.where(averaged[:, None], fitted, points.obs_radiance)
     return points.replace(obs_denoised=denoised)
@@ -246,6 +250,7 @@ def _within(slope: torch.Tensor, most: torch.Tensor) -> torch.Tensor:
 def denoised_images(points: DRPoints) -> list[torch.Tensor]:
     """``(H, W, 3) float32`` per camera: a pixel holding an observation shows its denoised
     radiance, every other pixel its observed radiance."""
+    points.require_views("denoised_images (the pixels without an observation)")
     return [
         points.paint(c, points.obs_denoised, view.radiance.clone())
         for c, view in enumerate(points.views)

@@ -28,8 +28,9 @@ from ..errors import is_count, require
 from ..points import CameraView, DRPoints
 from ..progress import progress_bar
 from ..scene import Scene
-from ..tracing.lighting import LightSamplingConfig, direct_illumination, light_geometries
-from ..tracing.raytracing import DEFAULT_CHUNK_RAYS, RayTracer
+from ..tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig
+from ..tracing.lighting import direct_illumination, light_geometries
+from ..tracing.raytracing import RayTracer
 from ..tracing.visibility import NewPoints, claim_pixels
 from . import neighbour_kernels
 

@@ -76,6 +76,7 @@ def mixed_pixel_mask_torch(view: CameraView, config: MixedPixelConfig) -> torch.
 
 def detect_mixed(points: DRPoints, config: MixedPixelConfig | None = None) -> DRPoints:
     """Flag ``obs_mixed``: the observation's pixel is mixed."""
+    points.require_views("mixed-pixel detection")
     masks = torch.cat([mixed_pixel_mask(view, config).reshape(-1) for view in points.views])
     offset = torch.zeros(len(points.views) + 1, dtype=torch.int64)
     offset[1:] = torch.cumsum(points.image_sizes[:, 0] * points.image_sizes[:, 1], 0)

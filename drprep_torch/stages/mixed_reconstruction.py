@@ -71,6 +71,7 @@ def reconstruct_mixed(
             window pixels that hold no observation.
         tables: the neighbourhood tables (their observation map), shared with earlier stages.
     """
+    points.require_views("the mixed-pixel blend")
     targets = torch.nonzero(points.obs_mixed & (points.obs_highlight == 0)).squeeze(1)
     if targets.numel() == 0:
         return points

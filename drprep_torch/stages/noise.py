@@ -164,6 +164,7 @@ def detect_noise(
         config: thresholds (defaults: the paper's).
         tables: the neighbourhood tables, shared with the stages that follow.
     """
+    points.require_views("noise and highlight detection")  # the highlight patches
     config = config or NoiseConfig()
     tables = (tables or SharedTables())(points)
     y_obs = luminance(points.obs_radiance)

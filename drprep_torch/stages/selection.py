@@ -5,8 +5,8 @@ per-observation values such as a render's) times ``(cameras seeing it / cameras)
 ``camera_weight``, so a point every camera sees ranks highest. Mixed-pixel observations do not
 count (their pixel blends surfaces, so they are no training target): a point seen only through
 mixed pixels scores 0, as otherwise an object's brightest edge could fill its whole share.
-Per object the top ``ceil(fraction * points)`` points are kept; ties go to the lower point
-index, so a selection is reproducible.
+Per object the top ``ceil(fraction * points)`` points are kept. Equal scores are ranked by
+point index, the lower first, so a selection is the same on every machine and every run.
 """
 
 from __future__ import annotations
@@ -66,6 +66,9 @@ def camera_weighted_scores(
         obs_point: ``(M,) int64`` the point of each observation.
         num_points: N. num_cameras: C. camera_weight: the coverage exponent.
         counted: ``(M,) bool`` the observations that count (default: all).
+
+    Sums are float64 and accumulate in observation order (``index_add_`` on the CPU), so a
+    score is the same on every machine for the same values.
     """
     values = torch.nan_to_num(observation_values.to(torch.float64), 0.0, 0.0, 0.0)
     if counted is None:
@@ -79,32 +82,76 @@ def camera_weighted_scores(
     return (mean * coverage.pow(camera_weight)).to(torch.float32)
 
 
+def radiance_scores(
+    radiance: torch.Tensor,
+    obs_point: torch.Tensor,
+    obs_mixed: torch.Tensor,
+    num_points: int,
+    num_cameras: int,
+    config: SelectionConfig | None = None,
+) -> torch.Tensor:
+    """``(N,) float32`` selection scores from per-observation RGB: the luminance of
+    ``radiance: (M, 3)`` (denoised targets, or a render read at every observation's pixel),
+    weighted by camera coverage (:func:`camera_weighted_scores`).
+
+    The selection stage and the reselection hook both score through this function, so the
+    same radiance gives the same selection whichever of them ranks it.
+
+    Args:
+        obs_point: ``(M,) int64``. obs_mixed: ``(M,) bool``, left out of the score unless
+            ``config.count_mixed``. num_points: N. num_cameras: C.
+    """
+    config = config or SelectionConfig()
+    return camera_weighted_scores(
+        luminance(radiance.to(torch.float32), config.luminance_scale),
+        obs_point,
+        num_points,
+        num_cameras,
+        config.camera_weight,
+        None if config.count_mixed else ~obs_mixed,
+    )
+
+
 def selection_scores(
     points: DRPoints,
     config: SelectionConfig | None = None,
     observation_values: torch.Tensor | None = None,
+    radiance: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``(N,) float32`` scores: mean over the point's observations, times camera coverage.
 
     Args:
-        points: DRPoints (``obs_denoised`` is used when no values are given).
+        points: DRPoints (their ``obs_denoised`` is ranked unless other values are given).
         config: the camera weighting.
-        observation_values: ``(M,)`` per-observation values to rank by, e.g. the luminance
-            of a render at each observed pixel, or a render's error against the target.
+        observation_values: ``(M,)`` per-observation values to rank by, e.g. a render's error
+            against the target.
+        radiance: ``(M, 3)`` per-observation RGB to rank by its luminance instead of
+            ``obs_denoised``, e.g. a render read at every observed pixel.
     """
     config = config or SelectionConfig()
-    if observation_values is None:
-        observation_values = luminance(points.obs_denoised, config.luminance_scale)
-    if observation_values.shape != (points.num_observations,):
+    m = points.num_observations
+    if observation_values is not None and radiance is not None:
+        raise ValueError("give observation_values or radiance, not both")
+    if observation_values is not None and observation_values.shape != (m,):
         raise ValueError(
-            f"observation_values must have shape ({points.num_observations},), "
-            f"got {tuple(observation_values.shape)}"
+            f"observation_values must have shape ({m},), got {tuple(observation_values.shape)}"
+        )
+    if radiance is not None and radiance.shape != (m, 3):
+        raise ValueError(f"radiance must have shape ({m}, 3), got {tuple(radiance.shape)}")
+    if observation_values is None:
+        return radiance_scores(
+            points.obs_denoised if radiance is None else radiance,
+            points.obs_point,
+            points.obs_mixed,
+            points.num_points,
+            points.num_cameras,
+            config,
         )
     return camera_weighted_scores(
         observation_values,
         points.obs_point,
         points.num_points,
-        len(points.views),
+        points.num_cameras,
         config.camera_weight,
         None if config.count_mixed else ~points.obs_mixed,
     )
@@ -136,10 +183,12 @@ def select(
     points: DRPoints,
     config: SelectionConfig | None = None,
     observation_values: torch.Tensor | None = None,
+    radiance: torch.Tensor | None = None,
 ) -> DRPoints:
-    """Fill ``score`` and ``selected``: the top ``config.fraction`` of each object's points."""
+    """Fill ``score`` and ``selected``: the top ``config.fraction`` of each object's points
+    (by ``obs_denoised``, or by the values or radiance given: :func:`selection_scores`)."""
     config = config or SelectionConfig()
-    scores = selection_scores(points, config, observation_values)
+    scores = selection_scores(points, config, observation_values, radiance)
     selected = top_fraction_per_object(scores, points.object_id, config.fraction)
     return points.replace(score=scores, selected=selected)
 
@@ -167,7 +216,8 @@ def selected_mask(points: DRPoints, camera: int) -> torch.Tensor:
     """``(H, W) bool`` pixels of one camera that hold an observation of a selected point (the
     paper's Figs. 10-12)."""
     index, pixel = points.pixels_of(camera)
-    mask = torch.zeros(points.views[camera].shape, dtype=torch.bool, device=index.device)
+    width, height = points.image_sizes[camera].tolist()
+    mask = torch.zeros((height, width), dtype=torch.bool, device=index.device)
     mask.view(-1)[pixel] = points.selected[points.obs_point[index]]
     return mask.cpu()
 

@@ -24,7 +24,8 @@ import torch.nn.functional as F
 from ..colour import luminance
 from ..points import DRPoints
 from ..scene import AreaLight, Scene
-from ..tracing.lighting import LightSamplingConfig, direct_illumination
+from ..tracing.config import LightSamplingConfig
+from ..tracing.lighting import direct_illumination
 from ..tracing.raytracing import RayTracer
 from .mixed_reconstruction import SUBPIXEL_SAMPLES, subpixel_pattern
 
@@ -65,12 +66,12 @@ def pixel_irradiance(
     1 except on a hard shadow's edge (:func:`shadow_edge_mask`), where ``samples`` sub-pixel
     rays that land on the point's object average the hard lights' irradiance over the pixel
     (the area lights' part is the point's: smooth across a pixel). Mixed observations, whose
-    pixel the mixed-pixel stage blends from its surfaces, and points without camera views
-    keep 1.
+    pixel the mixed-pixel stage blends from its surfaces, keep 1.
     """
     lights = hard_lights(scene)
-    if not lights or not points.views:
+    if not lights:
         return torch.ones(points.num_observations, device=points.device)
+    points.require_views("the shadow-edge pass")
     if points.device.type != "cpu":  # Embree traces on the CPU
         return pixel_irradiance(points.to("cpu"), scene, samples, lighting).to(points.device)
     ratio = torch.ones(points.num_observations)

@@ -27,12 +27,11 @@ light on the camera's side) and the emitter faces the receiver.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import is_count, require
 from ..scene import AreaLight, DirectionalLight, Light, PointLight
+from .config import LightSamplingConfig
 from .form_factors import polygon_irradiance
 from .light_geometry import LightGeometry
 from .raytracing import RayTracer
@@ -40,47 +39,6 @@ from .raytracing import RayTracer
 #: Shadow segments stop this fraction short of their end (which is already lifted a few ulps
 #: off the light), so the surface at the end is never reported as the occluder.
 SHADOW_SHORTEN = 1e-5
-
-
-@dataclass(frozen=True)
-class LightSamplingConfig:
-    """How direct light is estimated.
-
-    Attributes:
-        area_samples: shadow rays per area light and point, a perfect square (a ``k x k``
-            grid of strata over the light's area, shifted at random per point). They decide
-            visibility and shadowing only (unshadowed irradiance is exact).
-        penumbra_samples: area samples for points on a shadow boundary (unlit, next to a lit
-            pixel), which point formation samples again: a sliver of visible light is what a
-            few samples miss. A perfect square; 0 turns the second pass off.
-        penumbra_outline_samples: samples along the light's outline in that second pass; a
-            sliver of visible light always touches the outline (unless a gap between two
-            occluders lets it through the middle).
-        partial_samples: area samples for points that the passes above find partly
-            shadowed by an area light (a perfect square; 0 keeps their estimate), taken where
-            they find light. Their irradiance is the denoiser's regressor, and 64 samples take
-            its error in a penumbra from ~6 % to ~2 %.
-        cos_min: the paper's grazing cut-off: a light direction counts only where
-            ``cos(normal, light) > cos_min`` (0.01 in the paper).
-        seed: seed of the jitter, so two runs give the same bits.
-    """
-
-    area_samples: int = 16
-    penumbra_samples: int = 16
-    penumbra_outline_samples: int = 32
-    partial_samples: int = 64
-    cos_min: float = 0.01
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        for name, least in (("area_samples", 1), ("penumbra_samples", 0), ("partial_samples", 0)):
-            value = getattr(self, name)
-            square = is_count(value) and value >= least and math.isqrt(value) ** 2 == value
-            require(square, name, f"a perfect square >= {least}", value)
-        outline = self.penumbra_outline_samples
-        require(is_count(outline) and outline >= 0, "penumbra_outline_samples", ">= 0", outline)
-        require(-1.0 <= self.cos_min < 1.0, "cos_min", "in [-1, 1)", self.cos_min)
-        require(is_count(self.seed) and self.seed >= 0, "seed", "an integer >= 0", self.seed)
 
 
 #: Shadow rays per block of light sampling (65536: the arrays stay in cache). Each block of

@@ -24,6 +24,7 @@ import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
 from ..scene import AreaLight, Scene
+from .config import DEFAULT_CHUNK_RAYS
 
 #: Embree takes float32 rays.
 RAY_DTYPE = np.float32
@@ -31,8 +32,6 @@ RAY_DTYPE = np.float32
 HIT_NONE = -1
 #: object_id of a primary hit on an (occluding) area light.
 HIT_LIGHT = -2
-#: Rays per Embree call: bounds the memory of every query at any image size.
-DEFAULT_CHUNK_RAYS = 1 << 18
 
 # Wächter & Binder's constants, for float32 positions.
 _OFFSET_ORIGIN = 1.0 / 32.0

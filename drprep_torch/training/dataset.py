@@ -34,6 +34,7 @@ from ..points import DRPoints
 from ..stages.selection import (
     SelectionConfig,
     camera_weighted_scores,
+    radiance_scores,
     select,
     top_fraction_per_object,
 )
@@ -90,7 +91,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.weights = weights or SampleWeights()
         self.device = torch.device(device)
         self.num_points = points.num_points
-        self.num_cameras = len(points.views)
+        self.num_cameras = points.num_cameras
         self.camera_names = list(points.camera_names)
         self.image_shapes = [(h, w) for w, h in points.image_sizes.tolist()]
         self.object_names = list(points.object_names)
@@ -104,7 +105,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         self._point_floats = torch.cat(
             [points.position, points.normal, points.irradiance.reshape(points.num_points, -1)], 1
         ).to(self.device, torch.float32)
-        self._counted = None if self.selection.count_mixed else ~points.obs_mixed.to(self.device)
+        self._obs_mixed = points.obs_mixed.to(self.device)
         m = self.num_observations = points.num_observations
         # Fixed-size tables in shared memory: the first `_count` entries of `_order` are the
         # selected observations, repeated cyclically to the end (so any index below M reads
@@ -199,25 +200,60 @@ class DRPointDataset(torch.utils.data.Dataset):
             ValueError: values of another shape than ``(M,)``, non-finite values, or a
                 fraction outside ``(0, 1]``; the selection stays as it was.
         """
-        fraction = self.selection.fraction if fraction is None else fraction
-        require(is_real(fraction) and 0.0 < fraction <= 1.0, "fraction", "in (0, 1]", fraction)
-        values = torch.as_tensor(observation_values)
-        if tuple(values.shape) != (self.num_observations,):
-            raise ValueError(
-                f"observation_values must have shape ({self.num_observations},), one per "
-                f"observation, got {tuple(values.shape)}"
-            )
-        if values.dtype == torch.bool or not bool(torch.isfinite(values.double()).all()):
-            raise ValueError("observation_values must be finite numbers (no NaN or Inf)")
+        fraction = self._fraction(fraction)
+        values = self._per_observation(observation_values, (), "observation_values")
         scores = camera_weighted_scores(
-            values.to(self.device),
-            self._ints[:, INT_COLUMNS["point"]],
+            values,
+            self._point_of_observation,
             self.num_points,
             self.num_cameras,
             self.selection.camera_weight,
-            self._counted,
+            None if self.selection.count_mixed else ~self._obs_mixed,
         )
         return self._apply_selection(top_fraction_per_object(scores, self._point_object, fraction))
+
+    def reselect_by_radiance(self, radiance: torch.Tensor, fraction: float | None = None) -> float:
+        """Select again by per-observation RGB, ``radiance: (M, 3)`` (a render read at every
+        observation's pixel: :meth:`render_at_observations`), scored as the selection stage
+        scores the denoised targets (:func:`~drprep_torch.stages.selection.radiance_scores`):
+        the same radiance gives the same selection as ``select(points, radiance=...)``.
+
+        Returns the share of the newly selected points that were not selected before.
+
+        Raises:
+            ValueError: as :meth:`reselect`, for ``(M, 3)`` values.
+        """
+        fraction = self._fraction(fraction)
+        radiance = self._per_observation(radiance, (3,), "radiance")
+        scores = radiance_scores(
+            radiance,
+            self._point_of_observation,
+            self._obs_mixed,
+            self.num_points,
+            self.num_cameras,
+            self.selection,
+        )
+        return self._apply_selection(top_fraction_per_object(scores, self._point_object, fraction))
+
+    def _fraction(self, fraction: float | None) -> float:
+        fraction = self.selection.fraction if fraction is None else fraction
+        require(is_real(fraction) and 0.0 < fraction <= 1.0, "fraction", "in (0, 1]", fraction)
+        return fraction
+
+    def _per_observation(self, values, trailing: tuple, name: str) -> torch.Tensor:
+        values = torch.as_tensor(values)
+        shape = (self.num_observations, *trailing)
+        if tuple(values.shape) != shape:
+            raise ValueError(
+                f"{name} must have shape {shape}, one per observation, got {tuple(values.shape)}"
+            )
+        if values.dtype == torch.bool or not bool(torch.isfinite(values.double()).all()):
+            raise ValueError(f"{name} must be finite numbers (no NaN or Inf)")
+        return values.to(self.device)
+
+    @property
+    def _point_of_observation(self) -> torch.Tensor:
+        return self._ints[:, INT_COLUMNS["point"]]
 
     # -- samples ----------------------------------------------------------------------------
 
@@ -350,8 +386,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         """Bytes of the tables the Dataset holds."""
         tables = [self._table, self._order, self._point_selected, self._point_object]
         tables.append(self._point_floats)
-        if self._counted is not None:
-            tables.append(self._counted)
+        tables.append(self._obs_mixed)
         return sum(t.numel() * t.element_size() for t in tables)
 
     def __repr__(self) -> str:

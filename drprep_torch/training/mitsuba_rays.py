@@ -14,14 +14,15 @@ Two choices the fit's accuracy depends on:
   ``seed_grad``): with an L2 loss the gradient is ``2 (L - t) dL/dp``, and one set of samples
   for both ``L`` and ``dL/dp`` correlates them, which biases the fitted values (about 5 % low
   on the Cornell box).
-- Rays reach drjit as contiguous float32 columns of one layout, so drjit compiles its kernels
-  once instead of once per batch.
+- Rays reach drjit as contiguous, 64-byte aligned float32 columns (torch's buffers, read in
+  place), so drjit compiles its kernels once: it compiles aligned and unaligned loads apart,
+  and columns that numpy had aligned by chance cost a new kernel for many a batch.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,13 +32,16 @@ import torch
 from ..scene import Scene
 from .mitsuba_render import MitsubaRenderer
 
-#: The default parameters: what ``traverse`` calls a diffuse reflectance.
-REFLECTANCE_SUFFIX = ".reflectance.value"
-
 
 def _columns(mi, points: torch.Tensor, kind):
-    array = points.detach().to("cpu", torch.float32).numpy()
-    return kind(*(mi.Float(np.ascontiguousarray(array[:, i])) for i in range(3)))
+    """``(B, 3)`` as a drjit 3-vector of ``kind``, one contiguous float32 column each.
+
+    The columns are torch's own allocations (64-byte aligned), which drjit reads in place:
+    drjit compiles aligned and unaligned loads into different kernels, so numpy's buffers,
+    aligned to 16 or 32 bytes by chance, made a new kernel for many a batch.
+    """
+    array = points.detach().to("cpu", torch.float32)
+    return kind(*(mi.Float(array[:, i].contiguous()) for i in range(3)))
 
 
 class MitsubaRays(torch.nn.Module):
@@ -55,6 +59,7 @@ class MitsubaRays(torch.nn.Module):
             sample: the direct-only fixture's integrator).
         variant: a differentiable Mitsuba variant.
         seed: first seed; every pass takes the next one.
+        defines: an XML file's ``<default>`` parameters (``drprep preprocess --define``).
     """
 
     def __init__(
@@ -67,10 +72,11 @@ class MitsubaRays(torch.nn.Module):
         integrator: dict | None = None,
         variant: str = "llvm_ad_rgb",
         seed: int = 0,
+        defines: Mapping[str, object] | None = None,
     ) -> None:
         super().__init__()
         integrator = integrator or {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
-        self.renderer = MitsubaRenderer(scene, render_spp, integrator, variant, seed)
+        self.renderer = MitsubaRenderer(scene, render_spp, integrator, variant, seed, defines)
         self.mi = self.renderer.mi
         import drjit
 
@@ -130,7 +136,11 @@ class MitsubaRays(torch.nn.Module):
         lanes = self.dr.width(ray.o)
         self.sampler.seed(seed, lanes)
         radiance, _, _ = self.integrator.sample(self.renderer.mitsuba_scene, self.sampler, ray)
-        return self.dr.block_sum(radiance, self.spp) / self.spp if self.spp > 1 else radiance
+        if self.spp == 1:
+            return radiance
+        # One kernel for the three channels: a block sum evaluates its input per channel.
+        self.dr.eval(radiance)
+        return self.dr.block_sum(radiance, self.spp) / self.spp
 
     def forward(self, origin: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
         """``(B, 3) float32`` radiance along ``origin: (B, 3)``, ``direction: (B, 3)`` (a
@@ -182,7 +192,7 @@ class MitsubaRays(torch.nn.Module):
         origin = _columns(mi, samples["origin"], mi.Point3f)
         direction = _columns(mi, samples["direction"], mi.Vector3f)
         target = _columns(mi, samples["radiance"], mi.Color3f)
-        weight = mi.Float(np.ascontiguousarray(samples["weight"].numpy()))
+        weight = mi.Float(samples["weight"].to(torch.float32).contiguous())
         size = min(batch_size, count)
         draw = np.random.default_rng(seed)
         optimizer = mi.ad.Adam(lr=lr)

@@ -11,39 +11,21 @@ footprint); a render only updates the objects' reflectances.
 
 from __future__ import annotations
 
-import glob
 import math
-import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from ..mitsuba_loader import import_mitsuba, load_mitsuba_file, own_id
 from ..scene import AreaLight, PointLight, Scene
 
+#: The ``traverse`` key of a diffuse reflectance, relative to its BSDF.
+REFLECTANCE = "reflectance.value"
 #: OpenCV camera axes (x right, y down, z forward) to Mitsuba's (x left, y up, z forward).
 _OPENCV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
-
-
-def import_mitsuba(variant: str = "llvm_ad_rgb"):
-    """Mitsuba 3 with ``variant`` set; the llvm variants need a recent libLLVM, found on the
-    usual Debian paths when ``DRJIT_LIBLLVM_PATH`` is not set."""
-    if variant.startswith("llvm") and not os.environ.get("DRJIT_LIBLLVM_PATH"):
-        found = sorted(
-            glob.glob("/usr/lib/*/libLLVM.so.1[6-9]*") + glob.glob("/usr/lib/*/libLLVM-1[6-9]*.so*")
-        )
-        if found:
-            os.environ["DRJIT_LIBLLVM_PATH"] = found[-1]
-    try:
-        import mitsuba as mi
-    except ImportError as exc:
-        raise ImportError(
-            "MitsubaRenderer needs Mitsuba 3: pip install 'drprep_torch[render]'"
-        ) from exc
-    mi.set_variant(variant)
-    return mi
 
 
 class MitsubaRenderer:
@@ -51,13 +33,16 @@ class MitsubaRenderer:
 
     Args:
         scene: the drprep Scene (pinhole cameras with square pixels; a diffuse BSDF per
-            object, fitted by :meth:`render`'s albedos), or a Mitsuba XML file (loaded with
-            ``optimize=False``, its own BSDFs and sensors).
+            object, fitted by :meth:`render`'s albedos), or a Mitsuba XML file (its own BSDFs
+            and sensors; shapes and sensors named as the importer names them:
+            :mod:`drprep_torch.mitsuba_loader`).
         spp: samples per pixel of each render.
         integrator: a Mitsuba integrator dict (default: ``direct``, one emitter and one BSDF
             sample per sample, as the fixture's direct-only images).
         variant: the Mitsuba variant.
         seed: base seed; every call to :meth:`render` uses the next one.
+        defines: an XML file's ``<default>`` parameters, as ``drprep preprocess --define``
+            took them (the film's resolution must be the images').
     """
 
     def __init__(
@@ -67,6 +52,7 @@ class MitsubaRenderer:
         integrator: dict | None = None,
         variant: str = "llvm_ad_rgb",
         seed: int = 0,
+        defines: Mapping[str, object] | None = None,
     ) -> None:
         self.mi = import_mitsuba(variant)
         self.spp = spp
@@ -78,25 +64,36 @@ class MitsubaRenderer:
             self.object_names = list(scene.object_names)
             self.mitsuba_scene = self.mi.load_dict(self._scene_dict(scene, integrator))
         else:
-            self.mitsuba_scene = self.mi.load_file(str(scene), optimize=False)
-            emitting = {s.id() for s in self.mitsuba_scene.shapes() if s.emitter() is not None}
-            self.object_names = [
-                s.id() for s in self.mitsuba_scene.shapes() if s.id() not in emitting
-            ]
+            self.mitsuba_scene = load_mitsuba_file(self.mi, scene, defines)
+            self.object_names = [s.id() for s in self._objects()]
             self._bsdfs = []  # an XML scene's BSDFs are set by key, not by albedo
 
+    def _objects(self) -> list:
+        """The shapes that do not emit, in scene order (however their emitter is attached,
+        inline or by ``<ref>``, an emitting shape is a light)."""
+        return [s for s in self.mitsuba_scene.shapes() if s.emitter() is None]
+
     def reflectance_keys(self) -> list[str]:
-        """The ``traverse`` keys of every diffuse ``reflectance`` but those of emitting shapes
-        (per shape, or per BSDF id where shapes share one), in object order."""
-        shapes = self.mitsuba_scene.shapes()
-        emitting = {s.id() for s in shapes if s.emitter() is not None}
-        keys = [
-            key
-            for key in self.mi.traverse(self.mitsuba_scene).keys()
-            if key.endswith(".reflectance.value") and key.split(".")[0] not in emitting
-        ]
-        order = {name: i for i, name in enumerate(self.object_names)}
-        return sorted(keys, key=lambda key: order.get(key.split(".")[0], len(order)))
+        """The ``traverse`` keys of the diffuse ``reflectance`` of every BSDF that a shape
+        which does not emit uses (one key per BSDF where shapes share one), in object order.
+
+        A BSDF used only by emitting shapes is left out: a luminaire's reflectance is not
+        seen in its own glare and nothing in the images constrains it.
+        """
+        present = self.mi.traverse(self.mitsuba_scene)
+        keys: list[str] = []
+        for shape in self._objects():
+            bsdf = shape.bsdf()
+            if bsdf is None:
+                continue
+            # traverse names a BSDF's parameters after its id, or, unnamed, after its shape.
+            prefix = own_id(bsdf) or f"{shape.id()}.bsdf"
+            for key in self.mi.traverse(bsdf).keys():
+                full = f"{prefix}.{key}"
+                diffuse = key == REFLECTANCE or key.endswith(f".{REFLECTANCE}")
+                if diffuse and full in present and full not in keys:
+                    keys.append(full)
+        return keys
 
     def render_sensors(self) -> list[torch.Tensor]:
         """``(H, W, 3) float32`` per sensor, with the scene's current parameters."""

@@ -23,7 +23,6 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from ..colour import luminance
 from ..errors import is_count, is_real, require, shown
 from .dataset import DRPointDataset
 
@@ -185,8 +184,7 @@ class ReselectOnPlateau:
         rendered = self.dataset.render_at_observations(renders)
         if self.rank_by == "error":
             rendered = (rendered - self.dataset.observation_targets()).abs()
-        values = luminance(rendered, self.dataset.selection.luminance_scale)
-        changed = self.dataset.reselect(values, self.fraction)
+        changed = self.dataset.reselect_by_radiance(rendered, self.fraction)
         record = Reselection(self.steps, reason, loss, self.best, changed, len(self.dataset))
         self.history.append(record)
         self.bad_steps = 0

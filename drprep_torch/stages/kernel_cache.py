@@ -1,0 +1,30 @@
+"""Whether numba's on-disk cache holds the compiled kernels.
+
+The kernels are compiled on their first call after an install (or after their source
+changed) and cached beside their modules; compiling them all takes about a minute on two
+cores, during which a stage seems to stand still. :func:`uncompiled_kernels` lets the
+pipeline say so before it starts.
+"""
+
+from __future__ import annotations
+
+import numba
+
+
+def uncompiled_kernels() -> list[str]:
+    """Names of the kernels that have no fresh entry in numba's cache (empty when every
+    kernel is cached, or when this numba keeps its cache where it cannot be read)."""
+    from . import neighbour_kernels, pixel_kernels
+
+    missing = []
+    for module in (neighbour_kernels, pixel_kernels):
+        for name, kernel in vars(module).items():
+            if not isinstance(kernel, numba.core.registry.CPUDispatcher):
+                continue
+            try:  # numba's cache index, which is empty when missing or stale
+                cached = bool(kernel._cache._cache_file._load_index())
+            except (AttributeError, OSError, ValueError):
+                continue
+            if not cached:
+                missing.append(f"{module.__name__.rsplit('.', 1)[1]}.{name}")
+    return missing
