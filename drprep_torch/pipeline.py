@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 from .errors import InputError
 from .memory import release_free_memory
 from .points import DRPoints
-from .progress import progress_bar, progress_note
+from .progress import bars_shown, progress_bar, progress_note
 from .scene import Scene
 from .stages.denoising import Denoise, DenoiseConfig
 from .stages.formation import FormationConfig, FormPoints
@@ -85,7 +85,8 @@ def preprocess(
         InputError: no direct-lit point was formed (the message says what to check).
     """
     config = config or PreprocessConfig()
-    uncompiled = uncompiled_kernels()
+    # Numba's cache index is read only where the note would be seen.
+    uncompiled = uncompiled_kernels() if bars_shown(progress) else []
     if uncompiled:
         progress_note(
             f"drprep: compiling {len(uncompiled)} kernels with numba; this happens once after "

@@ -21,6 +21,7 @@ import safetensors
 import torch
 
 from ._atomic import atomic_file
+from .cameras import check_intrinsics, check_rigid
 from .errors import InputError, shown
 
 #: Bumped whenever the saved layout changes; other versions are refused, not misread.
@@ -303,35 +304,16 @@ def _check_indices(path: Path, tensors: dict, views: list[dict], meta: dict) -> 
         within(f"views[{c}].point", view["point"], -1, n, "point indices (or -1)")
 
 
-#: How far from orthonormal a saved camera rotation may be (float32 rounding is ~1e-7).
-ROTATION_TOLERANCE = 1e-4
-
-
 def _check_cameras(path: Path, tensors: dict) -> None:
-    """What the Dataset and the hook build rays and read renders from: positive image sizes,
-    finite positive focal lengths and a finite principal point, rigid camera-to-world
-    matrices."""
+    """What the Dataset and the hook build rays and read renders from, checked as a scene
+    file's cameras are (:func:`~drprep_torch.cameras.check_intrinsics`,
+    :func:`~drprep_torch.cameras.check_rigid`): positive image sizes, finite positive focal
+    lengths with the principal point inside the image, rigid camera-to-world matrices."""
     sizes = tensors["image_sizes"]
     if sizes.numel() and int(sizes.min()) < 1:
         raise InputError(path, "tensors.image_sizes", "holds an image size below 1 pixel")
-    intrinsics = tensors["intrinsics"].double()
-    if not bool(torch.isfinite(intrinsics).all()) or bool((intrinsics[:, :2] <= 0).any()):
-        raise InputError(path, "tensors.intrinsics", "must be finite with focal lengths fx, fy > 0")
-    matrix = tensors["camera_to_world"].double()
-    rotation = matrix[:, :3, :3]
-    identity = torch.eye(3, dtype=torch.float64)
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64)
-    rigid = (
-        bool(torch.isfinite(matrix).all())
-        and bool((matrix[:, 3] == bottom).all())
-        and bool(
-            ((rotation @ rotation.transpose(1, 2) - identity).abs() <= ROTATION_TOLERANCE).all()
-        )
-        and bool((torch.linalg.det(rotation) > 0).all())
-    )
-    if not rigid:
-        raise InputError(
-            path,
-            "tensors.camera_to_world",
-            "must hold finite rigid camera-to-world matrices (a rotation and a translation)",
-        )
+    cameras = zip(tensors["intrinsics"].tolist(), sizes.tolist(), strict=True)
+    for c, ((fx, fy, cx, cy), (width, height)) in enumerate(cameras):
+        check_intrinsics(fx, fy, cx, cy, width, height, path, f"tensors.intrinsics[{c}]")
+    for c, matrix in enumerate(tensors["camera_to_world"].double().tolist()):
+        check_rigid(matrix, path, f"tensors.camera_to_world[{c}]")

@@ -14,9 +14,13 @@ def progress_bar(total: int, description: str, unit: str, progress: bool | None)
     return tqdm(total=total, desc=description, unit=unit, disable=disable, leave=False)
 
 
+def bars_shown(progress: bool | None) -> bool:
+    """Whether :func:`progress_bar` shows bars for ``progress``."""
+    return progress is True or (progress is None and sys.stderr.isatty())
+
+
 def progress_note(message: str, progress: bool | None) -> None:
-    """One line on standard error where the bars are shown (``progress`` as for
-    :func:`progress_bar`), written so that it does not break a bar."""
-    if progress is False or (progress is None and not sys.stderr.isatty()):
-        return
-    tqdm.write(message, file=sys.stderr)
+    """One line on standard error where the bars are shown (:func:`bars_shown`), written so
+    that it does not break a bar."""
+    if bars_shown(progress):
+        tqdm.write(message, file=sys.stderr)

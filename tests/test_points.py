@@ -252,18 +252,18 @@ def test_load_refuses_a_damaged_file_naming_the_field(cornell_points, tmp_path, 
 BAD_CAMERAS = {
     "a camera pose that is not finite": (
         _tensor("camera_to_world", lambda t: torch.where(torch.eye(4).bool()[None], math.nan, t)),
-        "tensors.camera_to_world",
-        "finite rigid",
+        "tensors.camera_to_world[0]",
+        "contains NaN or Inf",
     ),
     "a camera pose that scales": (
         _tensor("camera_to_world", lambda t: t * torch.tensor([2.0, 2.0, 2.0, 1.0])[:, None]),
-        "tensors.camera_to_world",
-        "finite rigid",
+        "tensors.camera_to_world[0]",
+        "is not a rigid transform",
     ),
     "a focal length of zero": (
         _tensor("intrinsics", lambda t: torch.where(torch.arange(4) == 0, 0.0, t)),
-        "tensors.intrinsics",
-        "fx, fy > 0",
+        "tensors.intrinsics[0].fx",
+        "must be > 0",
     ),
     "an image of no pixels": (
         _tensor("image_sizes", lambda t: torch.where(torch.arange(2) == 1, 0, t)),
