@@ -48,6 +48,7 @@ _EXPORTS = {
     "RayTracer": ".tracing.raytracing",
     "ReconstructMixed": ".stages.mixed_reconstruction",
     "region_statistics": ".region_stats",
+    "run_preprocess": ".run",
     "Reselection": ".training.reselection",
     "ReselectOnPlateau": ".training.reselection",
     "SampleWeights": ".training.dataset",
@@ -102,6 +103,7 @@ __all__ = [
     "load_scene",
     "preprocess",
     "region_statistics",
+    "run_preprocess",
     "select",
 ]
 
@@ -127,6 +129,7 @@ if TYPE_CHECKING:  # what static analysis and IDEs read
     from .pipeline import PreprocessConfig, preprocess
     from .points import CameraView, DRPoints
     from .region_stats import region_statistics
+    from .run import run_preprocess
     from .scene import AreaLight, DirectionalLight, PointLight, Scene, SceneObject, TriangleMesh
     from .stages.denoising import Denoise, DenoiseConfig, denoise, denoised_images
     from .stages.formation import FormationConfig, FormPoints, form_points

@@ -190,10 +190,23 @@ def focal_from_fov(fov_degrees: float, size_pixels: int) -> float:
 
 
 def check_intrinsics(
-    fx: float, fy: float, cx: float, cy: float, width: int, height: int, file, field_name: str
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    width: int,
+    height: int,
+    file,
+    field_name: str,
+    centred: bool = True,
 ) -> None:
-    """Require positive finite focal lengths, a principal point inside the image, and a field
-    of view that float32 rays can resolve (:data:`MIN_PIXEL_ANGLE`)."""
+    """Require positive finite focal lengths, a field of view that float32 rays can resolve
+    (:data:`MIN_PIXEL_ANGLE`) and, when ``centred``, a principal point inside the image.
+
+    ``centred`` is for intrinsics written beside an image, where a principal point outside
+    it means the two disagree; a crop of a larger film, or a shifted lens, may have its
+    principal point anywhere (as Mitsuba renders it).
+    """
     values = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
     for key, value in values.items():
         if not math.isfinite(value):
@@ -201,14 +214,16 @@ def check_intrinsics(
     for key in ("fx", "fy"):
         if values[key] <= 0:
             raise InputError(file, f"{field_name}.{key}", f"must be > 0, got {values[key]}")
-    if not (0 <= cx <= width and 0 <= cy <= height):
+    if centred and not (0 <= cx <= width and 0 <= cy <= height):
         raise InputError(
             file,
             field_name,
             f"principal point ({cx}, {cy}) lies outside the {width}x{height} image "
             "the EXR has: intrinsics and image size disagree",
         )
-    for key, focal, reach in (("fx", fx, max(cx, width - cx)), ("fy", fy, max(cy, height - cy))):
+    reach_x = max(abs(cx), abs(width - cx))
+    reach_y = max(abs(cy), abs(height - cy))
+    for key, focal, reach in (("fx", fx, reach_x), ("fy", fy, reach_y)):
         # d(angle)/d(pixel) is 1/f on the axis and f / (f^2 + x^2) at x pixels off it.
         step = min(1.0 / focal, focal / (focal * focal + reach * reach))
         if step < MIN_PIXEL_ANGLE:

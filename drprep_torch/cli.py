@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import math
 import os
@@ -28,109 +29,15 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .errors import InputError, resolved, shown
+from .errors import InputError, shown
 from .tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig
 
 if TYPE_CHECKING:
     from .pipeline import PreprocessConfig
 
-POINTS_FILE = "points.safetensors"
 _STARTED = time.perf_counter()
 #: Longest error message printed for an unexpected ValueError (its text may hold arrays).
 MAX_MESSAGE = 500
-
-
-def run_preprocess(
-    config_path: str | Path,
-    out: str | Path,
-    config: PreprocessConfig | None = None,
-    progress: bool | None = None,
-    keep_views: bool = False,
-    images: str | list[str] | None = None,
-    references: str | list[str] | None = None,
-    defines: dict[str, str] | None = None,
-) -> dict:
-    """Load a scene, preprocess it and write ``out/`` (points, masks, report).
-
-    ``keep_views`` also saves every camera's per-pixel buffers in the points file (needed to
-    run the multi-view stages again from the file; the Dataset, the selection and the
-    reselection hook need none). ``images``, ``references`` and ``defines`` are those of a
-    Mitsuba XML scene (:func:`~drprep_torch.load_scene`).
-
-    ``out`` is checked against the scene's inputs before any ray is traced, and temporaries
-    that killed runs left beside it are swept.
-
-    Returns:
-        The report that was written to ``out/report.json``.
-    """
-    from .importers.yaml_scene import load_scene
-    from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
-    from .pipeline import preprocess
-    from .report import build_report, write_report
-
-    start = time.perf_counter()
-    check_output_folder(out, [resolved(config_path, None, "")])  # before reading any image
-    scene = load_scene(config_path, images, references, defines)
-    check_output_folder(out, scene.files)
-    sweep_stale(out)
-    loaded = time.perf_counter()
-    points = preprocess(scene, config, progress=progress)
-    processed = time.perf_counter()
-    with output_folder(out) as tmp, writer_pool(1) as saver:
-        # The points file streams to disk while the images are encoded beside it.
-        saved = saver.submit(points.save, tmp / POINTS_FILE, views=keep_views)
-        multi_view = config is None or config.multi_view
-        regions = _write_images(tmp, scene, points, multi_view, progress)
-        saved.result()
-        written = time.perf_counter()
-        timings = {"load": loaded - start, "write": written - processed, "total": written - start}
-        report = build_report(scene, points, timings, regions)
-        write_report(tmp / "report.json", report)
-    return report
-
-
-def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> dict:
-    """Masks per camera (direct light; noise and highlights after denoising), after the
-    multi-view stages the denoised radiance images, and the region statistics of every camera
-    (of the denoised images beside the noisy and reference ones where there are any), camera
-    by camera on a few threads (the encoders release the GIL; one image per thread in
-    memory)."""
-    from .imageio import write_exr, write_mask_png
-    from .output_folder import writer_pool
-    from .progress import progress_bar
-    from .report import camera_regions
-    from .stages.denoising import observation_masks
-    from .stages.selection import selected_mask
-
-    (folder / "masks").mkdir()
-    if multi_view:
-        (folder / "denoised").mkdir()
-    bar = progress_bar(len(scene.cameras), "write", "camera", progress)
-    points.pixels_of(0)  # the observations' order by camera, sorted once before the threads
-
-    def write(c: int) -> dict | None:
-        name, view = scene.camera_names[c], points.views[c]
-        write_mask_png(folder / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
-        if "selection" in points.info:
-            write_mask_png(
-                folder / "masks" / f"selected_{name}.png", selected_mask(points, c).numpy()
-            )
-        image = None
-        if multi_view:
-            noisy, highlight = observation_masks(points, c)
-            # As the paper's Fig. 9: direct-lit pixels white, noisy ones black.
-            write_mask_png(folder / "masks" / f"noisy_{name}.png", (view.direct & ~noisy).numpy())
-            write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())
-            image = points.paint(c, points.obs_denoised, view.radiance.clone())
-            write_exr(folder / "denoised" / f"{name}.exr", image.cpu().numpy(), compression="rle")
-        regions = camera_regions(scene, points, c, image)
-        bar.update()
-        return regions
-
-    with writer_pool(min(os.cpu_count() or 1, 4)) as pool:
-        written = list(pool.map(write, range(len(scene.cameras))))
-    bar.close()
-    return dict(zip(scene.camera_names, written, strict=True))
 
 
 def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
@@ -360,6 +267,8 @@ def _run(args: argparse.Namespace) -> None:
 
         print(format_report(_read_report(args.folder)))
         return
+    from .run import run_preprocess
+
     config = _preprocess_config(args)
     progress = True if args.progress else False if args.no_progress else None
     report = run_preprocess(
@@ -390,8 +299,34 @@ def _process_seconds() -> float:
         return time.perf_counter() - _STARTED
 
 
+#: What to do about an environment fault, by errno.
+_REMEDY = {
+    errno.ENOSPC: "free space there and run again",
+    errno.EDQUOT: "free space within the quota, or raise it, and run again",
+    errno.EFBIG: "the file-size limit (ulimit -f) is too low for it: raise it and run again",
+    errno.EBUSY: "it is in use (a mount point, or open elsewhere): choose another --out",
+    errno.EROFS: "the file system is read-only: choose another --out",
+    errno.EACCES: "it may not be written: choose another --out, or change its permissions",
+    errno.EPERM: "it may not be written: choose another --out, or change its permissions",
+    errno.EIO: "the device failed to read or write: check it and run again",
+}
+
+
+def environment_fault(exc: OSError) -> str:
+    """One line for an operating-system error during a run: what failed, why, and what to do.
+    The output folder is untouched by then (its temporary is removed, a previous one kept)."""
+    where = " and ".join(str(f) for f in (exc.filename, exc.filename2) if f)
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    remedy = _REMEDY.get(exc.errno, "fix that and run again")
+    return (
+        f"{where + ': ' if where else ''}{reason}: {remedy} (no output was written; a "
+        "previous output is kept as it was)"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run ``drprep``; returns the exit status (0, 2 for bad input, 130/143 interrupted)."""
+    """Run ``drprep``; returns the exit status (0; 2 for bad input; 1 for a fault of the
+    machine, such as a full disk; 130/143 interrupted)."""
     try:
         with _signals_interrupt():
             args = build_parser().parse_args(argv)
@@ -414,6 +349,9 @@ def main(argv: list[str] | None = None) -> int:
         # Python flushes stdout again at exit, which would fail once more: point it nowhere.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:  # the machine, not the input: a full disk, a busy mount, a quota
+        print(f"drprep: error: {environment_fault(exc)}", file=sys.stderr)
+        return 1
     return 0
 
 

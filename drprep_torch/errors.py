@@ -8,6 +8,7 @@ as one line and exit with status 2.
 from __future__ import annotations
 
 import math
+import os
 import reprlib
 from pathlib import Path
 
@@ -74,10 +75,24 @@ def is_count(value: object) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
+#: Longest file or folder name, in bytes, that common file systems allow (ext4, XFS, APFS,
+#: NTFS): a longer one makes every ``stat`` fail with an OSError rather than "not found".
+NAME_MAX = 255
+
+
 def resolved(path: Path, file: str | Path | None, field: str) -> Path:
-    """``path.resolve()``, with a symlink loop (or an unreadable link) as an InputError naming
-    ``file`` (default: ``path``) and ``field``."""
+    """``path.resolve()``, with a symlink loop (or an unreadable link) or a name no file system
+    holds as an InputError naming ``file`` (default: ``path``) and ``field``."""
     try:
-        return Path(path).resolve()
+        out = Path(path).resolve()
     except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop before Python 3.13
         raise InputError(file or path, field, f"cannot resolve {path}: {shown(str(exc))}") from exc
+    for part in out.parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise InputError(
+                file,
+                field,
+                f"{shown(str(path))} names {shown(part)}, {len(os.fsencode(part))} bytes long: "
+                f"a file or folder name has at most {NAME_MAX}",
+            )
+    return out

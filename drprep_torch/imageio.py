@@ -3,15 +3,17 @@
 Radiance stays linear and unbounded: nothing here scales, clips or tone-maps. Pixels that a
 renderer or a sensor left as NaN, ±Inf or negative are not silently used; they are marked
 invalid by :func:`invalid_pixel_mask` and counted.
+
+Nothing here redirects the process's file descriptors or streams, which belong to the host
+program and its other threads. A file whose offset table shows chunks missing (a writer that
+stopped early, a copy cut in half) is refused before anything is decoded; damage inside the
+pixel data is found by OpenEXR's decoder, which then also writes its own complaint to the
+process's stdout and stderr, beside the :class:`InputError` raised here.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
-import sys
-import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +25,7 @@ from PIL import Image
 
 from ._atomic import atomic_file
 from .errors import InputError, shown
+from .memory import total_memory
 
 RGB_CHANNELS = ("R", "G", "B")
 
@@ -31,36 +34,14 @@ RGB_CHANNELS = ("R", "G", "B")
 if OpenEXR.global_thread_count() == 0:
     OpenEXR.set_global_thread_count(os.cpu_count() or 1)
 
-
-@contextlib.contextmanager
-def _library_output() -> Iterator[list[str]]:
-    """Collect what the OpenEXR library writes to the process's stdout and stderr during the
-    block (it reports corrupt files there as well as by raising), instead of letting it reach
-    the user beside drprep's own one-line error. Yields a list that holds those lines after."""
-    lines: list[str] = []
-    try:
-        fds = [stream.fileno() for stream in (sys.stdout, sys.stderr)]
-    except (AttributeError, OSError, ValueError):  # no real streams (an embedding host)
-        yield lines
-        return
-    for stream in (sys.stdout, sys.stderr):
-        stream.flush()
-    saved = [os.dup(fd) for fd in fds]
-    with tempfile.TemporaryFile() as sink:
-        for fd in fds:
-            os.dup2(sink.fileno(), fd)
-        try:
-            yield lines
-        finally:
-            for fd, copy in zip(fds, saved, strict=True):
-                os.dup2(copy, fd)
-                os.close(copy)
-            sink.seek(0)
-            lines.extend(sink.read(4096).decode(errors="replace").splitlines())
+# Missing chunks are found from the offset table before any pixel is decoded (decoding them
+# makes OpenEXR print its own complaints). Only the older reader class can tell; without it,
+# the decoder's error is reported instead.
+_input_file = getattr(OpenEXR, "InputFile", None)
 
 
-def _exr_error(path: Path, field: str, exc: Exception, said: list[str]) -> InputError:
-    detail = str(exc) or (said[-1] if said else type(exc).__name__)
+def _exr_error(path: Path, field: str, exc: Exception) -> InputError:
+    detail = str(exc) or type(exc).__name__
     return InputError(path, field, f"not a readable OpenEXR file ({shown(detail)[1:-1]})")
 
 
@@ -69,17 +50,12 @@ def _open_exr(path: Path, field: str, header_only: bool):
     if not path.is_file():
         what = "is a folder, not an EXR file" if path.is_dir() else "file not found"
         raise InputError(path, field, what)
-    with _library_output() as said:
-        try:
-            exr = OpenEXR.File(str(path), separate_channels=True, header_only=header_only)
-            header = exr.header()
-            names = [c.name for c in header["channels"]]
-        except Exception as exc:  # OpenEXR raises bare RuntimeError/Exception for corrupt files
-            error = exc
-        else:
-            error = None
-    if error is not None:
-        raise _exr_error(path, field, error, said) from error
+    try:
+        exr = OpenEXR.File(str(path), separate_channels=True, header_only=header_only)
+        header = exr.header()
+        names = [c.name for c in header["channels"]]
+    except Exception as exc:  # OpenEXR raises bare RuntimeError/Exception for corrupt files
+        raise _exr_error(path, field, exc) from exc
     missing = [c for c in RGB_CHANNELS if c not in names]
     if missing:
         raise InputError(
@@ -102,7 +78,25 @@ def _open_exr(path: Path, field: str, header_only: bool):
     width, height = int(high[0] - low[0] + 1), int(high[1] - low[1] + 1)
     if width < 1 or height < 1:
         raise InputError(path, field, f"EXR has an empty data window ({width}x{height})")
-    return exr, (width, height)
+    return header, (width, height)
+
+
+def _check_complete(path: Path, field: str) -> None:
+    """Refuse a file whose offset table shows chunks missing, before anything is decoded."""
+    if _input_file is None:
+        return
+    try:
+        exr = _input_file(str(path))
+        try:
+            complete = exr.isComplete()
+        finally:
+            exr.close()
+    except Exception as exc:  # as in _open_exr
+        raise _exr_error(path, field, exc) from exc
+    if not complete:
+        raise InputError(
+            path, field, "not a readable OpenEXR file: chunks of its pixels are missing (cut short)"
+        )
 
 
 def read_exr(path: str | Path, field: str = "image") -> np.ndarray:
@@ -119,17 +113,26 @@ def read_exr(path: str | Path, field: str = "image") -> np.ndarray:
         InputError: missing or unreadable file, or no full-size R, G, B channels.
     """
     path = Path(path)
-    exr, (width, height) = _open_exr(path, field, header_only=False)
-    with _library_output() as said:
-        try:
-            channels = exr.channels()
-            planes = [np.asarray(channels[c].pixels, dtype=np.float32) for c in RGB_CHANNELS]
-        except Exception as exc:  # a header that reads but pixel data that does not
-            error = exc
-        else:
-            error = None
-    if error is not None:
-        raise _exr_error(path, field, error, said) from error
+    header, (width, height) = _open_exr(path, field, header_only=True)
+    need = (len(header["channels"]) + 2 * len(RGB_CHANNELS)) * 4 * width * height
+    if need > total_memory():
+        raise InputError(
+            path,
+            field,
+            f"is {width}x{height} pixels: decoding it needs about {need / 2**30:.0f} GiB, more "
+            f"than this machine's {total_memory() / 2**30:.0f} GiB of memory",
+        )
+    _check_complete(path, field)
+    try:
+        channels = OpenEXR.File(str(path), separate_channels=True).channels()
+        planes = [np.asarray(channels[c].pixels, dtype=np.float32) for c in RGB_CHANNELS]
+    except Exception as exc:  # a header that reads but pixel data that does not
+        raise InputError(
+            path,
+            field,
+            f"not a readable OpenEXR file: its pixel data cannot be decoded, the file is "
+            f"damaged ({shown(str(exc) or type(exc).__name__)[1:-1]})",
+        ) from exc
     if any(plane.shape != (height, width) for plane in planes):
         raise InputError(
             path,

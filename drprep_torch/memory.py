@@ -11,6 +11,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import functools
+import os
 
 
 @functools.cache
@@ -27,3 +28,22 @@ def release_free_memory() -> None:
     trim = _trim()
     if trim is not None:
         trim(0)
+
+
+#: Resident bytes a run holds per camera pixel at its peak (the images, the per-pixel hit
+#: buffers, the points and observations they make), as the scale benchmark measures it
+#: (~2.5 GB at 32 cameras of 800², of which ~0.4 GB is the interpreter and its libraries).
+PIPELINE_BYTES_PER_PIXEL = 100
+
+
+def total_memory() -> int:
+    """Bytes of physical memory of this machine (where the system says; else unbounded).
+
+    What a size read from a file's header is checked against before it is allocated: an
+    image or a table larger than the machine could never be processed, and allocating it
+    first would take the memory before the refusal.
+    """
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # not POSIX
+        return 1 << 62

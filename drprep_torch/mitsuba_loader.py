@@ -19,10 +19,12 @@ element's id, which also makes Mitsuba's ``traverse`` keys stable
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import glob
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 #: Suffixes of the mesh files Mitsuba's mesh plugins read; a mesh's name with one of them is
@@ -34,14 +36,15 @@ _GENERATED_ID = re.compile(r"^_unnamed_\d+$")
 _MESH_NAME = re.compile(r'^\s*name = "([^"\n]*)",?\s*$', re.M)
 
 
-def import_mitsuba(variant: str = "llvm_ad_rgb"):
-    """Mitsuba 3 with ``variant`` set; the llvm variants need a recent libLLVM, found on the
-    usual Debian paths when ``DRJIT_LIBLLVM_PATH`` is not set.
+def import_mitsuba(variant: str | None = "llvm_ad_rgb"):
+    """Mitsuba 3, with ``variant`` set unless it is None (then the package's own code sets one
+    for its calls with :func:`using_variant`); the llvm variants need a recent libLLVM, found
+    on the usual Debian paths when ``DRJIT_LIBLLVM_PATH`` is not set.
 
     Raises:
         ImportError: Mitsuba 3 is not installed (the message says how to install it).
     """
-    if variant.startswith("llvm") and not os.environ.get("DRJIT_LIBLLVM_PATH"):
+    if (variant is None or variant.startswith("llvm")) and not os.environ.get("DRJIT_LIBLLVM_PATH"):
         found = sorted(
             glob.glob("/usr/lib/*/libLLVM.so.1[6-9]*") + glob.glob("/usr/lib/*/libLLVM-1[6-9]*.so*")
         )
@@ -51,8 +54,69 @@ def import_mitsuba(variant: str = "llvm_ad_rgb"):
         import mitsuba as mi
     except ImportError as exc:
         raise ImportError("Mitsuba 3 is not installed: pip install 'drprep_torch[render]'") from exc
-    mi.set_variant(variant)
+    if variant is not None:
+        mi.set_variant(variant)
     return mi
+
+
+@contextlib.contextmanager
+def using_variant(mi, variant: str) -> Iterator[None]:
+    """Run the block with Mitsuba's ``variant`` set, and give the caller's back after.
+
+    The variant is process-wide state: the importer needs ``scalar_rgb`` (a mono or spectral
+    variant would read colours as grey or as spectra) and training its differentiable one,
+    whatever the caller set for its own work. A caller that had none set keeps this one
+    (Mitsuba cannot unset a variant).
+    """
+    previous = mi.variant()
+    if previous != variant:
+        mi.set_variant(variant)
+    try:
+        yield
+    finally:
+        if previous is not None and mi.variant() != previous:
+            mi.set_variant(previous)
+
+
+def in_own_variant(method):
+    """Run a method of an object that holds ``mi`` and ``variant`` in that variant
+    (:func:`using_variant`)."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with using_variant(self.mi, self.variant):
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
+def scene_files(mi, xml: str | Path, defines: Mapping[str, object] | None = None) -> list[Path]:
+    """Every file loading ``xml`` reads, resolved: the file itself, the files it
+    ``<include>``s, and every file a plugin is given by name (meshes, bitmaps, spectra,
+    volumes), wherever Mitsuba might find it (beside the file that names it, beside ``xml``,
+    on its file resolver's paths). A path found in more than one place is listed for each.
+
+    Mitsuba's own parser reads the file (with ``defines``, as :func:`load_mitsuba_file`);
+    its errors (``RuntimeError``) pass through.
+    """
+    values = {str(k): str(v) for k, v in (defines or {}).items()}
+    state = mi.parser.parse_file(mi.parser.ParserConfig(mi.variant()), str(xml), **values)
+    sources = [Path(str(f)) for f in state.files]
+    bases = [*(f.parent for f in sources), Path(xml).parent]
+    bases += [Path(str(p)) for p in mi.file_resolver()]
+    found = [*sources]
+    string = mi.Properties.Type.String
+    for node in state.nodes:
+        props = node.props
+        for key in props.keys():
+            if props.type(key) != string or not props[key]:
+                continue
+            named = Path(props[key])
+            for base in [sources[node.file_index].parent, *bases]:
+                candidate = named if named.is_absolute() else base / named
+                if _is_file(candidate):
+                    found.append(candidate)
+    return list(dict.fromkeys(f.resolve() for f in found))
 
 
 def load_mitsuba_file(mi, xml: str | Path, defines: Mapping[str, object] | None = None):
@@ -92,6 +156,14 @@ def own_id(element) -> str:
     """The id a scene file gave ``element`` (``""`` for none, or for one Mitsuba made up)."""
     name = element.id()
     return "" if _GENERATED_ID.match(name) else name
+
+
+def _is_file(path: Path) -> bool:
+    """``path.is_file()``, False for any string no file system could name (too long)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
 
 
 def _shape_name(shape, index: int) -> str:

@@ -2,8 +2,8 @@
 
 A drprep output is recognised positively, by its marker file (:data:`MARKER`, holding the
 format and its version). ``--out`` may name a new path, an empty folder or a previous drprep
-output; never a file, a symbolic link, a folder of the user's, or a folder that holds one of the
-scene's inputs (the scene file's folder, or any folder above an input).
+output; never a file, a symbolic link, a mount point, a folder of the user's, or a folder that
+holds one of the scene's inputs (the scene file's folder, or any folder above an input).
 
 The new output is written into a temporary folder beside it and swapped in by renames, with
 SIGINT and SIGTERM held back between them, so an existing output is replaced whole or not at
@@ -79,6 +79,11 @@ def check_output_folder(out: str | Path, inputs: Iterable[Path]) -> None:
         raise refuse("is a symbolic link: name the folder it points to, or a new one")
     if out.exists() and not out.is_dir():
         raise refuse("is an existing file: drprep writes a folder there and replaces no file")
+    if out.is_dir() and os.path.ismount(out):
+        raise refuse(
+            "is a mount point (a volume): an output is swapped in by renaming its folder, which "
+            f"a mount point cannot be; name a folder inside it, such as {out / 'drprep'}"
+        )
     target = resolved(out, out, "--out")
     lexical = Path(os.path.abspath(out))
     for file in inputs:

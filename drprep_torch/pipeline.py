@@ -10,7 +10,7 @@ a selection is configured, the top p% of each object's points (step 6).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 from .errors import InputError
 from .memory import release_free_memory
@@ -118,7 +118,4 @@ def preprocess(
         release_free_memory()
         bar.update()
     bar.close()
-    info = {**points.info, "seconds": seconds}
-    if config.selection is not None:
-        info["selection"] = asdict(config.selection)
-    return points.replace(info=info)
+    return points.replace(info={**points.info, "seconds": seconds})

@@ -61,6 +61,9 @@ class CameraView:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+#: ``info`` entries that describe how a run went rather than what it made (wall times, Embree
+#: time, threads and batch size): kept in memory and in the report, not in the points file.
+RUN_INFO = ("seconds", "embree_seconds", "execution")
 _POINT_FIELDS = (
     "position",
     "normal",
@@ -113,6 +116,7 @@ class DRPoints:
         image_sizes: ``(C, 2) int64`` width and height of each camera's image.
         object_names, camera_names, light_names: names in index order.
         scene_hash: :attr:`Scene.content_hash` of the scene the points were made from.
+        geometry_hash: its :attr:`Scene.geometry_hash` (the scene without its images).
         info: stage timings, ray counts and configuration, and where the scene file says so
             (a Mitsuba scene) ``materials``: per object, its BSDF's type and parameters.
     """
@@ -141,6 +145,7 @@ class DRPoints:
     camera_names: list[str]
     light_names: list[str]
     scene_hash: str
+    geometry_hash: str = ""
     info: dict = field(default_factory=dict)
 
     @property
@@ -287,7 +292,8 @@ class DRPoints:
                 and reselection need none of them, the multi-view stages do).
 
         The file records the format version, the scene's content hash and a checksum, so
-        :meth:`load` detects a stale, foreign or damaged file.
+        :meth:`load` detects a stale, foreign or damaged file. ``info`` is saved without its
+        :data:`RUN_INFO` (timings, threads), so the same inputs give the same bytes.
         """
         tensors = {name: getattr(self, name) for name in _POINT_FIELDS + _OBS_FIELDS}
         tensors.update(
@@ -298,10 +304,11 @@ class DRPoints:
         )
         meta = {
             "scene_hash": self.scene_hash,
+            "geometry_hash": self.geometry_hash,
             "object_names": list(self.object_names),
             "camera_names": list(self.camera_names),
             "light_names": list(self.light_names),
-            "info": self.info,
+            "info": {k: v for k, v in self.info.items() if k not in RUN_INFO},
         }
         buffers = [v.state() for v in self.views] if views else []
         return save_points(Path(path), tensors, buffers, meta)

@@ -23,9 +23,10 @@ import torch
 from ._atomic import atomic_file
 from .cameras import check_intrinsics, check_rigid
 from .errors import InputError, shown
+from .memory import total_memory
 
 #: Bumped whenever the saved layout changes; other versions are refused, not misread.
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 FORMAT_NAME = "drprep_torch.DRPoints"
 
 #: Per-point tensors: name -> (dtype, trailing shape, with "L" for the number of lights).
@@ -65,6 +66,10 @@ VIEW_TENSORS = {
     "valid": (torch.bool, ()),
 }
 _NAMES = ("object_names", "camera_names", "light_names")
+_HASHES = ("scene_hash", "geometry_hash")
+#: Bytes a camera pixel takes where a training loop renders it (an RGB float32 render and its
+#: target): what a file's image sizes are checked against, with the machine's memory.
+IMAGE_BYTES_PER_PIXEL = 24
 
 
 def checksum(tensors: dict[str, torch.Tensor], views: list[dict], meta: dict) -> str:
@@ -92,7 +97,7 @@ def save_points(path: Path, tensors: dict, views: list[dict], meta: dict) -> Pat
             :data:`CAMERA_TENSORS` and ``obs_offsets``.
         views: per camera, the tensors of :data:`VIEW_TENSORS`; ``[]`` leaves the per-pixel
             buffers out (they are what makes a file large: ~25 bytes a pixel).
-        meta: ``scene_hash``, the three name lists and ``info``.
+        meta: ``scene_hash``, ``geometry_hash``, the three name lists and ``info``.
     """
     tensors = {k: t.detach().cpu().contiguous() for k, t in tensors.items()}
     views = [{k: t.detach().cpu().contiguous() for k, t in v.items()} for v in views]
@@ -177,13 +182,15 @@ def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict,
         )
     try:
         meta = json.loads(header.get("meta", ""))
-        count = int(header.get("views", ""))
     except ValueError as exc:
         raise InputError(path, "meta", f"unreadable metadata ({shown(str(exc))})") from exc
+    except RecursionError as exc:
+        raise InputError(path, "meta", "unreadable metadata (nested too deeply)") from exc
     if not isinstance(meta, dict):
         raise InputError(path, "meta", f"must be a mapping, got {shown(meta)}")
-    meta = {key: meta.get(key) for key in ("scene_hash", "info", *_NAMES)}
-    views = [{} for _ in range(max(count, 0))]
+    meta = {key: meta.get(key) for key in (*_HASHES, "info", *_NAMES)}
+    count = _view_count(path, header.get("views"), flat)
+    views = [{} for _ in range(count)]
     tensors = {}
     for key, t in flat.items():
         parts = key.split(".")
@@ -213,14 +220,31 @@ def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict,
     return tensors, views, meta
 
 
+def _view_count(path: Path, text: object, flat: dict) -> int:
+    """The header's number of saved views, which the views the tensors name bound, checked
+    before anything is allocated for it."""
+    saved = len({key.split(".")[1] for key in flat if key.startswith("views.")})
+    if not (isinstance(text, str) and text.isdigit() and len(text) <= 9):
+        raise InputError(path, "views", f"must be a count of views, got {shown(text)}")
+    if int(text) > saved:
+        raise InputError(
+            path,
+            "views",
+            f"says {int(text)} views but the file holds tensors for at most {saved}: the file "
+            "is damaged or was edited",
+        )
+    return int(text)
+
+
 def _check_layout(path: Path, tensors: object, views: object, meta: dict) -> None:
     """Every tensor present, none extra, with the dtype and shape the others imply."""
     for name in _NAMES:
         names = meta[name]
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise InputError(path, name, f"must be a list of names, got {shown(names)}")
-    if not isinstance(meta["scene_hash"], str):
-        raise InputError(path, "scene_hash", f"must be a string, got {shown(meta['scene_hash'])}")
+    for name in _HASHES:
+        if not isinstance(meta[name], str):
+            raise InputError(path, name, f"must be a string, got {shown(meta[name])}")
     if not isinstance(meta["info"], dict):
         raise InputError(path, "info", f"must be a mapping, got {shown(meta['info'])}")
     if not isinstance(tensors, dict):
@@ -308,12 +332,23 @@ def _check_cameras(path: Path, tensors: dict) -> None:
     """What the Dataset and the hook build rays and read renders from, checked as a scene
     file's cameras are (:func:`~drprep_torch.cameras.check_intrinsics`,
     :func:`~drprep_torch.cameras.check_rigid`): positive image sizes, finite positive focal
-    lengths with the principal point inside the image, rigid camera-to-world matrices."""
+    lengths (the principal point anywhere: a crop's may lie outside the image), rigid
+    camera-to-world matrices, and images that all together fit this machine's memory (the
+    full-image loss and the hook allocate them)."""
     sizes = tensors["image_sizes"]
     if sizes.numel() and int(sizes.min()) < 1:
         raise InputError(path, "tensors.image_sizes", "holds an image size below 1 pixel")
+    pixels = int(sizes.double().prod(1).sum()) if sizes.numel() else 0
+    if pixels * IMAGE_BYTES_PER_PIXEL > total_memory():
+        raise InputError(
+            path,
+            "tensors.image_sizes",
+            f"its cameras' images hold {pixels:.3g} pixels, more than this machine's memory "
+            "could hold as renders: the file is damaged or was edited",
+        )
     cameras = zip(tensors["intrinsics"].tolist(), sizes.tolist(), strict=True)
     for c, ((fx, fy, cx, cy), (width, height)) in enumerate(cameras):
-        check_intrinsics(fx, fy, cx, cy, width, height, path, f"tensors.intrinsics[{c}]")
+        where = f"tensors.intrinsics[{c}]"
+        check_intrinsics(fx, fy, cx, cy, width, height, path, where, centred=False)
     for c, matrix in enumerate(tensors["camera_to_world"].double().tolist()):
         check_rigid(matrix, path, f"tensors.camera_to_world[{c}]")

@@ -115,7 +115,7 @@ def build_report(
         "embree_seconds": _rounded(info.get("embree_seconds", {})),
         "seconds": seconds,
         "memory": points.memory_bytes(),
-        "config": info.get("config", {}),
+        "config": {**info.get("config", {}), **info.get("execution", {})},
         "versions": {
             "drprep_torch": _version(),
             "python": platform.python_version(),

@@ -141,6 +141,7 @@ class Scene:
     path: Path | None = None
     files: list[Path] = field(default_factory=list)
     _hash: str | None = field(default=None, init=False, repr=False, compare=False)
+    _geometry_hash: str | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def object_names(self) -> list[str]:
@@ -172,8 +173,22 @@ class Scene:
     def content_hash(self) -> str:
         """SHA-256 over geometry, lights, cameras and image pixels (not over file paths)."""
         if self._hash is None:
-            self._hash = _content_hash(self)
+            h = hashlib.sha256(self.geometry_hash.encode())
+            _add(h, "luminance_scale", float(self.luminance_scale))
+            for image in self.images:
+                _add(h, image)
+            self._hash = h.hexdigest()
         return self._hash
+
+    @property
+    def geometry_hash(self) -> str:
+        """SHA-256 over what a renderer needs of the scene: geometry, lights and cameras
+        (poses, intrinsics, image sizes), not the images. A renderer built from the same
+        scene file has the same one, so a training loop can check that its Dataset's points
+        were made from its scene."""
+        if self._geometry_hash is None:
+            self._geometry_hash = _geometry_hash(self)
+        return self._geometry_hash
 
     def __repr__(self) -> str:
         sizes = sorted({f"{c.width}x{c.height}" for c in self.cameras})
@@ -183,30 +198,30 @@ class Scene:
         )
 
 
-def _content_hash(scene: Scene) -> str:
+def _add(h, *parts: object) -> None:
+    for part in parts:
+        if isinstance(part, np.ndarray):
+            h.update(str(part.dtype).encode() + str(part.shape).encode())
+            h.update(np.ascontiguousarray(part).tobytes())
+        else:
+            h.update(repr(part).encode())
+
+
+def _geometry_hash(scene: Scene) -> str:
     h = hashlib.sha256()
-
-    def add(*parts: object) -> None:
-        for part in parts:
-            if isinstance(part, np.ndarray):
-                h.update(str(part.dtype).encode() + str(part.shape).encode())
-                h.update(np.ascontiguousarray(part).tobytes())
-            else:
-                h.update(repr(part).encode())
-
-    add("luminance_scale", float(scene.luminance_scale))
     for obj in scene.objects:
-        add("object", obj.name, obj.mesh.vertices, obj.mesh.faces)
+        _add(h, "object", obj.name, obj.mesh.vertices, obj.mesh.faces)
     for light in scene.lights:
         if isinstance(light, AreaLight):
-            add("area", light.name, light.mesh.vertices, light.mesh.faces, light.radiance)
-            add(light.two_sided, light.occluder)
+            _add(h, "area", light.name, light.mesh.vertices, light.mesh.faces, light.radiance)
+            _add(h, light.two_sided, light.occluder)
         elif isinstance(light, PointLight):
-            add("point", light.name, light.position, light.intensity)
+            _add(h, "point", light.name, light.position, light.intensity)
         else:
-            add("directional", light.name, light.direction, light.irradiance)
-    for cam, image in zip(scene.cameras, scene.images, strict=True):
-        add("camera", cam.name, cam.to_world, cam.fx, cam.fy, cam.cx, cam.cy, image)
+            _add(h, "directional", light.name, light.direction, light.irradiance)
+    for cam in scene.cameras:
+        _add(h, "camera", cam.name, cam.to_world, cam.fx, cam.fy, cam.cx, cam.cy)
+        _add(h, cam.width, cam.height)
     return h.hexdigest()
 
 

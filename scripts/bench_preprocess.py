@@ -133,9 +133,9 @@ def raw_embreex(scene, rays: dict[str, int], repeat: int) -> dict:
 
 
 def run_case(case: str, repeat: int) -> dict:
-    from drprep_torch.cli import run_preprocess
     from drprep_torch.importers.yaml_scene import load_scene
     from drprep_torch.pipeline import PreprocessConfig
+    from drprep_torch.run import run_preprocess
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -51,6 +51,7 @@ PUBLIC = {
     "load_scene",
     "preprocess",
     "region_statistics",
+    "run_preprocess",
     "select",
 }
 

@@ -12,6 +12,7 @@ import safetensors.torch
 import torch
 
 from drprep_torch import DRPoints, InputError
+from drprep_torch.points import RUN_INFO
 from drprep_torch.points_file import FORMAT_VERSION, checksum
 
 
@@ -24,6 +25,9 @@ def _assert_same(a: DRPoints, b: DRPoints) -> None:
             for u, v in zip(x, y, strict=True):
                 for key, t in u.state().items():
                     assert torch.equal(t, getattr(v, key)), key
+        elif field.name == "info":  # how the run went is not saved: same inputs, same bytes
+            saved = [{k: v for k, v in i.items() if k not in RUN_INFO} for i in (x, y)]
+            assert saved[0] == saved[1]
         else:
             assert x == y, field.name
 
@@ -70,7 +74,7 @@ def test_load_refuses_a_file_from_another_scene(cornell_points, tmp_path):
     assert str(path) in str(info.value) and "scene_hash" in str(info.value)
 
 
-_META = ("scene_hash", "object_names", "camera_names", "light_names", "info")
+_META = ("scene_hash", "geometry_hash", "object_names", "camera_names", "light_names", "info")
 
 
 def _load_payload(path):

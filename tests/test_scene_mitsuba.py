@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from PIL import Image
 
 from drprep_torch import DRPoints, load_scene, preprocess
 from drprep_torch.cli import main
@@ -17,6 +18,7 @@ from drprep_torch.scene import DirectionalLight
 from drprep_torch.stages.formation import FormationConfig, form_points
 
 from .conftest import ROOT
+from .scenes import quad
 
 FIXTURE = ROOT / "data" / "cornell_box_direct"
 XML = FIXTURE / "scene.xml"
@@ -145,8 +147,18 @@ def _write_xml(folder, body: str, size=(48, 40), sensor: str | None = None):
             '<float name="principal_point_offset_x" value="0.07"/>'
             '<float name="principal_point_offset_y" value="-0.04"/>',
         ),
+        (  # the principal point (film centre, 64, 48) lies outside this crop
+            '<integer name="width" value="128"/><integer name="height" value="96"/>'
+            '<integer name="crop_offset_x" value="80"/><integer name="crop_offset_y" value="56"/>'
+            '<integer name="crop_width" value="48"/><integer name="crop_height" value="40"/>',
+            "",
+        ),
     ],
-    ids=["full film", "crop window, fov on y, shifted principal point"],
+    ids=[
+        "full film",
+        "crop window, fov on y, shifted principal point",
+        "crop window in a corner, principal point outside it",
+    ],
 )
 def test_camera_rays_are_mitsubas_own(mi, tmp_path, rng, film, extra):
     point = '<emitter type="point"><point name="position" x="0" y="0" z="2"/></emitter>'
@@ -431,3 +443,42 @@ def test_images_are_a_pattern_one_file_a_list_or_a_mapping(mi, tmp_path):
     (tmp_path / "one").mkdir()
     one, _ = _write_xml(tmp_path / "one", '<emitter type="point"/>')
     assert load_scene(one, str(tmp_path / "one" / "images" / "cam.exr")).camera_names == ["cam"]
+
+
+def test_every_file_an_xml_scene_reads_is_one_of_its_inputs(mi, tmp_path):
+    """The scene file, its includes, its meshes (relative and absolute) and its textures are
+    the scene's inputs, as Mitsuba resolves them; a name of no file is not."""
+    from drprep_torch.mitsuba_loader import scene_files, using_variant
+
+    for folder in ("parts", "meshes", "textures", "elsewhere"):
+        (tmp_path / folder).mkdir()
+    quad(np.zeros(3), [0, 1, 0], 1.0).export(tmp_path / "meshes" / "floor.ply")
+    quad(np.zeros(3), [0, 1, 0], 1.0).export(tmp_path / "elsewhere" / "wall.ply")
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "textures" / "wood.png")
+    (tmp_path / "parts" / "shapes.xml").write_text(
+        textwrap.dedent(f"""\
+        <scene version="3.0.0">
+          <shape type="ply" id="floor">
+            <string name="filename" value="meshes/floor.ply"/>
+            <bsdf type="diffuse">
+              <texture type="bitmap" name="reflectance">
+                <string name="filename" value="textures/wood.png"/>
+              </texture>
+            </bsdf>
+          </shape>
+          <shape type="ply" id="wall">
+            <string name="filename" value="{tmp_path / "elsewhere" / "wall.ply"}"/>
+          </shape>
+        </scene>""")
+    )
+    xml = tmp_path / "scene.xml"
+    xml.write_text(
+        '<scene version="3.0.0"><default name="part" value="shapes"/>'
+        '<include filename="parts/$part.xml"/><emitter type="point"/></scene>'
+    )
+    with using_variant(mi, "scalar_rgb"):
+        files = scene_files(mi, xml, {"part": "shapes"})
+    expected = ["scene.xml", "parts/shapes.xml", "meshes/floor.ply", "textures/wood.png"]
+    expected.append("elsewhere/wall.ply")
+    assert sorted(files) == sorted((tmp_path / name).resolve() for name in expected)
+    assert mi.variant() == "llvm_ad_rgb"  # the caller's, given back

@@ -16,12 +16,17 @@ Shapes and sensors are named by ``id``, and those without one as
 Anything else that changes what the cameras see (analytic shapes, instances, environment,
 spot or projector lights, textured emitters, other sensors) is refused with one line naming
 the element: dropping it silently would train against images the scene cannot explain.
+
+The file is read in Mitsuba's ``scalar_rgb`` variant whatever variant the caller has set (and
+that one is set again after). The Scene lists every file loading it read, the includes,
+meshes and textures too (:func:`~drprep_torch.mitsuba_loader.scene_files`), so that no output
+folder may replace one.
 """
 
 from __future__ import annotations
 
 import math
-import sys
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -30,7 +35,7 @@ import numpy as np
 from ..cameras import Camera, check_intrinsics, check_rigid, to_opencv
 from ..errors import InputError, resolved, shown
 from ..imageio import exr_size
-from ..mitsuba_loader import import_mitsuba, load_mitsuba_file
+from ..mitsuba_loader import import_mitsuba, load_mitsuba_file, scene_files, using_variant
 from ..scene import (
     AreaLight,
     DirectionalLight,
@@ -42,6 +47,9 @@ from ..scene import (
 )
 from .readers import assemble_scene, check_file_name
 
+#: The variant scenes are read in: RGB values as the images hold them, whatever variant the
+#: caller has set (its own is restored after).
+IMPORT_VARIANT = "scalar_rgb"
 #: Mitsuba class names of the elements the importer understands.
 PERSPECTIVE = "PerspectiveCamera"
 AREA, POINT, DIRECTIONAL = "AreaLight", "PointLight", "DirectionalEmitter"
@@ -71,7 +79,7 @@ ImageSpec = str | Path | Sequence[str | Path] | Mapping[str, str | Path]
 
 def load_mitsuba_scene(
     xml: str | Path,
-    images: ImageSpec,
+    images: ImageSpec | None,
     references: ImageSpec | None = None,
     luminance_scale: float = 1.0,
     base: Path | None = None,
@@ -84,7 +92,8 @@ def load_mitsuba_scene(
         xml: the scene file.
         images: the image of each sensor: a pattern with ``{name}`` (the sensor's name), one
             file when the scene has one sensor, a list of files in sensor order, or a mapping
-            from sensor name to file; relative paths resolve against ``base``.
+            from sensor name to file; relative paths resolve against ``base``. ``None`` reads
+            no image: the scene has cameras but no images (:attr:`Scene.geometry_hash`).
         references: clean images for reports, the same way; optional.
         luminance_scale: as the YAML's.
         base: folder relative image paths start from (default: the working folder).
@@ -101,32 +110,47 @@ def load_mitsuba_scene(
         what = "is a folder, not a scene file" if xml.is_dir() else "scene file not found"
         raise InputError(xml, "", what)
     try:
-        mi = import_mitsuba(_loaded_variant())
+        mi = import_mitsuba(None)
     except ImportError as exc:
         raise InputError(xml, "", f"{exc} (needed to read a Mitsuba scene)") from exc
-    try:
-        mitsuba_scene = load_mitsuba_file(mi, xml, defines)
-    except Exception as exc:  # Mitsuba raises RuntimeError with the parser's message
-        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-        raise InputError(xml, "", f"Mitsuba cannot load it: {shown(' '.join(lines))}") from exc
-    objects, lights = _shapes(mi, mitsuba_scene, xml)
-    lights += _emitters(mi, mitsuba_scene, xml)
-    if not lights:
-        raise InputError(xml, "emitter", "the scene has no area, point or directional light")
-    field = "images" if named_in is not None else "--images"  # the YAML's key, or the option
-    base = base or Path.cwd()
-    cameras = _sensors(mi, mitsuba_scene, xml, images, references, base, named_in, field)
+    with using_variant(mi, IMPORT_VARIANT):
+        try:
+            mitsuba_scene = load_mitsuba_file(mi, xml, defines)
+            inputs = scene_files(mi, xml, defines)
+        except Exception as exc:  # Mitsuba raises RuntimeError with the parser's message
+            raise InputError(xml, "", f"Mitsuba cannot load it: {mitsuba_reason(exc)}") from exc
+        objects, lights = _shapes(mi, mitsuba_scene, xml)
+        lights += _emitters(mi, mitsuba_scene, xml)
+        if not lights:
+            raise InputError(xml, "emitter", "the scene has no area, point or directional light")
+        field = "images" if named_in is not None else "--images"  # the YAML's key, or the option
+        base = base or Path.cwd()
+        cameras = _sensors(mi, mitsuba_scene, xml, images, references, base, named_in, field)
+    if images is None:
+        return Scene(objects, lights, cameras, [], [], path=xml, files=inputs)
     where_of = [(named_in, field)] * len(cameras)
-    files = [f for f in (named_in, xml) if f is not None]  # includes are not listed
+    files = [f for f in (named_in, *inputs) if f is not None]
     return assemble_scene(objects, lights, cameras, where_of, luminance_scale, xml, files)
 
 
-def _loaded_variant() -> str:
-    """The variant already set, if Mitsuba is imported (switching it would invalidate the
-    caller's objects), else ``scalar_rgb``: loading needs no vectorised backend."""
-    mi = sys.modules.get("mitsuba")
-    current = mi.variant() if mi is not None else None
-    return current or "scalar_rgb"
+def mitsuba_geometry_hash(xml: str | Path, defines: Mapping[str, object] | None = None) -> str:
+    """:attr:`Scene.geometry_hash` of a Mitsuba XML scene, as :func:`load_mitsuba_scene`
+    would load it with ``defines``, without its images."""
+    return load_mitsuba_scene(xml, None, defines=defines).geometry_hash
+
+
+#: Longest reason quoted from a Mitsuba error: its start says where, its end says why.
+MAX_REASON = 400
+_SOURCE_LOCATION = re.compile(r"\[[\w.]+:\d+\]\s*")
+
+
+def mitsuba_reason(exc: Exception) -> str:
+    """Mitsuba's error text on one line, without its C++ source locations (``[parser.cpp:451]``)
+    and cut in the middle, not at the end, when it is long."""
+    text = _SOURCE_LOCATION.sub("", " ".join(str(exc).split())) or type(exc).__name__
+    if len(text) > MAX_REASON:
+        text = f"{text[: MAX_REASON // 3]} … {text[-(2 * MAX_REASON) // 3 :]}"
+    return text
 
 
 def _element(kind: str, index: int, thing) -> str:
@@ -192,11 +216,23 @@ def _emitters(mi, scene, xml: Path) -> list[Light]:
             continue  # read with its shape, whose name it takes
         if kind == POINT:
             position = np.array(mi.traverse(emitter)["position"], np.float64).reshape(3)
+            if not np.isfinite(position).all():
+                raise InputError(
+                    xml, f"{where} position", f"must be finite, got {shown(position.tolist())}"
+                )
             intensity = _uniform(mi, emitter, "intensity", xml, where)
             lights.append(PointLight(name, position, intensity))
         elif kind == DIRECTIONAL:
             to_world = np.array(mi.traverse(emitter)["to_world"].matrix, np.float64).reshape(4, 4)
-            direction = to_world[:3, 2] / np.linalg.norm(to_world[:3, 2])  # the frame's z
+            axis = to_world[:3, 2]  # the frame's z: the direction light travels
+            length = np.linalg.norm(axis)
+            if not (np.isfinite(axis).all() and length > 1e-12):
+                raise InputError(
+                    xml,
+                    f"{where} direction",
+                    f"must be a finite, non-zero vector, got {shown(axis.tolist())}",
+                )
+            direction = axis / length
             irradiance = _uniform(mi, emitter, "irradiance", xml, where)
             lights.append(DirectionalLight(name, direction, irradiance))
         else:
@@ -325,11 +361,11 @@ def _sensors(mi, scene, xml, images, references, base, named_in, field) -> list[
         fx = 0.5 * full_w / math.tan(math.radians(_scalar(params["x_fov"])) / 2.0)
         cx = full_w * (0.5 - _scalar(params["principal_point_offset_x"])) - offset_x
         cy = full_h * (0.5 - _scalar(params["principal_point_offset_y"])) - offset_y
-        check_intrinsics(fx, fx, cx, cy, width, height, xml, where)
+        check_intrinsics(fx, fx, cx, cy, width, height, xml, where, centred=False)
         matrix = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
         to_world = to_opencv(check_rigid(matrix.tolist(), xml, f"{where} to_world"), "mitsuba")
         image = image_files[index]
-        size = exr_size(image, f"{field} ({name})")
+        size = exr_size(image, f"{field} ({name})") if image is not None else (width, height)
         if size != (width, height):
             raise InputError(
                 image,

@@ -13,6 +13,7 @@ import numpy as np
 from ..cameras import Camera
 from ..errors import InputError, resolved, shown
 from ..imageio import invalid_pixel_mask, read_image
+from ..memory import PIPELINE_BYTES_PER_PIXEL, total_memory
 from ..scene import Light, Scene, SceneObject
 
 #: Longest camera name: it becomes part of output file names.
@@ -121,6 +122,24 @@ def json_object(pairs: list[tuple[str, object]]) -> dict:
     return out
 
 
+def _check_memory(cameras: Sequence[Camera], where_of, path: Path | None) -> None:
+    """Refuse, from the images' headers, a capture this machine could not preprocess."""
+    pixels = sum(c.width * c.height for c in cameras)
+    need = pixels * PIPELINE_BYTES_PER_PIXEL
+    if need > total_memory():
+        largest = max(range(len(cameras)), key=lambda c: cameras[c].width * cameras[c].height)
+        file, field_name = where_of[largest]
+        cam = cameras[largest]
+        raise InputError(
+            file or path,
+            field_name,
+            f"the {len(cameras)} images hold {pixels / 1e6:.0f} M pixels (the largest, "
+            f"{cam.image.name}, is {cam.width}x{cam.height}): preprocessing them needs about "
+            f"{need / 2**30:.0f} GiB, more than this machine's {total_memory() / 2**30:.0f} GiB "
+            "of memory; give smaller images or fewer cameras",
+        )
+
+
 def assemble_scene(
     objects: list[SceneObject],
     lights: list[Light],
@@ -138,6 +157,7 @@ def assemble_scene(
         files: input files besides the meshes, images and references (the scene file first).
         encodings: per camera, how its image file encodes radiance (``"linear"`` default).
     """
+    _check_memory(cameras, where_of, path)
     images, valid, counts = [], [], []
     encodings = encodings or ["linear"] * len(cameras)
     for cam, (file, field_name), encoding in zip(cameras, where_of, encodings, strict=True):

@@ -149,9 +149,9 @@ def form_points(
                 "partial_samples": config.lighting.partial_samples,
                 "cos_min": config.lighting.cos_min,
                 "seed": config.lighting.seed,
-                "chunk_rays": config.chunk_rays,
-                "threads": tracer.threads,
             },
+            # How the run was carried out: the tensors do not depend on it.
+            "execution": {"chunk_rays": config.chunk_rays, "threads": tracer.threads},
         }
         materials = {o.name: o.material for o in scene.objects if o.material is not None}
         if materials:
@@ -372,4 +372,5 @@ def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> D
         camera_names=scene.camera_names,
         light_names=scene.light_names,
         scene_hash=scene.content_hash,
+        geometry_hash=scene.geometry_hash,
     )

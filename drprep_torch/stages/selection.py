@@ -11,6 +11,7 @@ point index, the lower first, so a selection is the same on every machine and ev
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -48,6 +49,16 @@ class SelectionConfig:
         require(is_real(weight) and weight >= 0.0, "camera_weight", ">= 0", weight)
         scale = self.luminance_scale
         require(is_real(scale) and scale > 0, "luminance_scale", "> 0", scale)
+
+
+def selection_of(points: DRPoints) -> SelectionConfig:
+    """The selection settings ``points`` were selected with (``info["selection"]``, which a
+    points file keeps), or the defaults for points never selected."""
+    recorded = points.info.get("selection")
+    if not isinstance(recorded, dict):
+        return SelectionConfig()
+    names = {f.name for f in dataclasses.fields(SelectionConfig)}
+    return SelectionConfig(**{k: v for k, v in recorded.items() if k in names})
 
 
 def camera_weighted_scores(
@@ -186,11 +197,13 @@ def select(
     radiance: torch.Tensor | None = None,
 ) -> DRPoints:
     """Fill ``score`` and ``selected``: the top ``config.fraction`` of each object's points
-    (by ``obs_denoised``, or by the values or radiance given: :func:`selection_scores`)."""
+    (by ``obs_denoised``, or by the values or radiance given: :func:`selection_scores`).
+    ``info["selection"]`` records ``config`` (:func:`selection_of` reads it back)."""
     config = config or SelectionConfig()
     scores = selection_scores(points, config, observation_values, radiance)
     selected = top_fraction_per_object(scores, points.object_id, config.fraction)
-    return points.replace(score=scores, selected=selected)
+    info = {**points.info, "selection": dataclasses.asdict(config)}
+    return points.replace(score=scores, selected=selected, info=info)
 
 
 def selected_counts(points: DRPoints) -> dict[str, dict[str, int]]:

@@ -36,6 +36,7 @@ from ..stages.selection import (
     camera_weighted_scores,
     radiance_scores,
     select,
+    selection_of,
     top_fraction_per_object,
 )
 from .sample_table import (
@@ -55,7 +56,8 @@ class DRPointDataset(torch.utils.data.Dataset):
         points: DRPoints after denoising (``obs_denoised`` is the target).
         fraction: select the top ``fraction`` of each object's points now (the paper's step 6);
             ``None`` keeps ``points.selected`` as it is.
-        selection: camera weighting and luminance scale of the selection (its ``fraction``
+        selection: the selection's settings, for ``fraction`` and :meth:`reselect` (default:
+            those ``points`` were selected with, as a points file keeps them; its ``fraction``
             is overridden by ``fraction`` when that is given).
         weights: the per-observation weights (:class:`SampleWeights`).
         device: where the tables live and batches are gathered. With a CUDA device use
@@ -84,7 +86,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         device: torch.device | str = "cpu",
     ) -> None:
         points = points.to("cpu")
-        self.selection = selection or SelectionConfig()
+        self.selection = selection or selection_of(points)
         if fraction is not None:
             self.selection = dataclasses.replace(self.selection, fraction=fraction)
             points = select(points, self.selection)
@@ -95,6 +97,8 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.camera_names = list(points.camera_names)
         self.image_shapes = [(h, w) for w, h in points.image_sizes.tolist()]
         self.object_names = list(points.object_names)
+        # What a renderer checks the Dataset against: made from its scene.
+        self.scene_hash, self.geometry_hash = points.scene_hash, points.geometry_hash
         self._table = sample_table(points, self.weights).to(self.device)
         # Views of the one table, no copies.
         self._floats = self._table[:, :FLOAT_BYTES].view(torch.float32)

@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..errors import is_count, is_real, require, shown
+from ..mitsuba_loader import in_own_variant, using_variant
 from ..scene import Scene
 from .mitsuba_render import MitsubaRenderer
 
@@ -57,7 +59,8 @@ class MitsubaRays(torch.nn.Module):
         render_spp: samples per pixel of :meth:`render`.
         integrator: a Mitsuba integrator dict (default ``direct``, one emitter and one BSDF
             sample: the direct-only fixture's integrator).
-        variant: a differentiable Mitsuba variant.
+        variant: a differentiable RGB Mitsuba variant, set for this module's own calls only
+            (the caller's variant is restored after each).
         seed: first seed; every pass takes the next one.
         defines: an XML file's ``<default>`` parameters (``drprep preprocess --define``).
     """
@@ -75,25 +78,79 @@ class MitsubaRays(torch.nn.Module):
         defines: Mapping[str, object] | None = None,
     ) -> None:
         super().__init__()
+        require(is_count(spp) and spp >= 1, "spp", "an integer >= 1", spp)
+        require(
+            is_count(render_spp) and render_spp >= 1, "render_spp", "an integer >= 1", render_spp
+        )
+        require(
+            isinstance(variant, str) and "_ad_" in variant,
+            "variant",
+            "a differentiable (_ad_) Mitsuba variant",
+            variant,
+        )
         integrator = integrator or {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
         self.renderer = MitsubaRenderer(scene, render_spp, integrator, variant, seed, defines)
         self.mi = self.renderer.mi
+        self.variant = variant
+        self.geometry_hash = self.renderer.geometry_hash
         import drjit
 
         self.dr = drjit
-        self.params = self.mi.traverse(self.renderer.mitsuba_scene)
-        self.keys = list(keys) if keys is not None else self.renderer.reflectance_keys()
-        missing = [k for k in self.keys if k not in self.params]
-        if missing:
-            raise KeyError(f"no scene parameter {missing[0]!r}; the scene has {list(self.params)}")
-        self.values = torch.nn.ParameterList(
-            torch.nn.Parameter(torch.from_numpy(np.array(self.params[k], np.float32).reshape(-1)))
-            for k in self.keys
-        )
-        self.integrator = self.mi.load_dict(integrator)
-        self.sampler = self.mi.load_dict({"type": "independent"})
+        with using_variant(self.mi, variant):
+            self.params = self.mi.traverse(self.renderer.mitsuba_scene)
+            self.keys = self._fitted_keys(keys)
+            self.values = torch.nn.ParameterList(
+                torch.nn.Parameter(
+                    torch.from_numpy(np.array(self.params[k], np.float32).reshape(-1))
+                )
+                for k in self.keys
+            )
+            self.integrator = self.mi.load_dict(integrator)
+            self.sampler = self.mi.load_dict({"type": "independent"})
         self.spp = spp
         self.seed = seed
+
+    def _fitted_keys(self, keys: Sequence[str] | None) -> list[str]:
+        """``keys`` (default: every reflectance), each a differentiable floating-point
+        parameter of the scene."""
+        if keys is None:
+            keys = self.renderer.reflectance_keys()
+            if not keys:
+                raise ValueError(
+                    "the scene has no diffuse reflectance to fit: name the keys to fit"
+                )
+        if isinstance(keys, str) or not all(isinstance(k, str) for k in keys) or not keys:
+            raise ValueError(f"keys must be a non-empty list of parameter names, got {shown(keys)}")
+        keys = list(dict.fromkeys(keys))
+        missing = [k for k in keys if k not in self.params]
+        if missing:
+            raise KeyError(
+                f"no scene parameter {missing[0]!r}; the scene has {shown(list(self.params))}"
+            )
+        fixed = self.mi.ParamFlags.NonDifferentiable
+        for key in keys:
+            value = self.params[key]
+            flags = int(self.params.flags(key))
+            if not (self.dr.is_diff_v(value) and self.dr.is_float_v(value)) or flags & int(fixed):
+                raise ValueError(
+                    f"scene parameter {key!r} ({type(value).__name__}) cannot be fitted: it is "
+                    "not a differentiable floating-point value"
+                )
+        return keys
+
+    def check_dataset(self, dataset) -> None:
+        """Refuse a Dataset whose points were made from another scene than this one (their
+        :attr:`~drprep_torch.Scene.geometry_hash` differs: other meshes, lights, cameras or
+        image sizes, such as a film resolution the images were not rendered at)."""
+        theirs = getattr(dataset, "geometry_hash", None)
+        if theirs is None:
+            raise TypeError(f"expected a DRPointDataset, got {type(dataset).__name__}")
+        if theirs and theirs != self.geometry_hash:
+            raise ValueError(
+                f"the Dataset's points were made from another scene (geometry hash "
+                f"{theirs[:12]}…) than this renderer's ({self.geometry_hash[:12]}…): other "
+                "meshes, lights, cameras or image sizes (a film size set with --define?)"
+            )
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -149,6 +206,7 @@ class MitsubaRays(torch.nn.Module):
 
     # -- full renders -----------------------------------------------------------------------
 
+    @in_own_variant
     def render(self) -> list[torch.Tensor]:
         """``(H, W, 3) float32`` per sensor with the current values: ``render_fn`` for
         :class:`ReselectOnPlateau`."""
@@ -158,6 +216,7 @@ class MitsubaRays(torch.nn.Module):
 
     # -- the pure drjit loop ----------------------------------------------------------------
 
+    @in_own_variant
     def fit(
         self,
         dataset,
@@ -175,7 +234,8 @@ class MitsubaRays(torch.nn.Module):
         It trains on the selection as it is when called: after a reselection, call again.
 
         Args:
-            dataset: a :class:`~drprep_torch.training.dataset.DRPointDataset`.
+            dataset: a :class:`~drprep_torch.training.dataset.DRPointDataset` of this scene
+                (:meth:`check_dataset`).
             iterations: steps of Adam.
             batch_size: samples a step.
             lr: Adam's learning rate.
@@ -185,6 +245,24 @@ class MitsubaRays(torch.nn.Module):
             seed: of the batches' draw.
         """
         mi, dr = self.mi, self.dr
+        require(
+            is_count(iterations) and iterations >= 0, "iterations", "an integer >= 0", iterations
+        )
+        require(
+            is_count(batch_size) and batch_size >= 1, "batch_size", "an integer >= 1", batch_size
+        )
+        require(is_real(lr) and lr > 0, "lr", "a finite number > 0", lr)
+        require(
+            isinstance(bounds, Sequence)
+            and len(bounds) == 2
+            and all(is_real(b) for b in bounds)
+            and bounds[0] < bounds[1],
+            "bounds",
+            "(low, high), finite, low < high",
+            bounds,
+        )
+        require(callback is None or callable(callback), "callback", "callable or None", callback)
+        self.check_dataset(dataset)
         count = len(dataset)
         if count == 0:
             raise ValueError("the Dataset has no selected samples to fit")
@@ -234,7 +312,7 @@ class _Radiance(torch.autograd.Function):
     def forward(ctx, module: MitsubaRays, origin, direction, *values):
         ctx.module = module
         ctx.save_for_backward(origin, direction, *values)
-        with module.dr.suspend_grad():
+        with using_variant(module.mi, module.variant), module.dr.suspend_grad():
             module._write(values, grad=False)
             radiance = module._sample(origin, direction, module._next_seed())
             return torch.from_numpy(np.array(radiance, np.float32).T.copy())
@@ -242,8 +320,12 @@ class _Radiance(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_output):
         module = ctx.module
+        with using_variant(module.mi, module.variant):
+            return _Radiance._gradients(module, grad_output, *ctx.saved_tensors)
+
+    @staticmethod
+    def _gradients(module: MitsubaRays, grad_output, origin, direction, *values):
         mi, dr = module.mi, module.dr
-        origin, direction, *values = ctx.saved_tensors
         written = module._write(values, grad=True)
         radiance = module._sample(origin, direction, module._next_seed())
         dr.backward(dr.sum(dr.sum(radiance * _columns(mi, grad_output, mi.Color3f))))

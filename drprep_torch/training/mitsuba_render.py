@@ -19,7 +19,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..mitsuba_loader import import_mitsuba, load_mitsuba_file, own_id
+from ..errors import is_count, require
+from ..mitsuba_loader import (
+    import_mitsuba,
+    in_own_variant,
+    load_mitsuba_file,
+    own_id,
+    using_variant,
+)
 from ..scene import AreaLight, PointLight, Scene
 
 #: The ``traverse`` key of a diffuse reflectance, relative to its BSDF.
@@ -39,7 +46,8 @@ class MitsubaRenderer:
         spp: samples per pixel of each render.
         integrator: a Mitsuba integrator dict (default: ``direct``, one emitter and one BSDF
             sample per sample, as the fixture's direct-only images).
-        variant: the Mitsuba variant.
+        variant: the Mitsuba variant, an RGB one; set for the renderer's own calls only (the
+            caller's variant is restored after each).
         seed: base seed; every call to :meth:`render` uses the next one.
         defines: an XML file's ``<default>`` parameters, as ``drprep preprocess --define``
             took them (the film's resolution must be the images').
@@ -54,25 +62,41 @@ class MitsubaRenderer:
         seed: int = 0,
         defines: Mapping[str, object] | None = None,
     ) -> None:
-        self.mi = import_mitsuba(variant)
+        require(is_count(spp) and spp >= 1, "spp", "an integer >= 1", spp)
+        require(
+            isinstance(variant, str) and variant.endswith("_rgb"),
+            "variant",
+            "an RGB Mitsuba variant (renders are compared with RGB images)",
+            variant,
+        )
+        self.mi = import_mitsuba(None)
+        self.variant = variant
         self.spp = spp
         self.seed = seed
         self._meshes = tempfile.TemporaryDirectory(prefix="drprep_render_")
         integrator = integrator or {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
-        self._integrator = self.mi.load_dict(integrator)
+        with using_variant(self.mi, variant):
+            self._integrator = self.mi.load_dict(integrator)
+            if isinstance(scene, Scene):
+                self.object_names = list(scene.object_names)
+                self.mitsuba_scene = self.mi.load_dict(self._scene_dict(scene, integrator))
+            else:
+                self.mitsuba_scene = load_mitsuba_file(self.mi, scene, defines)
+                self.object_names = [s.id() for s in self._objects()]
+                self._bsdfs = []  # an XML scene's BSDFs are set by key, not by albedo
         if isinstance(scene, Scene):
-            self.object_names = list(scene.object_names)
-            self.mitsuba_scene = self.mi.load_dict(self._scene_dict(scene, integrator))
+            self.geometry_hash = scene.geometry_hash
         else:
-            self.mitsuba_scene = load_mitsuba_file(self.mi, scene, defines)
-            self.object_names = [s.id() for s in self._objects()]
-            self._bsdfs = []  # an XML scene's BSDFs are set by key, not by albedo
+            from ..importers.mitsuba_xml import mitsuba_geometry_hash
+
+            self.geometry_hash = mitsuba_geometry_hash(scene, defines)
 
     def _objects(self) -> list:
         """The shapes that do not emit, in scene order (however their emitter is attached,
         inline or by ``<ref>``, an emitting shape is a light)."""
         return [s for s in self.mitsuba_scene.shapes() if s.emitter() is None]
 
+    @in_own_variant
     def reflectance_keys(self) -> list[str]:
         """The ``traverse`` keys of the diffuse ``reflectance`` of every BSDF that a shape
         which does not emit uses (one key per BSDF where shapes share one), in object order.
@@ -95,6 +119,7 @@ class MitsubaRenderer:
                     keys.append(full)
         return keys
 
+    @in_own_variant
     def render_sensors(self) -> list[torch.Tensor]:
         """``(H, W, 3) float32`` per sensor, with the scene's current parameters."""
         images = []
@@ -181,6 +206,7 @@ class MitsubaRenderer:
             }
         return out
 
+    @in_own_variant
     def render(self, albedo: torch.Tensor | Sequence[Sequence[float]]) -> list[torch.Tensor]:
         """``(H, W, 3) float32`` per camera, with ``albedo: (objects, 3)`` in object order
         (a scene built from a drprep Scene)."""
