@@ -80,6 +80,20 @@ def is_count(value: object) -> bool:
 NAME_MAX = 255
 
 
+def usable_device(device: object, name: str):
+    """``torch.device(device)``, refused as ``ValueError`` naming ``name`` when torch cannot
+    name it or this machine has no such device (a CUDA device without CUDA)."""
+    import torch
+
+    try:
+        out = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"{name} must be a torch device, got {shown(device)}") from exc
+    if out.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"{name} is {shown(str(device))}, but torch has no CUDA device here")
+    return out
+
+
 def resolved(path: Path, file: str | Path | None, field: str) -> Path:
     """``path.resolve()``, with a symlink loop (or an unreadable link) or a name no file system
     holds as an InputError naming ``file`` (default: ``path``) and ``field``."""

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from .errors import usable_device
 from .points_file import load_points, save_points
 
 #: obs_highlight codes.
@@ -332,5 +333,7 @@ class DRPoints:
             InputError: not a DRPoints file, another format version, another scene, missing
                 or inconsistent tensors, or a checksum that does not match.
         """
-        tensors, views, meta = load_points(Path(path), scene_hash, map_location)
+        tensors, views, meta = load_points(
+            Path(path), scene_hash, usable_device(map_location, "map_location")
+        )
         return cls(**tensors, views=[CameraView(**v) for v in views], **meta)

@@ -554,3 +554,14 @@ def test_the_variant_a_caller_set_is_neither_used_nor_lost(mi, variant, cbox_poi
         assert mi.variant() == variant
     finally:
         mi.set_variant("llvm_ad_rgb")
+
+
+def test_a_device_torch_cannot_use_is_refused_by_name(cbox_points, tmp_path):
+    path = cbox_points.save(tmp_path / "points.safetensors", views=False)
+    with pytest.raises(ValueError, match="map_location must be a torch device, got 'bogus'"):
+        DRPoints.load(path, map_location="bogus")
+    with pytest.raises(ValueError, match="device must be a torch device"):
+        DRPointDataset(cbox_points, device="gpu0")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="torch has no CUDA device here"):
+            DRPointDataset(cbox_points, device="cuda")

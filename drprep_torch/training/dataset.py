@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from ..colour import luminance
-from ..errors import is_count, is_real, require, shown
+from ..errors import is_count, is_real, require, shown, usable_device
 from ..points import DRPoints
 from ..stages.selection import (
     SelectionConfig,
@@ -85,13 +85,13 @@ class DRPointDataset(torch.utils.data.Dataset):
         weights: SampleWeights | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
+        self.device = usable_device(device, "device")
         points = points.to("cpu")
         self.selection = selection or selection_of(points)
         if fraction is not None:
             self.selection = dataclasses.replace(self.selection, fraction=fraction)
             points = select(points, self.selection)
         self.weights = weights or SampleWeights()
-        self.device = torch.device(device)
         self.num_points = points.num_points
         self.num_cameras = points.num_cameras
         self.camera_names = list(points.camera_names)
