@@ -6,8 +6,10 @@
 Bad input (an option, a scene field, a mesh, an image, ``--out``) is reported as one line
 naming the file and the field, with exit status 2, before any ray is traced. ``--out`` replaces
 only a previous drprep output (:mod:`drprep_torch.output_folder`); the new one is written under
-a temporary name and renamed only when complete. SIGINT and SIGTERM remove the temporary folder
-and exit with 130 and 143, without a traceback.
+a temporary name and renamed only when complete (:mod:`drprep_torch.run`). A fault of the
+machine during the run (a full disk, a quota, a file-size limit) is one line saying what to do,
+with exit status 1; the temporary folder is removed and a previous output kept. SIGINT and
+SIGTERM remove the temporary folder and exit with 130 and 143, without a traceback.
 
 The pipeline's modules (torch, numba, Embree) are imported only once a command runs, so
 ``--help``, ``--version`` and option errors answer at once.

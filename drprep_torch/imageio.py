@@ -114,6 +114,8 @@ def read_exr(path: str | Path, field: str = "image") -> np.ndarray:
     """
     path = Path(path)
     header, (width, height) = _open_exr(path, field, header_only=True)
+    # OpenEXR decodes every channel (as up to 4 bytes a sample); then the three float32
+    # planes and their stack.
     need = (len(header["channels"]) + 2 * len(RGB_CHANNELS)) * 4 * width * height
     if need > total_memory():
         raise InputError(
@@ -183,6 +185,8 @@ def _open_ldr(path: Path, field: str) -> Image.Image:
         raise InputError(path, field, "is a folder" if path.is_dir() else "file not found")
     try:
         return Image.open(path)
+    except Image.DecompressionBombError as exc:  # the header claims more pixels than it may
+        raise InputError(path, field, f"too large to decode: {shown(str(exc))[1:-1]}") from exc
     except (OSError, ValueError) as exc:
         raise InputError(path, field, f"not a readable image: {shown(str(exc))}") from exc
 

@@ -31,9 +31,9 @@ def release_free_memory() -> None:
 
 
 #: Resident bytes a run holds per camera pixel at its peak (the images, the per-pixel hit
-#: buffers, the points and observations they make), as the scale benchmark measures it
-#: (~2.5 GB at 32 cameras of 800², of which ~0.4 GB is the interpreter and its libraries).
-PIPELINE_BYTES_PER_PIXEL = 100
+#: buffers, the points and observations they make), as the scale benchmark measures it: 6.4 GB
+#: at 100 cameras of 800² (108 bytes a pixel, the interpreter and its libraries included).
+PIPELINE_BYTES_PER_PIXEL = 110
 
 
 def total_memory() -> int:

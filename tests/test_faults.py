@@ -382,6 +382,24 @@ def test_sizes_in_headers_are_refused_before_they_are_allocated(cbox_points, tmp
     assert _peak_rss(result) < MAX_REFUSAL_RSS
 
 
+def test_an_ldr_frame_claiming_more_pixels_than_pillow_decodes_is_one_line(tmp_path):
+    """A PNG header claiming 30000² pixels: Pillow's decompression-bomb guard, as InputError."""
+    import struct
+    import zlib
+
+    from drprep_torch.imageio import image_size
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        crc = zlib.crc32(kind + data) & 0xFFFFFFFF
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+    header = struct.pack(">IIBBBBB", 30000, 30000, 8, 2, 0, 0, 0)
+    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IEND", b"")
+    (tmp_path / "frame.png").write_bytes(png)
+    with pytest.raises(InputError, match=r"frame\.png: frames\[0\]: too large to decode"):
+        image_size(tmp_path / "frame.png", "frames[0]", "srgb")
+
+
 def _exr_claiming(path: Path, width: int, height: int) -> Path:
     """A small EXR whose header is edited to claim ``width x height`` pixels."""
     write_exr(path, np.ones((2, 2, 3), np.float32))
@@ -565,3 +583,18 @@ def test_a_device_torch_cannot_use_is_refused_by_name(cbox_points, tmp_path):
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="torch has no CUDA device here"):
             DRPointDataset(cbox_points, device="cuda")
+
+
+def test_the_memory_check_lets_the_scale_benchmark_through(monkeypatch):
+    """100 cameras of 800² (6.4 GB measured) fit a 16 GB machine and not a 4 GB one."""
+    from types import SimpleNamespace
+
+    from drprep_torch.importers import readers
+
+    cameras = [SimpleNamespace(width=800, height=800, image=Path(f"c{i}.exr")) for i in range(100)]
+    where = [(Path("scene.yaml"), f"cameras.list[{i}].image") for i in range(100)]
+    monkeypatch.setattr(readers, "total_memory", lambda: 16 << 30)
+    readers._check_memory(cameras, where, None)
+    monkeypatch.setattr(readers, "total_memory", lambda: 4 << 30)
+    with pytest.raises(InputError, match=r"the 100 images hold 64 M pixels .* about 7 GiB"):
+        readers._check_memory(cameras, where, None)
