@@ -314,10 +314,12 @@ _REMEDY = {
 }
 
 
-def environment_fault(exc: OSError) -> str:
-    """One line for an operating-system error during a run: what failed, why, and what to do.
-    The output folder is untouched by then (its temporary is removed, a previous one kept)."""
+def environment_fault(exc: OSError, out: Path | None = None) -> str:
+    """One line for an operating-system error during a run: what failed (the file, or the
+    output folder ``out`` being written), why, and what to do. The output folder is untouched
+    by then (its temporary is removed, a previous one kept)."""
     where = " and ".join(str(f) for f in (exc.filename, exc.filename2) if f)
+    where = where or (f"writing {out}" if out is not None else "")
     reason = exc.strerror or str(exc) or type(exc).__name__
     remedy = _REMEDY.get(exc.errno, "fix that and run again")
     return (
@@ -329,6 +331,7 @@ def environment_fault(exc: OSError) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run ``drprep``; returns the exit status (0; 2 for bad input; 1 for a fault of the
     machine, such as a full disk; 130/143 interrupted)."""
+    args = None
     try:
         with _signals_interrupt():
             args = build_parser().parse_args(argv)
@@ -352,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except OSError as exc:  # the machine, not the input: a full disk, a busy mount, a quota
-        print(f"drprep: error: {environment_fault(exc)}", file=sys.stderr)
+        out = getattr(args, "out", None)
+        print(f"drprep: error: {environment_fault(exc, out)}", file=sys.stderr)
         return 1
     return 0
 

@@ -246,7 +246,7 @@ def test_a_full_disk_and_a_real_mount_point_are_one_line_each(mi, cbox, tmpfs):
     result = _run_cli([*arguments, str(tmpfs / "drprep")])
     assert result.returncode == 1
     (line,) = _error_lines(result)
-    assert "No space left on device: free space there and run again" in line, line
+    assert f"writing {tmpfs / 'drprep'}: No space left on device: free space there" in line, line
     assert list(tmpfs.iterdir()) == []  # the temporary is gone
 
 
