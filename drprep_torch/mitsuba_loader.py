@@ -90,17 +90,27 @@ def in_own_variant(method):
     return wrapper
 
 
-def scene_files(mi, xml: str | Path, defines: Mapping[str, object] | None = None) -> list[Path]:
+def parse_scene_file(mi, xml: str | Path, defines: Mapping[str, object] | None = None):
+    """Mitsuba's parse of ``xml`` with ``defines`` (a ``mitsuba.parser.ParserState``): its
+    files and the declared plugins and properties, nothing instantiated. Mitsuba's errors
+    (``RuntimeError``) pass through."""
+    values = {str(k): str(v) for k, v in (defines or {}).items()}
+    return mi.parser.parse_file(mi.parser.ParserConfig(mi.variant()), str(xml), **values)
+
+
+def scene_files(
+    mi, xml: str | Path, defines: Mapping[str, object] | None = None, state=None
+) -> list[Path]:
     """Every file loading ``xml`` reads, resolved: the file itself, the files it
     ``<include>``s, and every file a plugin is given by name (meshes, bitmaps, spectra,
     volumes), wherever Mitsuba might find it (beside the file that names it, beside ``xml``,
     on its file resolver's paths). A path found in more than one place is listed for each.
 
-    Mitsuba's own parser reads the file (with ``defines``, as :func:`load_mitsuba_file`);
-    its errors (``RuntimeError``) pass through.
+    Mitsuba's own parser reads the file (with ``defines``, as :func:`load_mitsuba_file`),
+    unless ``state`` is its :func:`parse_scene_file` already; its errors (``RuntimeError``)
+    pass through.
     """
-    values = {str(k): str(v) for k, v in (defines or {}).items()}
-    state = mi.parser.parse_file(mi.parser.ParserConfig(mi.variant()), str(xml), **values)
+    state = state if state is not None else parse_scene_file(mi, xml, defines)
     sources = [Path(str(f)) for f in state.files]
     bases = [*(f.parent for f in sources), Path(xml).parent]
     bases += [Path(str(p)) for p in mi.file_resolver()]

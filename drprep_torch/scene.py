@@ -65,7 +65,8 @@ class SceneObject:
 
     Attributes:
         material: what the scene file says of its surface, when it says anything (a Mitsuba
-            scene: ``{"type": ..., "id": ..., "parameters": {...}}``), as a start for a fit.
+            scene: ``{"type", "id", "parameters", "bsdfs", "textures"}``,
+            :mod:`~drprep_torch.importers.mitsuba_materials`), as a start for a fit.
     """
 
     name: str

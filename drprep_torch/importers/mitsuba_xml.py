@@ -4,7 +4,8 @@ Mitsuba parses the file (``optimize=False``: otherwise it merges the shapes that
 and the per-object identity is lost), and the scene is read from its own objects:
 
 - objects: its triangle-mesh shapes, with their world-space vertices (Mitsuba has applied
-  ``to_world``) and the BSDF type and parameters (:attr:`SceneObject.material`);
+  ``to_world``) and their BSDF's record: type, parameters, nested BSDFs and textures named
+  (:attr:`SceneObject.material`, :mod:`~drprep_torch.importers.mitsuba_materials`);
 - lights: ``area`` emitters on meshes (one-sided, uniform radiance; attached inline or by
   ``<ref>``), ``point`` and ``directional`` emitters;
 - cameras: ``perspective`` sensors, with the film's crop window as the image.
@@ -35,7 +36,13 @@ import numpy as np
 from ..cameras import Camera, check_intrinsics, check_rigid, to_opencv
 from ..errors import InputError, resolved, shown
 from ..imageio import exr_size
-from ..mitsuba_loader import import_mitsuba, load_mitsuba_file, scene_files, using_variant
+from ..mitsuba_loader import (
+    import_mitsuba,
+    load_mitsuba_file,
+    parse_scene_file,
+    scene_files,
+    using_variant,
+)
 from ..scene import (
     AreaLight,
     DirectionalLight,
@@ -45,6 +52,7 @@ from ..scene import (
     SceneObject,
     mesh_from_arrays,
 )
+from .mitsuba_materials import bitmap_declarations, material_record
 from .readers import assemble_scene, check_file_name
 
 #: The variant scenes are read in: RGB values as the images hold them, whatever variant the
@@ -53,25 +61,6 @@ IMPORT_VARIANT = "scalar_rgb"
 #: Mitsuba class names of the elements the importer understands.
 PERSPECTIVE = "PerspectiveCamera"
 AREA, POINT, DIRECTIONAL = "AreaLight", "PointLight", "DirectionalEmitter"
-#: Mitsuba's BSDF classes by the plugin name a scene file uses (others keep the class name).
-PLUGIN_NAMES = {
-    "SmoothDiffuse": "diffuse",
-    "RoughPlastic": "roughplastic",
-    "SmoothPlastic": "plastic",
-    "RoughConductor": "roughconductor",
-    "SmoothConductor": "conductor",
-    "RoughDielectric": "roughdielectric",
-    "SmoothDielectric": "dielectric",
-    "ThinDielectric": "thindielectric",
-    "TwoSidedBRDF": "twosided",
-    "Principled": "principled",
-    "PrincipledThin": "principledthin",
-    "BlendBSDF": "blendbsdf",
-}
-#: Largest BSDF parameter (number of values) recorded in the material; textures are named only.
-MAX_PARAMETER_VALUES = 16
-
-
 #: What names each sensor's image: a ``{name}`` pattern or one file (a single sensor), a list
 #: in sensor order, or a mapping from sensor name.
 ImageSpec = str | Path | Sequence[str | Path] | Mapping[str, str | Path]
@@ -116,10 +105,11 @@ def load_mitsuba_scene(
     with using_variant(mi, IMPORT_VARIANT):
         try:
             mitsuba_scene = load_mitsuba_file(mi, xml, defines)
-            inputs = scene_files(mi, xml, defines)
+            state = parse_scene_file(mi, xml, defines)
         except Exception as exc:  # Mitsuba raises RuntimeError with the parser's message
             raise InputError(xml, "", f"Mitsuba cannot load it: {mitsuba_reason(exc)}") from exc
-        objects, lights = _shapes(mi, mitsuba_scene, xml)
+        inputs = scene_files(mi, xml, defines, state)
+        objects, lights = _shapes(mi, mitsuba_scene, xml, bitmap_declarations(mi, state))
         lights += _emitters(mi, mitsuba_scene, xml)
         if not lights:
             raise InputError(xml, "emitter", "the scene has no area, point or directional light")
@@ -158,7 +148,7 @@ def _element(kind: str, index: int, thing) -> str:
     return f"{kind} {shown(name)}" if name else f"{kind} #{index}"
 
 
-def _shapes(mi, scene, xml: Path) -> tuple[list[SceneObject], list[Light]]:
+def _shapes(mi, scene, xml: Path, bitmaps) -> tuple[list[SceneObject], list[Light]]:
     objects: list[SceneObject] = []
     lights: list[Light] = []
     names: set[str] = set()
@@ -182,7 +172,8 @@ def _shapes(mi, scene, xml: Path) -> tuple[list[SceneObject], list[Light]]:
         mesh = mesh_from_arrays(vertices, faces, xml, where, where)
         emitter = shape.emitter()
         if emitter is None:
-            objects.append(SceneObject(name, mesh, None, _material(mi, shape.bsdf())))
+            material = material_record(mi, shape.bsdf(), bitmaps)
+            objects.append(SceneObject(name, mesh, None, material))
             continue
         radiance = _uniform(mi, emitter, "radiance", xml, f"{where} emitter")
         lights.append(AreaLight(name, mesh, radiance, two_sided=False, occluder=True))
@@ -244,19 +235,6 @@ def _emitters(mi, scene, xml: Path) -> list[Light]:
                 "images in a way the points cannot explain)",
             )
     return lights
-
-
-def _material(mi, bsdf) -> dict:
-    """Type, id and parameters of a BSDF (numbers and small vectors; a texture is named)."""
-    parameters: dict = {}
-    for key, value in mi.traverse(bsdf).items():
-        array = np.array(value, np.float64).reshape(-1)
-        if array.size <= MAX_PARAMETER_VALUES:
-            parameters[key] = float(array[0]) if array.size == 1 else array.tolist()
-        else:
-            parameters[key] = f"texture ({array.size} values)"
-    kind = bsdf.class_name()
-    return {"type": PLUGIN_NAMES.get(kind, kind), "id": bsdf.id(), "parameters": parameters}
 
 
 def _sensor_images(
