@@ -1,6 +1,6 @@
 """Benchmark the multi-view denoiser against Intel Open Image Denoise and a bilateral filter.
 
-    python scripts/bench_denoise.py [CONFIG ...]   (default: the three fixtures)
+    python scripts/bench_denoise.py [CONFIG ...]   (default: the four fixtures)
 
 On the same noisy fixture images it runs: this package's stages (mixed pixels, noise and
 highlights, multi-view denoising, the blend of mixed pixels), OIDN (pyoidn, HDR mode) on colour
@@ -29,7 +29,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-SCENES = ("cornell_box.yaml", "still_life.yaml", "glossy_sphere.yaml")
+SCENES = ("cornell_box.yaml", "still_life.yaml", "glossy_sphere.yaml", "textured.yaml")
 
 
 def timed(fn, repeat: int):

@@ -312,6 +312,7 @@ FIXTURES = {
     "cornell_box_direct": ["configs/cornell_box_direct.yaml"],
     "still_life": ["configs/still_life.yaml"],
     "glossy_sphere": ["configs/glossy_sphere.yaml"],
+    "textured": ["configs/textured.yaml"],
     "mitsuba_cbox": [
         "data/mitsuba_cbox/cbox.xml",
         "--define",
@@ -330,7 +331,7 @@ def test_no_output_is_negative_or_not_finite(fixture, tmp_path, monkeypatch):
 
     from .conftest import ROOT
 
-    if fixture == "mitsuba_cbox":
+    if fixture in ("mitsuba_cbox", "textured"):
         pytest.importorskip("mitsuba")
     monkeypatch.chdir(ROOT)
     out = tmp_path / "out"

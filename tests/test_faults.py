@@ -424,6 +424,7 @@ FIXTURES = {
     "cornell_box_direct": [str(ROOT / "configs" / "cornell_box_direct.yaml")],
     "still_life": [str(ROOT / "configs" / "still_life.yaml")],
     "glossy_sphere": [str(ROOT / "configs" / "glossy_sphere.yaml")],
+    "textured": [str(ROOT / "configs" / "textured.yaml")],
     "mitsuba_cbox": [
         str(CBOX / "cbox.xml"),
         "--images",

@@ -188,3 +188,17 @@ def test_preprocessing_a_scene_with_every_family_keeps_the_records(mi, tmp_path)
         "bsdf_0": "diffuse",
         "bsdf_1": "conductor",
     }
+
+
+def test_the_textured_fixture_names_the_textures_it_is_rendered_with(mi):
+    from .conftest import ROOT
+
+    scene = load_scene(ROOT / "configs" / "textured.yaml")
+    records = {o.name: o.material for o in scene.objects}
+    assert sorted(records) == ["ball", "box", "floor", "wall"]
+    assert records["floor"]["textures"]["reflectance"]["file"] == "wood.png"
+    assert records["wall"]["textures"]["reflectance"]["resolution"] == [256, 256]
+    assert records["box"]["textures"]["reflectance"]["type"] == "checkerboard"
+    assert "textures" not in records["ball"]
+    textures = ROOT / "data" / "textured" / "textures"
+    assert {textures / "wood.png", textures / "stripes.png"} <= set(scene.files)

@@ -162,14 +162,15 @@ def _texture_record(mi, texture, bitmaps: Mapping[str, list[dict]]) -> dict:
 def _plain(value) -> object:
     """A ``traverse`` value as JSON: a number, a list of up to :data:`MAX_PARAMETER_VALUES`
     numbers, a transform's matrix, or a description of what it is."""
-    if "Transform" in type(value).__name__:  # (Affine/Scalar)Transform3f, 4f: its matrix
-        value = value.matrix
+    transform = "Transform" in type(value).__name__  # (Affine/Scalar)Transform3f, 4f
     try:
-        array = np.array(value, np.float64)
+        array = np.array(value.matrix if transform else value, np.float64)
     except (TypeError, ValueError):
         return type(value).__name__
     if array.size > MAX_PARAMETER_VALUES:
         return f"{type(value).__name__} ({array.size} values)"
+    if array.ndim >= 2 and array.shape[-1] == 1:  # a JIT variant's value: one lane
+        array = array[..., 0]
     if array.ndim == 0 or array.size == 1:
         return float(array.reshape(-1)[0]) if array.size else []
-    return array.tolist()
+    return array.tolist() if transform else array.reshape(-1).tolist()

@@ -18,10 +18,10 @@ Anything else that changes what the cameras see (analytic shapes, instances, env
 spot or projector lights, textured emitters, other sensors) is refused with one line naming
 the element: dropping it silently would train against images the scene cannot explain.
 
-The file is read in Mitsuba's ``scalar_rgb`` variant whatever variant the caller has set (and
-that one is set again after). The Scene lists every file loading it read, the includes,
-meshes and textures too (:func:`~drprep_torch.mitsuba_loader.scene_files`), so that no output
-folder may replace one.
+The file is read in an RGB variant of Mitsuba: the caller's if it has one set, else
+``scalar_rgb`` (and the caller's mono or spectral variant is set again after). The Scene
+lists every file loading it read, the includes, meshes and textures too
+(:func:`~drprep_torch.mitsuba_loader.scene_files`), so that no output folder may replace one.
 """
 
 from __future__ import annotations
@@ -55,8 +55,10 @@ from ..scene import (
 from .mitsuba_materials import bitmap_declarations, material_record
 from .readers import assemble_scene, check_file_name
 
-#: The variant scenes are read in: RGB values as the images hold them, whatever variant the
-#: caller has set (its own is restored after).
+#: The variant scenes are read in when the caller has no RGB variant set (a mono or spectral
+#: one reads colours as grey or as spectra; its own is restored after). An RGB variant the
+#: caller has set is used as it is: it reads the same values, and each switch of variant
+#: costs Mitsuba ~0.1 s.
 IMPORT_VARIANT = "scalar_rgb"
 #: Mitsuba class names of the elements the importer understands.
 PERSPECTIVE = "PerspectiveCamera"
@@ -102,7 +104,9 @@ def load_mitsuba_scene(
         mi = import_mitsuba(None)
     except ImportError as exc:
         raise InputError(xml, "", f"{exc} (needed to read a Mitsuba scene)") from exc
-    with using_variant(mi, IMPORT_VARIANT):
+    current = mi.variant()
+    rgb = current if current is not None and current.endswith("_rgb") else IMPORT_VARIANT
+    with using_variant(mi, rgb):
         try:
             mitsuba_scene = load_mitsuba_file(mi, xml, defines)
             state = parse_scene_file(mi, xml, defines)
