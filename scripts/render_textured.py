@@ -9,6 +9,8 @@ and a point light. The script writes the meshes (OBJ with texture coordinates), 
 bitmaps (PNG, generated here from a seed) and ``scene.xml`` with five unnamed sensors, then
 renders every sensor with Mitsuba's path tracer: 8 spp noisy images and 1024 spp references
 (``images/sensor<i>.exr``, ``reference/sensor<i>.exr``); ``configs/textured.yaml`` names them.
+Rendering again gives the committed images to within float rounding (a few pixels in a
+thousand differ in their last bits: the path tracer's threads sum in varying order).
 """
 
 from __future__ import annotations
@@ -26,9 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from render_cornell_box import render  # noqa: E402
+from render_cornell_box import render_views  # noqa: E402
 
-from drprep_torch.imageio import write_exr  # noqa: E402
 from drprep_torch.mitsuba_loader import import_mitsuba, load_mitsuba_file  # noqa: E402
 
 DATA = ROOT / "data" / "textured"
@@ -180,12 +181,8 @@ def main() -> None:
     write_scene()
     mi = import_mitsuba("llvm_ad_rgb")
     scene = load_mitsuba_file(mi, DATA / "scene.xml")
-    for index, sensor in enumerate(scene.sensors()):
-        noisy = render(mi, scene, index, SPP, SEED + index)
-        reference = render(mi, scene, index, REFERENCE_SPP, SEED + 100 + index)
-        write_exr(DATA / "images" / f"{sensor.id()}.exr", noisy)
-        write_exr(DATA / "reference" / f"{sensor.id()}.exr", reference, half=True)
-        print(f"{sensor.id()}: {RES}x{RES}, noisy {SPP} spp, reference {REFERENCE_SPP} spp")
+    names = [sensor.id() for sensor in scene.sensors()]
+    render_views(mi, scene, names, DATA.name, SPP, REFERENCE_SPP, SEED, FOV_Y)
 
 
 if __name__ == "__main__":
