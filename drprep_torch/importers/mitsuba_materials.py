@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..mitsuba_loader import own_id
+
 #: Mitsuba's classes by the plugin name a scene file uses (others keep the class name).
 PLUGIN_NAMES = {
     "SmoothDiffuse": "diffuse",
@@ -59,9 +61,9 @@ def plugin_name(thing) -> str:
 
 
 def bitmap_declarations(mi, state) -> dict[str, list[dict]]:
-    """Per bitmap file name (without folder), the ``filter_type``/``wrap_mode``/``raw`` each
-    ``bitmap`` of a parsed scene (:func:`mitsuba.parser.parse_file`) declares: what a loaded
-    texture no longer says."""
+    """Per bitmap file name (without folder), the ``filter_type`` and ``wrap_mode`` each
+    ``bitmap`` of a parsed scene (:func:`mitsuba.parser.parse_file`) declares (Mitsuba's
+    defaults where it declares none): what a loaded texture no longer says."""
     declared: dict[str, list[dict]] = {}
     for node in state.nodes:
         props = node.props
@@ -100,7 +102,7 @@ def material_record(mi, bsdf, bitmaps: Mapping[str, list[dict]] | None = None) -
         for key, value in mi.traverse(bsdf).items()
         if not any(key.startswith(f"{prefix}.") for prefix in textures)
     }
-    record: dict = {"type": plugin_name(bsdf), "id": bsdf.id(), "parameters": parameters}
+    record: dict = {"type": plugin_name(bsdf), "id": own_id(bsdf), "parameters": parameters}
     if nested:
         record["bsdfs"] = nested
     if textures:
