@@ -106,6 +106,30 @@ def build_render_scene(
     return scene
 
 
+def sensor_element(parent, origin, target, fov_y: float, size: str, floats=None, **attributes):
+    """A perspective ``<sensor>`` under ``parent`` looking from ``origin`` at ``target`` (+y
+    up), ``fov_y`` degrees on y, ``floats`` (name -> value) after it, a square ``hdrfilm`` of
+    ``size`` pixels (a number or a ``$`` parameter) with a box filter."""
+    sensor = ET.SubElement(parent, "sensor", type="perspective", **attributes)
+    ET.SubElement(sensor, "float", name="fov", value=str(fov_y))
+    ET.SubElement(sensor, "string", name="fov_axis", value="y")
+    for key, value in (floats or {}).items():
+        ET.SubElement(sensor, "float", name=key, value=value)
+    transform = ET.SubElement(sensor, "transform", name="to_world")
+    ET.SubElement(
+        transform,
+        "lookat",
+        origin=", ".join(map(str, origin)),
+        target=", ".join(map(str, target)),
+        up="0, 1, 0",
+    )
+    film = ET.SubElement(sensor, "film", type="hdrfilm")
+    for key in ("width", "height"):
+        ET.SubElement(film, "integer", name=key, value=size)
+    ET.SubElement(film, "rfilter", type="box")
+    return sensor
+
+
 def write_scene_xml(path: Path, box: dict, integrator: str, size: int) -> None:
     """The scene of :func:`build_render_scene` as a Mitsuba XML file beside its meshes
     (``meshes/<name>.ply``), shapes and sensors named by ``id``: the same scene for
@@ -142,23 +166,8 @@ def write_scene_xml(path: Path, box: dict, integrator: str, size: int) -> None:
         box[LIGHT_KEY]["emitter"]["radiance"]["value"],
     )
     for name, (origin, target) in CAMERAS.items():
-        sensor = ET.SubElement(root, "sensor", type="perspective", id=name)
-        ET.SubElement(sensor, "float", name="fov", value=str(FOV_Y))
-        ET.SubElement(sensor, "string", name="fov_axis", value="y")
-        ET.SubElement(sensor, "float", name="near_clip", value="0.001")
-        ET.SubElement(sensor, "float", name="far_clip", value="100")
-        transform = ET.SubElement(sensor, "transform", name="to_world")
-        ET.SubElement(
-            transform,
-            "lookat",
-            origin=", ".join(map(str, origin)),
-            target=", ".join(map(str, target)),
-            up="0, 1, 0",
-        )
-        film = ET.SubElement(sensor, "film", type="hdrfilm")
-        for key in ("width", "height"):
-            ET.SubElement(film, "integer", name=key, value=str(size))
-        ET.SubElement(film, "rfilter", type="box")
+        clips = {"near_clip": "0.001", "far_clip": "100"}
+        sensor = sensor_element(root, origin, target, FOV_Y, str(size), clips, id=name)
         ET.SubElement(
             ET.SubElement(sensor, "sampler", type="independent"),
             "integer",

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from render_cornell_box import render_views  # noqa: E402
+from render_cornell_box import render_views, sensor_element  # noqa: E402
 
 from drprep_torch.mitsuba_loader import import_mitsuba, load_mitsuba_file  # noqa: E402
 
@@ -158,21 +158,7 @@ def scene_xml() -> str:
     ET.SubElement(point, "point", name="position", x="1.4", y="1.6", z="1.2")
     ET.SubElement(point, "rgb", name="intensity", value="2.5, 2.5, 2.5")
     for origin in CAMERAS:
-        sensor = ET.SubElement(root, "sensor", type="perspective")
-        ET.SubElement(sensor, "float", name="fov", value=str(FOV_Y))
-        ET.SubElement(sensor, "string", name="fov_axis", value="y")
-        transform = ET.SubElement(sensor, "transform", name="to_world")
-        ET.SubElement(
-            transform,
-            "lookat",
-            origin=", ".join(map(str, origin)),
-            target=", ".join(map(str, TARGET)),
-            up="0, 1, 0",
-        )
-        film = ET.SubElement(sensor, "film", type="hdrfilm")
-        for key in ("width", "height"):
-            ET.SubElement(film, "integer", name=key, value="$res")
-        ET.SubElement(film, "rfilter", type="box")
+        sensor_element(root, origin, TARGET, FOV_Y, "$res")
     ET.indent(root)
     return ET.tostring(root, encoding="unicode") + "\n"
 
