@@ -3,7 +3,8 @@
 Each stage is a callable transform (a config dataclass plus ``__call__``), in the spirit of
 torchvision's transforms; this module only chains them: point formation (the paper's steps
 1-2), then, unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection
-(steps 3-4), multi-view denoising (step 5) and the blend of surfaces in mixed pixels, and, when
+(steps 3-4), multi-view denoising (step 5), per-view detail on textured and view-dependent
+objects and the blend of surfaces in mixed pixels, and, when
 a selection is configured, the top p% of each object's points (step 6).
 """
 
@@ -25,6 +26,7 @@ from .stages.mixed_reconstruction import ReconstructMixed
 from .stages.neighbourhoods import SharedTables
 from .stages.noise import DetectNoise, NoiseConfig
 from .stages.selection import Select, SelectionConfig
+from .stages.view_detail import ViewDetail, ViewDetailConfig
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,8 @@ class PreprocessConfig:
         mixed: which pixels blend two surfaces; the later stages read the flags it sets.
         noise: noise and highlight thresholds.
         denoise: weights of the multi-view average.
+        view_detail: when an object counts as textured or view-dependent, and the per-view
+            filters that then give each observation its own value.
         multi_view: run mixed-pixel, noise and highlight detection and denoising after
             point formation; off, ``obs_denoised`` is a copy of ``obs_radiance``.
         selection: select the top ``fraction`` of each object's points last; ``None`` leaves
@@ -46,6 +50,7 @@ class PreprocessConfig:
     mixed: MixedPixelConfig = field(default_factory=MixedPixelConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
+    view_detail: ViewDetailConfig = field(default_factory=ViewDetailConfig)
     multi_view: bool = True
     selection: SelectionConfig | None = None
 
@@ -105,6 +110,7 @@ def preprocess(
             mixed=DetectMixedPixels(config.mixed),
             noise=DetectNoise(scene.lights, config.noise, shared),
             denoise=Denoise(config.denoise, shared, scene),
+            view_detail=ViewDetail(config.view_detail, shared),
             mixed_reconstruction=ReconstructMixed(scene, mixed_config=config.mixed, tables=shared),
         )
     if config.selection is not None:

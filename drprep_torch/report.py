@@ -130,6 +130,8 @@ def build_report(
     )
     if "selection" in info:
         report["selection"] = {**info["selection"], "objects": selected_counts(points)}
+    if "surfaces" in info:
+        report["surfaces"] = info["surfaces"]
     if regions is not None:
         report["regions"] = regions
     return report

@@ -3,8 +3,9 @@
     python scripts/bench_denoise.py [CONFIG ...]   (default: the four fixtures)
 
 On the same noisy fixture images it runs: this package's stages (mixed pixels, noise and
-highlights, multi-view denoising, the blend of mixed pixels), OIDN (pyoidn, HDR mode) on colour
-alone and with albedo and normal buffers from the hit buffers, and kornia's bilateral filter.
+highlights, multi-view denoising, per-view detail, the blend of mixed pixels), OIDN (pyoidn,
+HDR mode) on colour alone and with albedo and normal buffers from the hit buffers, and
+kornia's bilateral filter.
 Every result is compared with the reference images over the direct-lit pixels (relMSE, PSNR)
 and per object and camera (mean bias, ratio of the standard deviation to the reference's,
 chromaticity error, relMSE, beside the noisy input's relMSE). The worst-case figures are over
@@ -29,7 +30,13 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-SCENES = ("cornell_box.yaml", "still_life.yaml", "glossy_sphere.yaml", "textured.yaml")
+SCENES = (
+    "cornell_box.yaml",
+    "still_life.yaml",
+    "glossy_sphere.yaml",
+    "textured.yaml",
+    "tiles.yaml",
+)
 
 
 def timed(fn, repeat: int):
@@ -62,6 +69,7 @@ def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
     from drprep_torch.stages.mixed_pixels import detect_mixed
     from drprep_torch.stages.mixed_reconstruction import reconstruct_mixed
     from drprep_torch.stages.noise import detect_noise
+    from drprep_torch.stages.view_detail import view_detail
 
     scene = load_scene(config)
     formed = preprocess(scene, PreprocessConfig(multi_view=False), progress=False)
@@ -71,7 +79,7 @@ def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
 
     def ours():
         denoised = Denoise(scene=scene)(detect_noise(detect_mixed(formed), scene.lights))
-        return denoised_images(reconstruct_mixed(denoised, scene))
+        return denoised_images(reconstruct_mixed(view_detail(denoised), scene))
 
     def oidn(aux: bool):
         out = []

@@ -1,5 +1,5 @@
-"""Shared fixtures: the shipped Cornell box and still life, a seeded RNG and Mitsuba (llvm
-variant)."""
+"""Shared fixtures: the shipped Cornell box, still life, textured scene and glossy sphere, a
+seeded RNG and Mitsuba (llvm variant)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ import drprep_torch
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL_BOX = ROOT / "configs" / "cornell_box.yaml"
 STILL_LIFE = ROOT / "configs" / "still_life.yaml"
+TEXTURED = ROOT / "configs" / "textured.yaml"
+GLOSSY_SPHERE = ROOT / "configs" / "glossy_sphere.yaml"
 
 
 @pytest.fixture
@@ -39,6 +41,26 @@ def still_life_scene() -> drprep_torch.Scene:
 @pytest.fixture(scope="session")
 def still_life_points(still_life_scene) -> drprep_torch.DRPoints:
     return drprep_torch.preprocess(still_life_scene, progress=False)
+
+
+@pytest.fixture(scope="session")
+def textured_scene() -> drprep_torch.Scene:
+    return drprep_torch.load_scene(TEXTURED)
+
+
+@pytest.fixture(scope="session")
+def textured_points(textured_scene) -> drprep_torch.DRPoints:
+    return drprep_torch.preprocess(textured_scene, progress=False)
+
+
+@pytest.fixture(scope="session")
+def glossy_scene() -> drprep_torch.Scene:
+    return drprep_torch.load_scene(GLOSSY_SPHERE)
+
+
+@pytest.fixture(scope="session")
+def glossy_points(glossy_scene) -> drprep_torch.DRPoints:
+    return drprep_torch.preprocess(glossy_scene, progress=False)
 
 
 @pytest.fixture(scope="session")

@@ -313,6 +313,7 @@ FIXTURES = {
     "still_life": ["configs/still_life.yaml"],
     "glossy_sphere": ["configs/glossy_sphere.yaml"],
     "textured": ["configs/textured.yaml"],
+    "tiles": ["configs/tiles.yaml"],
     "mitsuba_cbox": [
         "data/mitsuba_cbox/cbox.xml",
         "--define",

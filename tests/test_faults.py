@@ -425,6 +425,7 @@ FIXTURES = {
     "still_life": [str(ROOT / "configs" / "still_life.yaml")],
     "glossy_sphere": [str(ROOT / "configs" / "glossy_sphere.yaml")],
     "textured": [str(ROOT / "configs" / "textured.yaml")],
+    "tiles": [str(ROOT / "configs" / "tiles.yaml")],
     "mitsuba_cbox": [
         str(CBOX / "cbox.xml"),
         "--images",

@@ -28,6 +28,29 @@ from .neighbourhoods import (
     SharedTables,
 )
 
+
+def _surface_kinds(points: DRPoints) -> list[str]:
+    surfaces = points.info.get("surfaces", {})
+    return [surfaces.get(name, {}).get("kind", "plain") for name in points.object_names]
+
+
+def own_view_objects(points: DRPoints) -> np.ndarray:
+    """``(objects,) bool`` the objects whose sub-samples read only their own camera: those the
+    per-view stage found view-dependent (``info["surfaces"]``), which another camera sees with
+    another gloss."""
+    return np.array([kind == "view-dependent" for kind in _surface_kinds(points)], dtype=bool)
+
+
+def blended_objects(points: DRPoints) -> torch.Tensor:
+    """``(objects,) bool`` the objects whose mixed observations are blended here: all but the
+    textured ones, whose mixed observations keep the per-view stage's aligned estimate
+    (another camera's nearest pixel shows another texel; on the textured fixture the blend
+    left the mixed pixels' relMSE 1.3x the aligned estimate's, and above the noisy input's on
+    one camera)."""
+    kinds = _surface_kinds(points)
+    return torch.tensor([kind != "textured" for kind in kinds], dtype=torch.bool)
+
+
 #: Sub-pixel rays per mixed pixel.
 SUBPIXEL_SAMPLES = 16
 #: A mixed window pixel is chosen only when no unmixed one sees the sub-sample's object.
@@ -60,8 +83,8 @@ def reconstruct_mixed(
     mixed_config: MixedPixelConfig | None = None,
     tables: SharedTables | None = None,
 ) -> DRPoints:
-    """Replace ``obs_denoised`` of mixed observations (highlights excepted) by the blend of
-    their surfaces' denoised values.
+    """Replace ``obs_denoised`` of mixed observations (highlights and textured objects'
+    excepted, :func:`blended_objects`) by the blend of their surfaces' denoised values.
 
     Args:
         points: denoised DRPoints with ``obs_mixed`` set.
@@ -72,16 +95,19 @@ def reconstruct_mixed(
         tables: the neighbourhood tables (their observation map), shared with earlier stages.
     """
     points.require_views("the mixed-pixel blend")
-    targets = torch.nonzero(points.obs_mixed & (points.obs_highlight == 0)).squeeze(1)
+    blended = blended_objects(points).to(points.device)[points.object_id.long()][points.obs_point]
+    chosen = points.obs_mixed & (points.obs_highlight == 0) & blended
+    targets = torch.nonzero(chosen).squeeze(1)
     if targets.numel() == 0:
         return points
     denoised = points.obs_denoised.clone()
     sub = subpixel_pattern(samples)  # (S, 2)
     lookup = _OtherCameras.of(points, (tables or SharedTables())(points))
+    own_view = own_view_objects(points)
     with RayTracer(scene) as tracer:
         for c, camera in enumerate(scene.cameras):
             index, _ = points.pixels_of(c)
-            mine = index[points.obs_mixed[index] & (points.obs_highlight[index] == 0)]
+            mine = index[chosen[index]]
             if mine.numel() == 0:
                 continue
             image = points.paint(c, points.obs_denoised, points.views[c].radiance.clone())
@@ -105,6 +131,7 @@ def reconstruct_mixed(
             # is the better value: at grazing angles this camera's window cannot resolve the
             # footprint's length along the view.
             other, seen = lookup.values(points, c, mine, hits, len(sub))
+            seen &= ~own_view[np.maximum(hits.object_id, 0)] | (hits.object_id < 0)
             values = np.where(seen[..., None], other, values).reshape(len(xy), len(sub), 3)
             denoised[mine] = torch.from_numpy(values.mean(axis=1).astype(np.float32))
     return points.replace(obs_denoised=denoised)

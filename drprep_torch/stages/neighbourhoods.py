@@ -66,11 +66,13 @@ class NeighbourhoodConfig:
         return self.window, self.max_neighbours, float(self.radius_footprints)
 
 
-def footprints(points: DRPoints) -> torch.Tensor:
+def footprints(points: DRPoints, observations: torch.Tensor | None = None) -> torch.Tensor:
     """``(M,) float32`` world size of a pixel at each observation (depth / f, widened for
-    oblique views)."""
+    oblique views); ``(k,)`` for the ``observations: (k,) int64`` given."""
     camera = points.obs_camera.long()
     point = points.obs_point
+    if observations is not None:
+        camera, point = camera[observations], point[observations]
     position = points.position[point]
     to_world = points.camera_to_world[camera]
     centre, forward = to_world[:, :3, 3], to_world[:, :3, 2]

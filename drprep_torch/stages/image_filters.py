@@ -1,0 +1,109 @@
+"""Masked filters on one camera's image, as the per-view stages need them.
+
+Both take a ``mask`` of the pixels that may be read and an ``object`` image of who they belong
+to: a pixel only ever reads pixels of its own object, so the filters never blend a surface
+with the one behind it. Plain torch (``conv2d``, ``avg_pool2d``), any device.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def local_linear_fit(
+    values: torch.Tensor, mask: torch.Tensor, window: int, ridge: float = 1e-2
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per pixel, the weighted least-squares plane through the masked ``values`` of its
+    ``window x window`` neighbourhood, read at the pixel.
+
+    A plane rather than a mean: where the radiance has a gradient across the window (a glossy
+    lobe's flank), a mean is biased toward the window's centre of mass, a plane is not.
+
+    Args:
+        values: ``(C, H, W) float64``. mask: ``(H, W) float64`` 1 where a value may be read.
+        window: odd size in pixels. ridge: added to the slope terms' normal equations (per
+            neighbour), so a window whose pixels lie on a line gets its mean.
+
+    Returns:
+        ``(C, H, W)`` the fitted values and ``(H, W)`` the number of pixels read.
+    """
+    half = window // 2
+    d = torch.arange(-half, half + 1, dtype=values.dtype, device=values.device)
+    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    kernels = torch.stack([torch.ones_like(dx), dx, dy, dx * dx, dy * dy, dx * dy])[:, None]
+    m = F.conv2d(mask[None, None], kernels, padding=half)[0]  # (6, H, W)
+    n, sx, sy, sxx, syy, sxy = m
+    reg = ridge * n
+    gram = torch.stack(
+        [
+            torch.stack([n, sx, sy], -1),
+            torch.stack([sx, sxx + reg, sxy], -1),
+            torch.stack([sy, sxy, syy + reg], -1),
+        ],
+        -2,
+    )  # (H, W, 3, 3)
+    gram = gram + 1e-9 * torch.eye(3, dtype=values.dtype, device=values.device)
+    rhs = F.conv2d((values * mask)[:, None], kernels[:3], padding=half)  # (C, 3, H, W)
+    solution = torch.linalg.solve(gram[None], rhs.permute(0, 2, 3, 1)[..., None])
+    return solution[..., 0, 0], n
+
+
+def nonlocal_means(
+    log_values: torch.Tensor,
+    variance: torch.Tensor,
+    mask: torch.Tensor,
+    objects: torch.Tensor,
+    patch: int = 3,
+    search: int = 7,
+    similarity: float = 0.35,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Non-local means on log values: each pixel averages the pixels of its search window
+    whose ``patch x patch`` surroundings look alike, so a texel is averaged with texels of
+    its own kind and never across an edge.
+
+    The patch distance is the mean squared log difference over the pixels both patches hold,
+    compared with what noise alone gives (the two pixels' variances summed): a candidate's
+    weight is ``exp(-max(d - expected, 0) / (similarity^2 expected))``. In the log domain a
+    firefly is one large value among many, not an energy that spreads.
+
+    Args:
+        log_values: ``(C, H, W) float64`` log radiance (any normalisation).
+        variance: ``(H, W) float64`` each pixel's noise variance in the log domain.
+        mask: ``(H, W) bool`` pixels that are read and written. objects: ``(H, W) int64``.
+
+    Returns:
+        ``(C, H, W)`` the weighted mean of the log values and ``(H, W)`` the sum of the
+        weights (0 outside the mask).
+    """
+    channels, height, width = log_values.shape
+    pad, half = search // 2, patch // 2
+    inside = mask.to(log_values.dtype)
+
+    def padded(t: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
+        return F.pad(t[None], (pad, pad, pad, pad), value=fill)[0]
+
+    values_p = padded(log_values * inside)
+    inside_p = padded(inside[None])[0]
+    objects_p = padded(objects[None].to(log_values.dtype), -1.0)[0]
+    variance_p = padded(variance[None])[0]
+    own_object = objects.to(log_values.dtype)
+    total = torch.zeros(channels, height, width, dtype=log_values.dtype, device=mask.device)
+    weights = torch.zeros(height, width, dtype=log_values.dtype, device=mask.device)
+    for dy in range(-pad, pad + 1):
+        rows = slice(pad + dy, pad + dy + height)
+        for dx in range(-pad, pad + 1):
+            cols = slice(pad + dx, pad + dx + width)
+            other = values_p[:, rows, cols]
+            both = inside * inside_p[rows, cols] * (objects_p[rows, cols] == own_object)
+            squared = ((log_values - other) ** 2).mean(0) * both
+            pooled = F.avg_pool2d(
+                torch.stack([squared, both])[None], patch, stride=1, padding=half
+            )[0]
+            distance = pooled[0] / pooled[1].clamp(min=1e-12)
+            expected = (variance + variance_p[rows, cols]).clamp(min=1e-12)
+            w = torch.exp(-(distance - expected).clamp(min=0) / (similarity**2 * expected))
+            w = w * both
+            total += w * other
+            weights += w
+    return total / weights.clamp(min=1e-30), weights

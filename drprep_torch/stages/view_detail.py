@@ -1,0 +1,263 @@
+"""Per-view detail: from each point's multi-view fit to a value for every observation's pixel.
+
+The multi-view fit (:mod:`.denoising`) gives a point one value, right for a plain diffuse
+surface: the walls of a plain scene keep it bit for bit. Which objects are textured or
+view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). Then:
+
+- on a view-dependent object each camera's residual is fitted by a local plane in that
+  camera's image (:func:`.image_filters.local_linear_fit`), so every view keeps its own gloss;
+  its highlight observations are fitted among themselves in a 3x3 window;
+- on a textured object each observation gets the non-local mean of its aligned multi-view
+  estimate (own pixel and the other views' taps at its spot), demodulated by the direct
+  irradiance and averaged in the log domain (:func:`.image_filters.nonlocal_means`), then
+  rescaled per object, camera and channel to the mean of the observed radiance (the log
+  average of noisy values is low by about half their variance).
+
+Radiance is unbounded: nothing is clipped, only kept non-negative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..colour import luminance
+from ..errors import is_count, is_real, require
+from ..points import DRPoints
+from .image_filters import local_linear_fit, nonlocal_means
+from .neighbourhoods import SharedTables
+from .surface_kinds import (
+    TEXTURED,
+    VIEW_DEPENDENT,
+    fit_at,
+    fit_donors,
+    surface_kinds,
+    surface_statistics,
+)
+from .view_samples import aligned_estimate, other_view_taps, tap_means
+
+
+@dataclass(frozen=True)
+class ViewDetailConfig:
+    """Parameters of the per-view detail stage.
+
+    Attributes:
+        significance: z-score a residual correlation must exceed for an object to count as
+            textured or view-dependent (plain objects of the fixtures stay within ±4.2).
+        gate_samples: about this many observations per object the correlations are measured
+            on (those of a fixed hash subset of its points), which bounds the test's cost at
+            any capture size; the fixtures' textured objects score z > 50 on as many.
+        max_views: other cameras asked for taps at an observation's spot (the finest first).
+        footprint_ratio: a camera is asked only where its pixel footprint at the point is at
+            most this many times the observation's own.
+        robust_scale: taps farther than this many noise deviations from the first average
+            are down-weighted (:func:`.view_samples.aligned_estimate`).
+        view_window: the local plane's window on a view-dependent object, pixels.
+        highlight_window: the window highlight observations are fitted in, among themselves.
+        patch, search: non-local means' patch and search window, pixels.
+        similarity: non-local means' ``h`` in units of the noise expected between two patches.
+    """
+
+    significance: float = 5.0
+    gate_samples: int = 20_000
+    max_views: int = 4
+    footprint_ratio: float = 1.5
+    robust_scale: float = 2.0
+    view_window: int = 9
+    highlight_window: int = 3
+    patch: int = 3
+    search: int = 7
+    similarity: float = 0.35
+
+    def __post_init__(self) -> None:
+        for name in ("significance", "footprint_ratio", "robust_scale", "similarity"):
+            value = getattr(self, name)
+            require(is_real(value) and value > 0, name, "> 0", value)
+        for name in ("gate_samples", "max_views"):
+            value = getattr(self, name)
+            require(is_count(value) and value >= 1, name, "an integer >= 1", value)
+        for name in ("view_window", "highlight_window", "patch", "search"):
+            value = getattr(self, name)
+            ok = is_count(value) and value >= 1 and value % 2 == 1
+            require(ok, name, "an odd integer >= 1", value)
+
+
+def view_detail(
+    points: DRPoints, config: ViewDetailConfig | None = None, tables: SharedTables | None = None
+) -> DRPoints:
+    """Per-observation values on textured and view-dependent objects (module docstring).
+
+    Args:
+        points: denoised DRPoints (``obs_denoised`` the multi-view fit), flags set.
+        config: the tests' thresholds and the filters' windows.
+        tables: the neighbourhood tables, shared with the other stages.
+
+    Returns:
+        A copy of ``points`` with ``obs_denoised`` replaced on the observations of textured
+        and view-dependent objects (plain objects keep the fit bit for bit), the highlight
+        flags of a textured object's observations cleared where the other views see its spot
+        as bright (:data:`TEXEL_HIGHLIGHT_RATIO`), and ``info["surfaces"]``: per object its
+        kind and the two z-scores.
+    """
+    config = config or ViewDetailConfig()
+    tables = (tables or SharedTables())(points)
+    donors = fit_donors(points)
+    stats = surface_statistics(
+        points, donors, tables, config.gate_samples, config.max_views, config.footprint_ratio
+    )
+    kinds = surface_kinds(stats, config.significance, config.view_window)
+    out = points.obs_denoised
+    obj = points.object_id.long()
+    textured = torch.tensor([k == TEXTURED for k in kinds], dtype=torch.bool, device=obj.device)
+    points = _texel_highlights_cleared(points, tables, textured[obj][points.obs_point], config)
+    for kind, apply in ((VIEW_DEPENDENT, _view_planes), (TEXTURED, _textures)):
+        chosen = torch.tensor([k == kind for k in kinds], dtype=torch.bool, device=obj.device)
+        if chosen.any():
+            targets = torch.nonzero(chosen[obj][points.obs_point]).squeeze(1)
+            out = out.clone() if out is points.obs_denoised else out
+            apply(points, tables, donors, targets, stats, config, out)
+    surfaces = {
+        name: {
+            "kind": kinds[k],
+            "texture_z": round(float(stats["texture_z"][k]), 2),
+            "view_z": round(float(stats["view_z"][k]), 2),
+        }
+        for k, name in enumerate(points.object_names)
+    }
+    info = {**points.info, "surfaces": surfaces}
+    return points.replace(obs_denoised=out, obs_highlight=points.obs_highlight, info=info)
+
+
+#: A highlight on a textured object must be this many times brighter than what the other
+#: views see at its spot; otherwise the bright pixel is a bright texel seen from an angle
+#: where the detector's patch tests (which compare misaligned texels) took it for gloss.
+TEXEL_HIGHLIGHT_RATIO = 1.5
+
+
+def _texel_highlights_cleared(points, tables, on_textured, config) -> DRPoints:
+    """``points`` with the highlight flags of textured objects' observations cleared where the
+    other views' taps at the observation's spot are as bright (:data:`TEXEL_HIGHLIGHT_RATIO`)."""
+    flagged = torch.nonzero((points.obs_highlight > 0) & on_textured).squeeze(1)
+    if len(flagged) == 0:
+        return points
+    taps = other_view_taps(points, tables, flagged, config.max_views, config.footprint_ratio)
+    others, weight = tap_means(taps, luminance(points.obs_radiance), len(flagged))
+    own = luminance(points.obs_radiance[flagged]).double()
+    texel = (weight >= 0.5) & (own < TEXEL_HIGHLIGHT_RATIO * others)
+    if not texel.any():
+        return points
+    highlight = points.obs_highlight.clone()
+    highlight[flagged[texel]] = 0
+    return points.replace(obs_highlight=highlight)
+
+
+def _crop(points: DRPoints, camera: int, index: torch.Tensor, margin: int):
+    """Rows and columns of a camera's observations ``index``, and the bounding box (with
+    ``margin``) they lie in: ``(row, col, top, left, height, width)``."""
+    width, height = points.image_sizes[camera].tolist()
+    xy = points.obs_pixel[index].floor().long()
+    col, row = xy[:, 0], xy[:, 1]
+    top, left = max(int(row.min()) - margin, 0), max(int(col.min()) - margin, 0)
+    bottom = min(int(row.max()) + margin + 1, height)
+    right = min(int(col.max()) + margin + 1, width)
+    return row - top, col - left, bottom - top, right - left
+
+
+def _view_planes(points, tables, donors, targets, stats, config, out) -> None:
+    """Each camera's own relative residual, fitted by local planes, on the targets (the
+    observations of view-dependent objects)."""
+    fit, has_fit = fit_at(points, donors, targets)
+    usable = (~points.obs_mixed & ~points.obs_noisy)[targets] & has_fit
+    highlight = points.obs_highlight[targets] > 0
+    ratio = points.obs_radiance[targets].double() / fit.double().clamp(min=1e-30) - 1
+    obj = points.object_id[points.obs_point[targets]]
+    camera = points.obs_camera[targets]
+    margin = config.view_window // 2
+    for c in torch.unique(camera).tolist():
+        for k in torch.unique(obj[camera == c]).tolist():
+            mine = torch.nonzero((camera == c) & (obj == k)).squeeze(1)
+            row, col, h, w = _crop(points, c, targets[mine], margin)
+            image = torch.zeros(3, h, w, dtype=torch.float64, device=fit.device)
+            image[:, row, col] = ratio[mine].T
+            for group, window in ((~highlight, config.view_window),
+                                  (highlight, config.highlight_window)):  # fmt: skip
+                mask = torch.zeros(h, w, dtype=torch.float64, device=fit.device)
+                mask[row, col] = (usable & group)[mine].double()
+                plane, count = local_linear_fit(image, mask, window)
+                take = (group & has_fit)[mine] & (count[row, col] >= 3)
+                corrected = fit[mine].double() * (1 + plane[:, row, col].T)
+                out[targets[mine[take]]] = corrected[take].clamp(min=0).float()
+
+
+def _textures(points, tables, donors, targets, stats, config, out) -> None:
+    """Non-local means of the aligned multi-view estimates, demodulated by the direct
+    irradiance, on the targets (the observations of textured objects) but highlights."""
+    targets = targets[points.obs_highlight[targets] == 0]
+    taps = other_view_taps(points, tables, targets, config.max_views, config.footprint_ratio)
+    obj = points.object_id[points.obs_point[targets]].long()
+    noise = stats["log_noise"][obj]
+    aligned, tap_total = aligned_estimate(points, targets, taps, noise, config.robust_scale)
+    irradiance = luminance(points.irradiance.sum(dim=1)).double()[points.obs_point[targets]]
+    shading = aligned / irradiance.clamp(min=1e-30)[:, None]
+    # A soft floor keeps log differences of near-black channels from reading as texture.
+    floor = torch.zeros(len(points.object_names), dtype=torch.float64, device=obj.device)
+    floor.index_add_(0, obj, luminance(shading))
+    floor = 1e-2 * floor / torch.bincount(obj, minlength=len(floor)).clamp(min=1)
+    log_shading = torch.log(shading.clamp(min=0) + floor[obj][:, None])
+    variance = noise / (1.0 + tap_total)
+    mixed = points.obs_mixed[targets]
+    slot = torch.full((points.num_observations,), -1, dtype=torch.int64, device=obj.device)
+    slot[targets] = torch.arange(len(targets), device=obj.device)
+    # A mixed observation keeps its aligned estimate: the blend of its surfaces' values
+    # (:mod:`.mixed_reconstruction`) reads another texel from every other camera's nearest
+    # pixel, and on the textured fixture the aligned estimate was the better of the two.
+    result = aligned.clone()
+    margin = config.search // 2 + config.patch // 2
+    for c in range(points.num_cameras):
+        index, _ = points.pixels_of(c)
+        mine = slot[index]
+        mine = mine[mine >= 0]
+        if len(mine) == 0:
+            continue
+        row, col, h, w = _crop(points, c, targets[mine], margin)
+        values = torch.zeros(3, h, w, dtype=torch.float64, device=obj.device)
+        values[:, row, col] = log_shading[mine].T
+        var = torch.zeros(h, w, dtype=torch.float64, device=obj.device)
+        var[row, col] = variance[mine]
+        mask = torch.zeros(h, w, dtype=torch.bool, device=obj.device)
+        mask[row, col] = ~mixed[mine]
+        objects = torch.full((h, w), -1, dtype=torch.int64, device=obj.device)
+        objects[row, col] = obj[mine]
+        mean, weight = nonlocal_means(
+            values, var, mask, objects, config.patch, config.search, config.similarity
+        )
+        filtered = mine[(weight[row, col] > 0) & ~mixed[mine]]
+        at = weight[row, col] > 0
+        level = torch.exp(mean[:, row[at], col[at]].T) - floor[obj[mine[at]]][:, None]
+        estimate = irradiance[mine[at]][:, None] * level.clamp(min=0)
+        estimate = estimate[~mixed[mine[at]]]
+        # Per object in this camera and per channel (a noisier channel's log average is lower:
+        # one factor for all three shifted the colour), the observed mean is kept: the log
+        # average and the robust taps both lose fireflies' energy, the observations do not.
+        o = obj[filtered]
+        sums = torch.zeros(len(floor), 3, dtype=torch.float64, device=obj.device)
+        want = sums.index_add(0, o, points.obs_radiance[targets[filtered]].double())
+        got = sums.index_add(0, o, estimate)
+        scale = torch.where(got > 0, want / got.clamp(min=1e-300), 1.0)
+        result[filtered] = estimate * scale[o]
+    out[targets] = result.clamp(min=0).float()
+
+
+class ViewDetail:
+    """Transform: :func:`view_detail` with a fixed configuration."""
+
+    def __init__(self, config: ViewDetailConfig | None = None, tables=None) -> None:
+        self.config = config or ViewDetailConfig()
+        self.tables = tables
+
+    def __call__(self, points: DRPoints) -> DRPoints:
+        return view_detail(points, self.config, self.tables)
+
+    def __repr__(self) -> str:
+        return f"ViewDetail({self.config})"

@@ -1,0 +1,155 @@
+"""Per-view detail: textured objects keep their texture, glossy ones each view's gloss, plain
+ones their multi-view fit, measured against the fixtures' 1024 spp references."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from drprep_torch import PreprocessConfig, load_scene, preprocess
+from drprep_torch.imageio import read_exr
+from drprep_torch.region_stats import region_statistics
+from drprep_torch.stages.denoising import denoised_images
+from drprep_torch.stages.mixed_reconstruction import own_view_objects
+from drprep_torch.stages.surface_kinds import PLAIN, TEXTURED, VIEW_DEPENDENT, surface_kinds
+from drprep_torch.stages.view_detail import ViewDetailConfig, view_detail
+
+from .conftest import ROOT
+
+
+def _per_camera(scene, points, name):
+    """``[(denoised, noisy, reference statistics)]`` of one object's direct-lit pixels in every
+    camera that sees at least 200 of them."""
+    rows = []
+    for c, (camera, image) in enumerate(zip(scene.cameras, denoised_images(points), strict=True)):
+        view = points.views[c]
+        mask = view.direct & (view.object_id == scene.object_names.index(name))
+        if mask.sum() < 200:
+            continue
+        reference = torch.from_numpy(read_exr(camera.reference))[mask]
+        rows.append(
+            (
+                region_statistics(image[mask], reference),
+                region_statistics(view.radiance[mask], reference),
+                region_statistics(reference),
+            )
+        )
+    return rows
+
+
+def test_the_textured_fixture_finds_its_textured_objects_and_its_plain_ball(textured_points):
+    surfaces = textured_points.info["surfaces"]
+    assert {name: s["kind"] for name, s in surfaces.items()} == {
+        "floor": TEXTURED, "wall": TEXTURED, "box": TEXTURED, "ball": PLAIN,
+    }  # fmt: skip
+    assert min(surfaces[n]["texture_z"] for n in ("floor", "wall", "box")) > 50
+    assert abs(surfaces["ball"]["texture_z"]) < 4
+
+
+@pytest.mark.parametrize("name", ["floor", "wall", "box"])
+def test_textured_objects_keep_their_contrast_and_beat_the_noisy_input(
+    textured_scene, textured_points, name
+):
+    """On every camera: relMSE below the noisy input's and the luminance's standard deviation
+    over the object (its contrast) within 10 % of the reference's; over the cameras, relMSE at
+    most 0.8 of the input's. (The multi-view fit alone blurred them: contrast 0.58-0.73 and
+    relMSE 4-40 times the input's.)"""
+    rows = _per_camera(textured_scene, textured_points, name)
+    assert len(rows) == 5
+    for got, noisy, reference in rows:
+        assert got["relmse"] < noisy["relmse"]
+        assert abs(got["std"] / reference["std"] - 1) < 0.1
+    assert np.mean([g["relmse"] for g, _, _ in rows]) < 0.8 * np.mean(
+        [n["relmse"] for _, n, _ in rows]
+    )
+
+
+def test_a_textured_scene_rendered_after_the_thresholds_were_fixed():
+    """``data/tiles`` was made after the stage's thresholds were set. The objects it finds
+    textured keep their contrast within 15 % on every camera (the bricks reach 1.15 on one,
+    the rest stay within 7 %), and the tiled floor, the bricks, the checkerboard box and the
+    plain column beat the noisy input on every camera. The wall of small dark marks does not
+    on four cameras of six (up to 1.33x the input's relMSE; Open Image Denoise is 4x worse
+    than the input there), which the closing figures in DESIGN.md report."""
+    scene = load_scene(ROOT / "configs" / "tiles.yaml")
+    points = preprocess(scene, progress=False)
+    kinds = {name: s["kind"] for name, s in points.info["surfaces"].items()}
+    assert kinds["floor"] == kinds["wall"] == kinds["bricks"] == TEXTURED
+    assert kinds["column"] == PLAIN
+    for name in ("floor", "wall", "bricks"):
+        for got, _, reference in _per_camera(scene, points, name):
+            assert abs(got["std"] / reference["std"] - 1) < 0.15, name
+    for name in ("floor", "bricks", "column", "checker"):
+        rows = _per_camera(scene, points, name)
+        assert len(rows) >= 5
+        for got, noisy, _ in rows:
+            assert got["relmse"] < noisy["relmse"], name
+
+
+def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
+    glossy_scene, glossy_points
+):
+    """The sphere (rough plastic) is found view-dependent; its mean is within 2 % of the
+    reference on every camera (one value per point was 4-6 % off) and its relMSE at most half
+    the multi-view fit's. The diffuse floor is plain and keeps the fit bit for bit."""
+    assert glossy_points.info["surfaces"]["sphere"]["kind"] == VIEW_DEPENDENT
+    assert glossy_points.info["surfaces"]["floor"]["kind"] == PLAIN
+    fit_only = dataclasses.replace(PreprocessConfig().view_detail, significance=1e9)
+    plain = preprocess(glossy_scene, PreprocessConfig(view_detail=fit_only), progress=False)
+    ours = _per_camera(glossy_scene, glossy_points, "sphere")
+    before = _per_camera(glossy_scene, plain, "sphere")
+    assert len(ours) == 4
+    for got, _, reference in ours:
+        assert abs(got["mean"] / reference["mean"] - 1) < 0.02
+    assert np.mean([g["relmse"] for g, _, _ in ours]) < 0.5 * np.mean(
+        [f["relmse"] for f, _, _ in before]
+    )
+    floor = glossy_points.object_id[glossy_points.obs_point] == 1
+    mixed = glossy_points.obs_mixed
+    torch.testing.assert_close(
+        glossy_points.obs_denoised[floor & ~mixed], plain.obs_denoised[floor & ~mixed]
+    )
+
+
+@pytest.mark.parametrize("fixture", ["cornell", "still_life"])
+def test_plain_scenes_keep_their_multi_view_fit_bit_for_bit(request, fixture):
+    points = request.getfixturevalue(f"{fixture}_points")
+    assert {s["kind"] for s in points.info["surfaces"].values()} == {PLAIN}
+    again = view_detail(points)
+    assert again.obs_denoised is points.obs_denoised
+
+
+def test_kinds_need_both_significance_and_an_effect_larger_than_the_noise_kept():
+    def stats(**values):
+        base = dict(texture=0.0, texture_z=0.0, view=0.0, view_z=0.0, noise=0.1, taps=2.0)
+        return {k: torch.tensor([v], dtype=torch.float64) for k, v in {**base, **values}.items()}
+
+    assert surface_kinds(stats(texture=0.05, texture_z=50.0)) == [TEXTURED]
+    # Significant but smaller than the noise the texture estimate keeps (0.1 / 5): plain.
+    assert surface_kinds(stats(texture=0.01, texture_z=50.0)) == [PLAIN]
+    # Large but not significant: plain.
+    assert surface_kinds(stats(texture=0.05, texture_z=3.0)) == [PLAIN]
+    assert surface_kinds(stats(view=0.01, view_z=12.0)) == [VIEW_DEPENDENT]
+    assert surface_kinds(stats(view=0.001, view_z=12.0)) == [PLAIN]
+    # Texture first: a textured surface's residuals are coherent in space too.
+    both = stats(texture=0.05, texture_z=50.0, view=0.01, view_z=12.0)
+    assert surface_kinds(both) == [TEXTURED]
+
+
+def test_only_view_dependent_objects_keep_their_mixed_pixels_to_their_own_camera(
+    textured_points, glossy_points
+):
+    assert not own_view_objects(textured_points).any()
+    assert own_view_objects(glossy_points).tolist() == [True, False]
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("patch", 4), ("search", 0), ("significance", 0.0), ("max_views", 0), ("similarity", -1)],
+)
+def test_the_configuration_refuses_what_the_filters_cannot_use(field, value):
+    with pytest.raises(ValueError, match=field):
+        ViewDetailConfig(**{field: value})

@@ -1,0 +1,112 @@
+"""The other views' samples at the spot an observation's pixel sees, and the masked image
+filters of the per-view stage, on the Cornell box and on images with known answers."""
+
+from __future__ import annotations
+
+import torch
+
+from drprep_torch.stages.image_filters import local_linear_fit, nonlocal_means
+from drprep_torch.stages.neighbourhoods import NeighbourTables, footprints
+from drprep_torch.stages.view_samples import (
+    _project,
+    aligned_estimate,
+    other_view_pairs,
+    other_view_taps,
+    pixel_spots,
+)
+
+
+def test_a_pixel_spot_lies_on_its_points_plane_and_projects_to_the_pixel_centre(cornell_points):
+    points = cornell_points
+    observations = torch.arange(0, points.num_observations, 7)
+    spots = pixel_spots(points, observations)
+    point = points.obs_point[observations]
+    off_plane = ((spots - points.position[point].double()) * points.normal[point].double()).sum(1)
+    assert off_plane.abs().max() < 1e-5
+    back = _project(points, points.obs_camera[observations].long(), spots)
+    centre = points.obs_pixel[observations].double().floor() + 0.5
+    assert (back - centre).abs().max() < 1e-3
+    # About half a pixel from the point in the views that were offered the point (where the
+    # point lands anywhere in the pixel), none in the camera that made it (at the centre).
+    ratio = (spots - points.position[point].double()).norm(dim=1)
+    ratio /= footprints(points, observations).double()
+    first = points.obs_pixel[observations].frac().sub(0.5).abs().max(dim=1).values < 1e-4
+    assert ratio[first].max() < 1e-3
+    assert 0.2 < ratio[~first].median() < 0.5
+    assert torch.quantile(ratio, 0.99) < 1.0  # beyond: views more grazing than the 4x cap
+
+
+def test_other_views_are_the_finest_other_cameras_of_the_point(cornell_points):
+    points = cornell_points
+    tables = NeighbourTables.of(points)
+    observations = torch.arange(points.num_observations)
+    owner, other = other_view_pairs(points, tables, observations, max_views=2)
+    assert (points.obs_point[other] == points.obs_point[observations[owner]]).all()
+    assert (other != observations[owner]).all()
+    per_owner = torch.bincount(owner, minlength=len(observations))
+    expected = (points.obs_count[points.obs_point] - 1).clamp(max=2)
+    assert torch.equal(per_owner, expected)
+
+
+def test_taps_read_other_cameras_same_object_unmixed_pixels_around_the_spot(cornell_points):
+    points = cornell_points
+    tables = NeighbourTables.of(points)
+    observations = torch.arange(0, points.num_observations, 3)
+    taps = other_view_taps(points, tables, observations)
+    owner = observations[taps.owner]
+    assert len(taps.owner) > len(observations)
+    assert (points.obs_camera[taps.observation] != points.obs_camera[owner]).all()
+    obj = points.object_id[points.obs_point]
+    assert (obj[taps.observation] == obj[owner]).all()
+    assert not points.obs_mixed[taps.observation].any()
+    # Bilinear weights: at most 1 per (owner, camera); every tap within a pixel of the spot.
+    key = taps.owner * points.num_cameras + points.obs_camera[taps.observation].long()
+    per_view = torch.zeros(int(key.max()) + 1).index_add_(0, key, taps.weight)
+    assert per_view.max() <= 1 + 1e-5
+    spots = pixel_spots(points, observations)[taps.owner]
+    uv = _project(points, points.obs_camera[taps.observation].long(), spots)
+    tap_centre = points.obs_pixel[taps.observation].double().floor() + 0.5
+    assert (uv - tap_centre).abs().max() <= 1.0 + 1e-6
+
+
+def test_the_aligned_estimate_of_a_constant_image_is_the_constant(cornell_points):
+    points = cornell_points.replace(obs_radiance=torch.full_like(cornell_points.obs_radiance, 2.5))
+    tables = NeighbourTables.of(points)
+    observations = torch.arange(0, points.num_observations, 5)
+    taps = other_view_taps(points, tables, observations)
+    noise = torch.full((len(observations),), 0.05, dtype=torch.float64)
+    estimate, total = aligned_estimate(points, observations, taps, noise)
+    torch.testing.assert_close(estimate, torch.full_like(estimate, 2.5))
+    assert (total > 0).float().mean() > 0.5
+
+
+def test_a_local_plane_reproduces_a_linear_ramp_up_to_the_mask_edge():
+    rows, cols = torch.meshgrid(torch.arange(20.0), torch.arange(30.0), indexing="ij")
+    ramp = (1.0 + 0.3 * cols - 0.2 * rows).double()[None]
+    mask = torch.ones(20, 30, dtype=torch.float64)
+    mask[:, 18:] = 0  # another surface: never read
+    values = ramp.clone()
+    values[:, :, 18:] = 1e6
+    fitted, count = local_linear_fit(values, mask, 9, ridge=0.0)
+    inside = mask.bool()
+    torch.testing.assert_close(fitted[0][inside], ramp[0][inside], atol=1e-6, rtol=1e-6)
+    assert count[0, 0] == 25 and count[10, 10] == 81
+
+
+def test_non_local_means_averages_each_side_of_an_edge_alone(rng):
+    height, width = 24, 24
+    truth = torch.where(torch.arange(width) < 12, 0.0, 2.0).double().expand(height, width)
+    noise = torch.from_numpy(rng.normal(0, 0.1, (3, height, width)))
+    values = truth[None] + noise
+    mask = torch.ones(height, width, dtype=torch.bool)
+    objects = torch.zeros(height, width, dtype=torch.int64)
+    objects[:4] = 1  # another object: its pixels are never read by the rest
+    values[:, :4] += 10.0
+    variance = torch.full((height, width), 0.01, dtype=torch.float64)
+    mean, weight = nonlocal_means(values, variance, mask, objects)
+    rest = objects == 0
+    error = (mean - truth[None])[:, rest]
+    assert error.abs().max() < 0.25  # across the edge is a jump of 2: never averaged over it
+    assert error.pow(2).mean() < 0.2 * noise[:, rest].pow(2).mean()
+    assert (mean[:, 4:] < 5).all()
+    assert (weight[mask] > 0).all()
