@@ -58,10 +58,12 @@ def fit_at(
 
 
 def _residual_at(points, donors, observations) -> torch.Tensor:
-    """``(k,) float64`` the luminance residual ``L / fit - 1``."""
+    """``(k,) float64`` the luminance residual ``L / fit - 1``, the fit floored at 1e-3 of
+    ``L`` (a fit near zero under a lit pixel would otherwise outweigh a whole object)."""
     fit, _ = fit_at(points, donors, observations)
     y = luminance(points.obs_radiance[observations]).double()
-    return y / luminance(fit).double().clamp(min=1e-30) - 1
+    fitted = torch.maximum(luminance(fit).double(), 1e-3 * y).clamp(min=1e-30)
+    return y / fitted - 1
 
 
 #: Multiplier of Knuth's multiplicative hash: a fixed, well spread subset at any size.
@@ -132,8 +134,9 @@ def surface_statistics(
     taps = other_view_taps(points, tables, sample, max_views, footprint_ratio)
     other_y, tap_weight = tap_means(taps, luminance(points.obs_radiance), len(sample))
     seen = tap_weight >= 0.5
-    fit_y = luminance(points.obs_denoised[sample]).double().clamp(min=1e-30)
-    r_other = torch.where(seen, other_y / fit_y - 1, 0.0)
+    own_y = luminance(points.obs_radiance[sample]).double()
+    fit_y = torch.maximum(luminance(points.obs_denoised[sample]).double(), 1e-3 * own_y)
+    r_other = torch.where(seen, other_y / fit_y.clamp(min=1e-30) - 1, 0.0)
     r_around, around = _own_view_mean(points, tables, donors, usable, sample)
     keep = seen & (around > 0)
     obj = points.object_id[points.obs_point[sample[keep]]].long()

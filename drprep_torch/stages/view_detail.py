@@ -153,8 +153,8 @@ def _texel_highlights_cleared(points, tables, on_textured, config) -> DRPoints:
 
 
 def _crop(points: DRPoints, camera: int, index: torch.Tensor, margin: int):
-    """Rows and columns of a camera's observations ``index``, and the bounding box (with
-    ``margin``) they lie in: ``(row, col, top, left, height, width)``."""
+    """Rows and columns of a camera's observations ``index`` within the bounding box (widened
+    by ``margin``) they lie in, and that box's size: ``(row, col, height, width)``."""
     width, height = points.image_sizes[camera].tolist()
     xy = points.obs_pixel[index].floor().long()
     col, row = xy[:, 0], xy[:, 1]
@@ -165,12 +165,13 @@ def _crop(points: DRPoints, camera: int, index: torch.Tensor, margin: int):
 
 
 def _view_planes(points, tables, donors, targets, stats, config, out) -> None:
-    """Each camera's own relative residual, fitted by local planes, on the targets (the
-    observations of view-dependent objects)."""
+    """Each camera's own residual from the fit, fitted by local planes, on the targets (the
+    observations of view-dependent objects). The residual is absolute, per channel: gloss
+    adds radiance, and a channel the fit puts near zero has no ratio to speak of."""
     fit, has_fit = fit_at(points, donors, targets)
     usable = (~points.obs_mixed & ~points.obs_noisy)[targets] & has_fit
     highlight = points.obs_highlight[targets] > 0
-    ratio = points.obs_radiance[targets].double() / fit.double().clamp(min=1e-30) - 1
+    residual = points.obs_radiance[targets].double() - fit.double()
     obj = points.object_id[points.obs_point[targets]]
     camera = points.obs_camera[targets]
     margin = config.view_window // 2
@@ -179,14 +180,14 @@ def _view_planes(points, tables, donors, targets, stats, config, out) -> None:
             mine = torch.nonzero((camera == c) & (obj == k)).squeeze(1)
             row, col, h, w = _crop(points, c, targets[mine], margin)
             image = torch.zeros(3, h, w, dtype=torch.float64, device=fit.device)
-            image[:, row, col] = ratio[mine].T
+            image[:, row, col] = residual[mine].T
             for group, window in ((~highlight, config.view_window),
                                   (highlight, config.highlight_window)):  # fmt: skip
                 mask = torch.zeros(h, w, dtype=torch.float64, device=fit.device)
                 mask[row, col] = (usable & group)[mine].double()
                 plane, count = local_linear_fit(image, mask, window)
                 take = (group & has_fit)[mine] & (count[row, col] >= 3)
-                corrected = fit[mine].double() * (1 + plane[:, row, col].T)
+                corrected = fit[mine].double() + plane[:, row, col].T
                 out[targets[mine[take]]] = corrected[take].clamp(min=0).float()
 
 
