@@ -67,15 +67,30 @@ def test_textured_objects_keep_their_contrast_and_beat_the_noisy_input(
     )
 
 
-def test_a_textured_scene_rendered_after_the_thresholds_were_fixed():
-    """``data/tiles`` was made after the stage's thresholds were set. The objects it finds
-    textured keep their contrast within 15 % on every camera (the bricks reach 1.15 on one,
-    the rest stay within 7 %), and the tiled floor, the bricks, the checkerboard box and the
-    plain column beat the noisy input on every camera. The wall of small dark marks does not
-    on four cameras of six (up to 1.33x the input's relMSE; Open Image Denoise is 4x worse
-    than the input there), which the closing figures in DESIGN.md report."""
+@pytest.fixture(scope="module")
+def tiles():
     scene = load_scene(ROOT / "configs" / "tiles.yaml")
-    points = preprocess(scene, progress=False)
+    return scene, preprocess(scene, progress=False)
+
+
+def test_bright_texels_and_fireflies_on_diffuse_textures_are_not_highlights(textured_points, tiles):
+    """Both scenes are all diffuse. The detector's patch tests compare misaligned texels
+    across views; the other views' taps at the same spots clear what they contradict (the
+    textured fixture had 132 flags, the tiles 151)."""
+    _, tile_points = tiles
+    for points in (textured_points, tile_points):
+        flagged = int((points.obs_highlight > 0).sum())
+        assert flagged / points.num_observations <= 2e-4, flagged
+
+
+def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
+    """``data/tiles`` was made after the stage's thresholds were set. The objects it finds
+    textured keep their contrast within 15 % on every camera (the bricks 0.89-1.14, the rest
+    within 8 %), and the tiled floor, the bricks, the checkerboard box and the plain column
+    beat the noisy input on every camera. The wall of small dark marks does not on two
+    cameras of six (up to 1.17x the input's relMSE; Open Image Denoise is 2.7x the input's
+    there), as DESIGN.md reports."""
+    scene, points = tiles
     kinds = {name: s["kind"] for name, s in points.info["surfaces"].items()}
     assert kinds["floor"] == kinds["wall"] == kinds["bricks"] == TEXTURED
     assert kinds["column"] == PLAIN

@@ -13,6 +13,9 @@ view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). T
   rescaled per object, camera and channel to the mean of the observed radiance (the log
   average of noisy values is low by about half their variance).
 
+Before either, the other views' taps judge the highlight flags again (a bright texel, or a
+firefly whose surroundings the other views see as bright, is no highlight).
+
 Radiance is unbounded: nothing is clipped, only kept non-negative.
 """
 
@@ -95,10 +98,9 @@ def view_detail(
 
     Returns:
         A copy of ``points`` with ``obs_denoised`` replaced on the observations of textured
-        and view-dependent objects (plain objects keep the fit bit for bit), the highlight
-        flags of a textured object's observations cleared where the other views see its spot
-        as bright (:data:`TEXEL_HIGHLIGHT_RATIO`), and ``info["surfaces"]``: per object its
-        kind and the two z-scores.
+        and view-dependent objects (plain objects keep the fit bit for bit), highlight flags
+        cleared where the other views contradict them (:func:`_texel_highlights_cleared`),
+        and ``info["surfaces"]``: per object its kind and the two z-scores.
     """
     config = config or ViewDetailConfig()
     tables = (tables or SharedTables())(points)
@@ -107,10 +109,11 @@ def view_detail(
         points, donors, tables, config.gate_samples, config.max_views, config.footprint_ratio
     )
     kinds = surface_kinds(stats, config.significance, config.view_window)
-    out = points.obs_denoised
     obj = points.object_id.long()
     textured = torch.tensor([k == TEXTURED for k in kinds], dtype=torch.bool, device=obj.device)
-    points = _texel_highlights_cleared(points, tables, textured[obj][points.obs_point], config)
+    on_textured = textured[obj][points.obs_point]
+    points = _texel_highlights_cleared(points, tables, donors, on_textured, config)
+    out = points.obs_denoised
     for kind, apply in ((VIEW_DEPENDENT, _view_planes), (TEXTURED, _textures)):
         chosen = torch.tensor([k == kind for k in kinds], dtype=torch.bool, device=obj.device)
         if chosen.any():
@@ -135,21 +138,74 @@ def view_detail(
 TEXEL_HIGHLIGHT_RATIO = 1.5
 
 
-def _texel_highlights_cleared(points, tables, on_textured, config) -> DRPoints:
-    """``points`` with the highlight flags of textured objects' observations cleared where the
-    other views' taps at the observation's spot are as bright (:data:`TEXEL_HIGHLIGHT_RATIO`)."""
-    flagged = torch.nonzero((points.obs_highlight > 0) & on_textured).squeeze(1)
+#: A highlight lights a patch of its own view: the pixels around it must be this many times
+#: brighter than the other views see those same spots, or the flag is a firefly's.
+ALIGNED_PATCH_RATIO = 1.25
+
+
+def _texel_highlights_cleared(points, tables, donors, on_textured, config) -> DRPoints:
+    """``points`` with highlight flags cleared that the other views' taps contradict: on a
+    textured object where they see the observation's spot as bright
+    (:data:`TEXEL_HIGHLIGHT_RATIO`), on any object where they see its 8 surrounding spots as
+    bright as its own camera does (:data:`ALIGNED_PATCH_RATIO`). A cleared observation kept
+    its observed radiance as a highlight; it gets its point's fit (``donors``, where the
+    point has another observation), which the later filters start from."""
+    flagged = torch.nonzero(points.obs_highlight > 0).squeeze(1)
     if len(flagged) == 0:
         return points
+    y = luminance(points.obs_radiance)
     taps = other_view_taps(points, tables, flagged, config.max_views, config.footprint_ratio)
-    others, weight = tap_means(taps, luminance(points.obs_radiance), len(flagged))
-    own = luminance(points.obs_radiance[flagged]).double()
-    texel = (weight >= 0.5) & (own < TEXEL_HIGHLIGHT_RATIO * others)
+    others, weight = tap_means(taps, y, len(flagged))
+    own = y[flagged].double()
+    texel = on_textured[flagged] & (weight >= 0.5) & (own < TEXEL_HIGHLIGHT_RATIO * others)
+    around, around_seen = _surroundings_seen(points, tables, flagged, y, config)
+    firefly = (around_seen >= 4) & (around[:, 0] < ALIGNED_PATCH_RATIO * around[:, 1])
+    texel |= firefly
     if not texel.any():
         return points
+    cleared = flagged[texel]
     highlight = points.obs_highlight.clone()
-    highlight[flagged[texel]] = 0
-    return points.replace(obs_highlight=highlight)
+    highlight[cleared] = 0
+    denoised = points.obs_denoised
+    if donors is not None:
+        donor = donors[points.obs_point[cleared]]
+        lent = donor >= 0
+        denoised = denoised.clone()
+        denoised[cleared[lent]] = denoised[donor[lent]]
+    return points.replace(obs_highlight=highlight, obs_denoised=denoised)
+
+
+def _surroundings_seen(points, tables, observations, y, config):
+    """For each observation, the luminance summed over the usable same-object pixels around it
+    in its own camera and over the other views' taps at those pixels' spots (only pixels that
+    have taps count): ``(k, 2) float64``, and how many pixels counted, ``(k,)``."""
+    camera = tables.obs_camera[observations].long()
+    x0, y0 = tables.obs_x[observations].long(), tables.obs_y[observations].long()
+    width, height = tables.cam_width[camera], tables.cam_height[camera]
+    obj = tables.object_id[tables.obs_point[observations]]
+    owners, neighbours = [], []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dx == 0 and dy == 0:
+                continue
+            x, yy = x0 + dx, y0 + dy
+            inside = (x >= 0) & (x < width) & (yy >= 0) & (yy < height)
+            pixel = tables.cam_offset[camera] + yy.clamp(min=0) * width + x.clamp(min=0)
+            q = tables.obs_map[torch.where(inside, pixel, 0)].long()
+            ok = inside & (q >= 0)
+            q = q.clamp(min=0)
+            ok &= tables.obs_usable[q] & (tables.object_id[tables.obs_point[q]] == obj)
+            owners.append(torch.nonzero(ok).squeeze(1))
+            neighbours.append(q[ok])
+    owner, neighbour = torch.cat(owners), torch.cat(neighbours)
+    taps = other_view_taps(points, tables, neighbour, config.max_views, config.footprint_ratio)
+    seen_y, weight = tap_means(taps, y, len(neighbour))
+    seen = weight >= 0.5
+    sums = torch.zeros(len(observations), 2, dtype=torch.float64, device=y.device)
+    pair = torch.stack([y[neighbour].double(), seen_y], 1)
+    sums.index_add_(0, owner[seen], pair[seen])
+    count = torch.bincount(owner[seen], minlength=len(observations))
+    return sums, count
 
 
 def _crop(points: DRPoints, camera: int, index: torch.Tensor, margin: int):
