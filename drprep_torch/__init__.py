@@ -58,6 +58,9 @@ _EXPORTS = {
     "select": ".stages.selection",
     "SelectionConfig": ".stages.selection",
     "TriangleMesh": ".scene",
+    "view_detail": ".stages.view_detail",
+    "ViewDetail": ".stages.view_detail",
+    "ViewDetailConfig": ".stages.view_detail",
 }
 
 __all__ = [
@@ -93,6 +96,8 @@ __all__ = [
     "Select",
     "SelectionConfig",
     "TriangleMesh",
+    "ViewDetail",
+    "ViewDetailConfig",
     "__version__",
     "batch_loader",
     "denoise",
@@ -105,6 +110,7 @@ __all__ = [
     "region_statistics",
     "run_preprocess",
     "select",
+    "view_detail",
 ]
 
 
@@ -138,6 +144,7 @@ if TYPE_CHECKING:  # what static analysis and IDEs read
     from .stages.neighbourhoods import NeighbourhoodConfig
     from .stages.noise import DetectNoise, NoiseConfig, detect_noise
     from .stages.selection import Select, SelectionConfig, select
+    from .stages.view_detail import ViewDetail, ViewDetailConfig, view_detail
     from .tracing.config import LightSamplingConfig
     from .tracing.raytracing import RayTracer
     from .training.dataset import DRPointDataset, SampleWeights

@@ -41,6 +41,8 @@ PUBLIC = {
     "Select",
     "SelectionConfig",
     "TriangleMesh",
+    "ViewDetail",
+    "ViewDetailConfig",
     "__version__",
     "batch_loader",
     "denoise",
@@ -53,6 +55,7 @@ PUBLIC = {
     "region_statistics",
     "run_preprocess",
     "select",
+    "view_detail",
 }
 
 
@@ -75,6 +78,7 @@ def test_the_stages_composed_by_hand_give_what_preprocess_gives(cornell_scene, c
         drprep_torch.DetectMixedPixels(),
         drprep_torch.DetectNoise(scene.lights),
         drprep_torch.Denoise(scene=scene),
+        drprep_torch.ViewDetail(),
         drprep_torch.ReconstructMixed(scene),
     ):
         points = stage(points)
