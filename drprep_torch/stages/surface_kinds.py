@@ -23,7 +23,7 @@ import torch
 
 from ..colour import luminance
 from ..points import DRPoints
-from .view_samples import TAP_WEIGHT, other_view_taps, tap_means
+from .view_samples import TAP_WEIGHT, other_view_taps, own_view_neighbours, tap_means
 
 PLAIN, TEXTURED, VIEW_DEPENDENT = "plain", "textured", "view-dependent"
 
@@ -90,26 +90,10 @@ def _gate_sample(points: DRPoints, usable: torch.Tensor, per_object: int) -> tor
 def _own_view_mean(points, tables, donors, usable, observations) -> tuple[torch.Tensor, ...]:
     """Mean residual over the usable same-object pixels around each observation in its own
     camera (3x3 less the centre), and how many there were."""
-    camera = tables.obs_camera[observations].long()
-    x0, y0 = tables.obs_x[observations].long(), tables.obs_y[observations].long()
-    width, height = tables.cam_width[camera], tables.cam_height[camera]
-    obj = tables.object_id[tables.obs_point[observations]]
+    owner, neighbour = own_view_neighbours(tables, observations, usable)
     total = torch.zeros(len(observations), dtype=torch.float64, device=observations.device)
-    count = torch.zeros_like(total)
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            if dx == 0 and dy == 0:
-                continue
-            x, y = x0 + dx, y0 + dy
-            inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
-            pixel = tables.cam_offset[camera] + y.clamp(min=0) * width + x.clamp(min=0)
-            q = tables.obs_map[torch.where(inside, pixel, 0)].long()
-            ok = inside & (q >= 0)
-            q = q.clamp(min=0)
-            ok &= usable[q] & (tables.object_id[tables.obs_point[q]] == obj)
-            found = torch.nonzero(ok).squeeze(1)
-            total[found] += _residual_at(points, donors, q[found])
-            count += ok.double()
+    total.index_add_(0, owner, _residual_at(points, donors, neighbour))
+    count = torch.bincount(owner, minlength=len(observations)).double()
     return total / count.clamp(min=1), count
 
 

@@ -38,7 +38,7 @@ from .surface_kinds import (
     surface_kinds,
     surface_statistics,
 )
-from .view_samples import aligned_estimate, other_view_taps, tap_means
+from .view_samples import aligned_estimate, other_view_taps, own_view_neighbours, tap_means
 
 
 @dataclass(frozen=True)
@@ -179,25 +179,7 @@ def _surroundings_seen(points, tables, observations, y, config):
     """For each observation, the luminance summed over the usable same-object pixels around it
     in its own camera and over the other views' taps at those pixels' spots (only pixels that
     have taps count): ``(k, 2) float64``, and how many pixels counted, ``(k,)``."""
-    camera = tables.obs_camera[observations].long()
-    x0, y0 = tables.obs_x[observations].long(), tables.obs_y[observations].long()
-    width, height = tables.cam_width[camera], tables.cam_height[camera]
-    obj = tables.object_id[tables.obs_point[observations]]
-    owners, neighbours = [], []
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            if dx == 0 and dy == 0:
-                continue
-            x, yy = x0 + dx, y0 + dy
-            inside = (x >= 0) & (x < width) & (yy >= 0) & (yy < height)
-            pixel = tables.cam_offset[camera] + yy.clamp(min=0) * width + x.clamp(min=0)
-            q = tables.obs_map[torch.where(inside, pixel, 0)].long()
-            ok = inside & (q >= 0)
-            q = q.clamp(min=0)
-            ok &= tables.obs_usable[q] & (tables.object_id[tables.obs_point[q]] == obj)
-            owners.append(torch.nonzero(ok).squeeze(1))
-            neighbours.append(q[ok])
-    owner, neighbour = torch.cat(owners), torch.cat(neighbours)
+    owner, neighbour = own_view_neighbours(tables, observations, tables.obs_usable)
     taps = other_view_taps(points, tables, neighbour, config.max_views, config.footprint_ratio)
     seen_y, weight = tap_means(taps, y, len(neighbour))
     seen = weight >= 0.5

@@ -77,6 +77,46 @@ def _project(points: DRPoints, cameras: torch.Tensor, world: torch.Tensor) -> to
     return torch.stack([fx * local[:, 0] / depth + cx, fy * local[:, 1] / depth + cy], 1)
 
 
+def held_at(
+    tables: NeighbourTables,
+    camera: torch.Tensor,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    obj: torch.Tensor,
+    usable: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The observation held by pixel ``(x, y)`` of ``camera`` (all ``(k,) int64``) and
+    ``(k,) bool`` where there is one that is ``usable`` (``(M,) bool``) and of object ``obj``
+    (the index is 0 elsewhere)."""
+    width, height = tables.cam_width[camera], tables.cam_height[camera]
+    inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    pixel = tables.cam_offset[camera] + y.clamp(min=0) * width + x.clamp(min=0)
+    held = tables.obs_map[torch.where(inside, pixel, 0)].long()
+    ok = inside & (held >= 0)
+    held = held.clamp(min=0)
+    ok &= usable[held] & (tables.object_id[tables.obs_point[held]] == obj)
+    return held, ok
+
+
+def own_view_neighbours(
+    tables: NeighbourTables, observations: torch.Tensor, usable: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``usable`` same-object observations held by the 8 pixels around each of
+    ``observations: (k,) int64`` in its own camera: ``(owner, neighbour)``, both ``(P,)
+    int64``, ``owner`` indexing ``observations``."""
+    camera = tables.obs_camera[observations].long()
+    x0, y0 = tables.obs_x[observations].long(), tables.obs_y[observations].long()
+    obj = tables.object_id[tables.obs_point[observations]]
+    owners, neighbours = [], []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dx or dy:
+                held, ok = held_at(tables, camera, x0 + dx, y0 + dy, obj, usable)
+                owners.append(torch.nonzero(ok).squeeze(1))
+                neighbours.append(held[ok])
+    return torch.cat(owners), torch.cat(neighbours)
+
+
 def other_view_pairs(
     points: DRPoints, tables: NeighbourTables, observations: torch.Tensor, max_views: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -126,16 +166,10 @@ def other_view_taps(
         uv = _project(points, camera, spots[o]) - 0.5
         corner = uv.floor()
         frac = (uv - corner).float()
-        width, height = tables.cam_width[camera], tables.cam_height[camera]
         obj = tables.object_id[points.obs_point[observations[o]]]
         for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
             x, y = corner[:, 0].long() + dx, corner[:, 1].long() + dy
-            inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
-            pixel = tables.cam_offset[camera] + y.clamp(min=0) * width + x.clamp(min=0)
-            tap = tables.obs_map[torch.where(inside, pixel, 0)].long()
-            ok = inside & (tap >= 0)
-            tap = tap.clamp(min=0)
-            ok &= tables.obs_usable[tap] & (tables.object_id[tables.obs_point[tap]] == obj)
+            tap, ok = held_at(tables, camera, x, y, obj, tables.obs_usable)
             wx = frac[:, 0] if dx else 1 - frac[:, 0]
             wy = frac[:, 1] if dy else 1 - frac[:, 1]
             out_owner.append(o[ok])
