@@ -118,40 +118,59 @@ def write_scene() -> None:
     (DATA / "scene.xml").write_text(scene_xml())
 
 
-def scene_xml() -> str:
+def path_scene(res: int) -> ET.Element:
+    """A ``<scene>`` with a ``res`` default and a path tracer of depth 4."""
     root = ET.Element("scene", version="3.0.0")
-    ET.SubElement(root, "default", name="res", value=str(RES))
+    ET.SubElement(root, "default", name="res", value=str(res))
     integrator = ET.SubElement(root, "integrator", type="path")
     ET.SubElement(integrator, "integer", name="max_depth", value="4")
+    return root
 
-    def shape(file: str, bsdf: ET.Element | None = None, kind: str = "obj") -> ET.Element:
-        element = ET.SubElement(root, "shape", type=kind)
-        ET.SubElement(element, "string", name="filename", value=file)
-        if bsdf is not None:
-            element.append(bsdf)
-        return element
 
-    def bitmap_bsdf(file: str, scale: float) -> ET.Element:
-        bsdf = ET.Element("bsdf", type="diffuse")
-        texture = ET.SubElement(bsdf, "texture", type="bitmap", name="reflectance")
-        ET.SubElement(texture, "string", name="filename", value=file)
-        uv = ET.SubElement(texture, "transform", name="to_uv")
-        ET.SubElement(uv, "scale", x=str(scale), y=str(scale))
-        return bsdf
+def shape(root, file: str, bsdf: ET.Element | None = None, kind: str = "obj") -> ET.Element:
+    """A ``<shape>`` of a mesh file under ``root``, with its BSDF."""
+    element = ET.SubElement(root, "shape", type=kind)
+    ET.SubElement(element, "string", name="filename", value=file)
+    if bsdf is not None:
+        element.append(bsdf)
+    return element
 
-    shape("meshes/floor.obj", bitmap_bsdf("textures/wood.png", 1.5))
-    shape("meshes/wall.obj", bitmap_bsdf("textures/stripes.png", 1.0))
-    checker = ET.Element("bsdf", type="diffuse")
-    texture = ET.SubElement(checker, "texture", type="checkerboard", name="reflectance")
-    ET.SubElement(texture, "rgb", name="color0", value="0.75, 0.7, 0.2")
-    ET.SubElement(texture, "rgb", name="color1", value="0.1, 0.25, 0.15")
+
+def bitmap_bsdf(file: str, scale: float) -> ET.Element:
+    """A diffuse BSDF whose reflectance is a bitmap, its uv scaled by ``scale``."""
+    bsdf = ET.Element("bsdf", type="diffuse")
+    texture = ET.SubElement(bsdf, "texture", type="bitmap", name="reflectance")
+    ET.SubElement(texture, "string", name="filename", value=file)
     uv = ET.SubElement(texture, "transform", name="to_uv")
-    ET.SubElement(uv, "scale", x="4", y="4")
-    shape("meshes/box.obj", checker)
-    plain = ET.Element("bsdf", type="diffuse")
-    ET.SubElement(plain, "rgb", name="reflectance", value="0.6, 0.55, 0.5")
-    shape("meshes/ball.ply", plain, kind="ply")
-    light = shape("meshes/light.obj")
+    ET.SubElement(uv, "scale", x=str(scale), y=str(scale))
+    return bsdf
+
+
+def checker_bsdf(color0: str, color1: str, scale: str) -> ET.Element:
+    """A diffuse BSDF whose reflectance is Mitsuba's ``checkerboard``."""
+    bsdf = ET.Element("bsdf", type="diffuse")
+    texture = ET.SubElement(bsdf, "texture", type="checkerboard", name="reflectance")
+    ET.SubElement(texture, "rgb", name="color0", value=color0)
+    ET.SubElement(texture, "rgb", name="color1", value=color1)
+    uv = ET.SubElement(texture, "transform", name="to_uv")
+    ET.SubElement(uv, "scale", x=scale, y=scale)
+    return bsdf
+
+
+def plain_bsdf(reflectance: str) -> ET.Element:
+    """A diffuse BSDF of one RGB reflectance."""
+    bsdf = ET.Element("bsdf", type="diffuse")
+    ET.SubElement(bsdf, "rgb", name="reflectance", value=reflectance)
+    return bsdf
+
+
+def scene_xml() -> str:
+    root = path_scene(RES)
+    shape(root, "meshes/floor.obj", bitmap_bsdf("textures/wood.png", 1.5))
+    shape(root, "meshes/wall.obj", bitmap_bsdf("textures/stripes.png", 1.0))
+    shape(root, "meshes/box.obj", checker_bsdf("0.75, 0.7, 0.2", "0.1, 0.25, 0.15", "4"))
+    shape(root, "meshes/ball.ply", plain_bsdf("0.6, 0.55, 0.5"), kind="ply")
+    light = shape(root, "meshes/light.obj")
     emitter = ET.SubElement(light, "emitter", type="area")
     ET.SubElement(emitter, "rgb", name="radiance", value="9, 8.5, 8")
     point = ET.SubElement(root, "emitter", type="point")

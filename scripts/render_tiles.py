@@ -29,7 +29,16 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from render_cornell_box import render_views, sensor_element  # noqa: E402
-from render_textured import box_with_uv, obj_with_uv, quad  # noqa: E402
+from render_textured import (  # noqa: E402
+    bitmap_bsdf,
+    box_with_uv,
+    checker_bsdf,
+    obj_with_uv,
+    path_scene,
+    plain_bsdf,
+    quad,
+    shape,
+)
 
 from drprep_torch.mitsuba_loader import import_mitsuba, load_mitsuba_file  # noqa: E402
 
@@ -113,43 +122,16 @@ def write_scene(data: Path, seed: int, jitter: float) -> None:
 
 
 def scene_xml(cameras) -> str:
-    root = ET.Element("scene", version="3.0.0")
-    ET.SubElement(root, "default", name="res", value=str(RES))
-    integrator = ET.SubElement(root, "integrator", type="path")
-    ET.SubElement(integrator, "integer", name="max_depth", value="4")
-
-    def shape(file: str, bsdf: ET.Element | None = None, kind: str = "obj") -> ET.Element:
-        element = ET.SubElement(root, "shape", type=kind)
-        ET.SubElement(element, "string", name="filename", value=file)
-        if bsdf is not None:
-            element.append(bsdf)
-        return element
-
-    def bitmap_bsdf(file: str, scale: float) -> ET.Element:
-        bsdf = ET.Element("bsdf", type="diffuse")
-        texture = ET.SubElement(bsdf, "texture", type="bitmap", name="reflectance")
-        ET.SubElement(texture, "string", name="filename", value=file)
-        uv = ET.SubElement(texture, "transform", name="to_uv")
-        ET.SubElement(uv, "scale", x=str(scale), y=str(scale))
-        return bsdf
-
-    shape("meshes/floor.obj", bitmap_bsdf("textures/tiles.png", 1.0))
-    shape("meshes/wall.obj", bitmap_bsdf("textures/glyphs.png", 1.0))
-    shape("meshes/bricks.obj", bitmap_bsdf("textures/bricks.png", 1.0))
-    checker = ET.Element("bsdf", type="diffuse")
-    texture = ET.SubElement(checker, "texture", type="checkerboard", name="reflectance")
-    ET.SubElement(texture, "rgb", name="color0", value="0.2, 0.5, 0.7")
-    ET.SubElement(texture, "rgb", name="color1", value="0.8, 0.75, 0.6")
-    uv = ET.SubElement(texture, "transform", name="to_uv")
-    ET.SubElement(uv, "scale", x="6", y="6")
-    shape("meshes/checker.obj", checker)
-    plain = ET.Element("bsdf", type="diffuse")
-    ET.SubElement(plain, "rgb", name="reflectance", value="0.5, 0.6, 0.45")
-    column = shape("meshes/column.ply", plain, kind="ply")
+    root = path_scene(RES)
+    shape(root, "meshes/floor.obj", bitmap_bsdf("textures/tiles.png", 1.0))
+    shape(root, "meshes/wall.obj", bitmap_bsdf("textures/glyphs.png", 1.0))
+    shape(root, "meshes/bricks.obj", bitmap_bsdf("textures/bricks.png", 1.0))
+    shape(root, "meshes/checker.obj", checker_bsdf("0.2, 0.5, 0.7", "0.8, 0.75, 0.6", "6"))
+    column = shape(root, "meshes/column.ply", plain_bsdf("0.5, 0.6, 0.45"), kind="ply")
     # Flat facets, as drprep's geometric normals see them: a PLY without normals gets smooth
     # vertex normals in Mitsuba, which bend the cap's across its rim and render it black.
     ET.SubElement(column, "boolean", name="face_normals", value="true")
-    light = shape("meshes/light.obj")
+    light = shape(root, "meshes/light.obj")
     emitter = ET.SubElement(light, "emitter", type="area")
     ET.SubElement(emitter, "rgb", name="radiance", value="12, 11.5, 11")
     point = ET.SubElement(root, "emitter", type="point")
