@@ -3,12 +3,15 @@
     python scripts/bench_scale.py                 # 8, 16 and 32 cameras at 800^2, JSON out
     python scripts/bench_scale.py --big           # and 100 cameras
     python scripts/bench_scale.py --cameras 32 --package-root ../old-checkout
+    python scripts/bench_scale.py --textured      # the walls, floor and ceiling checkered
 
 The box is rendered with Mitsuba 3 (4 spp path tracing, box filter) from cameras on a cap in
 front of its open side, at most 30 degrees off the axis and 3.9 units from the centre; camera
 ``k`` is the same for every N (a low-discrepancy sequence), so the N-camera scene is the first N
 images of the largest one, rendered once and cached outside git (``--cache``, default
-``~/.cache/drprep_torch/scale``).
+``~/.cache/drprep_torch/scale``). ``--textured`` gives the five quads (walls, floor, ceiling)
+a procedural checkerboard of their colour and 0.35 of it, checks about 15 pixels wide, so the
+per-view filters of textured objects run over most of every image.
 
 For each N it runs ``drprep preprocess`` (default options, denoising on) in a fresh process
 and reports the seconds of every stage from ``report.json``, the wall time, the peak resident
@@ -56,13 +59,50 @@ def camera_origin(k: int) -> list[float]:
     return [DISTANCE * c for c in direction]
 
 
-def render_scene(cache: Path, cameras: int, size: int, spp: int) -> Path:
+#: The box's quads and the checkerboard periods across each (a check is half a period).
+CHECKERED = ("floor", "ceiling", "back_wall", "green_wall", "red_wall")
+CHECK_PERIODS = 20
+CHECK_DARK = 0.35
+
+
+def checkered_meshes(folder: Path) -> Path:
+    """The box's meshes with the quads given planar uv coordinates (the two axes a quad lies
+    across, mapped to [0, 1]), which the checkerboard needs and the shipped PLYs lack."""
+    import trimesh
+
+    source, target = ROOT / "data" / "cornell_box" / "meshes", folder / "meshes"
+    target.mkdir(parents=True, exist_ok=True)
+    for path in source.glob("*.ply"):
+        mesh = trimesh.load(path, process=False)
+        if path.stem in CHECKERED:
+            across = np.argsort(np.ptp(mesh.vertices, axis=0))[1:]
+            span = mesh.vertices[:, across]
+            uv = (span - span.min(0)) / np.ptp(span, axis=0)
+            mesh.visual = trimesh.visual.TextureVisuals(uv=uv)
+        mesh.export(target / path.name)
+    return target
+
+
+def checkered(mi, scene: dict) -> dict:
+    """``scene`` (a Mitsuba dict) with the quads' diffuse colour made a checkerboard."""
+    for name in CHECKERED:
+        colour = scene[name]["bsdf"]["reflectance"]["value"]
+        scene[name]["bsdf"]["reflectance"] = {
+            "type": "checkerboard",
+            "color0": {"type": "rgb", "value": colour},
+            "color1": {"type": "rgb", "value": [CHECK_DARK * c for c in colour]},
+            "to_uv": mi.ScalarTransform4f().scale([CHECK_PERIODS, CHECK_PERIODS, 1]),
+        }
+    return scene
+
+
+def render_scene(cache: Path, cameras: int, size: int, spp: int, textured: bool = False) -> Path:
     """Render (or reuse) the box from ``cameras`` cameras; returns its scene YAML."""
-    folder = cache / f"cornell_box_{size}"
+    folder = cache / (f"cornell_box_checkered_{size}" if textured else f"cornell_box_{size}")
     (folder / "images").mkdir(parents=True, exist_ok=True)
     names = [f"cam{k:03d}" for k in range(cameras)]
     missing = [k for k, n in enumerate(names) if not (folder / "images" / f"{n}.exr").is_file()]
-    meshes = ROOT / "data" / "cornell_box" / "meshes"
+    meshes = checkered_meshes(folder) if textured else ROOT / "data" / "cornell_box" / "meshes"
     if missing:
         from render_cornell_box import build_render_scene, render
 
@@ -72,7 +112,8 @@ def render_scene(cache: Path, cameras: int, size: int, spp: int) -> Path:
         mi = import_mitsuba("llvm_ad_rgb")
         box = mi.cornell_box()
         views = {names[k]: (camera_origin(k), [0.0, 0.0, 0.0]) for k in missing}
-        scene = mi.load_dict(build_render_scene(mi, box, meshes, "path", size, views))
+        scene = build_render_scene(mi, box, meshes, "path", size, views)
+        scene = mi.load_dict(checkered(mi, scene) if textured else scene)
         for index, k in enumerate(missing):
             start = time.perf_counter()
             image = render(mi, scene, index, spp, seed=10_000 + k)
@@ -192,14 +233,15 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache/drprep_torch/scale")
     parser.add_argument("--package-root", type=Path, default=ROOT)
     parser.add_argument("--render-only", action="store_true")
+    parser.add_argument("--textured", action="store_true", help="the checkered box")
     args = parser.parse_args()
     counts = args.cameras or ([8, 16, 32, 100] if args.big else [8, 16, 32])
-    render_scene(args.cache, max(counts), args.size, args.spp)
+    render_scene(args.cache, max(counts), args.size, args.spp, args.textured)
     if args.render_only:
         return
     results = []
     for n in counts:
-        config = render_scene(args.cache, n, args.size, args.spp)
+        config = render_scene(args.cache, n, args.size, args.spp, args.textured)
         raw = raw_primary_pass(config, args.repeat)
         results.append(measure(config, n, args.package_root.resolve(), raw))
         print(json.dumps(results[-1]), file=sys.stderr)
@@ -220,6 +262,7 @@ def main() -> None:
         "size": args.size,
         "spp": args.spp,
         "package_root": str(args.package_root),
+        "textured": args.textured,
         "targets": TARGETS,
         "results": results,
         "meets_targets": checks,
