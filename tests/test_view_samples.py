@@ -3,13 +3,22 @@ filters of the per-view stage, on the Cornell box and on images with known answe
 
 from __future__ import annotations
 
+import numba
+import pytest
 import torch
 
-from drprep_torch.stages.image_filters import local_linear_fit, nonlocal_means
+from drprep_torch.stages.image_filters import (
+    local_linear_fit,
+    local_linear_fit_torch,
+    nonlocal_means,
+    nonlocal_means_torch,
+)
 from drprep_torch.stages.neighbourhoods import NeighbourTables, footprints
 from drprep_torch.stages.view_samples import (
     _project,
     aligned_estimate,
+    multi_view_estimate,
+    multi_view_estimate_torch,
     other_view_pairs,
     other_view_taps,
     pixel_spots,
@@ -110,3 +119,63 @@ def test_non_local_means_averages_each_side_of_an_edge_alone(rng):
     assert error.pow(2).mean() < 0.2 * noise[:, rest].pow(2).mean()
     assert (mean[:, 4:] < 5).all()
     assert (weight[mask] > 0).all()
+
+
+def test_the_compiled_multi_view_estimate_is_the_torch_one(textured_points):
+    points = textured_points
+    tables = NeighbourTables.of(points)
+    observations = torch.arange(0, points.num_observations, 2)
+    noise = torch.linspace(0.005, 0.2, len(observations), dtype=torch.float64)
+    estimate, total = multi_view_estimate(points, tables, observations, noise, 3, 1.2, 1.5)
+    expected, expected_total = multi_view_estimate_torch(
+        points, tables, observations, noise, 3, 1.2, 1.5
+    )
+    assert (expected_total > 0).float().mean() > 0.5
+    torch.testing.assert_close(estimate, expected, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(total, expected_total, rtol=1e-12, atol=1e-12)
+
+
+def _random_image(rng, height, width):
+    """Log-like values with an edge, three objects, a ragged mask, varying noise."""
+    values = torch.from_numpy(rng.normal(0, 0.2, (3, height, width)))
+    values[:, :, width // 2 :] += 1.5
+    objects = torch.from_numpy(rng.integers(0, 3, (height, width)) // 2)
+    mask = torch.from_numpy(rng.random((height, width)) > 0.15)
+    variance = torch.from_numpy(rng.uniform(0.0, 0.05, (height, width)))
+    return values, variance, mask, objects
+
+
+@pytest.mark.parametrize(
+    "height, width, patch, search", [(41, 37, 3, 7), (23, 50, 5, 9), (5, 6, 3, 11), (1, 9, 1, 3)]
+)
+def test_the_compiled_non_local_means_is_the_torch_one(rng, height, width, patch, search):
+    values, variance, mask, objects = _random_image(rng, height, width)
+    mean, weight = nonlocal_means(values, variance, mask, objects, patch, search, 0.5)
+    expected, expected_weight = nonlocal_means_torch(
+        values, variance, mask, objects, patch, search, 0.5
+    )
+    torch.testing.assert_close(mean, expected, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(weight, expected_weight, rtol=1e-10, atol=1e-10)
+
+
+def test_the_compiled_non_local_means_does_not_depend_on_the_thread_count(rng):
+    values, variance, mask, objects = _random_image(rng, 70, 40)
+    threads = numba.get_num_threads()
+    results = []
+    for count in sorted({1, threads}):
+        numba.set_num_threads(count)
+        try:
+            results.append(nonlocal_means(values, variance, mask, objects))
+        finally:
+            numba.set_num_threads(threads)
+    for mean, weight in results[1:]:
+        assert torch.equal(mean, results[0][0]) and torch.equal(weight, results[0][1])
+
+
+@pytest.mark.parametrize("height, width, window, ridge", [(30, 41, 9, 1e-2), (7, 5, 9, 0.5)])
+def test_the_compiled_local_plane_is_the_torch_one(rng, height, width, window, ridge):
+    values, _, mask, _ = _random_image(rng, height, width)
+    fitted, count = local_linear_fit(values, mask.double(), window, ridge)
+    expected, expected_count = local_linear_fit_torch(values, mask.double(), window, ridge)
+    torch.testing.assert_close(fitted, expected, rtol=1e-9, atol=1e-9)
+    assert torch.equal(count, expected_count)

@@ -1,14 +1,19 @@
 """Masked filters on one camera's image, as the per-view stages need them.
 
-Both take a ``mask`` of the pixels that may be read and an ``object`` image of who they belong
-to: a pixel only ever reads pixels of its own object, so the filters never blend a surface
-with the one behind it. Plain torch (``conv2d``, ``avg_pool2d``), any device.
+Both take a ``mask`` of the pixels that may be read; non-local means also takes an ``object``
+image of who they belong to, so a pixel only ever reads pixels of its own object and never
+blends a surface with the one behind it. Each is a dispatcher: on the CPU it runs the compiled
+loop of :mod:`.filter_kernels`, elsewhere the torch form (``conv2d``, ``avg_pool2d``) beside it,
+which computes the same values.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+
+from . import filter_kernels
 
 
 def local_linear_fit(
@@ -28,6 +33,18 @@ def local_linear_fit(
     Returns:
         ``(C, H, W)`` the fitted values and ``(H, W)`` the number of pixels read.
     """
+    if values.device.type != "cpu":
+        return local_linear_fit_torch(values, mask, window, ridge)
+    fitted, count = filter_kernels.local_linear_fit_kernel(
+        _array(values, np.float64), _array(mask, np.float64), int(window), float(ridge)
+    )
+    return torch.from_numpy(fitted), torch.from_numpy(count)
+
+
+def local_linear_fit_torch(
+    values: torch.Tensor, mask: torch.Tensor, window: int, ridge: float = 1e-2
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`local_linear_fit` as convolutions and a batched solve (any device)."""
     half = window // 2
     d = torch.arange(-half, half + 1, dtype=values.dtype, device=values.device)
     dy, dx = torch.meshgrid(d, d, indexing="ij")
@@ -76,6 +93,32 @@ def nonlocal_means(
         ``(C, H, W)`` the weighted mean of the log values and ``(H, W)`` the sum of the
         weights (0 outside the mask).
     """
+    if log_values.device.type != "cpu":
+        return nonlocal_means_torch(log_values, variance, mask, objects, patch, search, similarity)
+    total, weights = filter_kernels.nonlocal_means_kernel(
+        _array(log_values, np.float64),
+        _array(variance, np.float64),
+        _array(mask, np.bool_),
+        _array(objects, np.int64),
+        int(patch),
+        int(search),
+        float(similarity),
+    )
+    total, weights = torch.from_numpy(total), torch.from_numpy(weights)
+    return total / weights.clamp(min=1e-30), weights
+
+
+def nonlocal_means_torch(
+    log_values: torch.Tensor,
+    variance: torch.Tensor,
+    mask: torch.Tensor,
+    objects: torch.Tensor,
+    patch: int = 3,
+    search: int = 7,
+    similarity: float = 0.35,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`nonlocal_means` as one shifted image and box filter per search offset (any
+    device)."""
     channels, height, width = log_values.shape
     pad, half = search // 2, patch // 2
     inside = mask.to(log_values.dtype)
@@ -107,3 +150,7 @@ def nonlocal_means(
             total += w * other
             weights += w
     return total / weights.clamp(min=1e-30), weights
+
+
+def _array(t: torch.Tensor, dtype) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().numpy(), dtype=dtype)

@@ -14,10 +14,10 @@ import numba
 def uncompiled_kernels() -> list[str]:
     """Names of the kernels that have no fresh entry in numba's cache (empty when every
     kernel is cached, or when this numba keeps its cache where it cannot be read)."""
-    from . import neighbour_kernels, pixel_kernels
+    from . import filter_kernels, neighbour_kernels, pixel_kernels, view_sample_kernels
 
     missing = []
-    for module in (neighbour_kernels, pixel_kernels):
+    for module in (filter_kernels, neighbour_kernels, pixel_kernels, view_sample_kernels):
         for name, kernel in vars(module).items():
             if not isinstance(kernel, numba.core.registry.CPUDispatcher):
                 continue

@@ -38,7 +38,12 @@ from .surface_kinds import (
     surface_kinds,
     surface_statistics,
 )
-from .view_samples import aligned_estimate, other_view_taps, own_view_neighbours, tap_means
+from .view_samples import (
+    multi_view_estimate,
+    other_view_taps,
+    own_view_neighbours,
+    tap_means,
+)
 
 
 @dataclass(frozen=True)
@@ -112,13 +117,18 @@ def view_detail(
     obj = points.object_id.long()
     textured = torch.tensor([k == TEXTURED for k in kinds], dtype=torch.bool, device=obj.device)
     on_textured = textured[obj][points.obs_point]
+    given = points.obs_denoised
     points = _texel_highlights_cleared(points, tables, donors, on_textured, config)
+    del on_textured
     out = points.obs_denoised
     for kind, apply in ((VIEW_DEPENDENT, _view_planes), (TEXTURED, _textures)):
         chosen = torch.tensor([k == kind for k in kinds], dtype=torch.bool, device=obj.device)
         if chosen.any():
             targets = torch.nonzero(chosen[obj][points.obs_point]).squeeze(1)
-            out = out.clone() if out is points.obs_denoised else out
+            # The fit and the output may be one tensor (one copy fewer of the capture's
+            # values): each filter reads the fit only at its own targets, before it writes
+            # them, and the kinds' objects are disjoint. The caller's tensor is never written.
+            out = out.clone() if out is given else out
             apply(points, tables, donors, targets, stats, config, out)
     surfaces = {
         name: {
@@ -179,15 +189,23 @@ def _surroundings_seen(points, tables, observations, y, config):
     """For each observation, the luminance summed over the usable same-object pixels around it
     in its own camera and over the other views' taps at those pixels' spots (only pixels that
     have taps count): ``(k, 2) float64``, and how many pixels counted, ``(k,)``."""
-    owner, neighbour = own_view_neighbours(tables, observations, tables.obs_usable)
-    taps = other_view_taps(points, tables, neighbour, config.max_views, config.footprint_ratio)
-    seen_y, weight = tap_means(taps, y, len(neighbour))
-    seen = weight >= 0.5
     sums = torch.zeros(len(observations), 2, dtype=torch.float64, device=y.device)
-    pair = torch.stack([y[neighbour].double(), seen_y], 1)
-    sums.index_add_(0, owner[seen], pair[seen])
-    count = torch.bincount(owner[seen], minlength=len(observations))
+    count = torch.zeros(len(observations), dtype=torch.int64, device=y.device)
+    # Eight neighbours of up to four views' four taps each: chunks bound the tap lists.
+    for start in range(0, len(observations), _CHUNK_SURROUNDED):
+        span = observations[start : start + _CHUNK_SURROUNDED]
+        owner, neighbour = own_view_neighbours(tables, span, tables.obs_usable)
+        taps = other_view_taps(points, tables, neighbour, config.max_views, config.footprint_ratio)
+        seen_y, weight = tap_means(taps, y, len(neighbour))
+        seen = weight >= 0.5
+        pair = torch.stack([y[neighbour].double(), seen_y], 1)
+        sums.index_add_(0, start + owner[seen], pair[seen])
+        count.index_add_(0, start + owner[seen], torch.ones_like(owner[seen]))
     return sums, count
+
+
+#: Observations whose surroundings are judged at once (each asks for up to 128 taps).
+_CHUNK_SURROUNDED = 1 << 15
 
 
 def _crop(points: DRPoints, camera: int, index: torch.Tensor, margin: int):
@@ -231,61 +249,91 @@ def _view_planes(points, tables, donors, targets, stats, config, out) -> None:
 
 def _textures(points, tables, donors, targets, stats, config, out) -> None:
     """Non-local means of the aligned multi-view estimates, demodulated by the direct
-    irradiance, on the targets (the observations of textured objects) but highlights."""
+    irradiance, on the targets (the observations of textured objects) but highlights.
+
+    The estimates are made in observation order, a point's observations one after another:
+    they read the same few pixels of the same other cameras, which a camera-by-camera order
+    fetches from memory once per observation (about twice as slow at 32 cameras). They wait
+    in ``out`` and the filter then runs camera by camera, so what it builds is one camera's
+    and the memory does not grow with the number of cameras."""
+    device = points.device
     targets = targets[points.obs_highlight[targets] == 0]
-    taps = other_view_taps(points, tables, targets, config.max_views, config.footprint_ratio)
-    obj = points.object_id[points.obs_point[targets]].long()
-    noise = stats["log_noise"][obj]
-    aligned, tap_total = aligned_estimate(points, targets, taps, noise, config.robust_scale)
-    irradiance = luminance(points.irradiance.sum(dim=1)).double()[points.obs_point[targets]]
-    shading = aligned / irradiance.clamp(min=1e-30)[:, None]
-    # A soft floor keeps log differences of near-black channels from reading as texture.
-    floor = torch.zeros(len(points.object_names), dtype=torch.float64, device=obj.device)
-    floor.index_add_(0, obj, luminance(shading))
-    floor = 1e-2 * floor / torch.bincount(obj, minlength=len(floor)).clamp(min=1)
-    log_shading = torch.log(shading.clamp(min=0) + floor[obj][:, None])
-    variance = noise / (1.0 + tap_total)
-    mixed = points.obs_mixed[targets]
-    slot = torch.full((points.num_observations,), -1, dtype=torch.int64, device=obj.device)
-    slot[targets] = torch.arange(len(targets), device=obj.device)
-    # A mixed observation keeps its aligned estimate: the blend of its surfaces' values
-    # (:mod:`.mixed_reconstruction`) reads another texel from every other camera's nearest
-    # pixel, and on the textured fixture the aligned estimate was the better of the two.
-    result = aligned.clone()
+    irradiance_of_point = luminance(points.irradiance.sum(dim=1)).double()
+    objects = len(points.object_names)
+    floor = _shading_floor(points, targets, irradiance_of_point)  # reads the fit: first
+    tap_total = torch.zeros(points.num_observations, dtype=torch.float32, device=device)
+    for start in range(0, len(targets), _CHUNK):
+        chosen = targets[start : start + _CHUNK]
+        noise = stats["log_noise"][points.object_id[points.obs_point[chosen]].long()]
+        aligned, total = multi_view_estimate(
+            points, tables, chosen, noise, config.max_views, config.footprint_ratio,
+            config.robust_scale,
+        )  # fmt: skip
+        out[chosen] = aligned.float()
+        tap_total[chosen] = total.float()
+    on_target = torch.zeros(points.num_observations, dtype=torch.bool, device=device)
+    on_target[targets] = True
     margin = config.search // 2 + config.patch // 2
     for c in range(points.num_cameras):
         index, _ = points.pixels_of(c)
-        mine = slot[index]
-        mine = mine[mine >= 0]
+        mine = index[on_target[index]]
         if len(mine) == 0:
             continue
-        row, col, h, w = _crop(points, c, targets[mine], margin)
-        values = torch.zeros(3, h, w, dtype=torch.float64, device=obj.device)
-        values[:, row, col] = log_shading[mine].T
-        var = torch.zeros(h, w, dtype=torch.float64, device=obj.device)
-        var[row, col] = variance[mine]
-        mask = torch.zeros(h, w, dtype=torch.bool, device=obj.device)
-        mask[row, col] = ~mixed[mine]
-        objects = torch.full((h, w), -1, dtype=torch.int64, device=obj.device)
-        objects[row, col] = obj[mine]
+        point = points.obs_point[mine]
+        obj = points.object_id[point].long()
+        noise = stats["log_noise"][obj]
+        aligned = out[mine].double()
+        irradiance = irradiance_of_point[point]
+        shading = aligned / irradiance.clamp(min=1e-30)[:, None]
+        log_shading = torch.log(shading.clamp(min=0) + floor[obj][:, None])
+        mixed = points.obs_mixed[mine]
+        row, col, h, w = _crop(points, c, mine, margin)
+        values = torch.zeros(3, h, w, dtype=torch.float64, device=device)
+        values[:, row, col] = log_shading.T
+        var = torch.zeros(h, w, dtype=torch.float64, device=device)
+        var[row, col] = noise / (1.0 + tap_total[mine].double())
+        mask = torch.zeros(h, w, dtype=torch.bool, device=device)
+        mask[row, col] = ~mixed
+        object_image = torch.full((h, w), -1, dtype=torch.int64, device=device)
+        object_image[row, col] = obj
         mean, weight = nonlocal_means(
-            values, var, mask, objects, config.patch, config.search, config.similarity
+            values, var, mask, object_image, config.patch, config.search, config.similarity
         )
-        filtered = mine[(weight[row, col] > 0) & ~mixed[mine]]
-        at = weight[row, col] > 0
-        level = torch.exp(mean[:, row[at], col[at]].T) - floor[obj[mine[at]]][:, None]
-        estimate = irradiance[mine[at]][:, None] * level.clamp(min=0)
-        estimate = estimate[~mixed[mine[at]]]
+        # A mixed observation keeps its aligned estimate: the blend of its surfaces' values
+        # (:mod:`.mixed_reconstruction`) reads another texel from every other camera's
+        # nearest pixel, and on the textured fixture the aligned estimate was the better.
+        filtered = (weight[row, col] > 0) & ~mixed
+        level = torch.exp(mean[:, row[filtered], col[filtered]].T) - floor[obj[filtered]][:, None]
+        estimate = irradiance[filtered][:, None] * level.clamp(min=0)
         # Per object in this camera and per channel (a noisier channel's log average is lower:
         # one factor for all three shifted the colour), the observed mean is kept: the log
         # average and the robust taps both lose fireflies' energy, the observations do not.
         o = obj[filtered]
-        sums = torch.zeros(len(floor), 3, dtype=torch.float64, device=obj.device)
-        want = sums.index_add(0, o, points.obs_radiance[targets[filtered]].double())
+        sums = torch.zeros(objects, 3, dtype=torch.float64, device=device)
+        want = sums.index_add(0, o, points.obs_radiance[mine[filtered]].double())
         got = sums.index_add(0, o, estimate)
         scale = torch.where(got > 0, want / got.clamp(min=1e-300), 1.0)
-        result[filtered] = estimate * scale[o]
-    out[targets] = result.clamp(min=0).float()
+        aligned[filtered] = estimate * scale[o]
+        out[mine] = aligned.clamp(min=0).float()
+
+
+def _shading_floor(points, observations, irradiance_of_point) -> torch.Tensor:
+    """``(objects,) float64`` a soft floor under each object's log shading, 1 % of its mean
+    (of the multi-view fit over the direct irradiance, on ``observations``): it keeps the log
+    differences of near-black channels from reading as texture."""
+    obj = points.object_id[points.obs_point[observations]].long()
+    objects = len(points.object_names)
+    floor = torch.zeros(objects, dtype=torch.float64, device=points.device)
+    for start in range(0, len(observations), _CHUNK):
+        span = slice(start, start + _CHUNK)
+        chosen = observations[span]
+        irradiance = irradiance_of_point[points.obs_point[chosen]].clamp(min=1e-30)
+        floor.index_add_(0, obj[span], luminance(points.obs_denoised[chosen].double()) / irradiance)
+    return 1e-2 * floor / torch.bincount(obj, minlength=objects).clamp(min=1)
+
+
+#: Observations handled at once where a whole-capture sum builds temporaries.
+_CHUNK = 1 << 20
 
 
 class ViewDetail:

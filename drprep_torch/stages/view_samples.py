@@ -19,11 +19,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from ..colour import luminance
+from ..colour import LUMINANCE_WEIGHTS, luminance
 from ..points import DRPoints
-from .neighbourhoods import NeighbourTables, footprints
+from . import view_sample_kernels
+from .neighbourhoods import MAX_FOOTPRINT_STRETCH, NeighbourTables, footprints
 
 #: Pairs (observation, other view) handled at once: bounds the (pairs, 4) temporaries.
 _CHUNK_PAIRS = 1 << 18
@@ -235,3 +237,64 @@ def aligned_estimate(
     own_y = luminance(own).clamp(min=1e-30)[taps.owner]
     spread = relative_var[taps.owner] * (own_y**2 + tap_y**2) * robust_scale**2
     return combine(weight * torch.exp(-0.5 * (tap_y - own_y) ** 2 / spread))
+
+
+def multi_view_estimate(
+    points: DRPoints,
+    tables: NeighbourTables,
+    observations: torch.Tensor,
+    relative_var: torch.Tensor,
+    max_views: int = 4,
+    footprint_ratio: float = 1.5,
+    robust_scale: float = 2.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`aligned_estimate` of ``observations: (k,) int64`` over their
+    :func:`other_view_taps`, without listing the taps on the CPU (compiled, memory ``O(k)``).
+
+    Returns:
+        ``(k, 3) float64`` the estimate and ``(k,) float64`` the taps' total weight.
+    """
+    if points.device.type != "cpu":
+        return multi_view_estimate_torch(
+            points, tables, observations, relative_var, max_views, footprint_ratio, robust_scale
+        )
+
+    def array(t: torch.Tensor, dtype=None) -> np.ndarray:
+        return np.ascontiguousarray(t.numpy(), dtype=dtype)
+
+    estimate, total = view_sample_kernels.multi_view_estimate_kernel(
+        array(observations, np.int64),
+        array(relative_var, np.float64),
+        array(tables.offsets),
+        array(tables.visit),
+        array(tables.obs_camera),
+        array(points.obs_pixel),
+        array(tables.obs_point),
+        array(tables.obs_usable),
+        array(tables.obs_map),
+        array(tables.cam_offset),
+        array(tables.cam_width),
+        array(tables.cam_height),
+        array(tables.object_id),
+        array(points.position),
+        array(points.normal),
+        array(points.camera_to_world),
+        array(points.intrinsics),
+        array(points.obs_radiance),
+        np.array(LUMINANCE_WEIGHTS, np.float64),
+        int(max_views),
+        float(footprint_ratio),
+        float(robust_scale),
+        TAP_WEIGHT,
+        MAX_FOOTPRINT_STRETCH,
+    )
+    return torch.from_numpy(estimate), torch.from_numpy(total)
+
+
+def multi_view_estimate_torch(
+    points, tables, observations, relative_var, max_views=4, footprint_ratio=1.5, robust_scale=2.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`multi_view_estimate` as :func:`other_view_taps` then :func:`aligned_estimate`
+    (any device)."""
+    taps = other_view_taps(points, tables, observations, max_views, footprint_ratio)
+    return aligned_estimate(points, observations, taps, relative_var, robust_scale)

@@ -1,0 +1,195 @@
+"""Compiled loops (numba) of :mod:`drprep_torch.stages.image_filters`: the same filters on a
+CPU image, each parallel over bands of rows, no two threads writing one pixel, so the result
+does not depend on the number of threads.
+
+The torch forms in :mod:`.image_filters` build a full-image temporary per search offset
+(non-local means) or per moment (the local plane); these keep a band's worth and pass over
+memory once per offset, about ten times faster on two cores at 800^2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_NUMBA = {"nogil": True, "cache": True, "fastmath": False}
+
+#: Rows a thread filters at once: a band reads ``patch // 2`` rows above and below it.
+_BAND = 16
+
+#: The floor of :func:`.image_filters.nonlocal_means_torch` on the noise two pixels are
+#: expected to differ by (a noise-free pair would divide by zero).
+_VARIANCE_FLOOR = 1e-12
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def nonlocal_means_kernel(values, variance, mask, objects, patch, search, similarity):
+    """:func:`.image_filters.nonlocal_means_torch` on ``values: (C, H, W) float64``,
+    ``variance: (H, W) float64``, ``mask: (H, W) bool``, ``objects: (H, W) int64``.
+
+    A pair's weight is symmetric (the patch distance, the noise expected and the masks are),
+    so each pair is weighed once, from the pixel above it (or left of it on its row), and
+    credited to both. A band then also writes up to ``search // 2`` rows below it: the even
+    bands run in parallel, then the odd ones, so no two threads write one row.
+
+    Returns ``total: (C, H, W) float64`` (the weighted sum, not yet divided) and
+    ``weights: (H, W) float64``.
+    """
+    channels, height, width = values.shape
+    half, pad = patch // 2, search // 2
+    inverse_h2 = 1.0 / (similarity * similarity)
+    total = np.zeros((channels, height, width), np.float64)
+    weights = np.zeros((height, width), np.float64)
+    for y in range(height):  # the pixel itself: distance 0, weight 1
+        for x in range(width):
+            if mask[y, x]:
+                weights[y, x] = 1.0
+                for c in range(channels):
+                    total[c, y, x] = values[c, y, x]
+    band_rows = max(_BAND, pad)
+    bands = (height + band_rows - 1) // band_rows
+    for parity in range(2):
+        for pair in numba.prange((bands - parity + 1) // 2):
+            top = (2 * pair + parity) * band_rows
+            bottom = min(top + band_rows, height)
+            _nonlocal_means_band(
+                values, variance, mask, objects, half, pad, inverse_h2, top, bottom, total,
+                weights,
+            )  # fmt: skip
+    return total, weights
+
+
+@numba.njit(**_NUMBA)
+def _nonlocal_means_band(
+    values, variance, mask, objects, half, pad, inverse_h2, top, bottom, total, weights
+):
+    """The pairs of :func:`nonlocal_means_kernel` whose first pixel lies in rows
+    ``top:bottom``, each offset ``(dy, dx)`` of the search window's lower half."""
+    channels, height, width = values.shape
+    rows = bottom - top + 2 * half
+    squared = np.zeros((rows, width), np.float64)  # per offset, rows top - half ...
+    both = np.zeros((rows, width), np.float64)
+    row_squared = np.zeros((rows, width), np.float64)  # summed across the patch's columns
+    row_both = np.zeros((rows, width), np.float64)
+    for dy in range(0, pad + 1):
+        for dx in range(-pad, pad + 1):
+            if dy == 0 and dx <= 0:
+                continue
+            x_start, x_stop = max(-dx, 0), min(width - dx, width)
+            for i in range(rows):
+                y = top - half + i
+                squared[i, :] = 0.0
+                both[i, :] = 0.0
+                yy = y + dy
+                if y < 0 or y >= height or yy >= height:
+                    row_squared[i, :] = 0.0
+                    row_both[i, :] = 0.0
+                    continue
+                for x in range(x_start, x_stop):
+                    xx = x + dx
+                    if mask[y, x] and mask[yy, xx] and objects[yy, xx] == objects[y, x]:
+                        s = 0.0
+                        for c in range(channels):
+                            d = values[c, y, x] - values[c, yy, xx]
+                            s += d * d
+                        squared[i, x] = s / channels
+                        both[i, x] = 1.0
+                # The patch's columns as a running sum.
+                s, b = 0.0, 0.0
+                for x in range(min(half, width)):
+                    s += squared[i, x]
+                    b += both[i, x]
+                for x in range(width):
+                    if x + half < width:
+                        s += squared[i, x + half]
+                        b += both[i, x + half]
+                    if x - half - 1 >= 0:
+                        s -= squared[i, x - half - 1]
+                        b -= both[i, x - half - 1]
+                    row_squared[i, x] = s
+                    row_both[i, x] = b
+            for y in range(top, bottom):
+                centre = y - top + half
+                yy = y + dy
+                for x in range(width):
+                    if both[centre, x] == 0.0:
+                        continue
+                    s, b = 0.0, 0.0
+                    for i in range(centre - half, centre + half + 1):
+                        s += row_squared[i, x]
+                        b += row_both[i, x]
+                    xx = x + dx
+                    expected = max(variance[y, x] + variance[yy, xx], _VARIANCE_FLOOR)
+                    excess = s / b - expected
+                    w = math.exp(-excess * inverse_h2 / expected) if excess > 0.0 else 1.0
+                    for c in range(channels):
+                        total[c, y, x] += w * values[c, yy, xx]
+                        total[c, yy, xx] += w * values[c, y, x]
+                    weights[y, x] += w
+                    weights[yy, xx] += w
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def local_linear_fit_kernel(values, mask, window, ridge):
+    """:func:`.image_filters.local_linear_fit_torch` on ``values: (C, H, W) float64`` and
+    ``mask: (H, W) float64``; returns the fitted ``(C, H, W)`` and the counts ``(H, W)``.
+
+    The window's moments are separable (a row pass with powers of dx, then a column pass
+    with powers of dy), and only the plane's value at the pixel is needed: Cramer's rule on
+    the 3x3 normal equations gives it without the slopes.
+    """
+    channels, height, width = values.shape
+    half = window // 2
+    # Row pass: sum of m dx^a (a = 0, 1, 2) and of m v dx^a (a = 0, 1) per channel.
+    rows = np.zeros((3 + 2 * channels, height, width), np.float64)
+    for y in numba.prange(height):
+        for x in range(width):
+            for k in range(max(x - half, 0), min(x + half + 1, width)):
+                m = mask[y, k]
+                if m == 0.0:
+                    continue
+                d = float(k - x)
+                rows[0, y, x] += m
+                rows[1, y, x] += m * d
+                rows[2, y, x] += m * d * d
+                for c in range(channels):
+                    v = m * values[c, y, k]
+                    rows[3 + 2 * c, y, x] += v
+                    rows[4 + 2 * c, y, x] += v * d
+    fitted = np.zeros((channels, height, width), np.float64)
+    count = np.zeros((height, width), np.float64)
+    for y in numba.prange(height):
+        rhs = np.zeros(channels * 3, np.float64)
+        for x in range(width):
+            n = sx = sy = sxx = syy = sxy = 0.0
+            rhs[:] = 0.0
+            for k in range(max(y - half, 0), min(y + half + 1, height)):
+                d = float(k - y)
+                n += rows[0, k, x]
+                sx += rows[1, k, x]
+                sy += d * rows[0, k, x]
+                sxx += rows[2, k, x]
+                syy += d * d * rows[0, k, x]
+                sxy += d * rows[1, k, x]
+                for c in range(channels):
+                    rhs[3 * c] += rows[3 + 2 * c, k, x]
+                    rhs[3 * c + 1] += rows[4 + 2 * c, k, x]
+                    rhs[3 * c + 2] += d * rows[3 + 2 * c, k, x]
+            count[y, x] = n
+            g00 = n + 1e-9
+            g11 = sxx + ridge * n + 1e-9
+            g22 = syy + ridge * n + 1e-9
+            # Cofactors of the first column of the symmetric gram [[g00, sx, sy], [sx, g11,
+            # sxy], [sy, sxy, g22]]: x0 = (c0 b0 + c1 b1 + c2 b2) / det.
+            c0 = g11 * g22 - sxy * sxy
+            c1 = sxy * sy - sx * g22
+            c2 = sx * sxy - g11 * sy
+            det = g00 * c0 + sx * c1 + sy * c2
+            if det == 0.0:
+                continue
+            for c in range(channels):
+                b0, b1, b2 = rhs[3 * c], rhs[3 * c + 1], rhs[3 * c + 2]
+                fitted[c, y, x] = (c0 * b0 + c1 * b1 + c2 * b2) / det
+    return fitted, count
