@@ -14,8 +14,10 @@ from drprep_torch.imageio import read_exr
 from drprep_torch.region_stats import region_statistics
 from drprep_torch.stages.denoising import denoised_images
 from drprep_torch.stages.mixed_reconstruction import own_view_objects
+from drprep_torch.stages.neighbourhoods import NeighbourTables
 from drprep_torch.stages.surface_kinds import PLAIN, TEXTURED, VIEW_DEPENDENT, surface_kinds
 from drprep_torch.stages.view_detail import ViewDetailConfig, view_detail
+from drprep_torch.stages.view_samples import own_view_neighbours
 
 from .conftest import ROOT
 
@@ -81,6 +83,35 @@ def test_bright_texels_and_fireflies_on_diffuse_textures_are_not_highlights(text
     for points in (textured_points, tile_points):
         flagged = int((points.obs_highlight > 0).sum())
         assert flagged / points.num_observations <= 2e-4, flagged
+
+
+def test_where_only_its_camera_sees_a_flag_its_surroundings_fit_judges_it(cornell_points):
+    """Two flags on spots no other camera sees, so no other view can judge their patch: a lone
+    bright pixel, whose surroundings are what the multi-view fit says, is a firefly; a pixel
+    whose surroundings are lit too is a highlight. The firefly's point has no other
+    observation, so it takes its surroundings' fit."""
+    points = cornell_points
+    tables = NeighbourTables.of(points)
+    lone = (points.obs_count[points.obs_point] == 1) & ~points.obs_mixed
+    candidates = torch.nonzero(lone).squeeze(1)
+    owner, neighbour = own_view_neighbours(tables, candidates, tables.obs_usable)
+    lone_ring = torch.bincount(owner[lone[neighbour]], minlength=len(candidates)) == 8
+    ringed = candidates[lone_ring]
+    assert len(ringed) > 100
+    firefly, patch = int(ringed[0]), int(ringed[len(ringed) // 2])
+    radiance = points.obs_radiance.clone()
+    radiance[firefly] *= 6.0
+    around_patch = neighbour[owner == int(torch.nonzero(candidates == patch))]
+    radiance[patch] *= 3.0
+    radiance[around_patch] *= 2.0
+    highlight = torch.zeros_like(points.obs_highlight)
+    highlight[[firefly, patch]] = 1
+    flagged = points.replace(obs_radiance=radiance, obs_highlight=highlight)
+    out = view_detail(flagged)
+    assert out.obs_highlight[firefly] == 0 and out.obs_highlight[patch] == 1
+    ring = neighbour[owner == int(torch.nonzero(candidates == firefly))]
+    expected = points.obs_denoised[ring].double().mean(0)
+    torch.testing.assert_close(out.obs_denoised[firefly].double(), expected, rtol=1e-5, atol=0)
 
 
 def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):

@@ -149,17 +149,25 @@ TEXEL_HIGHLIGHT_RATIO = 1.5
 
 
 #: A highlight lights a patch of its own view: the pixels around it must be this many times
-#: brighter than the other views see those same spots, or the flag is a firefly's.
+#: brighter than the other views see those same spots (or, where fewer than 4 of them are
+#: seen by another view, than the multi-view fit there), or the flag is a firefly's.
 ALIGNED_PATCH_RATIO = 1.25
+
+#: Surrounding pixels a patch test needs, of the 8.
+_SURROUNDINGS_NEEDED = 4
 
 
 def _texel_highlights_cleared(points, tables, donors, on_textured, config) -> DRPoints:
     """``points`` with highlight flags cleared that the other views' taps contradict: on a
     textured object where they see the observation's spot as bright
     (:data:`TEXEL_HIGHLIGHT_RATIO`), on any object where they see its 8 surrounding spots as
-    bright as its own camera does (:data:`ALIGNED_PATCH_RATIO`). A cleared observation kept
-    its observed radiance as a highlight; it gets its point's fit (``donors``, where the
-    point has another observation), which the later filters start from."""
+    bright as its own camera does (:data:`ALIGNED_PATCH_RATIO`). Where the other views see
+    too few of those spots, the multi-view fit at them stands in: a spot only one camera
+    sees has no other witness, and a firefly there is as alone in its patch as elsewhere
+    (the glossy fixture's real highlights are all judged by other views). A cleared
+    observation kept its observed radiance as a highlight; it gets its point's fit
+    (``donors``; where the point has no other observation, the mean fit of its surroundings),
+    which the later filters start from."""
     flagged = torch.nonzero(points.obs_highlight > 0).squeeze(1)
     if len(flagged) == 0:
         return points
@@ -169,19 +177,29 @@ def _texel_highlights_cleared(points, tables, donors, on_textured, config) -> DR
     own = y[flagged].double()
     texel = on_textured[flagged] & (weight >= 0.5) & (own < TEXEL_HIGHLIGHT_RATIO * others)
     around, around_seen = _surroundings_seen(points, tables, flagged, y, config)
-    firefly = (around_seen >= 4) & (around[:, 0] < ALIGNED_PATCH_RATIO * around[:, 1])
+    judged = around_seen >= _SURROUNDINGS_NEEDED
+    unjudged = torch.nonzero(~judged).squeeze(1)
+    if len(unjudged):
+        fitted, fitted_count, _ = _surroundings_fitted(points, tables, donors, flagged[unjudged], y)
+        around[unjudged], around_seen[unjudged] = fitted, fitted_count
+    seen = around_seen >= _SURROUNDINGS_NEEDED
+    firefly = seen & (around[:, 0] < ALIGNED_PATCH_RATIO * around[:, 1])
     texel |= firefly
     if not texel.any():
         return points
     cleared = flagged[texel]
     highlight = points.obs_highlight.clone()
     highlight[cleared] = 0
-    denoised = points.obs_denoised
-    if donors is not None:
-        donor = donors[points.obs_point[cleared]]
-        lent = donor >= 0
-        denoised = denoised.clone()
-        denoised[cleared[lent]] = denoised[donor[lent]]
+    denoised = points.obs_denoised.clone()
+    donor = donors[points.obs_point[cleared]]
+    lent = donor >= 0
+    denoised[cleared[lent]] = points.obs_denoised[donor[lent]]
+    # A point seen only as this highlight has no fit of its own: its surroundings' stands in.
+    alone = cleared[~lent]
+    if len(alone):
+        _, count, rgb = _surroundings_fitted(points, tables, donors, alone, y)
+        some = count > 0
+        denoised[alone[some]] = (rgb[some] / count[some, None]).float()
     return points.replace(obs_highlight=highlight, obs_denoised=denoised)
 
 
@@ -202,6 +220,22 @@ def _surroundings_seen(points, tables, observations, y, config):
         sums.index_add_(0, start + owner[seen], pair[seen])
         count.index_add_(0, start + owner[seen], torch.ones_like(owner[seen]))
     return sums, count
+
+
+def _surroundings_fitted(points, tables, donors, observations, y):
+    """As :func:`_surroundings_seen`, with the multi-view fit at the surrounding pixels (the
+    point's, lent by ``donors`` where a pixel is a highlight itself) in place of the other
+    views' taps: ``(k, 2) float64`` and ``(k,)`` pixels counted; and the fit's RGB summed
+    over the same pixels, ``(k, 3) float64``."""
+    owner, neighbour = own_view_neighbours(tables, observations, tables.obs_usable)
+    fit, has = fit_at(points, donors, neighbour)
+    owner, neighbour, fit = owner[has], neighbour[has], fit[has].double()
+    pair = torch.stack([y[neighbour].double(), luminance(fit)], 1)
+    sums = torch.zeros(len(observations), 2, dtype=torch.float64, device=y.device)
+    rgb = torch.zeros(len(observations), 3, dtype=torch.float64, device=y.device)
+    sums.index_add_(0, owner, pair)
+    rgb.index_add_(0, owner, fit)
+    return sums, torch.bincount(owner, minlength=len(observations)), rgb
 
 
 #: Observations whose surroundings are judged at once (each asks for up to 128 taps).
