@@ -3,8 +3,9 @@ CPU image, each parallel over bands of rows, no two threads writing one pixel, s
 does not depend on the number of threads.
 
 The torch forms in :mod:`.image_filters` build a full-image temporary per search offset
-(non-local means) or per moment (the local plane); these keep a band's worth and pass over
-memory once per offset, about ten times faster on two cores at 800^2.
+(non-local means) or per moment (the local plane). Here non-local means keeps a band's worth
+per offset and weighs each pair once (4-6x faster than the torch form on two cores at
+800^2), and the plane sums its window separably (about 10x).
 """
 
 from __future__ import annotations
