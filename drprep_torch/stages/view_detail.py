@@ -177,8 +177,7 @@ def _texel_highlights_cleared(points, tables, donors, on_textured, config) -> DR
     own = y[flagged].double()
     texel = on_textured[flagged] & (weight >= 0.5) & (own < TEXEL_HIGHLIGHT_RATIO * others)
     around, around_seen = _surroundings_seen(points, tables, flagged, y, config)
-    judged = around_seen >= _SURROUNDINGS_NEEDED
-    unjudged = torch.nonzero(~judged).squeeze(1)
+    unjudged = torch.nonzero(around_seen < _SURROUNDINGS_NEEDED).squeeze(1)
     if len(unjudged):
         fitted, fitted_count, _ = _surroundings_fitted(points, tables, donors, flagged[unjudged], y)
         around[unjudged], around_seen[unjudged] = fitted, fitted_count
