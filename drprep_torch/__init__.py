@@ -40,6 +40,7 @@ _EXPORTS = {
     "MitsubaRays": ".training.mitsuba_rays",
     "MitsubaRenderer": ".training.mitsuba_render",
     "MixedPixelConfig": ".stages.mixed_pixels",
+    "MixedReconstructionConfig": ".stages.mixed_reconstruction",
     "NeighbourhoodConfig": ".stages.neighbourhoods",
     "NoiseConfig": ".stages.noise",
     "PointLight": ".scene",
@@ -57,6 +58,7 @@ _EXPORTS = {
     "Select": ".stages.selection",
     "select": ".stages.selection",
     "SelectionConfig": ".stages.selection",
+    "TracingConfig": ".tracing.config",
     "TriangleMesh": ".scene",
     "view_detail": ".stages.view_detail",
     "ViewDetail": ".stages.view_detail",
@@ -82,6 +84,7 @@ __all__ = [
     "MitsubaRays",
     "MitsubaRenderer",
     "MixedPixelConfig",
+    "MixedReconstructionConfig",
     "NeighbourhoodConfig",
     "NoiseConfig",
     "PointLight",
@@ -95,6 +98,7 @@ __all__ = [
     "SceneObject",
     "Select",
     "SelectionConfig",
+    "TracingConfig",
     "TriangleMesh",
     "ViewDetail",
     "ViewDetailConfig",
@@ -140,12 +144,12 @@ if TYPE_CHECKING:  # what static analysis and IDEs read
     from .stages.denoising import Denoise, DenoiseConfig, denoise, denoised_images
     from .stages.formation import FormationConfig, FormPoints, form_points
     from .stages.mixed_pixels import DetectMixedPixels, MixedPixelConfig, detect_mixed
-    from .stages.mixed_reconstruction import ReconstructMixed
+    from .stages.mixed_reconstruction import MixedReconstructionConfig, ReconstructMixed
     from .stages.neighbourhoods import NeighbourhoodConfig
     from .stages.noise import DetectNoise, NoiseConfig, detect_noise
     from .stages.selection import Select, SelectionConfig, select
     from .stages.view_detail import ViewDetail, ViewDetailConfig, view_detail
-    from .tracing.config import LightSamplingConfig
+    from .tracing.config import LightSamplingConfig, TracingConfig
     from .tracing.raytracing import RayTracer
     from .training.dataset import DRPointDataset, SampleWeights
     from .training.mitsuba_rays import MitsubaRays

@@ -37,6 +37,27 @@ MAX_COORDINATE = 1e18
 MIN_PIXEL_ANGLE = 2.0**-20
 
 
+#: Sub-pixel rays per pixel where a pixel is split (mixed pixels, shadow edges).
+SUBPIXEL_SAMPLES = 16
+
+
+def subpixel_pattern(samples: int = SUBPIXEL_SAMPLES) -> np.ndarray:
+    """``(samples, 2)`` offsets in ``[0, 1)^2`` of a pixel: the Hammersley set.
+
+    Every row and every column of ``samples`` strata holds one sample. A square grid would put
+    only ``sqrt(samples)`` distinct positions across an axis-aligned edge, and every pixel along
+    such an edge would then round its coverage the same way (a bias, not noise).
+    """
+    i = np.arange(samples, dtype=np.uint64)
+    bits = np.zeros(samples, dtype=np.float64)
+    scale, rest = 0.5, i.copy()
+    while rest.any():
+        bits += scale * (rest & 1)
+        rest >>= np.uint64(1)
+        scale *= 0.5
+    return np.stack([(i + 0.5) / samples, bits + 0.5 / samples], axis=1)
+
+
 @dataclass(frozen=True)
 class Camera:
     """A pinhole camera with square-pixel-free intrinsics, in the OpenCV convention.

@@ -29,10 +29,10 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .errors import InputError, shown
-from .tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig
+from .tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig, TracingConfig
 
 if TYPE_CHECKING:
     from .pipeline import PreprocessConfig
@@ -55,10 +55,13 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         cos_min=args.cos_min,
         seed=args.seed,
     )
-    formation = FormationConfig(lighting=lighting, chunk_rays=args.chunk_rays, threads=args.threads)
+    tracing = TracingConfig(chunk_rays=args.chunk_rays, threads=args.threads)
     selection = None if args.fraction is None else SelectionConfig(fraction=args.fraction)
     return PreprocessConfig(
-        formation=formation, multi_view=not args.no_denoise, selection=selection
+        tracing=tracing,
+        formation=FormationConfig(lighting=lighting),
+        multi_view=not args.no_denoise,
+        selection=selection,
     )
 
 
@@ -81,7 +84,7 @@ def _read_report(folder: Path) -> dict:
 # -- options ---------------------------------------------------------------------------------
 
 
-def _checked(kind: Callable, rule: Callable[[float], bool], what: str) -> Callable[[str], object]:
+def _checked(kind: Callable, rule: Callable[[Any], bool], what: str) -> Callable[[str], object]:
     """An argparse ``type``: ``kind(text)``, refused unless ``rule`` holds."""
 
     def parse(text: str):
@@ -321,7 +324,7 @@ def environment_fault(exc: OSError, out: Path | None = None) -> str:
     where = " and ".join(str(f) for f in (exc.filename, exc.filename2) if f)
     where = where or (f"writing {out}" if out is not None else "")
     reason = exc.strerror or str(exc) or type(exc).__name__
-    remedy = _REMEDY.get(exc.errno, "fix that and run again")
+    remedy = _REMEDY.get(exc.errno or 0, "fix that and run again")
     return (
         f"{where + ': ' if where else ''}{reason}: {remedy} (no output was written; a "
         "previous output is kept as it was)"

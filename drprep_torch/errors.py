@@ -86,7 +86,7 @@ def usable_device(device: object, name: str):
     import torch
 
     try:
-        out = torch.device(device)
+        out = torch.device(device)  # type: ignore[call-overload]  # checked here, any object
     except (RuntimeError, TypeError) as exc:
         raise ValueError(f"{name} must be a torch device, got {shown(device)}") from exc
     if out.type == "cuda" and not torch.cuda.is_available():

@@ -1,16 +1,19 @@
 """``preprocess``: the stages in order, from a Scene to DRPoints.
 
 Each stage is a callable transform (a config dataclass plus ``__call__``), in the spirit of
-torchvision's transforms; this module only chains them: point formation (the paper's steps
-1-2), then, unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection
-(steps 3-4), multi-view denoising (step 5), per-view detail on textured and view-dependent
-objects and the blend of surfaces in mixed pixels, and, when
-a selection is configured, the top p% of each object's points (step 6).
+torchvision's transforms, built as ``Stage(config, scene=..., tables=..., tracing=...)`` with
+only what it reads; this module only chains them: point formation (the paper's steps 1-2),
+then, unless ``multi_view`` is off, mixed-pixel flags, noise and highlight detection (steps
+3-4), the multi-view line fit of radiance against direct irradiance (step 5, the paper's
+average made a line), per-view detail on textured and view-dependent objects and the blend of
+surfaces in mixed pixels, and, when a selection is configured, the top p% of each object's
+points (step 6).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from .errors import InputError
@@ -22,11 +25,12 @@ from .stages.denoising import Denoise, DenoiseConfig
 from .stages.formation import FormationConfig, FormPoints
 from .stages.kernel_cache import uncompiled_kernels
 from .stages.mixed_pixels import DetectMixedPixels, MixedPixelConfig
-from .stages.mixed_reconstruction import ReconstructMixed
+from .stages.mixed_reconstruction import MixedReconstructionConfig, ReconstructMixed
 from .stages.neighbourhoods import SharedTables
 from .stages.noise import DetectNoise, NoiseConfig
 from .stages.selection import Select, SelectionConfig
 from .stages.view_detail import ViewDetail, ViewDetailConfig
+from .tracing.config import TracingConfig
 
 
 @dataclass(frozen=True)
@@ -34,23 +38,30 @@ class PreprocessConfig:
     """Configuration of every stage, each with the paper's defaults.
 
     Attributes:
-        formation: point formation (light samples, cosine cut-off, chunking, seed).
+        tracing: rays per Embree call and threads, for every stage that traces.
+        formation: point formation (light samples, cosine cut-off, seed).
         mixed: which pixels blend two surfaces; the later stages read the flags it sets.
         noise: noise and highlight thresholds.
-        denoise: weights of the multi-view average.
+        denoise: weights of the multi-view line fit.
         view_detail: when an object counts as textured or view-dependent, and the per-view
             filters that then give each observation its own value.
+        mixed_reconstruction: how a mixed pixel's surfaces are found and valued (with
+            ``mixed``'s test and crease angle).
         multi_view: run mixed-pixel, noise and highlight detection and denoising after
             point formation; off, ``obs_denoised`` is a copy of ``obs_radiance``.
         selection: select the top ``fraction`` of each object's points last; ``None`` leaves
             every point selected.
     """
 
+    tracing: TracingConfig = field(default_factory=TracingConfig)
     formation: FormationConfig = field(default_factory=FormationConfig)
     mixed: MixedPixelConfig = field(default_factory=MixedPixelConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
     view_detail: ViewDetailConfig = field(default_factory=ViewDetailConfig)
+    mixed_reconstruction: MixedReconstructionConfig = field(
+        default_factory=MixedReconstructionConfig
+    )
     multi_view: bool = True
     selection: SelectionConfig | None = None
 
@@ -84,7 +95,7 @@ def preprocess(
         progress: show progress bars (``None``: only on a terminal).
 
     Returns:
-        The scene's DRPoints; ``info["seconds"]`` holds every stage's wall time.
+        The scene's DRPoints; ``info.seconds`` holds every stage's wall time.
 
     Raises:
         InputError: no direct-lit point was formed (the message says what to check).
@@ -98,20 +109,27 @@ def preprocess(
             "an install (about a minute on two cores), later runs load them from its cache",
             progress,
         )
-    points = FormPoints(config.formation, progress=progress)(scene)
+    tracing = config.tracing
+    points = FormPoints(config.formation, tracing, progress=progress)(scene)
     release_free_memory()
     if points.num_points == 0:
         raise InputError(scene.path, "", _why_no_point(points))
-    seconds = dict(points.info.get("seconds", {}))
-    stages = {}
+    seconds = dict(points.info.seconds)
+    stages: dict[str, Callable[[DRPoints], DRPoints]] = {}
     if config.multi_view:
         shared = SharedTables()  # the stages after mixed-pixel detection read the same tables
         stages.update(
             mixed=DetectMixedPixels(config.mixed),
-            noise=DetectNoise(scene.lights, config.noise, shared),
-            denoise=Denoise(config.denoise, shared, scene),
-            view_detail=ViewDetail(config.view_detail, shared),
-            mixed_reconstruction=ReconstructMixed(scene, mixed_config=config.mixed, tables=shared),
+            noise=DetectNoise(config.noise, scene=scene, tables=shared),
+            denoise=Denoise(config.denoise, scene=scene, tables=shared, tracing=tracing),
+            view_detail=ViewDetail(config.view_detail, tables=shared),
+            mixed_reconstruction=ReconstructMixed(
+                config.mixed_reconstruction,
+                scene=scene,
+                tables=shared,
+                tracing=tracing,
+                mixed=config.mixed,
+            ),
         )
     if config.selection is not None:
         stages["selection"] = Select(config.selection)
@@ -124,4 +142,4 @@ def preprocess(
         release_free_memory()
         bar.update()
     bar.close()
-    return points.replace(info={**points.info, "seconds": seconds})
+    return points.replace(info=points.info.replace(seconds=seconds))

@@ -11,11 +11,13 @@ import dataclasses
 import functools
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from .errors import usable_device
 from .points_file import load_points, save_points
+from .points_info import PointsInfo
 
 #: obs_highlight codes.
 HIGHLIGHT_NONE, HIGHLIGHT_PHONG, HIGHLIGHT_MIRROR = 0, 1, 2
@@ -48,7 +50,8 @@ class CameraView:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return tuple(self.object_id.shape)
+        height, width = self.object_id.shape
+        return int(height), int(width)
 
     @property
     def direct(self) -> torch.Tensor:
@@ -62,9 +65,6 @@ class CameraView:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-#: ``info`` entries that describe how a run went rather than what it made (wall times, Embree
-#: time, threads and batch size): kept in memory and in the report, not in the points file.
-RUN_INFO = ("seconds", "embree_seconds", "execution")
 _POINT_FIELDS = (
     "position",
     "normal",
@@ -118,8 +118,9 @@ class DRPoints:
         object_names, camera_names, light_names: names in index order.
         scene_hash: :attr:`Scene.content_hash` of the scene the points were made from.
         geometry_hash: its :attr:`Scene.geometry_hash` (the scene without its images).
-        info: stage timings, ray counts and configuration, and where the scene file says so
-            (a Mitsuba scene) ``materials``: per object, its BSDF's type and parameters.
+        info: how the points were made (:class:`~drprep_torch.points_info.PointsInfo`):
+            stage timings, ray counts and configuration, the surface kinds, the selection,
+            and where the scene file says so (a Mitsuba scene) per object its material.
     """
 
     position: torch.Tensor
@@ -147,7 +148,7 @@ class DRPoints:
     light_names: list[str]
     scene_hash: str
     geometry_hash: str = ""
-    info: dict = field(default_factory=dict)
+    info: PointsInfo = field(default_factory=PointsInfo)
 
     @property
     def num_points(self) -> int:
@@ -222,6 +223,11 @@ class DRPoints:
         width = int(self.image_sizes[camera, 0])
         return index, pixel // width, pixel % width
 
+    def flag_masks(self, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(H, W) bool`` masks of one camera: the pixels whose observation is noisy, and
+        those whose observation is a highlight (either code)."""
+        return self.paint(camera, self.obs_noisy), self.paint(camera, self.obs_highlight) > 0
+
     def paint(
         self, camera: int, values: torch.Tensor, image: torch.Tensor | None = None
     ) -> torch.Tensor:
@@ -256,7 +262,7 @@ class DRPoints:
             "view_bytes_per_pixel": view_bytes / max(pixels, 1),
         }
 
-    def replace(self, **changes: object) -> DRPoints:
+    def replace(self, **changes: Any) -> DRPoints:
         """A shallow copy with some fields replaced (stages return new DRPoints this way)."""
         return dataclasses.replace(self, **changes)
 
@@ -294,7 +300,7 @@ class DRPoints:
 
         The file records the format version, the scene's content hash and a checksum, so
         :meth:`load` detects a stale, foreign or damaged file. ``info`` is saved without its
-        :data:`RUN_INFO` (timings, threads), so the same inputs give the same bytes.
+        run entries (timings, threads), so the same inputs give the same bytes.
         """
         tensors = {name: getattr(self, name) for name in _POINT_FIELDS + _OBS_FIELDS}
         tensors.update(
@@ -309,7 +315,7 @@ class DRPoints:
             "object_names": list(self.object_names),
             "camera_names": list(self.camera_names),
             "light_names": list(self.light_names),
-            "info": {k: v for k, v in self.info.items() if k not in RUN_INFO},
+            "info": self.info.to_json(run=False),
         }
         buffers = [v.state() for v in self.views] if views else []
         return save_points(Path(path), tensors, buffers, meta)
@@ -336,4 +342,5 @@ class DRPoints:
         tensors, views, meta = load_points(
             Path(path), scene_hash, usable_device(map_location, "map_location")
         )
+        meta["info"] = PointsInfo.from_json(meta["info"], path)
         return cls(**tensors, views=[CameraView(**v) for v in views], **meta)

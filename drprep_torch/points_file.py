@@ -78,7 +78,7 @@ def checksum(tensors: dict[str, torch.Tensor], views: list[dict], meta: dict) ->
 
     def add(name: str, t: torch.Tensor) -> None:
         h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
-        h.update(t.detach().cpu().contiguous().view(torch.uint8).reshape(-1).numpy())
+        h.update(t.detach().cpu().contiguous().view(torch.uint8).reshape(-1).numpy().data)
 
     for name in sorted(tensors):
         add(name, tensors[name])
@@ -150,7 +150,7 @@ def _write_safetensors(path: Path, tensors: dict[str, torch.Tensor], metadata: d
         f.write(header)
         for t in tensors.values():
             if t.numel():
-                f.write(memoryview(t.contiguous().view(torch.uint8).reshape(-1).numpy()))
+                f.write(t.contiguous().view(torch.uint8).reshape(-1).numpy().data)
 
 
 def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict, list, dict]:
@@ -190,7 +190,7 @@ def load_points(path: Path, scene_hash: str | None, map_location) -> tuple[dict,
         raise InputError(path, "meta", f"must be a mapping, got {shown(meta)}")
     meta = {key: meta.get(key) for key in (*_HASHES, "info", *_NAMES)}
     count = _view_count(path, header.get("views"), flat)
-    views = [{} for _ in range(count)]
+    views: list[dict[str, torch.Tensor]] = [{} for _ in range(count)]
     tensors = {}
     for key, t in flat.items():
         parts = key.split(".")
@@ -236,7 +236,9 @@ def _view_count(path: Path, text: object, flat: dict) -> int:
     return int(text)
 
 
-def _check_layout(path: Path, tensors: object, views: object, meta: dict) -> None:
+def _check_layout(
+    path: Path, tensors: object, views: list[dict[str, torch.Tensor]], meta: dict
+) -> None:
     """Every tensor present, none extra, with the dtype and shape the others imply."""
     for name in _NAMES:
         names = meta[name]
@@ -254,7 +256,7 @@ def _check_layout(path: Path, tensors: object, views: object, meta: dict) -> Non
     _same_keys(path, "tensors", tensors, expected)
     n = int(tensors["position"].shape[0]) if tensors["position"].ndim else 0
     m = int(tensors["obs_camera"].shape[0]) if tensors["obs_camera"].ndim else 0
-    sizes = {"L": len(meta["light_names"])}
+    sizes: dict[object, int] = {"L": len(meta["light_names"])}
     leading = {**dict.fromkeys(POINT_TENSORS, n), **dict.fromkeys(OBSERVATION_TENSORS, m)}
     leading.update(dict.fromkeys(CAMERA_TENSORS, len(meta["camera_names"])), obs_offsets=n + 1)
     for name, (dtype, trailing) in expected.items():

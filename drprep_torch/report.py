@@ -11,6 +11,8 @@ import json
 import math
 import platform
 from pathlib import Path
+from types import UnionType
+from typing import Any
 
 import numpy as np
 import torch
@@ -95,9 +97,9 @@ def build_report(
             "dropped_degenerate_triangles": int(obj.mesh.dropped_faces),
         }
     info = points.info
-    seconds = _rounded({**info.get("seconds", {}), **(timings or {})})
+    seconds = _rounded({**info.seconds, **(timings or {})})
     histogram = np.bincount(obs_count, minlength=len(scene.cameras) + 1)
-    report = {
+    report: dict[str, Any] = {
         "scene": str(scene.path) if scene.path else None,
         "scene_hash": scene.content_hash,
         "luminance_scale": float(scene.luminance_scale),
@@ -111,11 +113,11 @@ def build_report(
         "cameras": cameras,
         "objects": objects,
         "lights": scene.light_names,
-        "rays": {k: int(v) for k, v in info.get("rays", {}).items()},
-        "embree_seconds": _rounded(info.get("embree_seconds", {})),
+        "rays": {k: int(v) for k, v in info.rays.items()},
+        "embree_seconds": _rounded(info.embree_seconds),
         "seconds": seconds,
         "memory": points.memory_bytes(),
-        "config": {**info.get("config", {}), **info.get("execution", {})},
+        "config": {**info.config, **info.execution},
         "versions": {
             "drprep_torch": _version(),
             "python": platform.python_version(),
@@ -128,10 +130,10 @@ def build_report(
         highlight_observations=int((points.obs_highlight > 0).sum()),
         mixed_observations=int(points.obs_mixed.sum()),
     )
-    if "selection" in info:
-        report["selection"] = {**info["selection"], "objects": selected_counts(points)}
-    if "surfaces" in info:
-        report["surfaces"] = info["surfaces"]
+    if info.selection is not None:
+        report["selection"] = {**info.selection, "objects": selected_counts(points)}
+    if info.surfaces is not None:
+        report["surfaces"] = info.to_json()["surfaces"]
     if regions is not None:
         report["regions"] = regions
     return report
@@ -249,18 +251,18 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def check_report(report: object, path: Path) -> dict:
+def check_report(report: Any, path: Path) -> dict:
     """Require the fields :func:`format_report` reads, with their types.
 
     Raises:
         InputError: naming ``path`` and the first field that is missing or of the wrong type.
     """
 
-    def need(value: object, kind: type | tuple, where: str, what: str) -> None:
+    def need(value: Any, kind: type | tuple | UnionType, where: str, what: str) -> None:
         if isinstance(value, bool) or not isinstance(value, kind):
             raise InputError(path, where, f"must be {what}, got {shown(value)}")
 
-    def count(value: object, where: str) -> None:
+    def count(value: Any, where: str) -> None:
         need(value, int, where, "a count")
         if value < 0:
             raise InputError(path, where, f"must be a count >= 0, got {value}")

@@ -50,7 +50,7 @@ def run_preprocess(
     from .report import build_report, write_report
 
     start = time.perf_counter()
-    check_output_folder(out, [resolved(config_path, None, "")])  # before reading any image
+    check_output_folder(out, [resolved(Path(config_path), None, "")])  # before reading any image
     scene = load_scene(config_path, images, references, defines)
     check_output_folder(out, scene.files)
     sweep_stale(out)
@@ -80,7 +80,6 @@ def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> di
     from .output_folder import writer_pool
     from .progress import progress_bar
     from .report import camera_regions
-    from .stages.denoising import observation_masks
     from .stages.selection import selected_mask
 
     (folder / "masks").mkdir()
@@ -92,13 +91,13 @@ def _write_images(folder: Path, scene, points, multi_view: bool, progress) -> di
     def write(c: int) -> dict | None:
         name, view = scene.camera_names[c], points.views[c]
         write_mask_png(folder / "masks" / f"direct_{name}.png", view.direct.cpu().numpy())
-        if "selection" in points.info:
+        if points.info.selection is not None:
             write_mask_png(
                 folder / "masks" / f"selected_{name}.png", selected_mask(points, c).numpy()
             )
         image = None
         if multi_view:
-            noisy, highlight = observation_masks(points, c)
+            noisy, highlight = points.flag_masks(c)
             # As the paper's Fig. 9: direct-lit pixels white, noisy ones black.
             write_mask_png(folder / "masks" / f"noisy_{name}.png", (view.direct & ~noisy).numpy())
             write_mask_png(folder / "masks" / f"highlight_{name}.png", highlight.numpy())

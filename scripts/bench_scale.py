@@ -144,10 +144,11 @@ def render_scene(cache: Path, cameras: int, size: int, spp: int, textured: bool 
 def raw_primary_pass(config: Path, repeat: int) -> float:
     """Median seconds of one raw embreex closest-hit pass over every pixel of every camera."""
     from drprep_torch.importers.yaml_scene import load_scene
+    from drprep_torch.tracing.config import TracingConfig
     from drprep_torch.tracing.raytracing import RayTracer
 
     scene = load_scene(config)
-    tracer = RayTracer(scene, threads=1)
+    tracer = RayTracer(scene, TracingConfig(threads=1))
     embree = tracer._embree  # the very Embree scene the pipeline traces
     rays = []
     for cam in scene.cameras:

@@ -27,6 +27,7 @@ PUBLIC = {
     "MitsubaRays",
     "MitsubaRenderer",
     "MixedPixelConfig",
+    "MixedReconstructionConfig",
     "NeighbourhoodConfig",
     "NoiseConfig",
     "PointLight",
@@ -40,6 +41,7 @@ PUBLIC = {
     "SceneObject",
     "Select",
     "SelectionConfig",
+    "TracingConfig",
     "TriangleMesh",
     "ViewDetail",
     "ViewDetailConfig",
@@ -76,10 +78,10 @@ def test_the_stages_composed_by_hand_give_what_preprocess_gives(cornell_scene, c
     points = drprep_torch.FormPoints(progress=False)(scene)
     for stage in (
         drprep_torch.DetectMixedPixels(),
-        drprep_torch.DetectNoise(scene.lights),
+        drprep_torch.DetectNoise(scene=scene),
         drprep_torch.Denoise(scene=scene),
         drprep_torch.ViewDetail(),
-        drprep_torch.ReconstructMixed(scene),
+        drprep_torch.ReconstructMixed(scene=scene),
     ):
         points = stage(points)
     assert torch.equal(points.obs_denoised, cornell_points.obs_denoised)
@@ -106,4 +108,5 @@ def test_an_empty_numba_cache_lists_every_kernel(tmp_path):
         [sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True
     )
     names = out.stdout.split()
-    assert "neighbour_kernels.irradiance_fit" in names and "pixel_kernels.free_pixels" in names
+    assert "neighbour_kernels.irradiance_fit_kernel" in names
+    assert "formation_kernels.free_pixels_kernel" in names

@@ -28,7 +28,6 @@ from hypothesis import strategies as st
 from drprep_torch import (
     DenoiseConfig,
     DRPointDataset,
-    FormationConfig,
     LightSamplingConfig,
     MixedPixelConfig,
     NeighbourhoodConfig,
@@ -41,6 +40,7 @@ from drprep_torch import (
 from drprep_torch.cli import main
 from drprep_torch.imageio import write_exr
 from drprep_torch.output_folder import output_folder
+from drprep_torch.tracing.config import TracingConfig
 
 from .scenes import floor_under_point_light, quad
 from .test_output_folder import tree_digest
@@ -720,8 +720,8 @@ API_CASES = {
     "crease angle 0": (lambda ds: MixedPixelConfig(crease_angle=0), ValueError, "crease_angle"),
     "light samples 15": (lambda ds: LightSamplingConfig(area_samples=15), ValueError, "square"),
     "light seed -1": (lambda ds: LightSamplingConfig(seed=-1), ValueError, "seed must be"),
-    "formation threads 0": (lambda ds: FormationConfig(threads=0), ValueError, "threads must be"),
-    "formation chunk 0": (lambda ds: FormationConfig(chunk_rays=0), ValueError, "chunk_rays"),
+    "tracing threads 0": (lambda ds: TracingConfig(threads=0), ValueError, "threads must be"),
+    "tracing chunk 0": (lambda ds: TracingConfig(chunk_rays=0), ValueError, "chunk_rays"),
     "loader batch 0": (lambda ds: batch_loader(ds, batch_size=0), ValueError, "batch_size"),
 }
 

@@ -10,6 +10,7 @@ import torch
 
 from drprep_torch import FormationConfig, LightSamplingConfig, form_points, load_scene
 from drprep_torch.scene import AreaLight, SceneObject, TriangleMesh
+from drprep_torch.tracing.config import TracingConfig
 from drprep_torch.tracing.lighting import direct_illumination
 from drprep_torch.tracing.raytracing import RayTracer
 
@@ -238,7 +239,9 @@ def test_every_direct_lit_pixel_belongs_to_exactly_one_point(tmp_path):
 
 def test_results_do_not_depend_on_threads_or_chunk_size_and_repeat_bit_for_bit(cornell_scene):
     a = form_points(cornell_scene, progress=False)
-    b = form_points(cornell_scene, FormationConfig(chunk_rays=5000, threads=1), progress=False)
+    b = form_points(
+        cornell_scene, tracing=TracingConfig(chunk_rays=5000, threads=1), progress=False
+    )
     c = form_points(cornell_scene, progress=False)
     for other in (b, c):
         for name in (
@@ -322,7 +325,7 @@ def test_invalid_pixels_are_excluded_and_counted(tmp_path):
 
 def test_observations_on_the_far_image_border_stay_inside_their_pixel():
     """float32 rounds a coordinate just below the image's width up to the width itself."""
-    from drprep_torch.tracing.visibility import pixel_in_float32
+    from drprep_torch.stages.visibility import pixel_in_float32
 
     width = 800
     xy = np.array([[width - 1e-9, 3.5], [0.0, width - 2e-8], [12.999999999, 7.0]])

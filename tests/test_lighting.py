@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from drprep_torch.scene import DirectionalLight
-from drprep_torch.tracing.config import LightSamplingConfig
+from drprep_torch.tracing.config import LightSamplingConfig, TracingConfig
 from drprep_torch.tracing.light_geometry import sample_area_light
 from drprep_torch.tracing.lighting import direct_illumination
 from drprep_torch.tracing.raytracing import RayTracer
@@ -137,7 +137,7 @@ def test_same_seed_same_bits_and_independent_of_threads(rng):
     normals = np.tile(UP, (len(points), 1))
     results = []
     for threads, seed in [(1, 0), (2, 0), (2, 1)]:
-        with RayTracer(scene, threads=threads, chunk_rays=5000) as tracer:
+        with RayTracer(scene, TracingConfig(chunk_rays=5000, threads=threads)) as tracer:
             results.append(
                 direct_illumination(
                     tracer, points, normals, scene.lights, LightSamplingConfig(seed=seed)

@@ -169,7 +169,7 @@ def test_a_textured_scene_runs_end_to_end_and_its_texture_is_an_input(mi, tmp_pa
     out = tmp_path / "out"
     assert main(["preprocess", str(xml), "--images", images, "--out", str(out)]) == 0
     points = DRPoints.load(out / "points.safetensors")
-    assert points.info["materials"]["square"]["textures"]["reflectance"]["file"] == "wood.png"
+    assert points.info.materials["square"]["textures"]["reflectance"]["file"] == "wood.png"
     capsys.readouterr()
     # A texture inside a previous output named by --out: refused, the texture kept.
     (out / "textures").mkdir()
@@ -184,7 +184,7 @@ def test_preprocessing_a_scene_with_every_family_keeps_the_records(mi, tmp_path)
     bsdf = FAMILIES["blendbsdf with a textured weight"][0]
     xml, images = _scene(tmp_path, bsdf)
     points = preprocess(load_scene(xml, images), progress=False)
-    assert points.info["materials"]["square"]["bsdfs"] == {
+    assert points.info.materials["square"]["bsdfs"] == {
         "bsdf_0": "diffuse",
         "bsdf_1": "conductor",
     }

@@ -11,11 +11,11 @@ import torch
 from drprep_torch.colour import luminance
 from drprep_torch.stages.denoising import (
     DenoiseConfig,
-    irradiance_fit_kernel,
+    irradiance_fit,
     irradiance_fit_torch,
     view_weight,
 )
-from drprep_torch.stages.neighbour_kernels import order_by_point
+from drprep_torch.stages.formation_kernels import order_by_point_kernel
 from drprep_torch.stages.neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
 from drprep_torch.stages.noise import NoiseConfig, luminance_summary, luminance_summary_torch
 
@@ -37,7 +37,7 @@ def test_irradiance_fit_kernel_equals_the_torch_reference(cornell_points):
     irradiance = luminance(cornell_points.irradiance.sum(dim=1)).clamp(min=1e-30)
     ratio = torch.ones(cornell_points.num_observations)
     ratio[::7] = torch.linspace(0.2, 3.0, len(ratio[::7]))  # as on hard shadow edges
-    fast = irradiance_fit_kernel(cornell_points, tables, config, weight, irradiance, ratio)
+    fast = irradiance_fit(cornell_points, tables, config, weight, irradiance, ratio)
     slow = irradiance_fit_torch(cornell_points, tables, config, weight, irradiance, ratio)
     assert torch.isfinite(fast[0]).all(dim=1).float().mean() > 0.99
     for a, b in zip(fast, slow, strict=True):
@@ -93,7 +93,7 @@ def test_observations_grouped_by_point_as_a_stable_sort_on_point_then_camera():
     pairs = rng.choice(points * cameras, 60_000, replace=False)  # one observation per camera
     rng.shuffle(pairs)
     point, camera = (pairs // cameras).astype(np.int64), (pairs % cameras).astype(np.int32)
-    order, offsets = order_by_point(point, camera, points + 3)  # three points with none
+    order, offsets = order_by_point_kernel(point, camera, points + 3)  # three points with none
     np.testing.assert_array_equal(order, np.argsort(point * cameras + camera, kind="stable"))
     counts = np.bincount(point, minlength=points + 3)
     np.testing.assert_array_equal(offsets, np.concatenate([[0], np.cumsum(counts)]))

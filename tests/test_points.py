@@ -12,7 +12,6 @@ import safetensors.torch
 import torch
 
 from drprep_torch import DRPoints, InputError
-from drprep_torch.points import RUN_INFO
 from drprep_torch.points_file import FORMAT_VERSION, checksum
 
 
@@ -26,8 +25,7 @@ def _assert_same(a: DRPoints, b: DRPoints) -> None:
                 for key, t in u.state().items():
                     assert torch.equal(t, getattr(v, key)), key
         elif field.name == "info":  # how the run went is not saved: same inputs, same bytes
-            saved = [{k: v for k, v in i.items() if k not in RUN_INFO} for i in (x, y)]
-            assert saved[0] == saved[1]
+            assert x.to_json(run=False) == y.to_json(run=False)
         else:
             assert x == y, field.name
 
@@ -347,3 +345,22 @@ def test_a_file_without_views_keeps_its_cameras_and_names_what_it_lacks(cornell_
 
     with pytest.raises(MissingViewsError, match="mixed-pixel detection reads each camera"):
         detect_mixed(loaded)
+
+
+def test_info_reads_back_what_it_writes_and_names_a_bad_entry():
+    from drprep_torch.errors import InputError
+    from drprep_torch.points_info import PointsInfo, SurfaceRecord
+
+    info = PointsInfo(
+        rays={"primary": 10},
+        surfaces={"floor": SurfaceRecord("textured", 61.5, 0.3)},
+        seconds={"noise": 1.5},
+    )
+    assert PointsInfo.from_json(info.to_json()) == info
+    assert "seconds" not in info.to_json(run=False)
+    assert PointsInfo.from_json(info.to_json(run=False)).seconds == {}
+    with pytest.raises(InputError, match=r"points.safetensors: info.'timing': is not an entry"):
+        PointsInfo.from_json({"timing": {}}, "points.safetensors")
+    bad_kind = {"surfaces": {"floor": {"kind": "shiny", "texture_z": 0.0, "view_z": 0.0}}}
+    with pytest.raises(InputError, match=r"info\.surfaces\.floor\.kind: must be one of"):
+        PointsInfo.from_json(bad_kind, "points.safetensors")

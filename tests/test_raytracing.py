@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drprep_torch.tracing.config import TracingConfig
 from drprep_torch.tracing.raytracing import HIT_LIGHT, HIT_NONE, RayTracer, offset_ray_origin
 
 from .scenes import memory_scene, quad
@@ -19,7 +20,7 @@ def test_closest_hits_match_mitsuba(mi, cornell_scene, rng):
     origins = rng.uniform(-0.9, 0.9, size=(20000, 3))
     directions = rng.normal(size=(20000, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-    with RayTracer(cornell_scene, chunk_rays=3000) as tracer:
+    with RayTracer(cornell_scene, TracingConfig(chunk_rays=3000)) as tracer:
         hits = tracer.intersect(origins, directions)
     si = mscene.ray_intersect(_rays(mi, origins, directions))
     valid = np.array(si.is_valid())
@@ -39,7 +40,7 @@ def test_results_do_not_depend_on_chunk_size_or_threads(cornell_scene, rng):
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     results = []
     for chunk, threads in [(5000, 1), (777, 2)]:
-        with RayTracer(cornell_scene, chunk_rays=chunk, threads=threads) as tracer:
+        with RayTracer(cornell_scene, TracingConfig(chunk_rays=chunk, threads=threads)) as tracer:
             hits = tracer.intersect(origins, directions)
             blocked = tracer.occluded(origins, directions, np.full(5000, 0.5))
             results.append((hits.object_id, hits.t, blocked, dict(tracer.rays)))

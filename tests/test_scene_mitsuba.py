@@ -88,16 +88,16 @@ def test_xml_scene_forms_the_points_of_a_yaml_scene_with_its_numbers(mi, tmp_pat
         assert torch.equal(getattr(p, name), getattr(q, name)), name
     for name in ("obs_offsets", "obs_camera", "obs_pixel", "obs_radiance"):
         assert torch.equal(getattr(p, name), getattr(q, name)), name
-    assert q.info["materials"]["red_wall"]["type"] == "diffuse"
-    assert "materials" not in p.info
+    assert q.info.materials["red_wall"]["type"] == "diffuse"
+    assert p.info.materials is None
 
 
 def test_materials_survive_the_points_file(mi, tmp_path):
     points = form_points(load_scene(XML, IMAGES), FormationConfig())
     points.save(tmp_path / "points.safetensors")
     loaded = DRPoints.load(tmp_path / "points.safetensors")
-    assert loaded.info["materials"] == points.info["materials"]
-    assert set(loaded.info["materials"]) == set(points.object_names)
+    assert loaded.info.materials == points.info.materials
+    assert set(loaded.info.materials) == set(points.object_names)
 
 
 def test_the_yaml_can_name_a_mitsuba_scene_and_its_image_pattern(mi, tmp_path):

@@ -11,11 +11,12 @@ import torch
 
 from drprep_torch import PreprocessConfig, load_scene, preprocess
 from drprep_torch.imageio import read_exr
+from drprep_torch.points_info import PLAIN, TEXTURED, VIEW_DEPENDENT
 from drprep_torch.region_stats import region_statistics
 from drprep_torch.stages.denoising import denoised_images
 from drprep_torch.stages.mixed_reconstruction import own_view_objects
 from drprep_torch.stages.neighbourhoods import NeighbourTables
-from drprep_torch.stages.surface_kinds import PLAIN, TEXTURED, VIEW_DEPENDENT, surface_kinds
+from drprep_torch.stages.surface_kinds import surface_kinds
 from drprep_torch.stages.view_detail import ViewDetailConfig, view_detail
 from drprep_torch.stages.view_samples import own_view_neighbours
 
@@ -43,12 +44,12 @@ def _per_camera(scene, points, name):
 
 
 def test_the_textured_fixture_finds_its_textured_objects_and_its_plain_ball(textured_points):
-    surfaces = textured_points.info["surfaces"]
-    assert {name: s["kind"] for name, s in surfaces.items()} == {
+    surfaces = textured_points.info.surfaces
+    assert {name: s.kind for name, s in surfaces.items()} == {
         "floor": TEXTURED, "wall": TEXTURED, "box": TEXTURED, "ball": PLAIN,
     }  # fmt: skip
-    assert min(surfaces[n]["texture_z"] for n in ("floor", "wall", "box")) > 50
-    assert abs(surfaces["ball"]["texture_z"]) < 4
+    assert min(surfaces[n].texture_z for n in ("floor", "wall", "box")) > 50
+    assert abs(surfaces["ball"].texture_z) < 4
 
 
 @pytest.mark.parametrize("name", ["floor", "wall", "box"])
@@ -122,7 +123,7 @@ def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
     cameras of six (up to 1.17x the input's relMSE; Open Image Denoise is 2.7x the input's
     there), as DESIGN.md reports."""
     scene, points = tiles
-    kinds = {name: s["kind"] for name, s in points.info["surfaces"].items()}
+    kinds = {name: s.kind for name, s in points.info.surfaces.items()}
     assert kinds["floor"] == kinds["wall"] == kinds["bricks"] == TEXTURED
     assert kinds["column"] == PLAIN
     for name in ("floor", "wall", "bricks"):
@@ -141,8 +142,8 @@ def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
     """The sphere (rough plastic) is found view-dependent; its mean is within 2 % of the
     reference on every camera (one value per point was 4-6 % off) and its relMSE at most half
     the multi-view fit's. The diffuse floor is plain and keeps the fit bit for bit."""
-    assert glossy_points.info["surfaces"]["sphere"]["kind"] == VIEW_DEPENDENT
-    assert glossy_points.info["surfaces"]["floor"]["kind"] == PLAIN
+    assert glossy_points.info.surfaces["sphere"].kind == VIEW_DEPENDENT
+    assert glossy_points.info.surfaces["floor"].kind == PLAIN
     fit_only = dataclasses.replace(PreprocessConfig().view_detail, significance=1e9)
     plain = preprocess(glossy_scene, PreprocessConfig(view_detail=fit_only), progress=False)
     ours = _per_camera(glossy_scene, glossy_points, "sphere")
@@ -163,7 +164,7 @@ def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
 @pytest.mark.parametrize("fixture", ["cornell", "still_life"])
 def test_plain_scenes_keep_their_multi_view_fit_bit_for_bit(request, fixture):
     points = request.getfixturevalue(f"{fixture}_points")
-    assert {s["kind"] for s in points.info["surfaces"].values()} == {PLAIN}
+    assert {s.kind for s in points.info.surfaces.values()} == {PLAIN}
     again = view_detail(points)
     assert again.obs_denoised is points.obs_denoised
 

@@ -134,7 +134,8 @@ def _check_memory(cameras: Sequence[Camera], where_of, path: Path | None) -> Non
             file or path,
             field_name,
             f"the {len(cameras)} images hold {pixels / 1e6:.0f} M pixels (the largest, "
-            f"{cam.image.name}, is {cam.width}x{cam.height}): preprocessing them needs about "
+            f"{cam.image.name if cam.image else cam.name}, is {cam.width}x{cam.height}): "
+            "preprocessing them needs about "
             f"{need / 2**30:.0f} GiB, more than this machine's {total_memory() / 2**30:.0f} GiB "
             "of memory; give smaller images or fewer cameras",
         )
@@ -157,11 +158,14 @@ def assemble_scene(
         files: input files besides the meshes, images and references (the scene file first).
         encodings: per camera, how its image file encodes radiance (``"linear"`` default).
     """
+    for cam, (file, field_name) in zip(cameras, where_of, strict=True):
+        if cam.image is None:
+            raise InputError(file or path, field_name, f"camera {cam.name!r} names no image")
     _check_memory(cameras, where_of, path)
     images, valid, counts = [], [], []
     encodings = encodings or ["linear"] * len(cameras)
     for cam, (file, field_name), encoding in zip(cameras, where_of, encodings, strict=True):
-        image = read_image(cam.image, field_name, encoding)
+        image = read_image(cam.image, field_name, encoding)  # type: ignore[arg-type]  # checked above
         if image.shape[:2] != (cam.height, cam.width):  # the file changed since its header
             raise InputError(file, field_name, f"{cam.image} changed while it was read")
         ok, count = invalid_pixel_mask(image)
@@ -170,7 +174,8 @@ def assemble_scene(
         images.append(image)
         valid.append(ok)
         counts.append(count)
-    listed = [*files, *(o.source for o in objects), *(getattr(x, "source", None) for x in lights)]
-    listed += [c.image for c in cameras] + [c.reference for c in cameras]
-    listed = list(dict.fromkeys(f for f in listed if f is not None))
+    named: list[Path | None] = [*files, *(o.source for o in objects)]
+    named += [getattr(x, "source", None) for x in lights]
+    named += [c.image for c in cameras] + [c.reference for c in cameras]
+    listed = list(dict.fromkeys(Path(f) for f in named if f is not None))
     return Scene(objects, lights, cameras, images, valid, counts, luminance_scale, path, listed)

@@ -30,10 +30,12 @@ import torch
 
 from ..colour import luminance
 from ..errors import is_real, require
+from ..numerics import TINY, TINY_F64
 from ..points import DRPoints
 from ..scene import Scene
-from . import neighbour_kernels
-from .neighbourhoods import NeighbourhoodConfig, SharedTables, gather
+from ..tracing.config import TracingConfig
+from .neighbour_kernels import FitScales, FitValues, irradiance_fit_kernel
+from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, gather
 from .shadow_edges import pixel_irradiance
 
 #: The denoiser's neighbourhood: the fit has two unknowns and follows the lighting, so it
@@ -115,17 +117,18 @@ def denoise(
         other surfaces its pixel covers, as a clean render of that pixel does.
     """
     config = config or DenoiseConfig()
-    tables = (tables or SharedTables())(points)
+    neighbour_tables = (tables or SharedTables())(points)
     # Grazing views count less, noisy observations as configured, highlights not at all.
     weight = view_weight(points, config)
     weight[points.obs_noisy] *= config.noisy_weight
     weight[points.obs_highlight > 0] = 0.0
     # Direct irradiance (luminance of the sum over lights) of each point: the regressor.
-    irradiance = luminance(points.irradiance.sum(dim=1)).clamp(min=1e-30)
+    irradiance = luminance(points.irradiance.sum(dim=1)).clamp(min=TINY)
     if pixel_irradiance is None:
         pixel_irradiance = torch.ones(points.num_observations, device=points.device)
-    fit = irradiance_fit_kernel if points.device.type == "cpu" else irradiance_fit_torch
-    value, slope, total = fit(points, tables, config, weight, irradiance, pixel_irradiance)
+    value, slope, total = irradiance_fit(
+        points, neighbour_tables, config, weight, irradiance, pixel_irradiance
+    )
     point = points.obs_point
     fitted = value[point]
     # Moved along the line to the irradiance the observation's pixel receives (a few).
@@ -161,26 +164,40 @@ def view_weight(points: DRPoints, config: DenoiseConfig) -> torch.Tensor:
     return out
 
 
-def irradiance_fit_kernel(points, tables, config, weight, irradiance, pixel_irradiance):
-    """:func:`irradiance_fit_torch` compiled (CPU): the same ``value, slope, total``."""
+def irradiance_fit(
+    points: DRPoints,
+    tables: NeighbourTables,
+    config: DenoiseConfig,
+    weight: torch.Tensor,
+    irradiance: torch.Tensor,
+    pixel_irradiance: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The fit of :func:`denoise`: compiled on the CPU
+    (:func:`.neighbour_kernels.irradiance_fit_kernel`), :func:`irradiance_fit_torch`
+    elsewhere; the arguments and results are :func:`irradiance_fit_torch`'s."""
+    if points.device.type != "cpu":
+        return irradiance_fit_torch(points, tables, config, weight, irradiance, pixel_irradiance)
 
     def array(t: torch.Tensor, dtype=np.float32) -> np.ndarray:
         return np.ascontiguousarray(t.numpy(), dtype=dtype)
 
-    value, slope, total = neighbour_kernels.irradiance_fit(
-        *tables.kernel_arguments(),
-        array(points.normal),
-        array(irradiance, np.float64),
-        array(torch.log(irradiance.double()), np.float64),
-        array(pixel_irradiance),
-        array(points.obs_radiance),
-        array(luminance(points.obs_radiance)),
-        array(weight),
-        *config.neighbourhood.kernel_bounds(),
-        1.0 / config.distance_scale,
-        1.0 / config.normal_angle_scale,
-        1.0 / config.irradiance_scale,
-        float(config.irradiance_ridge),
+    values = FitValues(
+        normal=array(points.normal),
+        irradiance=array(irradiance, np.float64),
+        log_irradiance=array(torch.log(irradiance.double()), np.float64),
+        obs_irradiance=array(pixel_irradiance),
+        radiance=array(points.obs_radiance),
+        luminance=array(luminance(points.obs_radiance)),
+        obs_factor=array(weight),
+    )
+    scales = FitScales(
+        inv_distance=1.0 / config.distance_scale,
+        inv_normal_angle=1.0 / config.normal_angle_scale,
+        inv_irradiance=1.0 / config.irradiance_scale,
+        ridge=float(config.irradiance_ridge),
+    )
+    value, slope, total = irradiance_fit_kernel(
+        tables.arrays(), config.neighbourhood.kernel_bounds(), values, scales
     )
     return torch.from_numpy(value), torch.from_numpy(slope), torch.from_numpy(total)
 
@@ -224,7 +241,7 @@ def irradiance_fit_torch(points, tables, config, weight, irradiance, pixel_irrad
             return out.index_add_(0, row, values)
 
         sw = per_point(w)
-        safe = sw.clamp(min=1e-300)
+        safe = sw.clamp(min=TINY_F64)
         mean_x, mean_y = per_point(w * x) / safe, per_point(w * y) / safe
         ridge = config.irradiance_ridge
         spread = (per_point(w * x * x) / safe - mean_x**2).clamp(min=0) + ridge
@@ -257,29 +274,27 @@ def denoised_images(points: DRPoints) -> list[torch.Tensor]:
     ]
 
 
-def observation_masks(points: DRPoints, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(H, W) bool`` masks of one camera: pixels whose observation is noisy, and pixels whose
-    observation is a highlight (either code)."""
-    return points.paint(camera, points.obs_noisy), points.paint(camera, points.obs_highlight) > 0
-
-
 class Denoise:
     """Transform: :func:`denoise` with a fixed configuration; given the scene, observations on
     a hard shadow's edge are moved to their pixel's irradiance
-    (:func:`drprep_torch.stages.shadow_edges.pixel_irradiance`)."""
+    (:func:`drprep_torch.stages.shadow_edges.pixel_irradiance`, traced with ``tracing``)."""
 
     def __init__(
         self,
         config: DenoiseConfig | None = None,
-        tables: SharedTables | None = None,
         scene: Scene | None = None,
+        tables: SharedTables | None = None,
+        tracing: TracingConfig | None = None,
     ) -> None:
         self.config = config or DenoiseConfig()
-        self.tables = tables
         self.scene = scene
+        self.tables = tables
+        self.tracing = tracing
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        ratio = None if self.scene is None else pixel_irradiance(points, self.scene)
+        ratio = None
+        if self.scene is not None:
+            ratio = pixel_irradiance(points, self.scene, tracing=self.tracing)
         return denoise(points, self.config, self.tables, ratio)
 
     def __repr__(self) -> str:

@@ -11,18 +11,21 @@ per offset and weighs each pair once (4-6x faster than the torch form on two cor
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
 
-_NUMBA = {"nogil": True, "cache": True, "fastmath": False}
+from ..numerics import SOLVE_JITTER
+
+_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 #: Rows a thread filters at once: a band reads ``patch // 2`` rows above and below it.
 _BAND = 16
 
 #: The floor of :func:`.image_filters.nonlocal_means_torch` on the noise two pixels are
 #: expected to differ by (a noise-free pair would divide by zero).
-_VARIANCE_FLOOR = 1e-12
+VARIANCE_FLOOR = 1e-12
 
 
 @numba.njit(parallel=True, **_NUMBA)
@@ -122,7 +125,7 @@ def _nonlocal_means_band(
                         s += row_squared[i, x]
                         b += row_both[i, x]
                     xx = x + dx
-                    expected = max(variance[y, x] + variance[yy, xx], _VARIANCE_FLOOR)
+                    expected = max(variance[y, x] + variance[yy, xx], VARIANCE_FLOOR)
                     excess = s / b - expected
                     w = math.exp(-excess * inverse_h2 / expected) if excess > 0.0 else 1.0
                     for c in range(channels):
@@ -179,9 +182,9 @@ def local_linear_fit_kernel(values, mask, window, ridge):
                     rhs[3 * c + 1] += rows[4 + 2 * c, k, x]
                     rhs[3 * c + 2] += d * rows[3 + 2 * c, k, x]
             count[y, x] = n
-            g00 = n + 1e-9
-            g11 = sxx + ridge * n + 1e-9
-            g22 = syy + ridge * n + 1e-9
+            g00 = n + SOLVE_JITTER
+            g11 = sxx + ridge * n + SOLVE_JITTER
+            g22 = syy + ridge * n + SOLVE_JITTER
             # Cofactors of the first column of the symmetric gram [[g00, sx, sy], [sx, g11,
             # sxy], [sy, sxy, g22]]: x0 = (c0 b0 + c1 b1 + c2 b2) / det.
             c0 = g11 * g22 - sxy * sxy

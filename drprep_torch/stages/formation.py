@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections import Counter
+from collections import defaultdict
 from dataclasses import dataclass, field
 
 import kornia
@@ -24,15 +24,15 @@ import numpy as np
 import torch
 
 from ..cameras import Camera
-from ..errors import is_count, require
 from ..points import CameraView, DRPoints
+from ..points_info import PointsInfo
 from ..progress import progress_bar
 from ..scene import Scene
-from ..tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig
+from ..tracing.config import LightSamplingConfig, TracingConfig
 from ..tracing.lighting import direct_illumination, light_geometries
 from ..tracing.raytracing import RayTracer
-from ..tracing.visibility import NewPoints, claim_pixels
-from . import neighbour_kernels
+from .formation_kernels import NewPoints, PixelBuffers, order_by_point_kernel
+from .visibility import claim_pixels
 
 
 @dataclass(frozen=True)
@@ -41,32 +41,9 @@ class FormationConfig:
 
     Attributes:
         lighting: shadow-ray sampling (samples per area light, the 0.01 cosine cut-off, seed).
-        chunk_rays: rays per Embree call; bounds memory at any image size.
-        threads: ray-tracing threads (default: all cores).
     """
 
     lighting: LightSamplingConfig = field(default_factory=LightSamplingConfig)
-    chunk_rays: int = DEFAULT_CHUNK_RAYS
-    threads: int | None = None
-
-    def __post_init__(self) -> None:
-        chunk, threads = self.chunk_rays, self.threads
-        require(is_count(chunk) and chunk >= 1, "chunk_rays", "an integer >= 1", chunk)
-        ok = threads is None or (is_count(threads) and threads >= 1)
-        require(ok, "threads", "None or an integer >= 1", threads)
-
-
-@dataclass
-class _Buffers:
-    """One camera's flat (H*W) hit buffers while points are being formed."""
-
-    object_id: np.ndarray
-    primitive_id: np.ndarray
-    position: np.ndarray  # float32
-    normal: np.ndarray  # float32, toward the camera
-    owner: np.ndarray
-    radiance: np.ndarray
-    valid: np.ndarray
 
 
 @dataclass
@@ -92,25 +69,35 @@ class FormPoints:
         >>> points = FormPoints(FormationConfig())(scene)   # doctest: +SKIP
     """
 
-    def __init__(self, config: FormationConfig | None = None, progress: bool | None = None):
+    def __init__(
+        self,
+        config: FormationConfig | None = None,
+        tracing: TracingConfig | None = None,
+        progress: bool | None = None,
+    ) -> None:
         self.config = config or FormationConfig()
+        self.tracing = tracing or TracingConfig()
         self.progress = progress
 
     def __call__(self, scene: Scene) -> DRPoints:
-        return form_points(scene, self.config, progress=self.progress)
+        return form_points(scene, self.config, self.tracing, progress=self.progress)
 
     def __repr__(self) -> str:
         return f"FormPoints({self.config})"
 
 
 def form_points(
-    scene: Scene, config: FormationConfig | None = None, progress: bool | None = None
+    scene: Scene,
+    config: FormationConfig | None = None,
+    tracing: TracingConfig | None = None,
+    progress: bool | None = None,
 ) -> DRPoints:
     """Trace the scene's cameras and form direct-lit points with their observations.
 
     Args:
         scene: scene with cameras and images.
         config: formation parameters (defaults: the paper's).
+        tracing: rays per Embree call and threads.
         progress: show a progress bar (``None``: only on a terminal).
 
     Returns:
@@ -119,10 +106,10 @@ def form_points(
         ray counts, Embree time and stage timings.
     """
     config = config or FormationConfig()
-    timings: Counter[str] = Counter()
+    timings: defaultdict[str, float] = defaultdict(float)  # seconds
     total = 2 * len(scene.cameras)
     with (
-        RayTracer(scene, config.chunk_rays, config.threads) as tracer,
+        RayTracer(scene, tracing) as tracer,
         progress_bar(total, "points", "step", progress) as bar,
     ):
         start = time.perf_counter()
@@ -138,11 +125,12 @@ def form_points(
         start = time.perf_counter()
         points = _assemble(scene, buffers, collected)
         timings["assemble"] += time.perf_counter() - start
-        points.info = {
-            "rays": dict(tracer.rays),
-            "embree_seconds": dict(tracer.embree_seconds),
-            "seconds": dict(timings),
-            "config": {
+        materials = {o.name: o.material for o in scene.objects if o.material is not None}
+        points.info = PointsInfo(
+            rays=dict(tracer.rays),
+            embree_seconds=dict(tracer.embree_seconds),
+            seconds=dict(timings),
+            config={
                 "area_samples": config.lighting.area_samples,
                 "penumbra_samples": config.lighting.penumbra_samples,
                 "penumbra_outline_samples": config.lighting.penumbra_outline_samples,
@@ -151,11 +139,10 @@ def form_points(
                 "seed": config.lighting.seed,
             },
             # How the run was carried out: the tensors do not depend on it.
-            "execution": {"chunk_rays": config.chunk_rays, "threads": tracer.threads},
-        }
-        materials = {o.name: o.material for o in scene.objects if o.material is not None}
-        if materials:
-            points.info["materials"] = materials  # what the scene file says, to start a fit
+            execution={"chunk_rays": tracer.chunk_rays, "threads": tracer.threads},
+            # What the scene file says of the materials, to start a fit from.
+            materials=materials or None,
+        )
     return points
 
 
@@ -163,7 +150,7 @@ def form_points(
 _PRIMARY_TASK_PIXELS = 1 << 15
 
 
-def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[_Buffers]:
+def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[PixelBuffers]:
     """Every camera's hit buffers, from one ray through each pixel centre.
 
     The buffers are allocated first and each task writes its rows into them, so the hits of
@@ -173,7 +160,7 @@ def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[_Buffers]:
     for c, camera in enumerate(scene.cameras):
         pixels = camera.height * camera.width
         buffers.append(
-            _Buffers(
+            PixelBuffers(
                 object_id=np.empty(pixels, np.int32),
                 primitive_id=np.empty(pixels, np.int32),
                 position=np.empty((pixels, 3), np.float32),
@@ -315,13 +302,13 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
     timings["visibility"] += time.perf_counter() - start
 
 
-def _assemble(scene: Scene, buffers: list[_Buffers], collected: _Collected) -> DRPoints:
+def _assemble(scene: Scene, buffers: list[PixelBuffers], collected: _Collected) -> DRPoints:
     n_lights = len(scene.lights)
     pts, obs = collected.points, collected.obs
     point = collected.cat(obs, "point", np.zeros(0, np.int64))
     camera = collected.cat(obs, "camera", np.zeros(0, np.int32))
     n = collected.count
-    order, offsets = neighbour_kernels.order_by_point(point.astype(np.int64, copy=False), camera, n)
+    order, offsets = order_by_point_kernel(point.astype(np.int64, copy=False), camera, n)
     radiance = collected.cat(obs, "radiance", np.zeros((0, 3), np.float32))[order]
     m = len(order)
 

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..numerics import SOLVE_JITTER, TINY
 from . import filter_kernels
 
 
@@ -60,7 +61,7 @@ def local_linear_fit_torch(
         ],
         -2,
     )  # (H, W, 3, 3)
-    gram = gram + 1e-9 * torch.eye(3, dtype=values.dtype, device=values.device)
+    gram = gram + SOLVE_JITTER * torch.eye(3, dtype=values.dtype, device=values.device)
     rhs = F.conv2d((values * mask)[:, None], kernels[:3], padding=half)  # (C, 3, H, W)
     solution = torch.linalg.solve(gram[None], rhs.permute(0, 2, 3, 1)[..., None])
     return solution[..., 0, 0], n
@@ -105,7 +106,7 @@ def nonlocal_means(
         float(similarity),
     )
     total, weights = torch.from_numpy(total), torch.from_numpy(weights)
-    return total / weights.clamp(min=1e-30), weights
+    return total / weights.clamp(min=TINY), weights
 
 
 def nonlocal_means_torch(
@@ -143,13 +144,13 @@ def nonlocal_means_torch(
             pooled = F.avg_pool2d(
                 torch.stack([squared, both])[None], patch, stride=1, padding=half
             )[0]
-            distance = pooled[0] / pooled[1].clamp(min=1e-12)
-            expected = (variance + variance_p[rows, cols]).clamp(min=1e-12)
+            distance = pooled[0] / pooled[1].clamp(min=TINY)
+            expected = (variance + variance_p[rows, cols]).clamp(min=filter_kernels.VARIANCE_FLOOR)
             w = torch.exp(-(distance - expected).clamp(min=0) / (similarity**2 * expected))
             w = w * both
             total += w * other
             weights += w
-    return total / weights.clamp(min=1e-30), weights
+    return total / weights.clamp(min=TINY), weights
 
 
 def _array(t: torch.Tensor, dtype) -> np.ndarray:

@@ -14,15 +14,30 @@ import numba
 def uncompiled_kernels() -> list[str]:
     """Names of the kernels that have no fresh entry in numba's cache (empty when every
     kernel is cached, or when this numba keeps its cache where it cannot be read)."""
-    from . import filter_kernels, neighbour_kernels, pixel_kernels, view_sample_kernels
+    from .. import projection
+    from . import (
+        filter_kernels,
+        formation_kernels,
+        neighbour_kernels,
+        pixel_kernels,
+        view_sample_kernels,
+    )
 
+    modules = (
+        projection,
+        formation_kernels,
+        neighbour_kernels,
+        pixel_kernels,
+        view_sample_kernels,
+        filter_kernels,
+    )
     missing = []
-    for module in (filter_kernels, neighbour_kernels, pixel_kernels, view_sample_kernels):
+    for module in modules:
         for name, kernel in vars(module).items():
             if not isinstance(kernel, numba.core.registry.CPUDispatcher):
                 continue
             try:  # numba's cache index, which is empty when missing or stale
-                cached = bool(kernel._cache._cache_file._load_index())
+                cached = bool(getattr(kernel, "_cache")._cache_file._load_index())  # noqa: B009
             except (AttributeError, OSError, ValueError):
                 continue
             if not cached:

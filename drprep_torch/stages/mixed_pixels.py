@@ -17,8 +17,8 @@ import torch
 
 from ..errors import is_real, require
 from ..points import CameraView, DRPoints
-from . import pixel_kernels
 from .neighbourhoods import observation_pixels
+from .pixel_kernels import mixed_pixel_mask_kernel
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -
     config = config or MixedPixelConfig()
     if view.object_id.device.type != "cpu":
         return mixed_pixel_mask_torch(view, config)
-    mask = pixel_kernels.mixed_mask(
+    mask = mixed_pixel_mask_kernel(
         view.object_id.numpy(),
         np.ascontiguousarray(view.normal.numpy(), np.float32),
         math.cos(config.crease_angle),

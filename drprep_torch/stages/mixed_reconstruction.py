@@ -12,33 +12,66 @@ The mean over the sub-samples is the mixed observation's value.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from ..cameras import SUBPIXEL_SAMPLES, subpixel_pattern
+from ..errors import is_count, is_real, require
 from ..points import DRPoints
+from ..points_info import TEXTURED, VIEW_DEPENDENT
+from ..projection import MAX_FOOTPRINT_STRETCH, CameraArrays
 from ..scene import AreaLight, Scene
+from ..tracing.config import TracingConfig
 from ..tracing.raytracing import RayTracer
-from . import pixel_kernels
 from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
-from .neighbourhoods import (
-    MAX_FOOTPRINT_STRETCH,
-    NeighbourTables,
-    SharedTables,
+from .neighbourhoods import NeighbourTables, SharedTables
+from .pixel_kernels import (
+    AreaLightValues,
+    HeldObservations,
+    OwnView,
+    SubSampleHits,
+    other_camera_values_kernel,
+    window_values_kernel,
 )
 
 
+@dataclass(frozen=True)
+class MixedReconstructionConfig:
+    """How a mixed pixel's surfaces are found and valued.
+
+    Attributes:
+        samples: sub-pixel rays per mixed pixel (:func:`drprep_torch.cameras.subpixel_pattern`).
+        max_other_cameras: other cameras asked for a sub-sample's value: every camera up to
+            this many, else the ones that see the observation's point with the smallest
+            footprint.
+        mixed_penalty: pixels of distance added to a mixed window pixel, so it lends its value
+            only where no unmixed one sees the sub-sample's object.
+    """
+
+    samples: int = SUBPIXEL_SAMPLES
+    max_other_cameras: int = 8
+    mixed_penalty: float = 10.0
+
+    def __post_init__(self) -> None:
+        require(is_count(self.samples) and self.samples >= 1, "samples", ">= 1", self.samples)
+        most = self.max_other_cameras
+        require(is_count(most) and most >= 1, "max_other_cameras", "an integer >= 1", most)
+        penalty = self.mixed_penalty
+        require(is_real(penalty) and penalty >= 0, "mixed_penalty", ">= 0", penalty)
+
+
 def _surface_kinds(points: DRPoints) -> list[str]:
-    surfaces = points.info.get("surfaces", {})
-    return [surfaces.get(name, {}).get("kind", "plain") for name in points.object_names]
+    return [points.info.surface_kind(name) for name in points.object_names]
 
 
 def own_view_objects(points: DRPoints) -> np.ndarray:
     """``(objects,) bool`` the objects whose sub-samples read only their own camera: those the
-    per-view stage found view-dependent (``info["surfaces"]``), which another camera sees with
+    per-view stage found view-dependent (``info.surfaces``), which another camera sees with
     another gloss."""
-    return np.array([kind == "view-dependent" for kind in _surface_kinds(points)], dtype=bool)
+    return np.array([kind == VIEW_DEPENDENT for kind in _surface_kinds(points)], dtype=bool)
 
 
 def blended_objects(points: DRPoints) -> torch.Tensor:
@@ -48,40 +81,16 @@ def blended_objects(points: DRPoints) -> torch.Tensor:
     left the mixed pixels' relMSE 1.3x the aligned estimate's, and above the noisy input's on
     one camera)."""
     kinds = _surface_kinds(points)
-    return torch.tensor([kind != "textured" for kind in kinds], dtype=torch.bool)
-
-
-#: Sub-pixel rays per mixed pixel.
-SUBPIXEL_SAMPLES = 16
-#: A mixed window pixel is chosen only when no unmixed one sees the sub-sample's object.
-_MIXED_PENALTY = 10.0
-#: Normals closer than the mixed-pixel crease angle (30 deg) are on the same face.
-_SAME_FACE_COS = float(np.cos(np.radians(30.0)))
-
-
-def subpixel_pattern(samples: int = SUBPIXEL_SAMPLES) -> np.ndarray:
-    """``(samples, 2)`` offsets in ``[0, 1)^2`` of a pixel: the Hammersley set.
-
-    Every row and every column of ``samples`` strata holds one sample. A square grid would put
-    only ``sqrt(samples)`` distinct positions across an axis-aligned edge, and every pixel along
-    such an edge would then round its coverage the same way (a bias, not noise).
-    """
-    i = np.arange(samples, dtype=np.uint64)
-    bits = np.zeros(samples, dtype=np.float64)
-    scale, rest = 0.5, i.copy()
-    while rest.any():
-        bits += scale * (rest & 1)
-        rest >>= np.uint64(1)
-        scale *= 0.5
-    return np.stack([(i + 0.5) / samples, bits + 0.5 / samples], axis=1)
+    return torch.tensor([kind != TEXTURED for kind in kinds], dtype=torch.bool)
 
 
 def reconstruct_mixed(
     points: DRPoints,
     scene: Scene,
-    samples: int = SUBPIXEL_SAMPLES,
-    mixed_config: MixedPixelConfig | None = None,
+    config: MixedReconstructionConfig | None = None,
     tables: SharedTables | None = None,
+    tracing: TracingConfig | None = None,
+    mixed: MixedPixelConfig | None = None,
 ) -> DRPoints:
     """Replace ``obs_denoised`` of mixed observations (highlights and textured objects'
     excepted, :func:`blended_objects`) by the blend of their surfaces' denoised values.
@@ -89,11 +98,15 @@ def reconstruct_mixed(
     Args:
         points: denoised DRPoints with ``obs_mixed`` set.
         scene: the scene they were made from (its geometry is traced again).
-        samples: sub-pixel rays per mixed pixel (:func:`subpixel_pattern`).
-        mixed_config: the mixed-pixel test ``obs_mixed`` was made with; it also judges the
-            window pixels that hold no observation.
+        config: sub-pixel rays, the cameras asked, the mixed-pixel test (defaults documented
+            on :class:`MixedReconstructionConfig`).
         tables: the neighbourhood tables (their observation map), shared with earlier stages.
+        tracing: rays per Embree call and threads.
+        mixed: the mixed-pixel test ``obs_mixed`` was made with; it also judges the window
+            pixels that hold no observation, and its crease angle tells two faces apart.
     """
+    config = config or MixedReconstructionConfig()
+    mixed = mixed or MixedPixelConfig()
     points.require_views("the mixed-pixel blend")
     blended = blended_objects(points).to(points.device)[points.object_id.long()][points.obs_point]
     chosen = points.obs_mixed & (points.obs_highlight == 0) & blended
@@ -101,10 +114,10 @@ def reconstruct_mixed(
     if targets.numel() == 0:
         return points
     denoised = points.obs_denoised.clone()
-    sub = subpixel_pattern(samples)  # (S, 2)
-    lookup = _OtherCameras.of(points, (tables or SharedTables())(points))
+    sub = subpixel_pattern(config.samples)  # (S, 2)
+    lookup = _OtherCameras.of(points, (tables or SharedTables())(points), config, mixed)
     own_view = own_view_objects(points)
-    with RayTracer(scene) as tracer:
+    with RayTracer(scene, tracing) as tracer:
         for c, camera in enumerate(scene.cameras):
             index, _ = points.pixels_of(c)
             mine = index[chosen[index]]
@@ -115,108 +128,107 @@ def reconstruct_mixed(
             pixels = (xy[:, None, :] + sub[None]).reshape(-1, 2)
             origins, directions = camera.rays(pixels)
             hits = tracer.intersect(origins, directions, kind="mixed")
+            sub_hits = SubSampleHits(
+                position=np.ascontiguousarray(hits.position, np.float64),
+                object_id=hits.object_id.astype(np.int32),
+                light_id=hits.light_id.astype(np.int32),
+                normal=np.ascontiguousarray(hits.normal, np.float32),
+                direction=np.ascontiguousarray(directions, np.float64),
+                row=np.repeat(np.arange(len(mine), dtype=np.int64), len(sub)),
+            )
+            observed = points.obs_radiance[mine]
             values = _window_values(
-                points,
-                scene,
-                c,
-                image,
-                xy,
-                sub,
-                hits,
-                directions,
-                points.obs_radiance[mine],
-                mixed_config,
+                points, scene, c, image, xy, sub, sub_hits, observed, config, mixed
             )
             # Where another camera sees a sub-sample's surface spot, its denoised pixel there
             # is the better value: at grazing angles this camera's window cannot resolve the
             # footprint's length along the view.
-            other, seen = lookup.values(points, c, mine, hits, len(sub))
+            other, seen = lookup.values(points, c, mine, sub_hits)
             seen &= ~own_view[np.maximum(hits.object_id, 0)] | (hits.object_id < 0)
             values = np.where(seen[..., None], other, values).reshape(len(xy), len(sub), 3)
             denoised[mine] = torch.from_numpy(values.mean(axis=1).astype(np.float32))
     return points.replace(obs_denoised=denoised)
 
 
-#: Other cameras asked for a sub-sample's value: every camera up to this many, else the ones
-#: that see the observation's point with the smallest footprint.
-MAX_OTHER_CAMERAS = 8
-
-
 @dataclass
 class _OtherCameras:
     """The tables the other-camera lookup reads (the observation map and the cameras)."""
 
+    cameras: CameraArrays
     obs_map: np.ndarray
     cam_offset: np.ndarray
-    rotation: np.ndarray
-    centre: np.ndarray
-    intrinsics: np.ndarray
     width: np.ndarray
     height: np.ndarray
     visit: torch.Tensor
+    config: MixedReconstructionConfig
+    same_face_cos: float
 
     @classmethod
-    def of(cls, points: DRPoints, tables: NeighbourTables) -> _OtherCameras:
-        to_world = points.camera_to_world.double().numpy()
+    def of(
+        cls,
+        points: DRPoints,
+        tables: NeighbourTables,
+        config: MixedReconstructionConfig,
+        mixed: MixedPixelConfig,
+    ) -> _OtherCameras:
         return cls(
+            cameras=CameraArrays.of(points.camera_to_world, points.intrinsics, np.float64),
             obs_map=tables.obs_map.numpy(),
             cam_offset=tables.cam_offset.numpy(),
-            rotation=np.ascontiguousarray(to_world[:, :3, :3]),
-            centre=np.ascontiguousarray(to_world[:, :3, 3]),
-            intrinsics=points.intrinsics.double().numpy(),
             width=tables.cam_width.numpy(),
             height=tables.cam_height.numpy(),
             visit=tables.visit,
+            config=config,
+            same_face_cos=math.cos(mixed.crease_angle),
         )
 
     def candidates(self, points: DRPoints, observations: torch.Tensor) -> np.ndarray:
         """``(n, K) int32`` the cameras asked for each observation's sub-samples, -1 padded."""
-        cameras = len(points.camera_names)
-        if cameras <= MAX_OTHER_CAMERAS:
+        cameras, most = len(points.camera_names), self.config.max_other_cameras
+        if cameras <= most:
             return np.tile(np.arange(cameras, dtype=np.int32), (len(observations), 1))
         point = points.obs_point[observations]
         first, stop = points.obs_offsets[point], points.obs_offsets[point + 1]
-        slot = first[:, None] + torch.arange(MAX_OTHER_CAMERAS)[None]
+        slot = first[:, None] + torch.arange(most)[None]
         inside = slot < stop[:, None]
         camera = points.obs_camera[self.visit[torch.where(inside, slot, first[:, None])]]
         return torch.where(inside, camera, -1).int().numpy()
 
-    def values(self, points: DRPoints, c: int, observations: torch.Tensor, hits, samples: int):
+    def values(
+        self, points: DRPoints, c: int, observations: torch.Tensor, hits: SubSampleHits
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(R, 3)`` the view-cosine-weighted mean of the denoised pixels of other cameras that
         see each hit's surface spot, and ``(R,) bool`` where at least one does."""
-        rows = np.repeat(np.arange(len(observations), dtype=np.int64), samples)
-        total, weight = pixel_kernels.other_camera_values(
-            np.ascontiguousarray(hits.position, np.float64),
-            hits.object_id.astype(np.int32),
-            np.ascontiguousarray(hits.normal, np.float32),
-            rows,
+        held = HeldObservations(
+            obs_map=self.obs_map,
+            cam_offset=self.cam_offset,
+            cam_width=self.width,
+            cam_height=self.height,
+            obs_point=points.obs_point.numpy(),
+            obs_value=points.obs_denoised.numpy(),
+            object_id=points.object_id.numpy(),
+            position=points.position.numpy(),
+            normal=points.normal.numpy(),
+        )
+        total, weight = other_camera_values_kernel(
+            hits,
             self.candidates(points, observations),
             c,
-            self.rotation,
-            self.centre,
-            self.intrinsics,
-            self.width,
-            self.height,
-            self.cam_offset,
-            self.obs_map,
-            points.obs_point.numpy(),
-            points.object_id.numpy(),
-            points.position.numpy(),
-            points.normal.numpy(),
-            points.obs_denoised.numpy(),
-            _SAME_FACE_COS,
+            self.cameras,
+            held,
+            self.same_face_cos,
             MAX_FOOTPRINT_STRETCH,
         )
         seen = weight > 0
         return total / np.where(seen, weight, 1.0)[:, None], seen
 
 
-def _window_values(points, scene, c, image, xy, sub, hits, directions, observed, mixed_config):
+def _window_values(points, scene, c, image, xy, sub, hits, observed, config, mixed):
     """``(n * S, 3)`` each sub-sample's value from camera ``c``'s own window
-    (:func:`pixel_kernels.window_values`)."""
+    (:func:`.pixel_kernels.window_values_kernel`)."""
     view = points.views[c]
     # Pixels without an observation have no obs_mixed flag: the geometric test decides there.
-    mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed_config))
+    mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed))
     # A pixel shows its observation's point, which at a crease seen edge-on may lie on the
     # other face than the pixel's centre ray: the face test reads the point's normal there.
     index, pixel = points.pixels_of(c)
@@ -227,23 +239,22 @@ def _window_values(points, scene, c, image, xy, sub, hits, directions, observed,
     for i, light in enumerate(scene.lights):
         if isinstance(light, AreaLight):
             radiance[i], two_sided[i] = light.radiance, light.two_sided
-    return pixel_kernels.window_values(
+    own = OwnView(
+        object_id=view.object_id.numpy(),
+        valid=view.valid.numpy(),
+        normal=np.ascontiguousarray(shown.numpy(), np.float32),
+        image=np.ascontiguousarray(image.numpy(), np.float32),
+        mixed=mixed_image.numpy(),
+    )
+    return window_values_kernel(
         xy.astype(np.int64),
         np.ascontiguousarray(sub, np.float64),
-        hits.object_id.astype(np.int32),
-        hits.light_id.astype(np.int32),
-        np.ascontiguousarray(hits.normal, np.float32),
-        np.ascontiguousarray(directions, np.float64),
+        hits,
         np.ascontiguousarray(observed.numpy(), np.float32),
-        view.object_id.numpy(),
-        view.valid.numpy(),
-        np.ascontiguousarray(shown.numpy(), np.float32),
-        np.ascontiguousarray(image.numpy(), np.float32),
-        mixed_image.numpy(),
-        radiance,
-        two_sided,
-        _SAME_FACE_COS,
-        _MIXED_PENALTY,
+        own,
+        AreaLightValues(radiance, two_sided),
+        math.cos(mixed.crease_angle),
+        float(config.mixed_penalty),
     )
 
 
@@ -252,18 +263,24 @@ class ReconstructMixed:
 
     def __init__(
         self,
-        scene: Scene,
-        samples: int = SUBPIXEL_SAMPLES,
-        mixed_config: MixedPixelConfig | None = None,
+        config: MixedReconstructionConfig | None = None,
+        scene: Scene | None = None,
         tables: SharedTables | None = None,
+        tracing: TracingConfig | None = None,
+        mixed: MixedPixelConfig | None = None,
     ) -> None:
+        if scene is None:
+            raise TypeError("ReconstructMixed needs the scene the points were formed from")
+        self.config = config or MixedReconstructionConfig()
         self.scene = scene
-        self.samples = samples
-        self.mixed_config = mixed_config
         self.tables = tables
+        self.tracing = tracing
+        self.mixed = mixed
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return reconstruct_mixed(points, self.scene, self.samples, self.mixed_config, self.tables)
+        return reconstruct_mixed(
+            points, self.scene, self.config, self.tables, self.tracing, self.mixed
+        )
 
     def __repr__(self) -> str:
-        return f"ReconstructMixed(samples={self.samples})"
+        return f"ReconstructMixed({self.config})"

@@ -1,5 +1,4 @@
-"""Compiled inner loops over points (numba, parallel over points): the neighbourhood stages'
-and the grouping of the observations by point that point formation ends with.
+"""Compiled inner loops over points (numba, parallel over points): the neighbourhood stages'.
 
 The neighbourhood of a point is the union, over its observations, of the window of pixels
 around the observation in that camera, kept where the pixel holds another observation of a
@@ -13,56 +12,92 @@ gathering stops after the window that reaches ``max_neighbours``: a point seen b
 would otherwise gather 25 windows, ~1,200 pixels, where ~150 estimate its statistics as well.
 
 Each kernel loops over points with ``numba.prange`` and writes only its own point's outputs,
-so results do not depend on the number of threads. ``reference_*`` in the tests recompute the
-same quantities with plain torch.
+so results do not depend on the number of threads. The torch forms beside each dispatcher
+(``*_torch``) compute the same quantities on any device and are tested equal.
+
+The kernels take their arrays as named tables (``NamedTuple``s, which numba compiles to plain
+structs: reading a field costs what reading an argument does).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 
-_NUMBA = {"nogil": True, "cache": True, "fastmath": False}
+from ..numerics import TINY
+from ..projection import pixel_footprint
+
+_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
+
+
+class NeighbourArrays(NamedTuple):
+    """:class:`.neighbourhoods.NeighbourTables` as contiguous numpy arrays."""
+
+    offsets: np.ndarray  # (N + 1,) int64, point n's observations: visit[offsets[n]:offsets[n + 1]]
+    visit: np.ndarray  # (M,) int64, best view first
+    obs_camera: np.ndarray  # (M,) int32
+    obs_x: np.ndarray  # (M,) int32, pixel column holding the observation
+    obs_y: np.ndarray  # (M,) int32, pixel row
+    obs_point: np.ndarray  # (M,) int64
+    obs_usable: np.ndarray  # (M,) bool, may be a neighbour (not mixed)
+    obs_map: np.ndarray  # (P,) int32, every camera's pixels to the observation held, -1 none
+    cam_offset: np.ndarray  # (C + 1,) int64, each camera's first pixel in obs_map
+    cam_width: np.ndarray  # (C,) int64
+    cam_height: np.ndarray  # (C,) int64
+    position: np.ndarray  # (N, 3) float32
+    object_id: np.ndarray  # (N,) int32
+    footprint: np.ndarray  # (N,) float32, mean pixel footprint: the radius's unit
+
+
+class NeighbourBounds(NamedTuple):
+    """How far a neighbourhood reaches (:class:`.neighbourhoods.NeighbourhoodConfig`)."""
+
+    window: int  # half-size in pixels of each observation's window
+    max_neighbours: int  # windows are gathered until this many neighbours are found
+    radius_footprints: float  # world radius, in the point's mean footprints
+
+
+class FitValues(NamedTuple):
+    """What the irradiance fit reads beside the neighbourhood tables."""
+
+    normal: np.ndarray  # (N, 3) float32
+    irradiance: np.ndarray  # (N,) float64, each point's direct irradiance (luminance)
+    log_irradiance: np.ndarray  # (N,) float64
+    obs_irradiance: np.ndarray  # (M,) float32, its pixel's irradiance over its point's
+    radiance: np.ndarray  # (M, 3) float32
+    luminance: np.ndarray  # (M,) float32
+    obs_factor: np.ndarray  # (M,) float32, the weight of the observation as a neighbour
+
+
+class FitScales(NamedTuple):
+    """The irradiance fit's weights: the inverse scales of its exponent, and its ridge."""
+
+    inv_distance: float
+    inv_normal_angle: float
+    inv_irradiance: float
+    ridge: float
 
 
 @numba.njit(**_NUMBA)
-def _gather(
-    n,
-    offsets,
-    visit,
-    obs_camera,
-    obs_x,
-    obs_y,
-    obs_point,
-    obs_usable,
-    obs_map,
-    cam_offset,
-    cam_width,
-    cam_height,
-    position,
-    object_id,
-    footprint,
-    window,
-    max_neighbours,
-    radius_footprints,
-    out_obs,
-    out_dist,
-):
+def _gather(n, t, bounds, out_obs, out_dist):
     """Fill ``out_*`` with point ``n``'s neighbours; returns how many (<= len(out_obs))."""
     count = 0
+    position = t.position
     px, py, pz = position[n, 0], position[n, 1], position[n, 2]
-    r = footprint[n] * radius_footprints
-    obj = object_id[n]
-    for k in range(offsets[n], offsets[n + 1]):
-        if count >= max_neighbours:
+    r = t.footprint[n] * bounds.radius_footprints
+    obj = t.object_id[n]
+    window = bounds.window
+    for k in range(t.offsets[n], t.offsets[n + 1]):
+        if count >= bounds.max_neighbours:
             break
-        o = visit[k]
-        c = obs_camera[o]
-        w, h = cam_width[c], cam_height[c]
-        base = cam_offset[c]
-        x0, y0 = obs_x[o], obs_y[o]
+        o = t.visit[k]
+        c = t.obs_camera[o]
+        w, h = t.cam_width[c], t.cam_height[c]
+        base = t.cam_offset[c]
+        x0, y0 = t.obs_x[o], t.obs_y[o]
         for dy in range(-window, window + 1):
             y = y0 + dy
             if y < 0 or y >= h:
@@ -71,11 +106,11 @@ def _gather(
                 x = x0 + dx
                 if x < 0 or x >= w:
                     continue
-                q = obs_map[base + y * w + x]
-                if q < 0 or not obs_usable[q]:
+                q = t.obs_map[base + y * w + x]
+                if q < 0 or not t.obs_usable[q]:
                     continue
-                p = obs_point[q]
-                if object_id[p] != obj:
+                p = t.obs_point[q]
+                if t.object_id[p] != obj:
                     continue
                 ex, ey, ez = position[p, 0] - px, position[p, 1] - py, position[p, 2] - pz
                 d = math.sqrt(ex * ex + ey * ey + ez * ez) / r
@@ -100,34 +135,14 @@ def _quantile(values, lo, n, q):
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def luminance_summary(
-    offsets,
-    visit,
-    obs_camera,
-    obs_x,
-    obs_y,
-    obs_point,
-    obs_usable,
-    obs_map,
-    cam_offset,
-    cam_width,
-    cam_height,
-    position,
-    object_id,
-    footprint,
-    luminance,
-    window,
-    max_neighbours,
-    radius_footprints,
-    fence,
-):
+def luminance_summary_kernel(t, bounds, luminance, fence):
     """Per point, the robust summary of its neighbours' luminance: median, mean and IQR of the
     values inside the IQR fences ``[Q1 - fence IQR, Q3 + fence IQR]``, and their count.
 
     Returns four ``(N,)`` arrays (float32, float32, float32, int32); NaN where empty.
     """
-    n_points = offsets.shape[0] - 1
-    slots = max_neighbours + (2 * window + 1) ** 2
+    n_points = t.offsets.shape[0] - 1
+    slots = bounds.max_neighbours + (2 * bounds.window + 1) ** 2
     median = np.full(n_points, np.nan, np.float32)
     mean = np.full(n_points, np.nan, np.float32)
     good_iqr = np.full(n_points, np.nan, np.float32)
@@ -135,11 +150,7 @@ def luminance_summary(
     for n in numba.prange(n_points):
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
-        count = _gather(
-            n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
-            cam_offset, cam_width, cam_height, position, object_id, footprint, window,
-            max_neighbours, radius_footprints, nb, dist,
-        )  # fmt: skip
+        count = _gather(n, t, bounds, nb, dist)
         if count == 0:
             continue
         values = np.empty(count, np.float64)
@@ -174,36 +185,7 @@ def _within(slope, most):
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def irradiance_fit(
-    offsets,
-    visit,
-    obs_camera,
-    obs_x,
-    obs_y,
-    obs_point,
-    obs_usable,
-    obs_map,
-    cam_offset,
-    cam_width,
-    cam_height,
-    position,
-    object_id,
-    footprint,
-    normal,
-    irradiance,
-    log_irradiance,
-    obs_irradiance,
-    radiance,
-    luminance,
-    obs_factor,
-    window,
-    max_neighbours,
-    radius_footprints,
-    inv_distance_scale,
-    inv_normal_scale,
-    inv_irradiance_scale,
-    ridge,
-):
+def irradiance_fit_kernel(t, bounds, v, scales):
     """Per point, the weighted least-squares line through its neighbours' radiance against
     their irradiance relative to the point's, ``L = a + b x`` with ``x = E_q / E_n``, at
     ``x = 1``. A neighbour's ``E_q`` is what its pixel receives: its point's irradiance times
@@ -224,19 +206,17 @@ def irradiance_fit(
     value to another irradiance: ``value + slope (x - 1)``); and ``weight: (N,) float64``, the
     sum of the weights.
     """
-    n_points = offsets.shape[0] - 1
-    slots = max_neighbours + (2 * window + 1) ** 2
+    n_points = t.offsets.shape[0] - 1
+    slots = bounds.max_neighbours + (2 * bounds.window + 1) ** 2
+    normal, irradiance, log_irradiance = v.normal, v.irradiance, v.log_irradiance
+    ridge = scales.ridge
     value = np.full((n_points, 3), np.nan, np.float32)
     slope = np.zeros((n_points, 3), np.float32)
     total = np.zeros(n_points, np.float64)
     for n in numba.prange(n_points):
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
-        count = _gather(
-            n, offsets, visit, obs_camera, obs_x, obs_y, obs_point, obs_usable, obs_map,
-            cam_offset, cam_width, cam_height, position, object_id, footprint, window,
-            max_neighbours, radius_footprints, nb, dist,
-        )  # fmt: skip
+        count = _gather(n, t, bounds, nb, dist)
         nx, ny, nz = normal[n, 0], normal[n, 1], normal[n, 2]
         own = irradiance[n]
         sw = sx = sxx = sy = sxy = 0.0
@@ -244,29 +224,29 @@ def irradiance_fit(
         sxr = np.zeros(3)
         for i in range(count):
             q = nb[i]
-            factor = obs_factor[q]
+            factor = v.obs_factor[q]
             if factor == 0.0:
                 continue
-            p = obs_point[q]
+            p = t.obs_point[q]
             cos_normal = normal[p, 0] * nx + normal[p, 1] * ny + normal[p, 2] * nz
-            pixel = obs_irradiance[q]  # its pixel's irradiance over its point's
+            pixel = v.obs_irradiance[q]  # its pixel's irradiance over its point's
             x = irradiance[p] * pixel / own
             change = log_irradiance[p] - log_irradiance[n]
             if pixel != 1.0:
-                change += math.log(max(pixel, 1e-30))
-            exponent = dist[i] * inv_distance_scale
-            exponent += math.acos(min(max(cos_normal, -1.0), 1.0)) * inv_normal_scale
-            exponent += abs(change) * inv_irradiance_scale
+                change += math.log(max(pixel, TINY))
+            exponent = dist[i] * scales.inv_distance
+            exponent += math.acos(min(max(cos_normal, -1.0), 1.0)) * scales.inv_normal_angle
+            exponent += abs(change) * scales.inv_irradiance
             w = math.exp(-exponent) * factor
             sw += w
             sx += w * x
             sxx += w * x * x
-            y = luminance[q]
+            y = v.luminance[q]
             sy += w * y
             sxy += w * x * y
             for k in range(3):
-                sr[k] += w * radiance[q, k]
-                sxr[k] += w * x * radiance[q, k]
+                sr[k] += w * v.radiance[q, k]
+                sxr[k] += w * x * v.radiance[q, k]
         total[n] = sw
         if sw <= 0.0:
             continue
@@ -285,18 +265,23 @@ def irradiance_fit(
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def visit_order(offsets, obs_camera, obs_point, position, normal, centre, forward, fx, stretch):
+def visit_order_kernel(offsets, obs_camera, position, normal, cameras, max_stretch):
     """Each point's observations best view first, and each point's mean pixel footprint.
 
-    An observation's footprint is ``depth / fx / max(cos_view, 1 / stretch)``; within a point
-    the observations are sorted by it (ties in index order).
+    An observation's footprint is :func:`drprep_torch.projection.pixel_footprint` in its
+    camera; within a point the observations are sorted by it (ties in index order).
 
-    Returns ``visit: (M,) int64`` (point n's observations at ``offsets[n]:offsets[n + 1]``)
-    and ``mean_footprint: (N,) float32``.
+    Args:
+        offsets: ``(N + 1,) int64`` point n's observations are ``offsets[n]:offsets[n + 1]``.
+        obs_camera: ``(M,) int32``. position, normal: ``(N, 3) float32``.
+        cameras: :class:`CameraArrays` (float32). max_stretch: the footprint's widest stretch.
+
+    Returns ``visit: (M,) int64`` and ``mean_footprint: (N,) float32``.
     """
     n_points = offsets.shape[0] - 1
     visit = np.empty(obs_camera.shape[0], np.int64)
     mean = np.zeros(n_points, np.float32)
+    to_world, intrinsics = cameras.to_world, cameras.intrinsics
     for n in numba.prange(n_points):
         lo, hi = offsets[n], offsets[n + 1]
         count = hi - lo
@@ -304,14 +289,13 @@ def visit_order(offsets, obs_camera, obs_point, position, normal, centre, forwar
             continue
         key = np.empty(count, np.float32)
         px, py, pz = position[n, 0], position[n, 1], position[n, 2]
+        nx, ny, nz = normal[n, 0], normal[n, 1], normal[n, 2]
         total = 0.0
         for i in range(count):
             c = obs_camera[lo + i]
-            tx, ty, tz = centre[c, 0] - px, centre[c, 1] - py, centre[c, 2] - pz
-            depth = -(tx * forward[c, 0] + ty * forward[c, 1] + tz * forward[c, 2])
-            distance = math.sqrt(tx * tx + ty * ty + tz * tz)
-            cos = (normal[n, 0] * tx + normal[n, 1] * ty + normal[n, 2] * tz) / distance
-            key[i] = depth / fx[c] / max(cos, 1.0 / stretch)
+            key[i] = pixel_footprint(
+                to_world[c], intrinsics[c, 0], px, py, pz, nx, ny, nz, max_stretch
+            )
             total += key[i]
             visit[lo + i] = lo + i
         mean[n] = total / count
@@ -328,7 +312,7 @@ def visit_order(offsets, obs_camera, obs_point, position, normal, centre, forwar
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def flat_pixels(obs_camera, obs_pixel, cam_offset, cam_width):
+def flat_pixels_kernel(obs_camera, obs_pixel, cam_offset, cam_width):
     """``(M,) int64`` each observation's pixel as an index into all cameras' pixels, camera
     after camera in raster order (no temporaries of the observations' size)."""
     out = np.empty(obs_camera.shape[0], np.int64)
@@ -337,36 +321,3 @@ def flat_pixels(obs_camera, obs_pixel, cam_offset, cam_width):
         x, y = math.floor(obs_pixel[o, 0]), math.floor(obs_pixel[o, 1])  # ints in numba
         out[o] = cam_offset[c] + y * cam_width[c] + x
     return out
-
-
-@numba.njit(**_NUMBA)
-def order_by_point(point, camera, n_points):
-    """The observations grouped by point, each point's in camera order: what a stable argsort
-    of ``point * C + camera`` gives (a point has at most one observation per camera), in O(M).
-
-    Args:
-        point: ``(M,) int64``; camera: ``(M,) int32``.
-
-    Returns:
-        ``order: (M,) int64`` and ``offsets: (n_points + 1,) int64``.
-    """
-    offsets = np.zeros(n_points + 1, np.int64)
-    for i in range(point.shape[0]):
-        offsets[point[i] + 1] += 1
-    for n in range(n_points):
-        offsets[n + 1] += offsets[n]
-    fill = offsets[:-1].copy()
-    order = np.empty(point.shape[0], np.int64)
-    for i in range(point.shape[0]):  # a counting sort: serial, stable
-        order[fill[point[i]]] = i
-        fill[point[i]] += 1
-    for n in numba.prange(n_points):
-        for i in range(offsets[n] + 1, offsets[n + 1]):  # insertion sort: few per point
-            o = order[i]
-            key = camera[o]
-            j = i - 1
-            while j >= offsets[n] and camera[order[j]] > key:
-                order[j + 1] = order[j]
-                j -= 1
-            order[j + 1] = o
-    return order, offsets

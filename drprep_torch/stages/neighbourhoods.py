@@ -26,10 +26,13 @@ import torch
 
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
-from . import neighbour_kernels
-
-#: Oblique views widen a pixel's footprint by 1 / cos(view angle), capped at this factor.
-MAX_FOOTPRINT_STRETCH = 4.0
+from ..projection import MAX_FOOTPRINT_STRETCH, CameraArrays, pixel_footprints
+from .neighbour_kernels import (
+    NeighbourArrays,
+    NeighbourBounds,
+    flat_pixels_kernel,
+    visit_order_kernel,
+)
 
 
 @dataclass(frozen=True)
@@ -60,10 +63,11 @@ class NeighbourhoodConfig:
         chunk = self.chunk_points
         require(is_count(chunk) and chunk >= 1, "chunk_points", "an integer >= 1", chunk)
 
-    def kernel_bounds(self) -> tuple[int, int, float]:
-        """``window, max_neighbours, radius_footprints``, as the compiled kernels take them
-        after the tables."""
-        return self.window, self.max_neighbours, float(self.radius_footprints)
+    def kernel_bounds(self) -> NeighbourBounds:
+        """The bounds as the compiled kernels read them."""
+        return NeighbourBounds(
+            int(self.window), int(self.max_neighbours), float(self.radius_footprints)
+        )
 
 
 def footprints(points: DRPoints, observations: torch.Tensor | None = None) -> torch.Tensor:
@@ -73,15 +77,13 @@ def footprints(points: DRPoints, observations: torch.Tensor | None = None) -> to
     point = points.obs_point
     if observations is not None:
         camera, point = camera[observations], point[observations]
-    position = points.position[point]
-    to_world = points.camera_to_world[camera]
-    centre, forward = to_world[:, :3, 3], to_world[:, :3, 2]
-    to_camera = centre - position
-    depth = (-to_camera * forward).sum(dim=1)
-    distance = torch.linalg.norm(to_camera, dim=1)
-    normal = points.normal[point]
-    cos_view = ((normal * to_camera).sum(dim=1) / distance).clamp(min=1.0 / MAX_FOOTPRINT_STRETCH)
-    return depth / points.intrinsics[camera, 0] / cos_view
+    return pixel_footprints(
+        points.position[point],
+        points.normal[point],
+        points.camera_to_world[camera],
+        points.intrinsics[camera, 0],
+        MAX_FOOTPRINT_STRETCH,
+    )
 
 
 def observation_map(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
@@ -99,7 +101,7 @@ def observation_map(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
 def observation_pixels(points: DRPoints, offset: torch.Tensor) -> torch.Tensor:
     """``(M,) int64`` flat index (as in :func:`observation_map`) of each observation's pixel."""
     if points.device.type == "cpu":
-        flat = neighbour_kernels.flat_pixels(
+        flat = flat_pixels_kernel(
             points.obs_camera.numpy(),
             points.obs_pixel.numpy(),
             offset.numpy(),
@@ -115,16 +117,12 @@ def _visit_order(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
     """Every point's observations best view first (smallest :func:`footprints`), and each
     point's mean footprint: compiled on the CPU, two stable sorts elsewhere."""
     if points.device.type == "cpu":
-        to_world = points.camera_to_world.numpy()
-        visit, mean = neighbour_kernels.visit_order(
+        visit, mean = visit_order_kernel(
             points.obs_offsets.numpy(),
             points.obs_camera.numpy(),
-            points.obs_point.numpy(),
             np.ascontiguousarray(points.position.numpy()),
             np.ascontiguousarray(points.normal.numpy()),
-            np.ascontiguousarray(to_world[:, :3, 3]),
-            np.ascontiguousarray(to_world[:, :3, 2]),
-            np.ascontiguousarray(points.intrinsics[:, 0].numpy()),
+            CameraArrays.of(points.camera_to_world, points.intrinsics),
             MAX_FOOTPRINT_STRETCH,
         )
         return torch.from_numpy(visit), torch.from_numpy(mean)
@@ -155,7 +153,8 @@ class SharedTables:
 
     def __call__(self, points: DRPoints) -> NeighbourTables:
         key = tuple(getattr(points, name) for name in self._READ)
-        if self._key is None or not all(a is b for a, b in zip(key, self._key, strict=True)):
+        same = self._key is not None and all(a is b for a, b in zip(key, self._key, strict=True))
+        if self._tables is None or not same:
             self._key, self._tables = key, NeighbourTables.of(points)
         return self._tables
 
@@ -206,14 +205,14 @@ class NeighbourTables:
             footprint=mean_footprint,
         )
 
-    def kernel_arguments(self) -> tuple[np.ndarray, ...]:
-        """The tables as numpy arrays, in the order the compiled kernels take them."""
-        names = (
-            "offsets", "visit", "obs_camera", "obs_x", "obs_y", "obs_point", "obs_usable",
-            "obs_map", "cam_offset", "cam_width", "cam_height", "position", "object_id",
-            "footprint",
-        )  # fmt: skip
-        return tuple(np.ascontiguousarray(getattr(self, name).cpu().numpy()) for name in names)
+    def arrays(self) -> NeighbourArrays:
+        """The tables as the compiled kernels read them (contiguous numpy views)."""
+        return NeighbourArrays(
+            *(
+                np.ascontiguousarray(getattr(self, name).cpu().numpy())
+                for name in NeighbourArrays._fields
+            )
+        )
 
 
 @dataclass

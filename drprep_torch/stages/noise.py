@@ -29,18 +29,18 @@ import torch
 
 from ..colour import luminance
 from ..errors import is_count, is_real, require
+from ..numerics import TINY
 from ..points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
-from ..scene import AreaLight, DirectionalLight, Light, PointLight
+from ..scene import AreaLight, DirectionalLight, Light, PointLight, Scene
 from ..tracing.light_geometry import LightGeometry
-from . import neighbour_kernels
+from ..tracing.raytracing import rays_cross_mesh
+from .neighbour_kernels import luminance_summary_kernel
 from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, gather
 
 #: Points along a light's outline against which a reflected ray's angular distance is taken.
 OUTLINE_POINTS = 64
 #: Observations whose highlight code is computed at once (bounds the per-outline temporaries).
 CODES_CHUNK = 1 << 16
-HIGHLIGHT_RATIO = 1.25
-PATCH_RATIO = 1.3
 
 
 #: Neighbours whose luminance a point's statistics are taken from: about 100 estimate the
@@ -119,10 +119,10 @@ def luminance_summary(
     plain torch elsewhere (:func:`luminance_summary_torch`, the reference)."""
     if points.device.type != "cpu":
         return luminance_summary_torch(points, tables, config, y_obs)
-    median, mean, iqr, good = neighbour_kernels.luminance_summary(
-        *tables.kernel_arguments(),
+    median, mean, iqr, good = luminance_summary_kernel(
+        tables.arrays(),
+        config.neighbourhood.kernel_bounds(),
         np.ascontiguousarray(y_obs.numpy(), dtype=np.float32),
-        *config.neighbourhood.kernel_bounds(),
         float(config.fence),
     )
     return tuple(torch.from_numpy(a) for a in (median, mean, iqr, good))
@@ -166,9 +166,9 @@ def detect_noise(
     """
     points.require_views("noise and highlight detection")  # the highlight patches
     config = config or NoiseConfig()
-    tables = (tables or SharedTables())(points)
+    neighbour_tables = (tables or SharedTables())(points)
     y_obs = luminance(points.obs_radiance)
-    median, mean, good_iqr, good_count = luminance_summary(points, tables, config, y_obs)
+    median, mean, good_iqr, good_count = luminance_summary(points, neighbour_tables, config, y_obs)
     band = config.threshold * good_iqr + (mean - median).abs()
     judged = good_count >= config.min_neighbours
 
@@ -179,7 +179,7 @@ def detect_noise(
     zeros = torch.zeros(points.num_points, device=points.device)
     mean_obs = zeros.index_add(0, point, y_obs) / count
     var_obs = zeros.index_add(0, point, (y_obs - mean_obs[point]) ** 2)
-    variation = torch.sqrt(var_obs / count) / median.clamp(min=1e-30)
+    variation = torch.sqrt(var_obs / count) / median.clamp(min=TINY)
     varies = (variation > config.variation)[point]
 
     seen_twice = (points.obs_count >= 2)[point]
@@ -190,10 +190,10 @@ def detect_noise(
         dim_surround = dim_patch.clone()
         # Two passes over the cameras, the box filter run again in the second: holding the
         # (M,) patches between them would cost more memory than the filter costs time.
-        for index, patch, surround in _patches(points, tables):
+        for index, patch, surround in _patches(points, neighbour_tables):
             dim_patch.scatter_reduce_(0, point[index], patch, "amin")
             dim_surround.scatter_reduce_(0, point[index], surround, "amin")
-        for index, patch, surround in _patches(points, tables):
+        for index, patch, surround in _patches(points, neighbour_tables):
             owner = point[index]
             seen = candidates[index] | (
                 seen_twice[index] & (patch >= config.view_ratio * dim_patch[owner])
@@ -325,36 +325,25 @@ def _angle_to_light(origin: torch.Tensor, direction: torch.Tensor, light: Light)
 
 def _hits(origin: torch.Tensor, direction: torch.Tensor, light: AreaLight) -> torch.Tensor:
     """``(M,) bool`` the ray (either side of the light) crosses one of its triangles."""
-    triangles = torch.as_tensor(light.mesh.triangles, dtype=origin.dtype, device=origin.device)
-    v0, e1, e2 = (
-        triangles[:, 0],
-        triangles[:, 1] - triangles[:, 0],
-        triangles[:, 2] - triangles[:, 0],
+    mesh = light.mesh
+    crossed = rays_cross_mesh(
+        mesh.vertices, mesh.faces, origin.cpu().numpy(), direction.cpu().numpy()
     )
-    # Möller-Trumbore for every ray against every triangle: lights have few triangles.
-    p = torch.cross(direction[:, None], e2[None].expand(len(origin), -1, -1), dim=-1)
-    det = (e1[None] * p).sum(-1)
-    inv = 1.0 / torch.where(det.abs() > 1e-12, det, torch.ones_like(det))
-    s = origin[:, None] - v0[None]
-    u = (s * p).sum(-1) * inv
-    q = torch.cross(s, e1[None].expand_as(s), dim=-1)
-    v = (direction[:, None] * q).sum(-1) * inv
-    t = (e2[None] * q).sum(-1) * inv
-    hit = (det.abs() > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
-    return hit.any(dim=1)
+    return torch.from_numpy(crossed).to(origin.device)
 
 
 class DetectNoise:
-    """Transform: :func:`detect_noise` for a scene's lights."""
+    """Transform: :func:`detect_noise` against a scene's lights (without a scene no
+    observation is a highlight: the reflected-ray test has no light to meet)."""
 
     def __init__(
         self,
-        lights: list[Light],
         config: NoiseConfig | None = None,
+        scene: Scene | None = None,
         tables: SharedTables | None = None,
     ) -> None:
-        self.lights = lights
         self.config = config or NoiseConfig()
+        self.lights: list[Light] = [] if scene is None else list(scene.lights)
         self.tables = tables
 
     def __call__(self, points: DRPoints) -> DRPoints:

@@ -52,10 +52,10 @@ class SelectionConfig:
 
 
 def selection_of(points: DRPoints) -> SelectionConfig:
-    """The selection settings ``points`` were selected with (``info["selection"]``, which a
+    """The selection settings ``points`` were selected with (``info.selection``, which a
     points file keeps), or the defaults for points never selected."""
-    recorded = points.info.get("selection")
-    if not isinstance(recorded, dict):
+    recorded = points.info.selection
+    if recorded is None:
         return SelectionConfig()
     names = {f.name for f in dataclasses.fields(SelectionConfig)}
     return SelectionConfig(**{k: v for k, v in recorded.items() if k in names})
@@ -198,11 +198,11 @@ def select(
 ) -> DRPoints:
     """Fill ``score`` and ``selected``: the top ``config.fraction`` of each object's points
     (by ``obs_denoised``, or by the values or radiance given: :func:`selection_scores`).
-    ``info["selection"]`` records ``config`` (:func:`selection_of` reads it back)."""
+    ``info.selection`` records ``config`` (:func:`selection_of` reads it back)."""
     config = config or SelectionConfig()
     scores = selection_scores(points, config, observation_values, radiance)
     selected = top_fraction_per_object(scores, points.object_id, config.fraction)
-    info = {**points.info, "selection": dataclasses.asdict(config)}
+    info = points.info.replace(selection=dataclasses.asdict(config))
     return points.replace(score=scores, selected=selected, info=info)
 
 

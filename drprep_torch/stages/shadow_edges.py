@@ -21,13 +21,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..cameras import SUBPIXEL_SAMPLES, subpixel_pattern
 from ..colour import luminance
+from ..numerics import TINY
 from ..points import DRPoints
 from ..scene import AreaLight, Scene
-from ..tracing.config import LightSamplingConfig
+from ..tracing.config import LightSamplingConfig, TracingConfig
 from ..tracing.lighting import direct_illumination
 from ..tracing.raytracing import RayTracer
-from .mixed_reconstruction import SUBPIXEL_SAMPLES, subpixel_pattern
+
+#: The object id beyond the image's border: none a pixel holds (objects are >= 0, a miss and a
+#: light are HIT_NONE and HIT_LIGHT), so no border neighbour is ever the same object.
+_OUTSIDE = -3.0
 
 
 def hard_lights(scene: Scene) -> list[int]:
@@ -40,7 +45,7 @@ def shadow_edge_mask(points: DRPoints, camera: int, lights: list[int]) -> torch.
     that one of ``lights`` reaches while it does not reach the pixel, or the other way round."""
     view = points.views[camera]
     held = view.point >= 0
-    objects = F.pad(view.object_id[None].float(), (1, 1, 1, 1), value=-3.0)[0]
+    objects = F.pad(view.object_id[None].float(), (1, 1, 1, 1), value=_OUTSIDE)[0]
     height, width = view.shape
     edge = torch.zeros(view.shape, dtype=torch.bool, device=view.point.device)
     for light in lights:
@@ -60,6 +65,7 @@ def pixel_irradiance(
     scene: Scene,
     samples: int = SUBPIXEL_SAMPLES,
     lighting: LightSamplingConfig | None = None,
+    tracing: TracingConfig | None = None,
 ) -> torch.Tensor:
     """``(M,) float32`` each observation's pixel-mean direct irradiance over its point's.
 
@@ -73,14 +79,15 @@ def pixel_irradiance(
         return torch.ones(points.num_observations, device=points.device)
     points.require_views("the shadow-edge pass")
     if points.device.type != "cpu":  # Embree traces on the CPU
-        return pixel_irradiance(points.to("cpu"), scene, samples, lighting).to(points.device)
+        moved = pixel_irradiance(points.to("cpu"), scene, samples, lighting, tracing)
+        return moved.to(points.device)
     ratio = torch.ones(points.num_observations)
     lighting = lighting or LightSamplingConfig()
     subset = [scene.lights[i] for i in lights]
     total = luminance(points.irradiance.sum(dim=1).double()).numpy()
     soft = total - luminance(points.irradiance[:, lights].sum(dim=1).double()).numpy()
     sub = subpixel_pattern(samples)
-    with RayTracer(scene) as tracer:
+    with RayTracer(scene, tracing) as tracer:
         for c, camera in enumerate(scene.cameras):
             edge = shadow_edge_mask(points, c, lights).reshape(-1)
             index, pixel = points.pixels_of(c)
@@ -103,6 +110,6 @@ def pixel_irradiance(
             hard[on_surface] = luminance(torch.from_numpy(irradiance.sum(axis=1))).numpy()
             count = on_surface.reshape(len(mine), -1).sum(axis=1)
             mean_hard = hard.reshape(len(mine), -1).sum(axis=1) / np.maximum(count, 1)
-            moved = (soft[point] + mean_hard) / np.maximum(total[point], 1e-30)
+            moved = (soft[point] + mean_hard) / np.maximum(total[point], TINY)
             ratio[mine] = torch.from_numpy(np.where(count > 0, moved, 1.0).astype(np.float32))
     return ratio

@@ -22,10 +22,10 @@ from __future__ import annotations
 import torch
 
 from ..colour import luminance
+from ..numerics import TINY
 from ..points import DRPoints
+from ..points_info import PLAIN, TEXTURED, VIEW_DEPENDENT
 from .view_samples import TAP_WEIGHT, other_view_taps, own_view_neighbours, tap_means
-
-PLAIN, TEXTURED, VIEW_DEPENDENT = "plain", "textured", "view-dependent"
 
 
 def fit_donors(points: DRPoints) -> torch.Tensor | None:
@@ -62,7 +62,7 @@ def _residual_at(points, donors, observations) -> torch.Tensor:
     ``L`` (a fit near zero under a lit pixel would otherwise outweigh a whole object)."""
     fit, _ = fit_at(points, donors, observations)
     y = luminance(points.obs_radiance[observations]).double()
-    fitted = torch.maximum(luminance(fit).double(), 1e-3 * y).clamp(min=1e-30)
+    fitted = torch.maximum(luminance(fit).double(), 1e-3 * y).clamp(min=TINY)
     return y / fitted - 1
 
 
@@ -120,7 +120,7 @@ def surface_statistics(
     seen = tap_weight >= 0.5
     own_y = luminance(points.obs_radiance[sample]).double()
     fit_y = torch.maximum(luminance(points.obs_denoised[sample]).double(), 1e-3 * own_y)
-    r_other = torch.where(seen, other_y / fit_y.clamp(min=1e-30) - 1, 0.0)
+    r_other = torch.where(seen, other_y / fit_y.clamp(min=TINY) - 1, 0.0)
     r_around, around = _own_view_mean(points, tables, donors, usable, sample)
     keep = seen & (around > 0)
     obj = points.object_id[points.obs_point[sample[keep]]].long()
@@ -136,7 +136,7 @@ def surface_statistics(
         s2 = torch.zeros_like(s1).index_add_(0, obj, values * values)
         mean = s1 / n.clamp(min=1)
         std = (s2 / n.clamp(min=1) - mean**2).clamp(min=0).sqrt()
-        z = mean / (std / n.clamp(min=1).sqrt()).clamp(min=1e-30)
+        z = mean / (std / n.clamp(min=1).sqrt()).clamp(min=TINY)
         return mean, torch.where(n >= 30, z, 0.0)
 
     texture, texture_z = mean_and_z(rs * ro)
@@ -146,8 +146,8 @@ def surface_statistics(
     samples = torch.bincount(obj, minlength=n_obj).double()
     # The same noise, robustly and in the log domain, from the own pixel against the other
     # views' taps (the texture mostly cancels there, fireflies do not weigh).
-    ratio = luminance(points.obs_radiance[sample[keep]]).double().clamp(min=1e-30)
-    log_diff = torch.log(ratio / other_y[keep].clamp(min=1e-30))
+    ratio = luminance(points.obs_radiance[sample[keep]]).double().clamp(min=TINY)
+    log_diff = torch.log(ratio / other_y[keep].clamp(min=TINY))
     centre = _median_by_group(log_diff, obj, n_obj)[obj]
     spread = _median_by_group((log_diff - centre).abs(), obj, n_obj)
     log_noise = (spread / 0.6745) ** 2 / (1.0 + 1.0 / (TAP_WEIGHT * taps_mean.clamp(min=1e-3)))

@@ -27,12 +27,12 @@ import torch
 
 from ..colour import luminance
 from ..errors import is_count, is_real, require
+from ..numerics import TINY, TINY_F64
 from ..points import DRPoints
+from ..points_info import TEXTURED, VIEW_DEPENDENT, SurfaceRecord
 from .image_filters import local_linear_fit, nonlocal_means
 from .neighbourhoods import SharedTables
 from .surface_kinds import (
-    TEXTURED,
-    VIEW_DEPENDENT,
     fit_at,
     fit_donors,
     surface_kinds,
@@ -105,20 +105,25 @@ def view_detail(
         A copy of ``points`` with ``obs_denoised`` replaced on the observations of textured
         and view-dependent objects (plain objects keep the fit bit for bit), highlight flags
         cleared where the other views contradict them (:func:`_texel_highlights_cleared`),
-        and ``info["surfaces"]``: per object its kind and the two z-scores.
+        and ``info.surfaces``: per object its kind and the two z-scores.
     """
     config = config or ViewDetailConfig()
-    tables = (tables or SharedTables())(points)
+    neighbour_tables = (tables or SharedTables())(points)
     donors = fit_donors(points)
     stats = surface_statistics(
-        points, donors, tables, config.gate_samples, config.max_views, config.footprint_ratio
+        points,
+        donors,
+        neighbour_tables,
+        config.gate_samples,
+        config.max_views,
+        config.footprint_ratio,
     )
     kinds = surface_kinds(stats, config.significance, config.view_window)
     obj = points.object_id.long()
     textured = torch.tensor([k == TEXTURED for k in kinds], dtype=torch.bool, device=obj.device)
     on_textured = textured[obj][points.obs_point]
     given = points.obs_denoised
-    points = _texel_highlights_cleared(points, tables, donors, on_textured, config)
+    points = _texel_highlights_cleared(points, neighbour_tables, donors, on_textured, config)
     del on_textured
     out = points.obs_denoised
     for kind, apply in ((VIEW_DEPENDENT, _view_planes), (TEXTURED, _textures)):
@@ -129,16 +134,16 @@ def view_detail(
             # values): each filter reads the fit only at its own targets, before it writes
             # them, and the kinds' objects are disjoint. The caller's tensor is never written.
             out = out.clone() if out is given else out
-            apply(points, tables, donors, targets, stats, config, out)
+            apply(points, neighbour_tables, donors, targets, stats, config, out)
     surfaces = {
-        name: {
-            "kind": kinds[k],
-            "texture_z": round(float(stats["texture_z"][k]), 2),
-            "view_z": round(float(stats["view_z"][k]), 2),
-        }
+        name: SurfaceRecord(
+            kind=kinds[k],
+            texture_z=round(float(stats["texture_z"][k]), 2),
+            view_z=round(float(stats["view_z"][k]), 2),
+        )
         for k, name in enumerate(points.object_names)
     }
-    info = {**points.info, "surfaces": surfaces}
+    info = points.info.replace(surfaces=surfaces)
     return points.replace(obs_denoised=out, obs_highlight=points.obs_highlight, info=info)
 
 
@@ -317,7 +322,7 @@ def _textures(points, tables, donors, targets, stats, config, out) -> None:
         noise = stats["log_noise"][obj]
         aligned = out[mine].double()
         irradiance = irradiance_of_point[point]
-        shading = aligned / irradiance.clamp(min=1e-30)[:, None]
+        shading = aligned / irradiance.clamp(min=TINY)[:, None]
         log_shading = torch.log(shading.clamp(min=0) + floor[obj][:, None])
         mixed = points.obs_mixed[mine]
         row, col, h, w = _crop(points, c, mine, margin)
@@ -345,7 +350,7 @@ def _textures(points, tables, donors, targets, stats, config, out) -> None:
         sums = torch.zeros(objects, 3, dtype=torch.float64, device=device)
         want = sums.index_add(0, o, points.obs_radiance[mine[filtered]].double())
         got = sums.index_add(0, o, estimate)
-        scale = torch.where(got > 0, want / got.clamp(min=1e-300), 1.0)
+        scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
         aligned[filtered] = estimate * scale[o]
         out[mine] = aligned.clamp(min=0).float()
 
@@ -360,7 +365,7 @@ def _shading_floor(points, observations, irradiance_of_point) -> torch.Tensor:
     for start in range(0, len(observations), _CHUNK):
         span = slice(start, start + _CHUNK)
         chosen = observations[span]
-        irradiance = irradiance_of_point[points.obs_point[chosen]].clamp(min=1e-30)
+        irradiance = irradiance_of_point[points.obs_point[chosen]].clamp(min=TINY)
         floor.index_add_(0, obj[span], luminance(points.obs_denoised[chosen].double()) / irradiance)
     return 1e-2 * floor / torch.bincount(obj, minlength=objects).clamp(min=1)
 
@@ -372,7 +377,9 @@ _CHUNK = 1 << 20
 class ViewDetail:
     """Transform: :func:`view_detail` with a fixed configuration."""
 
-    def __init__(self, config: ViewDetailConfig | None = None, tables=None) -> None:
+    def __init__(
+        self, config: ViewDetailConfig | None = None, tables: SharedTables | None = None
+    ) -> None:
         self.config = config or ViewDetailConfig()
         self.tables = tables
 

@@ -23,9 +23,11 @@ import numpy as np
 import torch
 
 from ..colour import LUMINANCE_WEIGHTS, luminance
+from ..numerics import PARALLEL, TINY
 from ..points import DRPoints
-from . import view_sample_kernels
-from .neighbourhoods import MAX_FOOTPRINT_STRETCH, NeighbourTables, footprints
+from ..projection import MAX_FOOTPRINT_STRETCH, CameraArrays, project
+from .neighbourhoods import NeighbourTables, footprints
+from .view_sample_kernels import EstimateSettings, multi_view_estimate_kernel
 
 #: Pairs (observation, other view) handled at once: bounds the (pairs, 4) temporaries.
 _CHUNK_PAIRS = 1 << 18
@@ -65,18 +67,17 @@ def pixel_spots(points: DRPoints, observations: torch.Tensor) -> torch.Tensor:
     position = points.position[point].double()
     normal = points.normal[point].double()
     along = (direction * normal).sum(1)
-    t = ((position - origin) * normal).sum(1) / along.where(along.abs() > 1e-12, 1.0)
+    t = ((position - origin) * normal).sum(1) / along.where(along.abs() > PARALLEL, 1.0)
     spot = origin + t[:, None] * direction
-    return torch.where((along.abs() > 1e-12)[:, None], spot, position)
+    return torch.where((along.abs() > PARALLEL)[:, None], spot, position)
 
 
 def _project(points: DRPoints, cameras: torch.Tensor, world: torch.Tensor) -> torch.Tensor:
     """``(k, 2) float64`` continuous pixel coordinates of ``world: (k, 3)`` in ``cameras``."""
-    to_world = points.camera_to_world[cameras].double()
-    fx, fy, cx, cy = points.intrinsics[cameras].double().unbind(1)
-    local = torch.einsum("kji,kj->ki", to_world[:, :3, :3], world - to_world[:, :3, 3])
-    depth = local[:, 2].clamp(min=1e-12)
-    return torch.stack([fx * local[:, 0] / depth + cx, fy * local[:, 1] / depth + cy], 1)
+    pixels, _ = project(
+        points.camera_to_world[cameras].double(), points.intrinsics[cameras].double(), world
+    )
+    return pixels
 
 
 def held_at(
@@ -194,7 +195,7 @@ def tap_means(taps: Taps, values: torch.Tensor, count: int) -> tuple[torch.Tenso
     summed = torch.zeros(shape, dtype=torch.float64, device=w.device).index_add_(
         0, taps.owner, weighted
     )
-    safe = total.clamp(min=1e-30).view(-1, *([1] * (values.dim() - 1)))
+    safe = total.clamp(min=TINY).view(-1, *([1] * (values.dim() - 1)))
     return torch.where(total.view_as(safe) > 0, summed / safe, 0.0), total
 
 
@@ -234,7 +235,7 @@ def aligned_estimate(
         summed = own.clone().index_add_(0, taps.owner, w[:, None] * tap_rgb)
         return summed / (1.0 + total)[:, None], total
 
-    own_y = luminance(own).clamp(min=1e-30)[taps.owner]
+    own_y = luminance(own).clamp(min=TINY)[taps.owner]
     spread = relative_var[taps.owner] * (own_y**2 + tap_y**2) * robust_scale**2
     return combine(weight * torch.exp(-0.5 * (tap_y - own_y) ** 2 / spread))
 
@@ -262,31 +263,23 @@ def multi_view_estimate(
     def array(t: torch.Tensor, dtype=None) -> np.ndarray:
         return np.ascontiguousarray(t.numpy(), dtype=dtype)
 
-    estimate, total = view_sample_kernels.multi_view_estimate_kernel(
+    settings = EstimateSettings(
+        luminance_weights=np.array(LUMINANCE_WEIGHTS, np.float64),
+        max_views=int(max_views),
+        footprint_ratio=float(footprint_ratio),
+        robust_scale=float(robust_scale),
+        tap_weight=float(TAP_WEIGHT),
+        max_stretch=float(MAX_FOOTPRINT_STRETCH),
+    )
+    estimate, total = multi_view_estimate_kernel(
         array(observations, np.int64),
         array(relative_var, np.float64),
-        array(tables.offsets),
-        array(tables.visit),
-        array(tables.obs_camera),
+        tables.arrays(),
         array(points.obs_pixel),
-        array(tables.obs_point),
-        array(tables.obs_usable),
-        array(tables.obs_map),
-        array(tables.cam_offset),
-        array(tables.cam_width),
-        array(tables.cam_height),
-        array(tables.object_id),
-        array(points.position),
         array(points.normal),
-        array(points.camera_to_world),
-        array(points.intrinsics),
+        CameraArrays.of(points.camera_to_world, points.intrinsics),
         array(points.obs_radiance),
-        np.array(LUMINANCE_WEIGHTS, np.float64),
-        int(max_views),
-        float(footprint_ratio),
-        float(robust_scale),
-        TAP_WEIGHT,
-        MAX_FOOTPRINT_STRETCH,
+        settings,
     )
     return torch.from_numpy(estimate), torch.from_numpy(total)
 

@@ -16,6 +16,25 @@ DEFAULT_CHUNK_RAYS = 1 << 18
 
 
 @dataclass(frozen=True)
+class TracingConfig:
+    """How every stage that traces rays runs its queries (one :class:`RayTracer` each).
+
+    Attributes:
+        chunk_rays: rays per Embree call; bounds memory at any image size.
+        threads: ray-tracing threads (default: all cores).
+    """
+
+    chunk_rays: int = DEFAULT_CHUNK_RAYS
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        chunk, threads = self.chunk_rays, self.threads
+        require(is_count(chunk) and chunk >= 1, "chunk_rays", "an integer >= 1", chunk)
+        ok = threads is None or (is_count(threads) and threads >= 1)
+        require(ok, "threads", "None or an integer >= 1", threads)
+
+
+@dataclass(frozen=True)
 class LightSamplingConfig:
     """How direct light is estimated.
 

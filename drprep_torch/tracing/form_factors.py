@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..numerics import TINY, TINY_F64
+
 
 def _clip_below_plane(corners: np.ndarray, heights: np.ndarray):
     """Clip convex polygons to the half-space ``height > 0`` (Sutherland-Hodgman, one plane).
@@ -55,7 +57,7 @@ def _edge_term(a, b, n) -> np.ndarray:
     cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
     along = cx * n[0] + cy * n[1] + cz * n[2]
     # theta / sin(theta) -> 1 as the edge shrinks to a point.
-    ratio = np.divide(np.arctan2(sin, cos), sin, out=np.ones_like(sin), where=sin > 1e-30)
+    ratio = np.divide(np.arctan2(sin, cos), sin, out=np.ones_like(sin), where=sin > TINY)
     return ratio * along
 
 
@@ -104,7 +106,7 @@ def polygon_irradiance(
     if i.size:
         corners = np.stack([r[i, f] for r in rel], -1).astype(np.float64)
         vertices, count = _clip_below_plane(corners, heights[i, f].astype(np.float64))
-        unit = vertices / np.linalg.norm(vertices, axis=-1, keepdims=True).clip(1e-300)
+        unit = vertices / np.linalg.norm(vertices, axis=-1, keepdims=True).clip(TINY_F64)
         n_part = _components(normals[i])
         part = np.zeros(i.size, np.float32)
         for k in range(v + 1):

@@ -19,6 +19,10 @@ OUTLINE_INSET = 1e-4
 #: Shadow rays end this many float32 ulps (of the light's largest coordinate) off the light.
 LIFT_ULPS = 256
 
+# Columns of LightGeometry.table (the first of each 3-vector) and of its outline.
+_V0, _EDGE1, _EDGE2, _NORMAL, _CDF_START, _INV_CDF_WIDTH = 0, 3, 6, 9, 12, 13
+_START, _DIRECTION, _LENGTH_FRACTION = 0, 3, 6
+
 #: Up to this many triangles, an area light's triangle is picked by comparisons; beyond, by
 #: binary search.
 _LINEAR_PICK_FACES = 8
@@ -77,7 +81,7 @@ class LightGeometry:
         if self.parallelogram is not None:
             o, a, b, _ = (x.astype(np.float64) for x in self.parallelogram)
             return np.stack([o, o + a, o + a + b, o + b])[None]
-        v0, e1, e2 = (self.table[:, i : i + 3].astype(np.float64) for i in (0, 3, 6))
+        v0, e1, e2 = (self.table[:, i : i + 3].astype(np.float64) for i in (_V0, _EDGE1, _EDGE2))
         return np.stack([v0, v0 + e1, v0 + e2], axis=1)
 
     @property
@@ -85,16 +89,18 @@ class LightGeometry:
         """``(F, 3) float64`` the polygons' unit normals."""
         if self.parallelogram is not None:
             return self.parallelogram[3].astype(np.float64)[None]
-        return self.table[:, 9:12].astype(np.float64)
+        return self.table[:, _NORMAL : _NORMAL + 3].astype(np.float64)
 
     def sample_outline(self, t: np.ndarray) -> tuple[list, list]:
         """Per-axis points on the light's outline at arc-length fractions ``t`` in [0, 1)."""
-        cdf = self.outline[:, 6]
+        if self.outline is None or self.outline_normal is None:
+            raise ValueError("this light has no outline to sample")
+        cdf = self.outline[:, _LENGTH_FRACTION]
         edge = np.minimum(np.searchsorted(cdf, t, side="right"), len(cdf) - 1)
         row = np.take(self.outline, edge, axis=0)
         lo = np.where(edge > 0, cdf[np.maximum(edge - 1, 0)], 0.0)
-        f = (t - lo) / (row[..., 6] - lo)
-        positions = [row[..., a] + f * row[..., 3 + a] for a in range(3)]
+        f = (t - lo) / (row[..., _LENGTH_FRACTION] - lo)
+        positions = [row[..., _START + a] + f * row[..., _DIRECTION + a] for a in range(3)]
         normal = np.take(self.outline_normal, edge, axis=0)
         return positions, [normal[..., a] for a in range(3)]
 
@@ -110,7 +116,7 @@ class LightGeometry:
         else:
             face = np.minimum(np.searchsorted(self.cdf, u0, side="right"), faces - 1)
         row = np.take(self.table, face, axis=0)
-        return row, np.clip((u0 - row[..., 12]) * row[..., 13], 0.0, 1.0)
+        return row, np.clip((u0 - row[..., _CDF_START]) * row[..., _INV_CDF_WIDTH], 0.0, 1.0)
 
     def sample(self, u0: np.ndarray, u1: np.ndarray) -> tuple[list, list]:
         """Per-axis sample positions and light normals for unit-square samples ``u0, u1``."""
@@ -122,8 +128,11 @@ class LightGeometry:
         # Shirley's square-to-triangle map keeps the density uniform.
         su = np.sqrt(u0)
         b1, b2 = su * (1.0 - u1), su * u1
-        positions = [row[..., a] + b1 * row[..., 3 + a] + b2 * row[..., 6 + a] for a in range(3)]
-        normals = [row[..., 9 + a] for a in range(3)]
+        positions = [
+            row[..., _V0 + a] + b1 * row[..., _EDGE1 + a] + b2 * row[..., _EDGE2 + a]
+            for a in range(3)
+        ]
+        normals = [row[..., _NORMAL + a] for a in range(3)]
         return positions, normals
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -24,7 +24,7 @@ import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
 from ..scene import AreaLight, Scene
-from .config import DEFAULT_CHUNK_RAYS
+from .config import DEFAULT_CHUNK_RAYS, TracingConfig
 
 #: Embree takes float32 rays.
 RAY_DTYPE = np.float32
@@ -62,6 +62,33 @@ def offset_ray_origin(
     return np.where(near_zero, p + RAY_DTYPE(_OFFSET_FLOAT_SCALE * magnitude) * n, p_i)
 
 
+def rays_cross_mesh(
+    vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, directions: np.ndarray
+) -> np.ndarray:
+    """``(N,) bool`` whether each ray, from its origin on, crosses the mesh (either side).
+
+    An Embree scene of this mesh alone (a light's few triangles, say), queried in chunks of
+    :data:`DEFAULT_CHUNK_RAYS` rays.
+
+    Args:
+        vertices: ``(V, 3)``. faces: ``(F, 3)`` vertex indices. origins, directions:
+            ``(N, 3)``.
+    """
+    embree = rtcore_scene.EmbreeScene(robust=True)
+    mesh_construction.TriangleMesh(
+        embree,
+        np.ascontiguousarray(vertices, dtype=RAY_DTYPE),
+        np.ascontiguousarray(faces, dtype=np.int32),
+    )
+    out = np.empty(len(directions), bool)
+    for s in range(0, len(directions), DEFAULT_CHUNK_RAYS):
+        e = s + DEFAULT_CHUNK_RAYS
+        o = np.ascontiguousarray(origins[s:e], dtype=RAY_DTYPE)
+        d = np.ascontiguousarray(directions[s:e], dtype=RAY_DTYPE)
+        out[s:e] = embree.run(o, d, query="OCCLUDED") >= 0
+    return out
+
+
 @dataclass
 class Hits:
     """Closest hits of a batch of rays.
@@ -89,8 +116,7 @@ class RayTracer:
 
     Args:
         scene: the scene; transparent lights (``occluder: false``) are not added.
-        chunk_rays: rays per Embree call.
-        threads: worker threads (default: all cores).
+        config: rays per Embree call and worker threads (default: all cores).
 
     Attributes:
         rays: how many rays were cast, by kind (``primary``, ``shadow``, ``visibility`` ...).
@@ -98,15 +124,12 @@ class RayTracer:
             calls run from :meth:`map`).
     """
 
-    def __init__(
-        self, scene: Scene, chunk_rays: int = DEFAULT_CHUNK_RAYS, threads: int | None = None
-    ) -> None:
-        if chunk_rays < 1:
-            raise ValueError(f"chunk_rays must be >= 1, got {chunk_rays}")
-        self.chunk_rays = int(chunk_rays)
-        self.threads = int(threads or os.cpu_count() or 1)
+    def __init__(self, scene: Scene, config: TracingConfig | None = None) -> None:
+        config = config or TracingConfig()
+        self.chunk_rays = int(config.chunk_rays)
+        self.threads = int(config.threads or os.cpu_count() or 1)
         self.rays: Counter[str] = Counter()
-        self.embree_seconds: Counter[str] = Counter()
+        self.embree_seconds: defaultdict[str, float] = defaultdict(float)
         self._embree = rtcore_scene.EmbreeScene(robust=True)
         meshes, kinds = [], []
         for i, obj in enumerate(scene.objects):
@@ -192,8 +215,11 @@ class RayTracer:
             return self._embree.run(o, d, **extra, **kwargs)
 
         start = time.perf_counter()
-        serial = self._pool is None or len(bounds) == 1 or getattr(self._worker, "active", False)
-        results = [call(b) for b in bounds] if serial else list(self._pool.map(call, bounds))
+        pool = self._pool
+        serial = pool is None or len(bounds) == 1 or getattr(self._worker, "active", False)
+        results = (
+            [call(b) for b in bounds] if serial or pool is None else list(pool.map(call, bounds))
+        )
         elapsed = time.perf_counter() - start
         with self._lock:
             self.embree_seconds[kind] += elapsed

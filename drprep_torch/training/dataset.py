@@ -280,8 +280,9 @@ class DRPointDataset(torch.utils.data.Dataset):
             )
         return tensor.to(device=self.device, dtype=torch.int64)
 
-    def fetch(self, indices: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The batch of samples ``indices: (B,) int64`` as one dict of ``(B, ...)`` tensors.
+    def fetch(self, indices: torch.Tensor | Sequence[int]) -> dict[str, torch.Tensor]:
+        """The batch of samples ``indices: (B,) int64`` (or a list of ints) as one dict of
+        ``(B, ...)`` tensors.
 
         Indices wrap around (negative ones count from the end, and a batch drawn just before
         a reselection that shrank the set still gets valid samples).

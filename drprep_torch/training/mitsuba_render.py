@@ -83,7 +83,7 @@ class MitsubaRenderer:
             else:
                 self.mitsuba_scene = load_mitsuba_file(self.mi, scene, defines)
                 self.object_names = [s.id() for s in self._objects()]
-                self._bsdfs = []  # an XML scene's BSDFs are set by key, not by albedo
+                self._bsdfs: list = []  # an XML scene's BSDFs are set by key, not by albedo
         if isinstance(scene, Scene):
             self.geometry_hash = scene.geometry_hash
         else:

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 import torch
 
 from ..errors import is_count, is_real, require, shown
+from ..numerics import TINY
 from .dataset import DRPointDataset
 
 RANK_BY = ("luminance", "error")
@@ -121,7 +122,7 @@ class ReselectOnPlateau:
         rendered = self.dataset.render_at_observations(renders)
         weight = self.dataset.observation_weights()
         error = ((rendered - self.dataset.observation_targets()) ** 2).sum(dim=1)
-        return float((weight * error).sum() / weight.sum().clamp_min(1e-30))
+        return float((weight * error).sum() / weight.sum().clamp_min(TINY))
 
     def step(self, loss: float | torch.Tensor | None = None) -> bool:
         """Record one full-image loss; returns True when it reselected.

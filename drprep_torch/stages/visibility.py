@@ -10,26 +10,12 @@ points landing on one free pixel: the one nearest the pixel centre wins, then th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..cameras import Camera
-from ..stages import pixel_kernels
-from .lighting import SHADOW_SHORTEN
-from .raytracing import RayTracer
-
-
-@dataclass
-class NewPoints:
-    """The points a camera just formed, gathered once for every camera they are offered to."""
-
-    ids: np.ndarray  # (n,) int64
-    position: np.ndarray  # (n, 3) float32
-    normal: np.ndarray  # (n, 3) float32, toward the lit side
-    object_id: np.ndarray  # (n,) int32
-    origin: np.ndarray  # (n, 3) float32, offset off the surface for visibility rays
-    normal_dot_position: np.ndarray  # (n,) float32, so facing a camera is one mat-vec
+from ..tracing.lighting import SHADOW_SHORTEN
+from ..tracing.raytracing import RayTracer
+from .formation_kernels import CameraGeometry, NewPoints, PixelBuffers, free_pixels_kernel
 
 
 def pixel_in_float32(xy: np.ndarray, column: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -44,7 +30,9 @@ def pixel_in_float32(xy: np.ndarray, column: np.ndarray, row: np.ndarray) -> np.
     return out
 
 
-def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints) -> dict:
+def claim_pixels(
+    tracer: RayTracer, camera: Camera, c: int, dst: PixelBuffers, new: NewPoints
+) -> dict:
     """Give camera ``c``'s free pixels to the new points that it sees.
 
     Args:
@@ -58,11 +46,13 @@ def claim_pixels(tracer: RayTracer, camera: Camera, c: int, dst, new: NewPoints)
         The new observations: ``point (k,) int64``, ``camera (k,) int32``,
         ``pixel (k, 2) float32`` (continuous coordinates), ``radiance (k, 3) float32``.
     """
-    xy, landing = pixel_kernels.free_pixels(
-        new.position, new.normal, new.normal_dot_position, new.object_id,
-        camera.rotation, camera.center, camera.fx, camera.fy, camera.cx, camera.cy,
-        camera.width, camera.height, dst.owner, dst.valid, dst.object_id,
-    )  # fmt: skip
+    geometry = CameraGeometry(
+        np.ascontiguousarray(camera.to_world, np.float64),
+        np.array([camera.fx, camera.fy, camera.cx, camera.cy], np.float64),
+        int(camera.width),
+        int(camera.height),
+    )
+    xy, landing = free_pixels_kernel(new, geometry, dst)
     cand = np.flatnonzero(landing >= 0)
     q = landing[cand]
     if cand.size:
