@@ -133,13 +133,16 @@ class Camera:
             ``pixels: (N, 2) float64`` continuous ``(x, y)`` and ``depth: (N,) float64`` along
             the optical axis (``<= 0`` behind the camera, where ``pixels`` is meaningless).
         """
-        local = (np.asarray(points, dtype=np.float64) - self.center) @ self.rotation
-        depth = local[:, 2]
-        safe = np.where(depth > 0, depth, 1.0)
-        pixels = np.stack(
-            [self.fx * local[:, 0] / safe + self.cx, self.fy * local[:, 1] / safe + self.cy], -1
-        )
-        return pixels, depth
+        import torch  # imported here: the rest of this module needs no torch
+
+        from .projection import project
+
+        world = torch.as_tensor(np.asarray(points, dtype=np.float64))
+        n = len(world)
+        to_world = torch.as_tensor(self.to_world, dtype=torch.float64).expand(n, 4, 4)
+        intrinsics = torch.tensor([self.fx, self.fy, self.cx, self.cy], dtype=torch.float64)
+        pixels, depth = project(to_world, intrinsics.expand(n, 4), world)
+        return pixels.numpy(), depth.numpy()
 
 
 def check_rigid(matrix: object, file: str | Path | None, field_name: str) -> np.ndarray:

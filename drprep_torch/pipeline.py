@@ -110,7 +110,7 @@ def preprocess(
             progress,
         )
     tracing = config.tracing
-    points = FormPoints(config.formation, tracing, progress=progress)(scene)
+    points = FormPoints(config.formation, tracing=tracing, progress=progress)(scene)
     release_free_memory()
     if points.num_points == 0:
         raise InputError(scene.path, "", _why_no_point(points))

@@ -88,33 +88,37 @@ def pixel_footprints(
     return depth / focal / cos_view
 
 
+# The helpers take the whole camera table and an index rather than one camera's rows: a
+# kernel calls them per observation, and indexing in place is cheaper than a view per call.
+
+
 @numba.njit(**_NUMBA)
-def camera_coordinates(to_world, x, y, z):
-    """The world point ``(x, y, z)`` in the axes of the camera ``to_world: (4, 4)``:
+def camera_coordinates(to_world, c, x, y, z):
+    """The world point ``(x, y, z)`` in the axes of camera ``c`` of ``to_world: (C, 4, 4)``:
     ``(right, down, depth)``."""
-    ex, ey, ez = x - to_world[0, 3], y - to_world[1, 3], z - to_world[2, 3]
-    right = ex * to_world[0, 0] + ey * to_world[1, 0] + ez * to_world[2, 0]
-    down = ex * to_world[0, 1] + ey * to_world[1, 1] + ez * to_world[2, 1]
-    depth = ex * to_world[0, 2] + ey * to_world[1, 2] + ez * to_world[2, 2]
+    ex, ey, ez = x - to_world[c, 0, 3], y - to_world[c, 1, 3], z - to_world[c, 2, 3]
+    right = ex * to_world[c, 0, 0] + ey * to_world[c, 1, 0] + ez * to_world[c, 2, 0]
+    down = ex * to_world[c, 0, 1] + ey * to_world[c, 1, 1] + ez * to_world[c, 2, 1]
+    depth = ex * to_world[c, 0, 2] + ey * to_world[c, 1, 2] + ez * to_world[c, 2, 2]
     return right, down, depth
 
 
 @numba.njit(**_NUMBA)
-def pixel_coordinates(intrinsics, right, down, depth):
-    """Continuous pixel ``(x, y)`` of camera coordinates, ``intrinsics: (4,)``
+def pixel_coordinates(intrinsics, c, right, down, depth):
+    """Continuous pixel ``(x, y)`` of camera ``c``'s coordinates, ``intrinsics: (C, 4)``
     ``fx, fy, cx, cy``; ``depth`` must be positive."""
     return (
-        intrinsics[0] * right / depth + intrinsics[2],
-        intrinsics[1] * down / depth + intrinsics[3],
+        intrinsics[c, 0] * right / depth + intrinsics[c, 2],
+        intrinsics[c, 1] * down / depth + intrinsics[c, 3],
     )
 
 
 @numba.njit(**_NUMBA)
-def pixel_footprint(to_world, focal, px, py, pz, nx, ny, nz, max_stretch):
-    """:func:`pixel_footprints` of one point ``p`` with normal ``n`` in the camera
-    ``to_world: (4, 4)`` of focal length ``focal``."""
-    tx, ty, tz = to_world[0, 3] - px, to_world[1, 3] - py, to_world[2, 3] - pz
-    depth = -(tx * to_world[0, 2] + ty * to_world[1, 2] + tz * to_world[2, 2])
+def pixel_footprint(to_world, c, focal, px, py, pz, nx, ny, nz, max_stretch):
+    """:func:`pixel_footprints` of one point ``p`` with normal ``n`` in camera ``c`` of
+    ``to_world: (C, 4, 4)``, of focal length ``focal``."""
+    tx, ty, tz = to_world[c, 0, 3] - px, to_world[c, 1, 3] - py, to_world[c, 2, 3] - pz
+    depth = -(tx * to_world[c, 0, 2] + ty * to_world[c, 1, 2] + tz * to_world[c, 2, 2])
     distance = math.sqrt(tx * tx + ty * ty + tz * tz)
     cos_view = (nx * tx + ny * ty + nz * tz) / distance
     return depth / focal / max(cos_view, 1.0 / max_stretch)

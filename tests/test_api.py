@@ -110,3 +110,20 @@ def test_an_empty_numba_cache_lists_every_kernel(tmp_path):
     names = out.stdout.split()
     assert "neighbour_kernels.irradiance_fit_kernel" in names
     assert "formation_kernels.free_pixels_kernel" in names
+
+
+def test_every_ray_tracer_runs_on_the_configured_threads(cornell_scene, monkeypatch):
+    from drprep_torch.tracing import raytracing
+
+    threads = []
+    make = raytracing.RayTracer.__init__
+
+    def recording(self, scene, config=None):
+        make(self, scene, config)
+        threads.append(self.threads)
+
+    monkeypatch.setattr(raytracing.RayTracer, "__init__", recording)
+    config = drprep_torch.PreprocessConfig(tracing=drprep_torch.TracingConfig(threads=1))
+    drprep_torch.preprocess(cornell_scene, config, progress=False)
+    assert len(threads) >= 2  # formation, and the mixed pixels' sub-pixel rays
+    assert set(threads) == {1}

@@ -282,6 +282,7 @@ class Denoise:
     def __init__(
         self,
         config: DenoiseConfig | None = None,
+        *,
         scene: Scene | None = None,
         tables: SharedTables | None = None,
         tracing: TracingConfig | None = None,

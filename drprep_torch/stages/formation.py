@@ -72,6 +72,7 @@ class FormPoints:
     def __init__(
         self,
         config: FormationConfig | None = None,
+        *,
         tracing: TracingConfig | None = None,
         progress: bool | None = None,
     ) -> None:

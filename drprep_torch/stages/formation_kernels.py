@@ -44,8 +44,8 @@ class PixelBuffers(NamedTuple):
 class CameraGeometry(NamedTuple):
     """One camera as :func:`free_pixels_kernel` reads it."""
 
-    to_world: np.ndarray  # (4, 4) float64 camera-to-world, OpenCV axes
-    intrinsics: np.ndarray  # (4,) float64 fx, fy, cx, cy
+    to_world: np.ndarray  # (1, 4, 4) float64 camera-to-world, OpenCV axes
+    intrinsics: np.ndarray  # (1, 4) float64 fx, fy, cx, cy
     width: int
     height: int
 
@@ -65,8 +65,8 @@ def free_pixels_kernel(new, camera, buffers):
     q = np.full(n, -1, np.int64)
     to_world, width, height = camera.to_world, camera.width, camera.height
     # The facing test in float32, as the points' normal and normal . position are.
-    cx32, cy32 = np.float32(to_world[0, 3]), np.float32(to_world[1, 3])
-    cz32 = np.float32(to_world[2, 3])
+    cx32, cy32 = np.float32(to_world[0, 0, 3]), np.float32(to_world[0, 1, 3])
+    cz32 = np.float32(to_world[0, 2, 3])
     position, normal = new.position, new.normal
     for i in numba.prange(n):
         facing = normal[i, 0] * cx32 + normal[i, 1] * cy32 + normal[i, 2] * cz32
@@ -74,13 +74,14 @@ def free_pixels_kernel(new, camera, buffers):
             continue
         right, down, depth = camera_coordinates(
             to_world,
+            0,
             np.float64(position[i, 0]),
             np.float64(position[i, 1]),
             np.float64(position[i, 2]),
         )
         if depth <= 0.0:
             continue
-        x, y = pixel_coordinates(camera.intrinsics, right, down, depth)
+        x, y = pixel_coordinates(camera.intrinsics, 0, right, down, depth)
         if not (0.0 <= x < width and 0.0 <= y < height):
             continue
         flat = math.floor(y) * width + math.floor(x)

@@ -264,13 +264,12 @@ class ReconstructMixed:
     def __init__(
         self,
         config: MixedReconstructionConfig | None = None,
-        scene: Scene | None = None,
+        *,
+        scene: Scene,
         tables: SharedTables | None = None,
         tracing: TracingConfig | None = None,
         mixed: MixedPixelConfig | None = None,
     ) -> None:
-        if scene is None:
-            raise TypeError("ReconstructMixed needs the scene the points were formed from")
         self.config = config or MixedReconstructionConfig()
         self.scene = scene
         self.tables = tables

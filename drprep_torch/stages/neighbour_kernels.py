@@ -274,7 +274,8 @@ def visit_order_kernel(offsets, obs_camera, position, normal, cameras, max_stret
     Args:
         offsets: ``(N + 1,) int64`` point n's observations are ``offsets[n]:offsets[n + 1]``.
         obs_camera: ``(M,) int32``. position, normal: ``(N, 3) float32``.
-        cameras: :class:`CameraArrays` (float32). max_stretch: the footprint's widest stretch.
+        cameras: :class:`drprep_torch.projection.CameraArrays` (float32). max_stretch: the
+            footprint's widest stretch.
 
     Returns ``visit: (M,) int64`` and ``mean_footprint: (N,) float32``.
     """
@@ -294,7 +295,7 @@ def visit_order_kernel(offsets, obs_camera, position, normal, cameras, max_stret
         for i in range(count):
             c = obs_camera[lo + i]
             key[i] = pixel_footprint(
-                to_world[c], intrinsics[c, 0], px, py, pz, nx, ny, nz, max_stretch
+                to_world, c, intrinsics[c, 0], px, py, pz, nx, ny, nz, max_stretch
             )
             total += key[i]
             visit[lo + i] = lo + i

@@ -339,6 +339,7 @@ class DetectNoise:
     def __init__(
         self,
         config: NoiseConfig | None = None,
+        *,
         scene: Scene | None = None,
         tables: SharedTables | None = None,
     ) -> None:

@@ -96,10 +96,10 @@ def other_camera_values_kernel(
                 break
             if k == own_camera:
                 continue
-            right, down, depth = camera_coordinates(to_world[k], sx, sy, sz)
+            right, down, depth = camera_coordinates(to_world, k, sx, sy, sz)
             if depth <= 0.0:
                 continue
-            x, y = pixel_coordinates(intrinsics[k], right, down, depth)
+            x, y = pixel_coordinates(intrinsics, k, right, down, depth)
             width, height = held.cam_width[k], held.cam_height[k]
             if not (0.0 <= x < width and 0.0 <= y < height):
                 continue
@@ -119,7 +119,7 @@ def other_camera_values_kernel(
             # The held point lies somewhere in the pixel's footprint, which an oblique view
             # stretches by 1 / cos (capped as for the neighbourhoods' footprints).
             footprint = pixel_footprint(
-                to_world[k], intrinsics[k, 0], sx, sy, sz, nx, ny, nz, max_stretch
+                to_world, k, intrinsics[k, 0], sx, sy, sz, nx, ny, nz, max_stretch
             )
             dx = held.position[p, 0] - sx
             dy = held.position[p, 1] - sy

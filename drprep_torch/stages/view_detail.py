@@ -378,7 +378,7 @@ class ViewDetail:
     """Transform: :func:`view_detail` with a fixed configuration."""
 
     def __init__(
-        self, config: ViewDetailConfig | None = None, tables: SharedTables | None = None
+        self, config: ViewDetailConfig | None = None, *, tables: SharedTables | None = None
     ) -> None:
         self.config = config or ViewDetailConfig()
         self.tables = tables

@@ -71,7 +71,7 @@ def multi_view_estimate_kernel(
         nx, ny, nz = _f64(normal[n, 0]), _f64(normal[n, 1]), _f64(normal[n, 2])
         fx, fy = _f64(intrinsics[camera, 0]), _f64(intrinsics[camera, 1])
         cx, cy = _f64(intrinsics[camera, 2]), _f64(intrinsics[camera, 3])
-        own_footprint = pixel_footprint(to_world[camera], fx, px, py, pz, nx, ny, nz, max_stretch)
+        own_footprint = pixel_footprint(to_world, camera, fx, px, py, pz, nx, ny, nz, max_stretch)
         # The spot: the ray through the pixel's centre meets the point's tangent plane.
         lx = (math.floor(obs_pixel[o, 0]) + 0.5 - cx) / fx
         ly = (math.floor(obs_pixel[o, 1]) + 0.5 - cy) / fy
@@ -98,11 +98,11 @@ def multi_view_estimate_kernel(
             asked += 1
             other = t.obs_camera[q]
             focal = _f64(intrinsics[other, 0])
-            footprint = pixel_footprint(to_world[other], focal, px, py, pz, nx, ny, nz, max_stretch)
+            footprint = pixel_footprint(to_world, other, focal, px, py, pz, nx, ny, nz, max_stretch)
             if footprint > settings.footprint_ratio * own_footprint:
                 continue
-            right, down, local_z = camera_coordinates(to_world[other], sx, sy, sz)
-            u, w_ = pixel_coordinates(intrinsics[other], right, down, max(local_z, MIN_DEPTH))
+            right, down, local_z = camera_coordinates(to_world, other, sx, sy, sz)
+            u, w_ = pixel_coordinates(intrinsics, other, right, down, max(local_z, MIN_DEPTH))
             u, w_ = u - 0.5, w_ - 0.5  # pixel centres at integers, as the bilinear taps read
             u0, v0 = math.floor(u), math.floor(w_)
             # Bilinear weights in float32, as the torch form rounds them.

@@ -47,8 +47,8 @@ def claim_pixels(
         ``pixel (k, 2) float32`` (continuous coordinates), ``radiance (k, 3) float32``.
     """
     geometry = CameraGeometry(
-        np.ascontiguousarray(camera.to_world, np.float64),
-        np.array([camera.fx, camera.fy, camera.cx, camera.cy], np.float64),
+        np.ascontiguousarray(camera.to_world[None], np.float64),
+        np.array([[camera.fx, camera.fy, camera.cx, camera.cy]], np.float64),
         int(camera.width),
         int(camera.height),
     )
