@@ -133,6 +133,9 @@ def mitsuba_geometry_hash(xml: str | Path, defines: Mapping[str, object] | None 
     return load_mitsuba_scene(xml, None, defines=defines).geometry_hash
 
 
+#: A directional emitter's frame axis shorter than this gives no direction.
+_NO_DIRECTION = 1e-12
+
 #: Longest reason quoted from a Mitsuba error: its start says where, its end says why.
 MAX_REASON = 400
 _SOURCE_LOCATION = re.compile(r"\[[\w.]+:\d+\]\s*")
@@ -221,7 +224,7 @@ def _emitters(mi, scene, xml: Path) -> list[Light]:
             to_world = np.array(mi.traverse(emitter)["to_world"].matrix, np.float64).reshape(4, 4)
             axis = to_world[:3, 2]  # the frame's z: the direction light travels
             length = np.linalg.norm(axis)
-            if not (np.isfinite(axis).all() and length > 1e-12):
+            if not (np.isfinite(axis).all() and length > _NO_DIRECTION):
                 raise InputError(
                     xml,
                     f"{where} direction",

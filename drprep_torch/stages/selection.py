@@ -20,6 +20,10 @@ from ..colour import luminance
 from ..errors import is_real, require
 from ..points import DRPoints
 
+#: Taken off ``count * fraction`` before rounding up, so 0.3 * 10 (3.0000000000000004 in
+#: floats) keeps 3 points, not 4.
+_COUNT_ROUNDING = 1e-9
+
 
 @dataclass(frozen=True)
 class SelectionConfig:
@@ -183,8 +187,7 @@ def top_fraction_per_object(
     counts = torch.bincount(objects)
     starts = torch.cumsum(counts, 0) - counts
     rank = torch.arange(n, device=scores.device) - starts[objects]
-    # The tolerance keeps 0.3 * 10 (3.0000000000000004 in floats) at 3.
-    keep = torch.ceil(counts.to(torch.float64) * fraction - 1e-9).long()
+    keep = torch.ceil(counts.to(torch.float64) * fraction - _COUNT_ROUNDING).long()
     selected = torch.zeros(n, dtype=torch.bool, device=scores.device)
     selected[order] = rank < keep[objects]
     return selected

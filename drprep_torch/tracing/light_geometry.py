@@ -23,6 +23,10 @@ LIFT_ULPS = 256
 _V0, _EDGE1, _EDGE2, _NORMAL, _CDF_START, _INV_CDF_WIDTH = 0, 3, 6, 9, 12, 13
 _START, _DIRECTION, _LENGTH_FRACTION = 0, 3, 6
 
+#: Relative tolerance (of the light's largest coordinate) on two triangles' opposite corners
+#: summing to their shared edge's ends: within it, the light is one parallelogram.
+_PARALLELOGRAM_TOLERANCE = 1e-9
+
 #: Up to this many triangles, an area light's triangle is picked by comparisons; beyond, by
 #: binary search.
 _LINEAR_PICK_FACES = 8
@@ -149,7 +153,7 @@ def _parallelogram(light: AreaLight) -> tuple[np.ndarray, ...] | None:
     (p,), (q,) = t0 - set(shared), t1 - set(shared)
     v = mesh.vertices
     s1, s2 = v[shared[0]], v[shared[1]]
-    if not np.allclose(v[p] + v[q], s1 + s2, atol=1e-9 * (1 + np.abs(v).max())):
+    if not np.allclose(v[p] + v[q], s1 + s2, atol=_PARALLELOGRAM_TOLERANCE * (1 + np.abs(v).max())):
         return None
     corners = (v[p], s1 - v[p], s2 - v[p], normals[0])
     return tuple(c.astype(np.float32) for c in corners)
