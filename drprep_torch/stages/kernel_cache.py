@@ -36,6 +36,8 @@ def uncompiled_kernels() -> list[str]:
         for name, kernel in vars(module).items():
             if not isinstance(kernel, numba.core.registry.CPUDispatcher):
                 continue
+            if kernel.py_func.__module__ != module.__name__:  # imported from another module
+                continue
             try:  # numba's cache index, which is empty when missing or stale
                 cached = bool(getattr(kernel, "_cache")._cache_file._load_index())  # noqa: B009
             except (AttributeError, OSError, ValueError):

@@ -98,7 +98,7 @@ def reconstruct_mixed(
     Args:
         points: denoised DRPoints with ``obs_mixed`` set.
         scene: the scene they were made from (its geometry is traced again).
-        config: sub-pixel rays, the cameras asked, the mixed-pixel test (defaults documented
+        config: sub-pixel rays, the cameras asked, the mixed penalty (defaults documented
             on :class:`MixedReconstructionConfig`).
         tables: the neighbourhood tables (their observation map), shared with earlier stages.
         tracing: rays per Embree call and threads.
