@@ -11,7 +11,7 @@ per offset and weighs each pair once (4-6x faster than the torch form on two cor
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -28,10 +28,27 @@ _BAND = 16
 VARIANCE_FLOOR = 1e-12
 
 
+class MaskedImage(NamedTuple):
+    """One camera's image as non-local means reads it."""
+
+    values: np.ndarray  # (C, H, W) float64
+    variance: np.ndarray  # (H, W) float64, each pixel's noise variance
+    mask: np.ndarray  # (H, W) bool, the pixels read and written
+    objects: np.ndarray  # (H, W) int64, who each pixel belongs to
+
+
+class NonLocalWindow(NamedTuple):
+    """Non-local means' patch, search window and similarity scale."""
+
+    patch: int  # odd size in pixels of the compared patches
+    search: int  # odd size in pixels of the window searched
+    similarity: float  # a pair weighs exp(-excess distance / (similarity^2 expected noise))
+
+
 @numba.njit(parallel=True, **_NUMBA)
-def nonlocal_means_kernel(values, variance, mask, objects, patch, search, similarity):
-    """:func:`.image_filters.nonlocal_means_torch` on ``values: (C, H, W) float64``,
-    ``variance: (H, W) float64``, ``mask: (H, W) bool``, ``objects: (H, W) int64``.
+def nonlocal_means_kernel(image, window):
+    """:func:`.image_filters.nonlocal_means_torch` on a :class:`MaskedImage` with a
+    :class:`NonLocalWindow`.
 
     A pair's weight is symmetric (the patch distance, the noise expected and the masks are),
     so each pair is weighed once, from the pixel above it (or left of it on its row), and
@@ -41,9 +58,10 @@ def nonlocal_means_kernel(values, variance, mask, objects, patch, search, simila
     Returns ``total: (C, H, W) float64`` (the weighted sum, not yet divided) and
     ``weights: (H, W) float64``.
     """
+    values, mask = image.values, image.mask
     channels, height, width = values.shape
-    half, pad = patch // 2, search // 2
-    inverse_h2 = 1.0 / (similarity * similarity)
+    half, pad = window.patch // 2, window.search // 2
+    inverse_h2 = 1.0 / (window.similarity * window.similarity)
     total = np.zeros((channels, height, width), np.float64)
     weights = np.zeros((height, width), np.float64)
     for y in range(height):  # the pixel itself: distance 0, weight 1
@@ -58,19 +76,15 @@ def nonlocal_means_kernel(values, variance, mask, objects, patch, search, simila
         for pair in numba.prange((bands - parity + 1) // 2):
             top = (2 * pair + parity) * band_rows
             bottom = min(top + band_rows, height)
-            _nonlocal_means_band(
-                values, variance, mask, objects, half, pad, inverse_h2, top, bottom, total,
-                weights,
-            )  # fmt: skip
+            _nonlocal_means_band(image, half, pad, inverse_h2, top, bottom, total, weights)
     return total, weights
 
 
 @numba.njit(**_NUMBA)
-def _nonlocal_means_band(
-    values, variance, mask, objects, half, pad, inverse_h2, top, bottom, total, weights
-):
+def _nonlocal_means_band(image, half, pad, inverse_h2, top, bottom, total, weights):
     """The pairs of :func:`nonlocal_means_kernel` whose first pixel lies in rows
     ``top:bottom``, each offset ``(dy, dx)`` of the search window's lower half."""
+    values, variance, mask, objects = image.values, image.variance, image.mask, image.objects
     channels, height, width = values.shape
     rows = bottom - top + 2 * half
     squared = np.zeros((rows, width), np.float64)  # per offset, rows top - half ...

@@ -96,15 +96,14 @@ def nonlocal_means(
     """
     if log_values.device.type != "cpu":
         return nonlocal_means_torch(log_values, variance, mask, objects, patch, search, similarity)
-    total, weights = filter_kernels.nonlocal_means_kernel(
-        _array(log_values, np.float64),
-        _array(variance, np.float64),
-        _array(mask, np.bool_),
-        _array(objects, np.int64),
-        int(patch),
-        int(search),
-        float(similarity),
+    image = filter_kernels.MaskedImage(
+        values=_array(log_values, np.float64),
+        variance=_array(variance, np.float64),
+        mask=_array(mask, np.bool_),
+        objects=_array(objects, np.int64),
     )
+    window = filter_kernels.NonLocalWindow(int(patch), int(search), float(similarity))
+    total, weights = filter_kernels.nonlocal_means_kernel(image, window)
     total, weights = torch.from_numpy(total), torch.from_numpy(weights)
     return total / weights.clamp(min=TINY), weights
 
