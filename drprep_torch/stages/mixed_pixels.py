@@ -35,6 +35,11 @@ class MixedPixelConfig:
             is_real(angle) and 0 < angle <= math.pi, "crease_angle", "in (0, pi] radians", angle
         )
 
+    @property
+    def cos_crease(self) -> float:
+        """Normals whose cosine exceeds this are on one face (no crease between them)."""
+        return math.cos(self.crease_angle)
+
 
 def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -> torch.Tensor:
     """``(H, W) bool``: the pixel's 3x3 neighbourhood holds another object or a crease
@@ -45,7 +50,7 @@ def mixed_pixel_mask(view: CameraView, config: MixedPixelConfig | None = None) -
     mask = mixed_pixel_mask_kernel(
         view.object_id.numpy(),
         np.ascontiguousarray(view.normal.numpy(), np.float32),
-        math.cos(config.crease_angle),
+        config.cos_crease,
     )
     return torch.from_numpy(mask)
 
@@ -62,7 +67,7 @@ def mixed_pixel_mask_torch(view: CameraView, config: MixedPixelConfig) -> torch.
         normals.permute(2, 0, 1)[None], (1, 1, 1, 1), mode="replicate"
     )[0]
     mixed = torch.zeros(h, w, dtype=torch.bool, device=objects.device)
-    cos_crease = math.cos(config.crease_angle)
+    cos_crease = config.cos_crease
     for dy in range(3):
         for dx in range(3):
             if dy == dx == 1:

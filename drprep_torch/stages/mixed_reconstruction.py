@@ -12,7 +12,6 @@ The mean over the sub-samples is the mixed observation's value.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,7 +160,7 @@ class _OtherCameras:
     height: np.ndarray
     visit: torch.Tensor
     config: MixedReconstructionConfig
-    same_face_cos: float
+    mixed: MixedPixelConfig
 
     @classmethod
     def of(
@@ -179,7 +178,7 @@ class _OtherCameras:
             height=tables.cam_height.numpy(),
             visit=tables.visit,
             config=config,
-            same_face_cos=math.cos(mixed.crease_angle),
+            mixed=mixed,
         )
 
     def candidates(self, points: DRPoints, observations: torch.Tensor) -> np.ndarray:
@@ -216,7 +215,7 @@ class _OtherCameras:
             c,
             self.cameras,
             held,
-            self.same_face_cos,
+            self.mixed.cos_crease,
             MAX_FOOTPRINT_STRETCH,
         )
         seen = weight > 0
@@ -253,7 +252,7 @@ def _window_values(points, scene, c, image, xy, sub, hits, observed, config, mix
         np.ascontiguousarray(observed.numpy(), np.float32),
         own,
         AreaLightValues(radiance, two_sided),
-        math.cos(mixed.crease_angle),
+        mixed.cos_crease,
         float(config.mixed_penalty),
     )
 
