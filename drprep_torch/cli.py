@@ -56,7 +56,16 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         seed=args.seed,
     )
     tracing = TracingConfig(chunk_rays=args.chunk_rays, threads=args.threads)
-    selection = None if args.fraction is None else SelectionConfig(fraction=args.fraction)
+    ranked = args.rank_by is not None or args.cell_size is not None
+    selection = None
+    if args.fraction is not None or ranked:
+        # A rule without a fraction keeps every point, and records the rule for the
+        # Dataset's and the hook's later selections.
+        selection = SelectionConfig(
+            fraction=1.0 if args.fraction is None else args.fraction,
+            rank_by=args.rank_by or "luminance",
+            cell_size=args.cell_size,
+        )
     return PreprocessConfig(
         tracing=tracing,
         formation=FormationConfig(lighting=lighting),
@@ -105,6 +114,10 @@ _SQUARE_OR_ZERO = _checked(
 )
 _COUNT = _checked(int, lambda v: v >= 0, "an integer >= 0")
 _POSITIVE = _checked(int, lambda v: v >= 1, "an integer >= 1")
+_LENGTH = _checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0")
+#: ``SelectionConfig``'s rules (``stages.selection.RANK_BY``, which imports torch; a test
+#: keeps the two equal).
+_RANK_BY = ("luminance", "irradiance", "coverage")
 _COSINE = _checked(float, lambda v: -1.0 <= v < 1.0, "a number in [-1, 1)")
 _FRACTION = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
 
@@ -220,6 +233,21 @@ def build_parser() -> argparse.ArgumentParser:
         type=_FRACTION,
         default=None,
         help="select the brightest fraction of each object's points, e.g. 0.1 (default: all)",
+    )
+    pre.add_argument(
+        "--rank-by",
+        choices=_RANK_BY,
+        default=None,
+        help="what ranks a point: its luminance (the paper, default), its direct irradiance "
+        "(light and dark texels alike), or its irradiance within each cell of the object "
+        "(coverage: every part of a texture keeps samples)",
+    )
+    pre.add_argument(
+        "--cell-size",
+        type=_LENGTH,
+        default=None,
+        help="coverage's cell edge in world units (default: per object, cells that keep about "
+        "8 points each)",
     )
     shown_bars = pre.add_mutually_exclusive_group()
     shown_bars.add_argument(

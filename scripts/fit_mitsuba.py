@@ -3,11 +3,19 @@
     python scripts/fit_mitsuba.py --json                      # the direct-only fixture's XML
     python scripts/fit_mitsuba.py configs/cornell_box_direct.yaml --json
     python scripts/fit_mitsuba.py scene.xml --images 'images/{name}.exr' --json
+    python scripts/fit_mitsuba.py data/cornell_box/scene.xml --integrator prb \
+        --images 'data/cornell_box/images/{name}.exr' --batch 16384 --lr-end 0.002 \
+        --iterations 300 --methods images_spp4 rays_0.1 --json   # path-traced capture
 
-The scene is preprocessed first (default options); every method then starts every fitted
-reflectance at 0.5 and runs Adam (lr 0.02) until all are within 1 % of the truth or its
-budget runs out. Each method first runs a few untimed steps, so that the times compare the
-loops, not drjit's one-time kernel compilation:
+The scene is preprocessed first (default options). The fitted keys are the reflectances of
+the objects with direct-lit points (the others, such as a box's ceiling beside its light,
+have no selected ray and keep the scene's values: under a global-illumination integrator
+they still light the rest). Every method starts every fitted reflectance at 0.5 and runs
+Adam (lr 0.02, falling geometrically to ``--lr-end`` over ``--iterations`` when given) until
+all are within 1 % of the truth or its budget runs out. ``--integrator`` (a name, with
+``--max-depth``, or a JSON dict) is used by both sides: ``mi.render`` for the images, and
+:class:`MitsubaRays` for the rays. Each method first runs a few untimed steps, so that the
+times compare the loops, not drjit's one-time kernel compilation:
 
 - ``images_spp4``, ``images_spp16``: Mitsuba's usual loop, ``mi.render`` of every sensor at
   that many samples per pixel (independent gradient samples, ``seed_grad``), L2 against the
@@ -37,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drprep_torch import DRPointDataset, load_scene, preprocess  # noqa: E402
+from drprep_torch.mitsuba_loader import using_variant  # noqa: E402
 from drprep_torch.training.mitsuba_rays import MitsubaRays, worst_relative_error  # noqa: E402
 
 DEFAULT_SCENE = ROOT / "data" / "cornell_box_direct" / "scene.xml"
@@ -44,6 +53,16 @@ DEFAULT_IMAGES = str(ROOT / "data" / "cornell_box_direct" / "images" / "{name}.e
 START, LR = 0.5, 0.02
 #: Untimed steps before each method's timed fit.
 WARM_UP = 3
+
+
+def integrator_of(text: str | None, max_depth: int) -> dict:
+    """``--integrator``: a JSON dict, a name (``max_depth`` added unless it is ``direct``), or
+    none (the one-sample ``direct`` integrator of the direct-only fixtures)."""
+    if text is None:
+        return {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
+    if text.lstrip().startswith("{"):
+        return json.loads(text)
+    return {"type": text} if text.startswith("direct") else {"type": text, "max_depth": max_depth}
 
 
 def truth_of(scene_path: Path, scene, model: MitsubaRays) -> dict[str, torch.Tensor]:
@@ -87,7 +106,21 @@ class Tracker:
         return out
 
 
-def fit_images(model: MitsubaRays, scene, truth, spp: int, budget: float, iterations: int) -> dict:
+def fit_images(model: MitsubaRays, *args) -> dict:
+    """Mitsuba's own loop, in the model's variant (the importer may have left another set)."""
+    with using_variant(model.mi, model.variant):
+        return _fit_images(model, *args)
+
+
+def _fit_images(
+    model: MitsubaRays,
+    scene,
+    truth,
+    spp: int,
+    budget: float,
+    iterations: int,
+    lr_end: float | None,
+) -> dict:
     mi, dr = model.mi, model.dr
     params = model.params
     for key in model.keys:
@@ -99,8 +132,10 @@ def fit_images(model: MitsubaRays, scene, truth, spp: int, budget: float, iterat
     params.update(optimizer)
     targets = [mi.TensorXf(np.ascontiguousarray(image)) for image in scene.images]
     integrator = model.renderer._integrator
+    decay = (lr_end / LR) ** (1.0 / max(iterations - 1, 1)) if lr_end else 1.0
     tracker = None
     for it in range(-WARM_UP, iterations):
+        optimizer.set_learning_rate(LR * decay ** max(it, 0))
         if it == 0:  # the warm-up steps compiled the kernels: start over, and time
             for key in model.keys:
                 optimizer.reset(key)
@@ -142,6 +177,7 @@ def fit_rays(
     budget: float,
     iterations: int,
     seed: int,
+    lr_end: float | None,
 ) -> dict:
     dataset = DRPointDataset(points, fraction=fraction)
     tracker = Tracker(truth)  # restarted after the warm-up
@@ -155,7 +191,9 @@ def fit_rays(
     for value in model.values:
         value.data.fill_(START)
     tracker = Tracker(truth)
-    model.fit(dataset, iterations, batch_size=batch, lr=LR, callback=callback, seed=seed)
+    model.fit(
+        dataset, iterations, batch_size=batch, lr=LR, callback=callback, seed=seed, lr_end=lr_end
+    )
     return {**tracker.result(), "samples": len(dataset), "batch": min(batch, len(dataset))}
 
 
@@ -168,6 +206,11 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=2000)
     parser.add_argument("--budget", type=float, default=240.0, help="seconds per method")
     parser.add_argument("--methods", nargs="*", default=None)
+    parser.add_argument(
+        "--integrator", default=None, help="an integrator name (prb, direct, ...) or a JSON dict"
+    )
+    parser.add_argument("--max-depth", type=int, default=8, help="of a named integrator")
+    parser.add_argument("--lr-end", type=float, default=None, help="the learning rate's end")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     images = args.images or (DEFAULT_IMAGES if args.scene == DEFAULT_SCENE else None)
@@ -178,23 +221,35 @@ def main() -> None:
     points = preprocess(scene, progress=False)
     preprocessing = time.perf_counter() - start
     target = args.scene if args.scene.suffix.lower() == ".xml" else scene
-    model = MitsubaRays(target, spp=args.ray_spp)
+    integrator = integrator_of(args.integrator, args.max_depth)
+    model = MitsubaRays(target, spp=args.ray_spp, integrator=integrator)
     truth = truth_of(args.scene, scene, model)
-    # An object with no direct-lit point (the box's ceiling, beside its light) has no target
-    # and, under direct lighting, no gradient in the images either: it is not fitted.
+    # An object with no direct-lit point (the box's ceiling, beside its light) has no target:
+    # it is not fitted, and keeps the scene's value (a drprep Scene's is 0.5).
     lit = {points.object_names[i] for i in torch.unique(points.object_id).tolist()}
     truth = {k: v for k, v in truth.items() if k.split(".")[0] in lit}
+    if set(truth) != set(model.keys):
+        model = MitsubaRays(target, keys=list(truth), spp=args.ray_spp, integrator=integrator)
     methods = args.methods or ["images_spp4", "images_spp16", "rays_0.01", "rays_0.1", "rays_1.0"]
     results: dict = {}
     for method in methods:
         kind, _, value = method.partition("_")
         if kind == "images":
+            spp = int(value.removeprefix("spp"))
             results[method] = fit_images(
-                model, scene, truth, int(value.removeprefix("spp")), args.budget, args.iterations
+                model, scene, truth, spp, args.budget, args.iterations, args.lr_end
             )
         else:
             results[method] = fit_rays(
-                model, points, truth, float(value), args.batch, args.budget, args.iterations, 0
+                model,
+                points,
+                truth,
+                float(value),
+                args.batch,
+                args.budget,
+                args.iterations,
+                0,
+                args.lr_end,
             )
         print(json.dumps({method: results[method]}), file=sys.stderr, flush=True)
     base = results.get("images_spp4", {})
@@ -204,6 +259,7 @@ def main() -> None:
             result[f"speedup_to_{level}"] = a / b if a and b else None
     out = {
         "scene": str(args.scene),
+        "integrator": integrator,
         "preprocessing_seconds": preprocessing,
         "points": points.num_points,
         "observations": points.num_observations,

@@ -225,6 +225,40 @@ def test_fraction_selects_writes_selected_masks_and_counts(scene_path, tmp_path,
     assert "selected (fraction 0.1)" in capsys.readouterr().out
 
 
+def test_rank_by_is_recorded_in_the_points_file_and_served_by_its_dataset(scene_path, tmp_path):
+    from drprep_torch import DRPointDataset
+    from drprep_torch.stages.selection import SelectionConfig, select
+
+    out = tmp_path / "out"
+    args = ["preprocess", str(scene_path), "--out", str(out), "--no-progress"]
+    args += ["--fraction", "0.1", "--rank-by", "coverage", "--cell-size", "0.5"]
+    assert main(args) == 0
+    points = DRPoints.load(out / "points.safetensors")
+    assert points.info.selection["rank_by"] == "coverage"
+    assert points.info.selection["cell_size"] == 0.5
+    ds = DRPointDataset(points)  # the file's rule: reselections keep to its cells
+    assert ds.selection == SelectionConfig(fraction=0.1, rank_by="coverage", cell_size=0.5)
+    again = select(points, ds.selection)
+    assert torch.equal(again.selected, points.selected)
+
+
+def test_a_rule_without_a_fraction_keeps_every_point_and_records_the_rule(scene_path, tmp_path):
+    out = tmp_path / "out"
+    args = ["preprocess", str(scene_path), "--out", str(out), "--no-progress"]
+    assert main([*args, "--rank-by", "irradiance"]) == 0
+    points = DRPoints.load(out / "points.safetensors")
+    assert bool(points.selected.all()) and points.info.selection["rank_by"] == "irradiance"
+
+
+@pytest.mark.parametrize("option", [["--rank-by", "brightness"], ["--cell-size", "-1"]])
+def test_bad_rank_options_exit_2(scene_path, tmp_path, capsys, option):
+    out = tmp_path / "out"
+    assert main(["preprocess", str(scene_path), "--out", str(out), *option]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and option[0].lstrip("-").split("-")[0] in err[0]
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("fraction", ["0", "1.5"])
 def test_bad_fraction_exits_2(scene_path, tmp_path, capsys, fraction):
     out = tmp_path / "out"

@@ -127,3 +127,70 @@ def test_unnamed_shapes_give_stable_keys_after_their_mesh_file(mi, tmp_path):
     model = MitsubaRays(tmp_path / "scene.xml")
     assert model.keys == ["quad.bsdf.brdf_0.reflectance.value"]
     torch.testing.assert_close(model.values[0].detach(), torch.tensor([0.2, 0.4, 0.6]))
+
+
+def test_a_drprep_scene_gives_every_object_its_reflectance(mi):
+    scene = load_scene(ROOT / "configs" / "cornell_box_direct.yaml")
+    model = MitsubaRays(scene)
+    expected = {f"{name}.bsdf.reflectance.value" for name in scene.object_names}
+    assert set(model.keys) == expected and len(model.keys) == len(expected)
+
+
+def test_an_integrator_without_a_reverse_mode_derivative_is_refused_in_one_line(mi):
+    with pytest.raises(ValueError) as error:
+        MitsubaRays(XML, integrator={"type": "path", "max_depth": 8})
+    message = str(error.value)
+    assert "\n" not in message and "'path'" in message
+    for name in ("direct", "prb", "prb_basic", "prb_projective", "direct_projective"):
+        assert f" {name}," in message or message.endswith(f" {name}")
+
+
+GI_XML = ROOT / "data" / "cornell_box" / "scene.xml"
+GI_IMAGES = str(ROOT / "data" / "cornell_box" / "images" / "{name}.exr")
+
+
+@pytest.fixture(scope="module")
+def path_traced_points(mi):
+    """The path-traced Cornell box (8 spp, indirect light in every pixel), preprocessed."""
+    return preprocess(load_scene(GI_XML, GI_IMAGES), progress=False)
+
+
+def _summed_radiance(model, batch, seed: int) -> torch.Tensor:
+    model.seed = seed  # the same samples for both sides of a finite difference
+    return model(batch["origin"], batch["direction"]).detach().double().sum(0)
+
+
+@pytest.mark.parametrize(
+    ("integrator", "spp"),
+    # prb_basic samples the light only by BSDF sampling: the noisiest, given the most samples.
+    [("prb", 8), ("prb_basic", 64), ("prb_projective", 8), ("direct_projective", 8)],
+)
+def test_a_differentiable_integrators_ray_gradients_are_the_derivative_of_its_radiance(
+    mi, path_traced_points, integrator, spp
+):
+    """The adjoint pass on the Dataset's rays gives the derivative of the summed radiance
+    with respect to a reflectance: the central difference of the primal pass (common random
+    numbers) agrees. Under global illumination the floor's reflectance also lights every
+    other object, and the radiance is not linear in it."""
+    ds = DRPointDataset(path_traced_points, fraction=0.1)
+    batch = ds[torch.arange(len(ds))]
+    settings = {"type": integrator}
+    if integrator != "direct_projective":
+        settings["max_depth"] = 6
+    model = MitsubaRays(GI_XML, spp=spp, integrator=settings)
+    floor = model.keys.index("floor.bsdf.reflectance.value")
+    base = model.values[floor].detach().clone()
+    model.seed = 1000
+    model(batch["origin"], batch["direction"]).sum().backward()
+    gradient = model.values[floor].grad.double()
+    step = 0.05
+    difference = torch.zeros(3, dtype=torch.float64)
+    for channel in range(3):
+        for sign in (1.0, -1.0):
+            model.values[floor].data.copy_(base)
+            model.values[floor].data[channel] += sign * step
+            difference[channel] += sign * _summed_radiance(model, batch, 7).sum()
+    difference /= 2 * step
+    model.values[floor].data.copy_(base)
+    assert (gradient > 0).all()
+    torch.testing.assert_close(gradient, difference, rtol=0.04, atol=0.0)

@@ -62,3 +62,11 @@ def test_the_training_example_in_one_process_recovers_every_lit_reflectance(mi, 
     monkeypatch.chdir(ROOT)
     # every object but the unlit ceiling
     _assert_within(_run_python(_blocks("python")[1]), rows=6, rtol=0.02)
+
+
+@pytest.mark.slow
+def test_the_path_traced_example_recovers_every_lit_reflectance_through_prb(mi, monkeypatch):
+    """Indirect light in every target, fitted by ``prb`` on a tenth of the rays: the white
+    walls within 2 % (a direct-light model puts them 30-40 % high)."""
+    monkeypatch.chdir(ROOT)
+    _assert_within(_run_python(_blocks("python")[2]), rows=6, rtol=0.02)

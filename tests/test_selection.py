@@ -1,4 +1,5 @@
-"""Selection: per object the top p% by camera-weighted mean luminance (the paper's step 6)."""
+"""Selection: per object the top p% by camera-weighted mean luminance (the paper's step 6),
+or by the stored irradiance, or within each cell of the object."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from drprep_torch.stages.selection import (
     SelectionConfig,
     select,
     selected_counts,
+    selection_groups,
     selection_scores,
     top_fraction_per_object,
 )
@@ -102,3 +104,96 @@ def test_points_seen_only_through_mixed_pixels_score_zero(cornell_points):
         _with_luminance(cornell_points, bright), SelectionConfig(count_mixed=True)
     )
     assert (counted > 0).all()
+
+
+def _reflectance_estimate(points) -> torch.Tensor:
+    """``(N,)`` pi times each point's mean denoised luminance over its direct irradiance."""
+    from drprep_torch.colour import luminance
+
+    n = points.num_points
+    total = torch.zeros(n, dtype=torch.float64).index_add_(
+        0, points.obs_point, luminance(points.obs_denoised).double()
+    )
+    mean = total / torch.bincount(points.obs_point, minlength=n).clamp(min=1)
+    return math.pi * mean / luminance(points.irradiance.sum(1)).double().clamp(min=1e-12)
+
+
+def _dark_share(points, selected, name: str) -> float:
+    """Of an object's selected points, the share darker than its median reflectance."""
+    mine = points.object_id == points.object_names.index(name)
+    rho = _reflectance_estimate(points)
+    dark = mine & (rho < rho[mine].median())
+    return float((selected & dark).sum() / (selected & mine).sum())
+
+
+@pytest.mark.parametrize("name", ["floor", "wall", "box"])
+def test_irradiance_ranks_dark_and_light_texels_alike(textured_points, name):
+    """The paper's luminance rule keeps a texture's light texels under the most light; the
+    stored irradiance does not see the reflectance, so about half the kept points are dark."""
+    by_luminance = select(textured_points, SelectionConfig(fraction=0.1))
+    by_irradiance = select(textured_points, SelectionConfig(fraction=0.1, rank_by="irradiance"))
+    assert _dark_share(textured_points, by_luminance.selected, name) < 0.15
+    assert 0.4 < _dark_share(textured_points, by_irradiance.selected, name) < 0.65
+
+
+def test_irradiance_scores_are_the_stored_irradiance_times_camera_coverage(cornell_points):
+    points = cornell_points
+    scores = selection_scores(points, SelectionConfig(rank_by="irradiance"))
+    y = points.irradiance.sum(1).double() @ torch.tensor([0.2126, 0.7152, 0.0722]).double()
+    seen = torch.bincount(points.obs_point[~points.obs_mixed], minlength=points.num_points)
+    expected = torch.where(seen > 0, y, 0.0) * seen / points.num_cameras
+    torch.testing.assert_close(scores.double(), expected, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.02])
+def test_coverage_keeps_points_in_every_cell_of_every_object(textured_points, fraction):
+    config = SelectionConfig(fraction=fraction, rank_by="coverage")
+    points = select(textured_points, config)
+    groups = selection_groups(points.position, points.object_id, config)
+    assert groups.max() + 1 > 4 * len(torch.unique(points.object_id))  # cells, not objects
+    cells_with_points = torch.unique(groups)
+    assert torch.equal(torch.unique(groups[points.selected]), cells_with_points)
+    # Each cell keeps its ceil(fraction * n): the total stays near the fraction asked.
+    counts = torch.bincount(groups).double()
+    expected = torch.ceil(counts * fraction - 1e-9).sum()
+    assert int(points.selected.sum()) == int(expected)
+    assert points.selected.float().mean() < fraction * 1.35
+    # A cell holds one object's points only.
+    for cell in cells_with_points[:50].tolist():
+        assert len(torch.unique(points.object_id[groups == cell])) == 1
+    for name in ("floor", "wall"):
+        assert 0.4 < _dark_share(points, points.selected, name) < 0.6
+
+
+def test_coverage_cells_of_a_given_size_are_that_size(textured_points):
+    config = SelectionConfig(fraction=0.1, rank_by="coverage", cell_size=0.25)
+    groups = selection_groups(textured_points.position, textured_points.object_id, config)
+    for cell in torch.unique(groups)[:200].tolist():
+        spread = textured_points.position[groups == cell]
+        assert float((spread.max(0).values - spread.min(0).values).max()) <= 0.25 + 1e-6
+
+
+def test_a_coverage_dataset_reselects_within_its_cells(textured_points, rng):
+    from drprep_torch import DRPointDataset
+
+    ds = DRPointDataset(textured_points, fraction=0.05, rank_by="coverage")
+    assert ds.selection.rank_by == "coverage"
+    groups = selection_groups(textured_points.position, textured_points.object_id, ds.selection)
+    values = torch.from_numpy(rng.uniform(0, 1, textured_points.num_observations)).float()
+    ds.reselect(values)
+    assert torch.equal(torch.unique(groups[ds.selected_points]), torch.unique(groups))
+
+
+@pytest.mark.parametrize(
+    ("field", "value"), [("rank_by", "brightness"), ("cell_size", 0.0), ("cell_samples", 0)]
+)
+def test_bad_rank_settings_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        SelectionConfig(**{field: value})
+
+
+def test_the_command_line_offers_exactly_the_selection_rules():
+    from drprep_torch import cli
+    from drprep_torch.stages.selection import RANK_BY
+
+    assert cli._RANK_BY == RANK_BY

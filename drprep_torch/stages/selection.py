@@ -7,6 +7,17 @@ count (their pixel blends surfaces, so they are no training target): a point see
 mixed pixels scores 0, as otherwise an object's brightest edge could fill its whole share.
 Per object the top ``ceil(fraction * points)`` points are kept. Equal scores are ranked by
 point index, the lower first, so a selection is the same on every machine and every run.
+
+What ranks a point is the config's ``rank_by`` (:data:`RANK_BY`):
+
+- ``luminance``: the paper's rule above. Right for plain objects; on a textured one it keeps
+  the light texels under the most light and leaves the dark ones without samples.
+- ``irradiance``: the point's stored direct irradiance (free of image noise and of its
+  reflectance) in place of its luminance, so light and dark texels under the same light
+  rank alike: the paper's own criterion, a high level of direct illumination.
+- ``coverage``: the ``irradiance`` score, ranked within each cell of a world-space grid over
+  each object instead of within the whole object, so every part of a texture keeps its
+  share of samples (each non-empty cell at least one point).
 """
 
 from __future__ import annotations
@@ -17,7 +28,8 @@ from dataclasses import dataclass
 import torch
 
 from ..colour import luminance
-from ..errors import is_real, require
+from ..errors import is_count, is_real, require
+from ..numerics import TINY
 from ..points import DRPoints
 
 #: Taken off ``count * fraction`` before rounding up, so 0.3 * 10 (3.0000000000000004 in
@@ -25,11 +37,20 @@ from ..points import DRPoints
 _COUNT_ROUNDING = 1e-9
 
 
+#: What ranks a point (module docstring).
+RANK_BY = ("luminance", "irradiance", "coverage")
+
+
 @dataclass(frozen=True)
 class SelectionConfig:
     """Attributes:
     fraction: share of each object's points kept, in ``(0, 1]`` (the paper uses 0.01, 0.1,
         0.2 and 0.3).
+    rank_by: ``"luminance"`` (the paper's rule, default), ``"irradiance"`` or ``"coverage"``
+        (module docstring).
+    cell_size: ``coverage``'s cell edge in world units; default (None) per object, cells
+        that keep about ``cell_samples`` points each (:func:`selection_groups`).
+    cell_samples: points each default cell keeps, about.
     camera_weight: exponent of the camera-coverage factor ``(n_cameras / C)``; 0 ranks by
         luminance alone, 1 (default) scales linearly with how many cameras see the point.
     luminance_scale: factor from ``Y`` to the scene's luminance unit (ranking ignores it).
@@ -41,8 +62,16 @@ class SelectionConfig:
     camera_weight: float = 1.0
     luminance_scale: float = 1.0
     count_mixed: bool = False
+    rank_by: str = "luminance"
+    cell_size: float | None = None
+    cell_samples: int = 8
 
     def __post_init__(self) -> None:
+        require(self.rank_by in RANK_BY, "rank_by", f"one of {', '.join(RANK_BY)}", self.rank_by)
+        cell = self.cell_size
+        require(cell is None or (is_real(cell) and cell > 0), "cell_size", "> 0 or None", cell)
+        samples = self.cell_samples
+        require(is_count(samples) and samples >= 1, "cell_samples", "an integer >= 1", samples)
         require(
             is_real(self.fraction) and 0.0 < self.fraction <= 1.0,
             "fraction",
@@ -136,8 +165,10 @@ def selection_scores(
     """``(N,) float32`` scores: mean over the point's observations, times camera coverage.
 
     Args:
-        points: DRPoints (their ``obs_denoised`` is ranked unless other values are given).
-        config: the camera weighting.
+        points: DRPoints (their ``obs_denoised`` is ranked unless other values are given, or
+            under ``irradiance`` and ``coverage`` their stored irradiance:
+            :func:`irradiance_scores`).
+        config: the camera weighting and what ranks.
         observation_values: ``(M,)`` per-observation values to rank by, e.g. a render's error
             against the target.
         radiance: ``(M, 3)`` per-observation RGB to rank by its luminance instead of
@@ -153,6 +184,8 @@ def selection_scores(
         )
     if radiance is not None and radiance.shape != (m, 3):
         raise ValueError(f"radiance must have shape ({m}, 3), got {tuple(radiance.shape)}")
+    if observation_values is None and radiance is None and config.rank_by != "luminance":
+        return irradiance_scores(points, config)
     if observation_values is None:
         return radiance_scores(
             points.obs_denoised if radiance is None else radiance,
@@ -172,11 +205,86 @@ def selection_scores(
     )
 
 
+def irradiance_scores(points: DRPoints, config: SelectionConfig | None = None) -> torch.Tensor:
+    """``(N,) float32``: each point's stored direct irradiance (luminance, summed over the
+    lights) times its camera coverage, counted as :func:`radiance_scores` counts."""
+    config = config or SelectionConfig()
+    irradiance = luminance(points.irradiance.sum(dim=1).to(torch.float32))
+    return camera_weighted_scores(
+        irradiance[points.obs_point.long()],
+        points.obs_point,
+        points.num_points,
+        points.num_cameras,
+        config.camera_weight,
+        None if config.count_mixed else ~points.obs_mixed,
+    )
+
+
+def selection_groups(
+    position: torch.Tensor, object_id: torch.Tensor, config: SelectionConfig | None = None
+) -> torch.Tensor:
+    """``(N,) int64`` the group each point is ranked within: its object, or under
+    ``coverage`` its object's grid cell, numbered in sorted order of (object, cell) so the
+    same points give the same groups on every run.
+
+    The cell edge is ``config.cell_size``, or per object the smallest of its bounding-box
+    diagonal halved again and again whose occupied cells hold on average at least
+    ``cell_samples / fraction`` points, so each cell keeps about ``cell_samples`` of them (a
+    fixed share of the diagonal gave a small box 3 points a cell, and it kept 29 % of its
+    points at a fraction of 10 %).
+
+    Args:
+        position: ``(N, 3) float32`` world positions. object_id: ``(N,) int``.
+    """
+    config = config or SelectionConfig()
+    objects = object_id.long()
+    if config.rank_by != "coverage" or objects.numel() == 0:
+        return objects
+    p = position.to(torch.float64)
+    groups = torch.zeros_like(objects)
+    wanted = config.cell_samples / config.fraction
+    first = 0
+    for k in torch.unique(objects).tolist():  # a few objects, each vectorised
+        mine = torch.nonzero(objects == k).squeeze(1)
+        offset = p[mine] - p[mine].min(dim=0).values
+        extent = offset.max(dim=0).values
+        if config.cell_size is not None:
+            cells = _cell_numbers(offset, extent, config.cell_size)
+        else:
+            size = max(float(extent.norm()), TINY)
+            cells = torch.zeros_like(mine)  # one cell: the whole object
+            for _ in range(_MAX_HALVINGS):
+                size /= 2.0
+                candidate = _cell_numbers(offset, extent, size)
+                if len(mine) / torch.unique(candidate).numel() < wanted:
+                    break
+                cells = candidate
+        numbers, inverse = torch.unique(cells, return_inverse=True)
+        groups[mine] = first + inverse
+        first += numbers.numel()
+    return groups
+
+
+def _cell_numbers(offset: torch.Tensor, extent: torch.Tensor, size: float) -> torch.Tensor:
+    """``(n,) int64`` the grid cell of each ``offset: (n, 3) float64`` (>= 0, at most
+    ``extent``) for cells of edge ``size``, as one number (row-major)."""
+    counts = (extent / size).floor().long() + 1
+    if float(counts.double().prod()) > 2.0**62:
+        raise ValueError(f"cell_size {size:g} is too small for an object {extent.tolist()} wide")
+    cell = (offset / size).floor().long()
+    return (cell[:, 0] * counts[1] + cell[:, 1]) * counts[2] + cell[:, 2]
+
+
+#: Halvings of an object's diagonal tried for its coverage cells (2^-20 of it at most).
+_MAX_HALVINGS = 20
+
+
 def top_fraction_per_object(
     scores: torch.Tensor, object_id: torch.Tensor, fraction: float
 ) -> torch.Tensor:
-    """``(N,) bool``: per object the ``ceil(fraction * n)`` highest scores, ties to the lower
-    index. ``scores: (N,) float32``, ``object_id: (N,) int``."""
+    """``(N,) bool``: per object (or any group id, :func:`selection_groups`) the
+    ``ceil(fraction * n)`` highest scores, ties to the lower index. ``scores: (N,) float32``,
+    ``object_id: (N,) int``."""
     n = scores.numel()
     if n == 0:
         return torch.zeros(0, dtype=torch.bool, device=scores.device)
@@ -199,12 +307,14 @@ def select(
     observation_values: torch.Tensor | None = None,
     radiance: torch.Tensor | None = None,
 ) -> DRPoints:
-    """Fill ``score`` and ``selected``: the top ``config.fraction`` of each object's points
-    (by ``obs_denoised``, or by the values or radiance given: :func:`selection_scores`).
-    ``info.selection`` records ``config`` (:func:`selection_of` reads it back)."""
+    """Fill ``score`` and ``selected``: the top ``config.fraction`` of each object's points,
+    or under ``coverage`` of each of its cells (:func:`selection_groups`), by ``config.rank_by``
+    or by the values or radiance given (:func:`selection_scores`). ``info.selection`` records
+    ``config`` (:func:`selection_of` reads it back)."""
     config = config or SelectionConfig()
     scores = selection_scores(points, config, observation_values, radiance)
-    selected = top_fraction_per_object(scores, points.object_id, config.fraction)
+    groups = selection_groups(points.position, points.object_id, config)
+    selected = top_fraction_per_object(scores, groups, config.fraction)
     info = points.info.replace(selection=dataclasses.asdict(config))
     return points.replace(score=scores, selected=selected, info=info)
 

@@ -36,6 +36,7 @@ from ..stages.selection import (
     camera_weighted_scores,
     radiance_scores,
     select,
+    selection_groups,
     selection_of,
     top_fraction_per_object,
 )
@@ -56,6 +57,10 @@ class DRPointDataset(torch.utils.data.Dataset):
         points: DRPoints after denoising (``obs_denoised`` is the target).
         fraction: select the top ``fraction`` of each object's points now (the paper's step 6);
             ``None`` keeps ``points.selected`` as it is.
+        rank_by: select now by this rule (``"luminance"``, ``"irradiance"`` or
+            ``"coverage"``: :mod:`~drprep_torch.stages.selection`), at ``fraction`` or the
+            selection's; ``None`` keeps the selection's. Reselections rank within the same
+            groups (under ``coverage``, each object's cells).
         selection: the selection's settings, for ``fraction`` and :meth:`reselect` (default:
             those ``points`` were selected with, as a points file keeps them; its ``fraction``
             is overridden by ``fraction`` when that is given).
@@ -81,6 +86,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         points: DRPoints,
         fraction: float | None = None,
         *,
+        rank_by: str | None = None,
         selection: SelectionConfig | None = None,
         weights: SampleWeights | None = None,
         device: torch.device | str = "cpu",
@@ -88,8 +94,12 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.device = usable_device(device, "device")
         points = points.to("cpu")
         self.selection = selection or selection_of(points)
-        if fraction is not None:
-            self.selection = dataclasses.replace(self.selection, fraction=fraction)
+        if fraction is not None or rank_by is not None:
+            self.selection = dataclasses.replace(
+                self.selection,
+                fraction=self.selection.fraction if fraction is None else fraction,
+                rank_by=self.selection.rank_by if rank_by is None else rank_by,
+            )
             points = select(points, self.selection)
         self.weights = weights or SampleWeights()
         self.num_points = points.num_points
@@ -103,7 +113,9 @@ class DRPointDataset(torch.utils.data.Dataset):
         # Views of the one table, no copies.
         self._floats = self._table[:, :FLOAT_BYTES].view(torch.float32)
         self._ints = self._table[:, FLOAT_BYTES:].view(torch.int64)
-        self._point_object = points.object_id.long().to(self.device)
+        # What a reselection ranks within: the object, or under coverage its cells.
+        groups = selection_groups(points.position, points.object_id, self.selection)
+        self._point_group = groups.to(self.device)
         # Per point, gathered by a batch's points: position, normal, irradiance per light.
         self.num_lights = points.irradiance.shape[1]
         self._point_floats = torch.cat(
@@ -214,7 +226,7 @@ class DRPointDataset(torch.utils.data.Dataset):
             self.selection.camera_weight,
             None if self.selection.count_mixed else ~self._obs_mixed,
         )
-        return self._apply_selection(top_fraction_per_object(scores, self._point_object, fraction))
+        return self._apply_selection(top_fraction_per_object(scores, self._point_group, fraction))
 
     def reselect_by_radiance(self, radiance: torch.Tensor, fraction: float | None = None) -> float:
         """Select again by per-observation RGB, ``radiance: (M, 3)`` (a render read at every
@@ -237,7 +249,7 @@ class DRPointDataset(torch.utils.data.Dataset):
             self.num_cameras,
             self.selection,
         )
-        return self._apply_selection(top_fraction_per_object(scores, self._point_object, fraction))
+        return self._apply_selection(top_fraction_per_object(scores, self._point_group, fraction))
 
     def _fraction(self, fraction: float | None) -> float:
         fraction = self.selection.fraction if fraction is None else fraction
@@ -389,7 +401,7 @@ class DRPointDataset(torch.utils.data.Dataset):
 
     def nbytes(self) -> int:
         """Bytes of the tables the Dataset holds."""
-        tables = [self._table, self._order, self._point_selected, self._point_object]
+        tables = [self._table, self._order, self._point_selected, self._point_group]
         tables.append(self._point_floats)
         tables.append(self._obs_mixed)
         return sum(t.numel() * t.element_size() for t in tables)

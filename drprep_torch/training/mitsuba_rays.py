@@ -33,6 +33,7 @@ from ..errors import is_count, is_real, require, shown
 from ..mitsuba_loader import in_own_variant, using_variant
 from ..scene import Scene
 from .mitsuba_render import MitsubaRenderer
+from .ray_integrators import RayIntegrator
 
 
 def _columns(mi, points: torch.Tensor, kind):
@@ -105,7 +106,9 @@ class MitsubaRays(torch.nn.Module):
                 )
                 for k in self.keys
             )
-            self.integrator = self.mi.load_dict(integrator)
+            self.integrator = RayIntegrator(
+                self.mi, self.mi.load_dict(integrator), integrator.get("type", "")
+            )
             self.sampler = self.mi.load_dict({"type": "independent"})
         self.spp = spp
         self.seed = seed
@@ -177,27 +180,38 @@ class MitsubaRays(torch.nn.Module):
 
     # -- radiance of rays -------------------------------------------------------------------
 
-    def _sample(self, origin: torch.Tensor, direction: torch.Tensor, seed: int):
-        """Mitsuba's radiance along each ray, averaged over ``spp`` samples: ``Color3f`` of
-        ``B`` lanes (drjit, differentiable where the parameters carry gradients)."""
+    def _rays(self, origin: torch.Tensor, direction: torch.Tensor):
+        """``Ray3f`` of ``B * spp`` lanes, each ray's samples side by side."""
         mi = self.mi
-        if self.spp > 1:  # each ray's samples side by side, summed in blocks
+        if self.spp > 1:
             origin = origin.repeat_interleave(self.spp, dim=0)
             direction = direction.repeat_interleave(self.spp, dim=0)
-        ray = mi.Ray3f(_columns(mi, origin, mi.Point3f), _columns(mi, direction, mi.Vector3f))
-        return self._trace(ray, seed)
+        return mi.Ray3f(_columns(mi, origin, mi.Point3f), _columns(mi, direction, mi.Vector3f))
 
     def _trace(self, ray, seed: int):
         """Radiance of ``ray`` (``B * spp`` lanes, each ray's samples side by side), averaged
-        over each ray's samples."""
-        lanes = self.dr.width(ray.o)
-        self.sampler.seed(seed, lanes)
-        radiance, _, _ = self.integrator.sample(self.renderer.mitsuba_scene, self.sampler, ray)
+        over each ray's samples, without a derivative."""
+        self.sampler.seed(seed, self.dr.width(ray.o))
+        radiance = self.integrator.primal(self.renderer.mitsuba_scene, self.sampler, ray)
         if self.spp == 1:
             return radiance
         # One kernel for the three channels: a block sum evaluates its input per channel.
         self.dr.eval(radiance)
         return self.dr.block_sum(radiance, self.spp) / self.spp
+
+    def _backpropagate(self, ray, seed: int, adjoint) -> None:
+        """Accumulate into the parameters' gradients the derivative of
+        ``sum(adjoint * radiance)``, with ``adjoint`` a ``Color3f`` per ray and the radiance
+        of ``ray`` (``B * spp`` lanes) sampled afresh from ``seed``: each sample carries
+        ``1 / spp`` of its ray's adjoint."""
+        mi, dr = self.mi, self.dr
+        lanes = dr.width(ray.o)
+        if self.spp > 1:
+            adjoint = (
+                dr.gather(mi.Color3f, adjoint, dr.arange(mi.UInt32, lanes) // self.spp) / self.spp
+            )
+        self.sampler.seed(seed, lanes)
+        self.integrator.adjoint(self.renderer.mitsuba_scene, self.sampler, ray, adjoint)
 
     def forward(self, origin: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
         """``(B, 3) float32`` radiance along ``origin: (B, 3)``, ``direction: (B, 3)`` (a
@@ -226,6 +240,7 @@ class MitsubaRays(torch.nn.Module):
         bounds: tuple[float, float] = (0.0, 1.0),
         callback: Callable[[int, dict[str, torch.Tensor]], bool | None] | None = None,
         seed: int = 0,
+        lr_end: float | None = None,
     ) -> None:
         """Fit :attr:`values` with Mitsuba's Adam on the Dataset's selected rays, in drjit.
 
@@ -243,6 +258,9 @@ class MitsubaRays(torch.nn.Module):
             callback: called after each step with the iteration and :meth:`named_values`;
                 returning True stops the fit.
             seed: of the batches' draw.
+            lr_end: if given, the rate falls geometrically from ``lr`` to this over the
+                ``iterations``: a global-illumination integrator's gradients are noisy, and
+                a constant rate leaves the values wandering by about its own size.
         """
         mi, dr = self.mi, self.dr
         require(
@@ -252,6 +270,12 @@ class MitsubaRays(torch.nn.Module):
             is_count(batch_size) and batch_size >= 1, "batch_size", "an integer >= 1", batch_size
         )
         require(is_real(lr) and lr > 0, "lr", "a finite number > 0", lr)
+        require(
+            lr_end is None or (is_real(lr_end) and lr_end > 0),
+            "lr_end",
+            "a finite number > 0 or None",
+            lr_end,
+        )
         require(
             isinstance(bounds, Sequence)
             and len(bounds) == 2
@@ -279,7 +303,9 @@ class MitsubaRays(torch.nn.Module):
             optimizer[key] = self.params[key]
         self.params.update(optimizer)
         every = np.arange(count, dtype=np.uint32)
+        decay = (lr_end / lr) ** (1.0 / max(iterations - 1, 1)) if lr_end else 1.0
         for iteration in range(iterations):
+            optimizer.set_learning_rate(lr * decay**iteration)
             chosen = every if size == count else draw.integers(0, count, size, dtype=np.uint32)
             rows = mi.UInt32(chosen)
             lanes = mi.UInt32(np.repeat(chosen, self.spp)) if self.spp > 1 else rows
@@ -287,13 +313,9 @@ class MitsubaRays(torch.nn.Module):
                 dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes)
             )
             w = dr.gather(mi.Float, weight, rows)
-            with dr.suspend_grad():
-                residual = dr.detach(
-                    self._trace(ray, self._next_seed()) - dr.gather(mi.Color3f, target, rows)
-                )
-            radiance = self._trace(ray, self._next_seed())
+            residual = self._trace(ray, self._next_seed()) - dr.gather(mi.Color3f, target, rows)
             # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples.
-            dr.backward(dr.sum(w * dr.sum(2.0 * residual * radiance)) / dr.sum(w))
+            self._backpropagate(ray, self._next_seed(), dr.detach(2.0 * w * residual / dr.sum(w)))
             optimizer.step()
             for key in self.keys:
                 optimizer[key] = dr.clip(optimizer[key], bounds[0], bounds[1])
@@ -314,7 +336,7 @@ class _Radiance(torch.autograd.Function):
         ctx.save_for_backward(origin, direction, *values)
         with using_variant(module.mi, module.variant), module.dr.suspend_grad():
             module._write(values, grad=False)
-            radiance = module._sample(origin, direction, module._next_seed())
+            radiance = module._trace(module._rays(origin, direction), module._next_seed())
             return torch.from_numpy(np.array(radiance, np.float32).T.copy())
 
     @staticmethod
@@ -327,8 +349,8 @@ class _Radiance(torch.autograd.Function):
     def _gradients(module: MitsubaRays, grad_output, origin, direction, *values):
         mi, dr = module.mi, module.dr
         written = module._write(values, grad=True)
-        radiance = module._sample(origin, direction, module._next_seed())
-        dr.backward(dr.sum(dr.sum(radiance * _columns(mi, grad_output, mi.Color3f))))
+        ray = module._rays(origin, direction)
+        module._backpropagate(ray, module._next_seed(), _columns(mi, grad_output, mi.Color3f))
         grads = [
             torch.from_numpy(np.array(dr.grad(p), np.float32).reshape(-1)).reshape(v.shape)
             for p, v in zip(written, values, strict=True)

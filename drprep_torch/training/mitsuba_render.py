@@ -110,12 +110,15 @@ class MitsubaRenderer:
             bsdf = shape.bsdf()
             if bsdf is None:
                 continue
-            # traverse names a BSDF's parameters after its id, or, unnamed, after its shape.
-            prefix = own_id(bsdf) or f"{shape.id()}.bsdf"
+            # traverse names a BSDF's parameters after its id, or, unnamed, after its shape
+            # (a BSDF made by load_dict is named after its dict key, "bsdf", and traverse
+            # still names it after its shape).
+            prefixes = [p for p in (own_id(bsdf), f"{shape.id()}.bsdf") if p]
             for key in self.mi.traverse(bsdf).keys():
-                full = f"{prefix}.{key}"
-                diffuse = key == REFLECTANCE or key.endswith(f".{REFLECTANCE}")
-                if diffuse and full in present and full not in keys:
+                if not (key == REFLECTANCE or key.endswith(f".{REFLECTANCE}")):
+                    continue
+                full = next((f"{p}.{key}" for p in prefixes if f"{p}.{key}" in present), None)
+                if full is not None and full not in keys:
                     keys.append(full)
         return keys
 

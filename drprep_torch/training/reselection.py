@@ -60,7 +60,9 @@ class ReselectOnPlateau:
         check_every: when :meth:`step` is called without a loss, it renders and computes the
             full-image loss itself on every ``check_every``-th call.
         rank_by: ``"luminance"`` (rank points by the render's luminance, the paper) or
-            ``"error"`` (by the luminance of ``|render - target|``).
+            ``"error"`` (by the luminance of ``|render - target|``), within the groups of
+            the Dataset's selection rule: its objects, or under ``coverage`` each object's
+            cells, so a texture's selection stays spread over it.
         fraction: share per object to keep (default: the dataset's).
         cooldown: steps after a reselection during which no plateau is counted.
         max_reselections: stop reselecting after this many (``None``: never stop). Once the
