@@ -5,8 +5,9 @@
 Mitsuba 3 (llvm_ad_rgb): an icosphere mesh with ``roughplastic`` (GGX, alpha 0.08) over a
 diffuse floor, lit by an area light above and a point light to the side; four 128 x 128 views
 on an arc, box pixel filter, path tracing (depth 4) at 8 spp (the noisy images) and 1024 spp
-(the references). Writes ``data/glossy_sphere/`` (meshes, images, references, materials.json)
-and ``configs/glossy_sphere.yaml``. The highlight tests read it.
+(the references). Writes ``data/glossy_sphere/`` (meshes, images, references, materials.json,
+and the same scene as Mitsuba XML, ``scene.xml``, for fitting its roughness) and
+``configs/glossy_sphere.yaml``. The highlight tests read it.
 """
 
 from __future__ import annotations
@@ -39,6 +40,66 @@ CAMERAS = {
     f"cam{k}": [2.2 * math.sin(a), 0.9, 2.2 * math.cos(a)]
     for k, a in enumerate(np.radians([-40.0, -15.0, 10.0, 35.0]))
 }
+
+
+def write_xml(data: Path) -> None:
+    """``data/scene.xml``: the rendered scene as Mitsuba XML, its meshes and sensors as
+    rendered (a ``MitsubaRays`` fit of the sphere's roughness reads it)."""
+    colour = lambda value: ", ".join(f"{v:g}" for v in value)  # noqa: E731
+    sensors = "".join(
+        f"""  <sensor type="perspective" id="{name}">
+    <float name="fov" value="{FOV_Y:g}"/>
+    <string name="fov_axis" value="y"/>
+    <transform name="to_world">
+      <lookat origin="{colour(origin)}" target="0, 0, 0" up="0, 1, 0"/>
+    </transform>
+    <film type="hdrfilm">
+      <integer name="width" value="{SIZE}"/>
+      <integer name="height" value="{SIZE}"/>
+      <rfilter type="box"/>
+    </film>
+  </sensor>
+"""
+        for name, origin in CAMERAS.items()
+    )
+    (data / "scene.xml").write_text(
+        f"""<scene version="3.0.0">
+  <integrator type="path">
+    <integer name="max_depth" value="4"/>
+  </integrator>
+  <shape type="ply" id="sphere">
+    <string name="filename" value="meshes/sphere.ply"/>
+    <boolean name="face_normals" value="true"/>
+    <bsdf type="roughplastic">
+      <string name="distribution" value="ggx"/>
+      <float name="alpha" value="{ALPHA:g}"/>
+      <rgb name="diffuse_reflectance" value="{colour(SPHERE_COLOUR)}"/>
+    </bsdf>
+  </shape>
+  <shape type="ply" id="floor">
+    <string name="filename" value="meshes/floor.ply"/>
+    <boolean name="face_normals" value="true"/>
+    <bsdf type="diffuse">
+      <rgb name="reflectance" value="{colour(FLOOR_COLOUR)}"/>
+    </bsdf>
+  </shape>
+  <shape type="ply" id="panel">
+    <string name="filename" value="meshes/panel.ply"/>
+    <boolean name="face_normals" value="true"/>
+    <bsdf type="diffuse">
+      <rgb name="reflectance" value="0, 0, 0"/>
+    </bsdf>
+    <emitter type="area">
+      <rgb name="radiance" value="{colour(PANEL_RADIANCE)}"/>
+    </emitter>
+  </shape>
+  <emitter type="point" id="bulb">
+    <point name="position" value="{colour(BULB["position"])}"/>
+    <rgb name="intensity" value="{colour(BULB["intensity"])}"/>
+  </emitter>
+{sensors}</scene>
+"""
+    )
 
 
 def main() -> None:
@@ -108,6 +169,7 @@ def main() -> None:
     (data / "materials.json").write_text(
         json.dumps({"spp": SPP, "reference_spp": REFERENCE_SPP, "objects": materials}, indent=2)
     )
+    write_xml(data)
     print(f"wrote configs/glossy_sphere.yaml and {data.relative_to(ROOT)}/")
 
 

@@ -29,10 +29,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import is_count, is_real, require, shown
+from ..errors import is_count, require, shown
 from ..mitsuba_loader import in_own_variant, using_variant
 from ..scene import Scene
 from .mitsuba_render import MitsubaRenderer
+from .parameters import texture_smoothness
 from .ray_integrators import RayIntegrator
 
 
@@ -100,6 +101,9 @@ class MitsubaRays(torch.nn.Module):
         with using_variant(self.mi, variant):
             self.params = self.mi.traverse(self.renderer.mitsuba_scene)
             self.keys = self._fitted_keys(keys)
+            #: Each key's value as ``traverse`` holds it: ``(H, W, C)`` for a texture's
+            #: texels, ``(3,)`` for a colour, ``()`` for a scalar such as a roughness.
+            self.shapes = {k: _shape(self.params[k]) for k in self.keys}
             self.values = torch.nn.ParameterList(
                 torch.nn.Parameter(
                     torch.from_numpy(np.array(self.params[k], np.float32).reshape(-1))
@@ -135,9 +139,15 @@ class MitsubaRays(torch.nn.Module):
             value = self.params[key]
             flags = int(self.params.flags(key))
             if not (self.dr.is_diff_v(value) and self.dr.is_float_v(value)) or flags & int(fixed):
+                hint = (
+                    ' (an 8-bit bitmap: give its texture <string name="format" '
+                    'value="variant"/> to hold its texels as floats)'
+                    if type(value).__name__.startswith("TensorXu")
+                    else ""
+                )
                 raise ValueError(
                     f"scene parameter {key!r} ({type(value).__name__}) cannot be fitted: it is "
-                    "not a differentiable floating-point value"
+                    f"not a differentiable floating-point value{hint}"
                 )
         return keys
 
@@ -161,12 +171,31 @@ class MitsubaRays(torch.nn.Module):
         """The current values by ``traverse`` key (detached copies)."""
         return {k: v.detach().clone() for k, v in zip(self.keys, self.values, strict=True)}
 
+    def value_of(self, key: str) -> torch.Tensor:
+        """The parameter of ``key`` (differentiable in torch) in its shape
+        (:attr:`shapes`): a texture's ``(H, W, C)`` texels, a colour's ``(3,)``."""
+        return self.values[self.keys.index(key)].view(self.shapes[key])
+
+    def smoothness_penalty(self, weights: Mapping[str, float]) -> torch.Tensor:
+        """``sum(weight * texture_smoothness(texels))`` over the texture keys of
+        ``weights``, for a torch loop's loss (:meth:`fit` takes the same weights as
+        ``smoothness``)."""
+        total = torch.zeros(())
+        for key, weight in weights.items():
+            if key not in self.keys or len(self.shapes[key]) != 3:
+                raise ValueError(f"{key!r} is not a fitted texture (an (H, W, C) tensor)")
+            total = total + weight * texture_smoothness(self.value_of(key))
+        return total
+
     def _write(self, values: Sequence[torch.Tensor], grad: bool) -> list:
         written = []
         for key, value in zip(self.keys, values, strict=True):
             kind = type(self.params[key])
             array = value.detach().to("cpu", torch.float32).numpy()
-            new = kind(*array.tolist()) if array.size > 1 else kind(float(array[0]))
+            if self.dr.is_tensor_v(self.params[key]):
+                new = kind(array.reshape(self.shapes[key]))
+            else:
+                new = kind(*array.tolist()) if array.size > 1 else kind(float(array[0]))
             if grad:
                 self.dr.enable_grad(new)
             self.params[key] = new
@@ -230,17 +259,17 @@ class MitsubaRays(torch.nn.Module):
 
     # -- the pure drjit loop ----------------------------------------------------------------
 
-    @in_own_variant
     def fit(
         self,
         dataset,
         iterations: int,
         batch_size: int = 8192,
-        lr: float = 0.02,
-        bounds: tuple[float, float] = (0.0, 1.0),
+        lr: float | Mapping[str, float] = 0.02,
+        bounds: tuple[float, float] | Mapping[str, tuple[float, float]] = (0.0, 1.0),
         callback: Callable[[int, dict[str, torch.Tensor]], bool | None] | None = None,
         seed: int = 0,
-        lr_end: float | None = None,
+        lr_end: float | Mapping[str, float] | None = None,
+        smoothness: Mapping[str, float] | None = None,
     ) -> None:
         """Fit :attr:`values` with Mitsuba's Adam on the Dataset's selected rays, in drjit.
 
@@ -253,77 +282,33 @@ class MitsubaRays(torch.nn.Module):
                 (:meth:`check_dataset`).
             iterations: steps of Adam.
             batch_size: samples a step.
-            lr: Adam's learning rate.
-            bounds: every value is kept inside.
+            lr: Adam's learning rate, for every key or by key (the others take 0.02).
+            bounds: ``(low, high)`` every value is kept inside, for every key or by key (the
+                others take ``(0, 1)``).
             callback: called after each step with the iteration and :meth:`named_values`;
                 returning True stops the fit.
             seed: of the batches' draw.
-            lr_end: if given, the rate falls geometrically from ``lr`` to this over the
-                ``iterations``: a global-illumination integrator's gradients are noisy, and
-                a constant rate leaves the values wandering by about its own size.
+            lr_end: if given (for every key or by key), the rate falls geometrically from
+                ``lr`` to this over the ``iterations``: a global-illumination integrator's
+                gradients are noisy, and a constant rate leaves the values wandering by
+                about its own size.
+            smoothness: weight by texture key of its smoothness prior
+                (:func:`~drprep_torch.training.parameters.texture_smoothness`), added to the
+                loss: it fills the texels no selected ray reads from their neighbours.
         """
-        mi, dr = self.mi, self.dr
-        require(
-            is_count(iterations) and iterations >= 0, "iterations", "an integer >= 0", iterations
+        from .mitsuba_fit import fit_on_rays
+
+        fit_on_rays(
+            self, dataset, iterations, batch_size, lr, bounds, callback, seed, lr_end, smoothness
         )
-        require(
-            is_count(batch_size) and batch_size >= 1, "batch_size", "an integer >= 1", batch_size
-        )
-        require(is_real(lr) and lr > 0, "lr", "a finite number > 0", lr)
-        require(
-            lr_end is None or (is_real(lr_end) and lr_end > 0),
-            "lr_end",
-            "a finite number > 0 or None",
-            lr_end,
-        )
-        require(
-            isinstance(bounds, Sequence)
-            and len(bounds) == 2
-            and all(is_real(b) for b in bounds)
-            and bounds[0] < bounds[1],
-            "bounds",
-            "(low, high), finite, low < high",
-            bounds,
-        )
-        require(callback is None or callable(callback), "callback", "callable or None", callback)
-        self.check_dataset(dataset)
-        count = len(dataset)
-        if count == 0:
-            raise ValueError("the Dataset has no selected samples to fit")
-        samples = dataset[torch.arange(count)]
-        origin = _columns(mi, samples["origin"], mi.Point3f)
-        direction = _columns(mi, samples["direction"], mi.Vector3f)
-        target = _columns(mi, samples["radiance"], mi.Color3f)
-        weight = mi.Float(samples["weight"].to(torch.float32).contiguous())
-        size = min(batch_size, count)
-        draw = np.random.default_rng(seed)
-        optimizer = mi.ad.Adam(lr=lr)
-        self._write(list(self.values), grad=False)
-        for key in self.keys:
-            optimizer[key] = self.params[key]
-        self.params.update(optimizer)
-        every = np.arange(count, dtype=np.uint32)
-        decay = (lr_end / lr) ** (1.0 / max(iterations - 1, 1)) if lr_end else 1.0
-        for iteration in range(iterations):
-            optimizer.set_learning_rate(lr * decay**iteration)
-            chosen = every if size == count else draw.integers(0, count, size, dtype=np.uint32)
-            rows = mi.UInt32(chosen)
-            lanes = mi.UInt32(np.repeat(chosen, self.spp)) if self.spp > 1 else rows
-            ray = mi.Ray3f(
-                dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes)
-            )
-            w = dr.gather(mi.Float, weight, rows)
-            residual = self._trace(ray, self._next_seed()) - dr.gather(mi.Color3f, target, rows)
-            # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples.
-            self._backpropagate(ray, self._next_seed(), dr.detach(2.0 * w * residual / dr.sum(w)))
-            optimizer.step()
-            for key in self.keys:
-                optimizer[key] = dr.clip(optimizer[key], bounds[0], bounds[1])
-            self.params.update(optimizer)
-            for key, value in zip(self.keys, self.values, strict=True):
-                value.data.copy_(torch.from_numpy(np.array(optimizer[key], np.float32).reshape(-1)))
-            if callback is not None and callback(iteration, self.named_values()):
-                break
+
+
+def _shape(value) -> tuple[int, ...]:
+    """A ``traverse`` value's shape: a tensor's own, a colour's ``(3,)``, a scalar's ``()``."""
+    array = np.array(value, np.float32)
+    if array.ndim == 3:
+        return tuple(array.shape)
+    return () if array.size == 1 else (array.size,)
 
 
 class _Radiance(torch.autograd.Function):

@@ -1,0 +1,176 @@
+"""Textures and roughness fitted through MitsubaRays, against the values Mitsuba rendered."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from drprep_torch import DRPointDataset, load_scene, preprocess
+from drprep_torch.training.mitsuba_rays import MitsubaRays
+
+TEXELS = 16
+KEY = "floor.bsdf.reflectance.data"
+
+SCENE = """<scene version="3.0.0">
+  <integrator type="direct"/>
+  <shape type="obj" id="floor">
+    <string name="filename" value="floor.obj"/>
+    <bsdf type="diffuse">
+      <texture type="bitmap" name="reflectance">
+        <string name="filename" value="texture.exr"/>
+        <string name="format" value="variant"/>
+        <string name="wrap_mode" value="clamp"/>
+      </texture>
+    </bsdf>
+  </shape>
+  <shape type="rectangle" id="light">
+    <transform name="to_world">
+      <rotate x="1" angle="90"/><scale value="0.6"/><translate y="2"/>
+    </transform>
+    <emitter type="area"><rgb name="radiance" value="12, 12, 12"/></emitter>
+  </shape>
+  {sensors}
+</scene>
+"""
+
+SENSOR = """<sensor type="perspective" id="cam{k}">
+    <float name="fov" value="45"/>
+    <transform name="to_world">
+      <lookat origin="{x}, 2.6, {z}" target="0, 0, 0" up="0, 1, 0"/>
+    </transform>
+    <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="64"/>
+      <rfilter type="box"/></film>
+    <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
+  </sensor>"""
+
+
+@pytest.fixture(scope="module")
+def textured_quad(mi, tmp_path_factory):
+    """A floor with a 16x16 texture of random texels in [0.1, 0.9] under an area light,
+    three 64x64 views rendered by Mitsuba's direct integrator at 16 spp."""
+    from drprep_torch.imageio import write_exr
+
+    folder = tmp_path_factory.mktemp("textured_quad")
+    (folder / "floor.obj").write_text(
+        "v -1 0 -1\nv 1 0 -1\nv 1 0 1\nv -1 0 1\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+        "vn 0 1 0\nf 1/1/1 4/4/1 3/3/1\nf 1/1/1 3/3/1 2/2/1\n"
+    )
+    rng = np.random.default_rng(7)
+    truth = rng.uniform(0.1, 0.9, (TEXELS, TEXELS, 3)).astype(np.float32)
+    write_exr(folder / "texture.exr", truth)
+    positions = [(0.9 * math.sin(a), 0.9 * math.cos(a)) for a in (0.0, 2.1, 4.2)]
+    sensors = "\n  ".join(SENSOR.format(k=k, x=x, z=z) for k, (x, z) in enumerate(positions))
+    xml = folder / "scene.xml"
+    xml.write_text(SCENE.format(sensors=sensors))
+    scene = mi.load_file(str(xml))
+    (folder / "images").mkdir()
+    for k, sensor in enumerate(scene.sensors()):
+        image = np.array(mi.render(scene, sensor=sensor, seed=k))
+        write_exr(folder / "images" / f"cam{k}.exr", image[..., :3])
+    points = preprocess(load_scene(xml, str(folder / "images" / "{name}.exr")), progress=False)
+    return xml, points, truth
+
+
+def _seen_texels(model, points) -> torch.Tensor:
+    """``(H, W) bool`` the texels some observation's ray reads: where the summed radiance of
+    every observed pixel's ray has a gradient (Mitsuba's own texture lookup decides)."""
+    batch = DRPointDataset(points, fraction=1.0)[torch.arange(points.num_observations)]
+    model.values[0].grad = None
+    model(batch["origin"], batch["direction"]).sum().backward()
+    return model.values[0].grad.view(TEXELS, TEXELS, 3).abs().sum(-1) > 0
+
+
+def _psnr(texels: torch.Tensor, truth: np.ndarray, seen: torch.Tensor) -> float:
+    error = (texels - torch.from_numpy(truth))[seen]
+    return 10.0 * math.log10(1.0 / float(error.square().mean()))
+
+
+def test_a_texture_fitted_from_the_coverage_selection_gains_10_db_on_the_seen_texels(
+    textured_quad,
+):
+    xml, points, truth = textured_quad
+    model = MitsubaRays(xml, keys=[KEY], spp=4)
+    assert model.shapes[KEY] == (TEXELS, TEXELS, 3)
+    torch.testing.assert_close(model.value_of(KEY).detach(), torch.from_numpy(truth))
+    seen = _seen_texels(model, points)
+    assert 0.3 < float(seen.float().mean()) <= 1.0
+    model.values[0].data.fill_(0.5)
+    start = _psnr(model.value_of(KEY).detach(), truth, seen)
+    ds = DRPointDataset(points, fraction=0.3, rank_by="coverage")
+    model.fit(ds, 200, batch_size=4096, lr=0.05, lr_end=0.005, smoothness={KEY: 1e-4})
+    fitted = _psnr(model.value_of(KEY).detach(), truth, seen)
+    assert fitted > start + 10.0, (start, fitted)
+
+
+def test_an_8_bit_bitmap_is_refused_with_the_format_that_fits_it(mi, textured_quad, tmp_path):
+    xml, _, _ = textured_quad
+    text = xml.read_text().replace('value="variant"', 'value="uint8"')
+    (xml.parent / "scene_u8.xml").write_text(text)
+    with pytest.raises(ValueError, match=r"format.*variant") as error:
+        MitsubaRays(xml.parent / "scene_u8.xml", keys=[KEY])
+    assert "\n" not in str(error.value)
+
+
+def test_per_key_rates_and_bounds_are_checked_by_key(textured_quad):
+    xml, points, _ = textured_quad
+    model = MitsubaRays(xml, keys=[KEY], spp=1)
+    ds = DRPointDataset(points, fraction=0.1)
+    with pytest.raises(ValueError, match=re.escape(f"lr of {KEY!r} must be")):
+        model.fit(ds, 1, lr={KEY: -1.0})
+    with pytest.raises(ValueError, match=re.escape("names 'ball.alpha', which is not a fitted")):
+        model.fit(ds, 1, bounds={"ball.alpha": (0.0, 1.0)})
+    model.fit(ds, 3, lr={KEY: 0.5}, bounds={KEY: (0.2, 0.3)})
+    values = model.value_of(KEY).detach()
+    assert float(values.min()) >= 0.2 - 1e-6 and float(values.max()) <= 0.3 + 1e-6
+
+
+def test_the_smoothness_penalty_is_the_mean_squared_neighbour_difference(textured_quad):
+    xml, _, truth = textured_quad
+    model = MitsubaRays(xml, keys=[KEY], spp=1)
+    t = torch.from_numpy(truth).double()
+    expected = (t[1:] - t[:-1]).square().mean() + (t[:, 1:] - t[:, :-1]).square().mean()
+    penalty = model.smoothness_penalty({KEY: 2.0})
+    torch.testing.assert_close(penalty.double(), 2.0 * expected, rtol=1e-5, atol=0.0)
+    penalty.backward()
+    assert model.values[0].grad is not None and model.values[0].grad.abs().sum() > 0
+
+
+GLOSSY_XML = Path(__file__).resolve().parents[1] / "data" / "glossy_sphere" / "scene.xml"
+ALPHA, DIFFUSE = "sphere.bsdf.alpha", "sphere.bsdf.diffuse_reflectance.value"
+
+
+def test_a_roughness_and_a_reflectance_are_fitted_with_their_own_rates_and_bounds(mi):
+    """The glossy sphere's GGX alpha (0.08) and diffuse reflectance, from alpha 0.3 and
+    reflectance 0.5, to within 5 %, on targets Mitsuba computes along the rays at the truth
+    (64 samples each): what is tested is the fit, not the denoised targets."""
+    points = preprocess(load_scene(GLOSSY_XML, str(GLOSSY_XML.parent / "images" / "{name}.exr")),
+                        progress=False)  # fmt: skip
+    integrator = {"type": "prb", "max_depth": 4}
+    model = MitsubaRays(GLOSSY_XML, keys=[ALPHA, DIFFUSE], spp=64, integrator=integrator)
+    truth = model.named_values()
+    every = DRPointDataset(points, fraction=1.0)
+    rays = every[torch.arange(len(every))]
+    targets = points.obs_denoised.clone()
+    with torch.no_grad():
+        targets[rays["observation"]] = model(rays["origin"], rays["direction"])
+    ds = DRPointDataset(points.replace(obs_denoised=targets), fraction=0.3)
+    model.spp = 4
+    model.values[0].data.fill_(0.3)
+    model.values[1].data.fill_(0.5)
+    model.fit(
+        ds,
+        250,
+        batch_size=8192,
+        lr={ALPHA: 0.01, DIFFUSE: 0.02},
+        bounds={ALPHA: (0.01, 1.0)},
+        lr_end={ALPHA: 0.0005, DIFFUSE: 0.001},
+    )
+    fitted = model.named_values()
+    assert abs(float(fitted[ALPHA]) - 0.08) < 0.05 * 0.08, fitted[ALPHA]
+    torch.testing.assert_close(fitted[DIFFUSE], truth[DIFFUSE], rtol=0.05, atol=0.0)
