@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .errors import InputError, shown
+from .fit_run import add_fit_arguments, run_fit
 from .tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig, TracingConfig
 
 if TYPE_CHECKING:
@@ -256,6 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
     shown_bars.add_argument("--no-progress", action="store_true", help="never show progress bars")
     rep = commands.add_parser("report", help="print the statistics of a preprocessing output")
     rep.add_argument("folder", type=Path, help="a `drprep preprocess --out` folder")
+    fit = commands.add_parser("fit", help="fit a Mitsuba scene's materials to a points file")
+    checked = {"fraction": _FRACTION, "rank_by": _RANK_BY, "count": _COUNT}
+    checked |= {"positive": _POSITIVE, "length": _LENGTH, "define": _definition}
+    add_fit_arguments(fit, checked)
+    bars = fit.add_mutually_exclusive_group()
+    bars.add_argument("--progress", action="store_true", help="show the bar off a terminal")
+    bars.add_argument("--no-progress", action="store_true", help="never show the bar")
     return parser
 
 
@@ -300,10 +308,18 @@ def _run(args: argparse.Namespace) -> None:
 
         print(format_report(_read_report(args.folder)))
         return
+    progress = True if args.progress else False if args.no_progress else None
+    if args.command == "fit":
+        result = run_fit(args, progress)
+        print(
+            f"fitted {len(result['values'])} keys on {result['samples']} samples in "
+            f"{result['iterations']} steps ({result['integrator']['type']}, final loss "
+            f"{result['final_loss']:.4g}) -> {args.out}"
+        )
+        return
     from .run import run_preprocess
 
     config = _preprocess_config(args)
-    progress = True if args.progress else False if args.no_progress else None
     report = run_preprocess(
         args.config,
         args.out,

@@ -154,12 +154,12 @@ def name_elements(scene) -> None:
     taken = {own_id(s) for s in sensors} - {""}
     for index, sensor in enumerate(sensors):
         if not own_id(sensor):
-            sensor.set_id(_unique(f"sensor{index}", taken))
+            sensor.set_id(unique_name(f"sensor{index}", taken))
     shapes = list(scene.shapes())
     taken = {own_id(s) for s in shapes} - {""}
     for index, shape in enumerate(shapes):
         if not own_id(shape):
-            shape.set_id(_unique(_shape_name(shape, index), taken))
+            shape.set_id(unique_name(_shape_name(shape, index), taken))
 
 
 def own_id(element) -> str:
@@ -178,16 +178,20 @@ def _is_file(path: Path) -> bool:
 
 def _shape_name(shape, index: int) -> str:
     found = _MESH_NAME.search(str(shape)) if shape.is_mesh() else None
-    if found and found.group(1).lower().endswith(MESH_FILE_SUFFIXES):
-        stem = Path(found.group(1)).stem
-        if stem:
-            return stem
     bsdf = shape.bsdf()
     bsdf_id = own_id(bsdf) if bsdf is not None else ""
+    return shape_name(found.group(1) if found else None, bsdf_id, index)
+
+
+def shape_name(filename: str | None, bsdf_id: str, index: int) -> str:
+    """The name an unnamed shape gets (module doc): its mesh file's stem, else its BSDF's id
+    and its index among the scene's shapes, else ``shape_<index>``."""
+    if filename and filename.lower().endswith(MESH_FILE_SUFFIXES) and Path(filename).stem:
+        return Path(filename).stem
     return f"{bsdf_id}_{index}" if bsdf_id else f"shape_{index}"
 
 
-def _unique(name: str, taken: set[str]) -> str:
+def unique_name(name: str, taken: set[str]) -> str:
     """``name``, or ``name_2``, ``name_3``, … whichever is first not in ``taken`` (which
     gains it)."""
     candidate, n = name, 1

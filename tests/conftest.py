@@ -79,3 +79,76 @@ def mi():
             pytest.fail(f"Mitsuba llvm_ad_rgb is required in CI: {exc}")
         pytest.skip(f"Mitsuba llvm_ad_rgb unavailable: {exc}")
     return mitsuba
+
+
+#: The textured quad's texture: this many texels a side.
+TEXTURED_QUAD_TEXELS = 16
+
+TEXTURED_QUAD = """<scene version="3.0.0">
+  <integrator type="direct"/>
+  <shape type="obj" id="floor">
+    <string name="filename" value="floor.obj"/>
+    <bsdf type="diffuse">
+      <texture type="bitmap" name="reflectance">
+        <string name="filename" value="texture.exr"/>
+        <string name="format" value="variant"/>
+        <string name="wrap_mode" value="clamp"/>
+      </texture>
+    </bsdf>
+  </shape>
+  <shape type="rectangle" id="light">
+    <transform name="to_world">
+      <rotate x="1" angle="90"/><scale value="0.6"/><translate y="2"/>
+    </transform>
+    <emitter type="area"><rgb name="radiance" value="12, 12, 12"/></emitter>
+  </shape>
+  {sensors}
+</scene>
+"""
+
+TEXTURED_QUAD_SENSOR = """<sensor type="perspective" id="cam{k}">
+    <float name="fov" value="45"/>
+    <transform name="to_world">
+      <lookat origin="{x}, 2.6, {z}" target="0, 0, 0" up="0, 1, 0"/>
+    </transform>
+    <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="64"/>
+      <rfilter type="box"/></film>
+    <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
+  </sensor>"""
+
+
+@pytest.fixture(scope="session")
+def textured_quad(mi, tmp_path_factory):
+    """A floor with a 16x16 texture of random texels in [0.1, 0.9] under an area light,
+    three 64x64 views rendered by Mitsuba's direct integrator at 16 spp."""
+    import math
+
+    import numpy as np
+
+    from drprep_torch import load_scene, preprocess
+    from drprep_torch.imageio import write_exr
+
+    folder = tmp_path_factory.mktemp("textured_quad")
+    (folder / "floor.obj").write_text(
+        "v -1 0 -1\nv 1 0 -1\nv 1 0 1\nv -1 0 1\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+        "vn 0 1 0\nf 1/1/1 4/4/1 3/3/1\nf 1/1/1 3/3/1 2/2/1\n"
+    )
+    rng = np.random.default_rng(7)
+    truth = rng.uniform(0.1, 0.9, (TEXTURED_QUAD_TEXELS, TEXTURED_QUAD_TEXELS, 3)).astype(
+        np.float32
+    )
+    write_exr(folder / "texture.exr", truth)
+    positions = [(0.9 * math.sin(a), 0.9 * math.cos(a)) for a in (0.0, 2.1, 4.2)]
+    sensors = "\n  ".join(
+        TEXTURED_QUAD_SENSOR.format(k=k, x=x, z=z) for k, (x, z) in enumerate(positions)
+    )
+    xml = folder / "scene.xml"
+    xml.write_text(TEXTURED_QUAD.format(sensors=sensors))
+    scene = mi.load_file(str(xml))
+    (folder / "images").mkdir()
+    for k, sensor in enumerate(scene.sensors()):
+        image = np.array(mi.render(scene, sensor=sensor, seed=k))
+        write_exr(folder / "images" / f"cam{k}.exr", image[..., :3])
+    points = preprocess(load_scene(xml, str(folder / "images" / "{name}.exr")), progress=False)
+    return xml, points, truth

@@ -12,14 +12,14 @@ PACKAGE = Path(__file__).resolve().parent.parent / "drprep_torch"
 #: Layers from the top; a module may import its own layer's modules and any below its own.
 #: Training reads XML scenes through the importer (for their geometry hash), so it sits above.
 LAYERS = {
-    "orchestration": 5,  # cli, run, pipeline, report: chain the stages and write the output
+    "orchestration": 5,  # cli, run, fit_run, pipeline, report: chain the stages, write outputs
     "training": 4,
     "importers": 3,
     "stages": 2,
     "tracing": 1,
     "floor": 0,  # the data model and the helpers every layer uses
 }
-ORCHESTRATION = {"cli", "run", "pipeline", "report"}
+ORCHESTRATION = {"cli", "run", "fit_run", "pipeline", "report"}
 
 #: The pipeline's stages in the order it runs them; every other module of ``stages/`` is a
 #: helper, which may import helpers but no stage.

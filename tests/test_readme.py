@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import os
 import re
 import subprocess
@@ -48,13 +49,24 @@ def test_the_command_line_then_training_from_its_file_recovers_every_reflectance
     """The common route: ``drprep preprocess`` in a shell, then training from its file. The
     output folder is moved to a temporary one; nothing else is changed."""
     monkeypatch.chdir(ROOT)
-    (command,) = _blocks("bash")
-    command = command.replace("out/", f"{tmp_path}/")
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, env=env)
-    assert done.returncode == 0, done.stderr
+    preprocessing, fitting = _blocks("bash")
+    _run_bash(preprocessing, tmp_path)
     training = _blocks("python")[0].replace("out/", f"{tmp_path}/")
     _assert_within(_run_python(training), rows=4, rtol=0.02)
+    # The one-command fit from the same file writes the fitted scene and its values.
+    _run_bash(fitting, tmp_path)
+    fitted = json.loads((tmp_path / "mitsuba_cbox_fit" / "fitted.json").read_text())
+    white = fitted["values"]["white.reflectance.value"]
+    np.testing.assert_allclose(white, [0.885809, 0.698859, 0.666422], rtol=0.02)
+    assert (tmp_path / "mitsuba_cbox_fit" / "scene.xml").is_file()
+
+
+def _run_bash(command: str, out: Path) -> None:
+    """A README shell command, its ``out/`` folder moved to ``out``."""
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    command = command.replace("out/", f"{out}/")
+    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ adds the smoothness priors' gradients, and steps Mitsuba's Adam; no torch round 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,6 +33,17 @@ DEFAULT_LR = 0.02
 DEFAULT_BOUNDS = (0.0, 1.0)
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """A fit's settings, checked and by key."""
+
+    rates: dict[str, float]
+    decay: dict[str, float]  # each step's factor on the rate
+    limits: dict[str, tuple[float, float]]
+    priors: dict[str, float]  # the smoothness weight of each texture given one
+    reselect_every: int
+
+
 def fit_on_rays(
     model: MitsubaRays,
     dataset,
@@ -43,6 +55,8 @@ def fit_on_rays(
     seed: int,
     lr_end: float | Mapping[str, float] | None,
     smoothness: Mapping[str, float] | None,
+    hook=None,
+    reselect_every: int = 0,
 ) -> None:
     """The loop of :meth:`MitsubaRays.fit` (its docstring says what each argument is)."""
     require(is_count(iterations) and iterations >= 0, "iterations", "an integer >= 0", iterations)
@@ -67,36 +81,51 @@ def fit_on_rays(
                 f"shape {model.shapes[key]}"
             )
     require(callback is None or callable(callback), "callback", "callable or None", callback)
+    ok = is_count(reselect_every) and reselect_every >= 0
+    require(ok, "reselect_every", "an integer >= 0", reselect_every)
+    if reselect_every and hook is None:
+        raise ValueError("reselect_every needs a hook (a ReselectOnPlateau of the Dataset)")
     model.check_dataset(dataset)
     count = len(dataset)
     if count == 0:
         raise ValueError("the Dataset has no selected samples to fit")
+    plan = _Plan(rates, decay, limits, priors, reselect_every)
     with using_variant(model.mi, model.variant):
-        _loop(model, dataset, iterations, batch_size, rates, decay, limits, callback, seed,
-              priors)  # fmt: skip
+        _loop(model, dataset, iterations, batch_size, plan, callback, seed, hook)
 
 
-def _loop(model, dataset, iterations, batch_size, rates, decay, limits, callback, seed, priors):
+def _upload(model, dataset) -> tuple:
+    """The Dataset's selected samples as drjit columns: origin, direction, target, weight."""
     from .mitsuba_rays import _columns
 
+    mi = model.mi
+    samples = dataset[torch.arange(len(dataset))]
+    return (
+        _columns(mi, samples["origin"], mi.Point3f),
+        _columns(mi, samples["direction"], mi.Vector3f),
+        _columns(mi, samples["radiance"], mi.Color3f),
+        mi.Float(samples["weight"].to(torch.float32).contiguous()),
+    )
+
+
+def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, hook) -> None:
     mi, dr = model.mi, model.dr
+    origin, direction, target, weight = _upload(model, dataset)
     count = len(dataset)
-    samples = dataset[torch.arange(count)]
-    origin = _columns(mi, samples["origin"], mi.Point3f)
-    direction = _columns(mi, samples["direction"], mi.Vector3f)
-    target = _columns(mi, samples["radiance"], mi.Color3f)
-    weight = mi.Float(samples["weight"].to(torch.float32).contiguous())
-    size = min(batch_size, count)
     draw = np.random.default_rng(seed)
     optimizer = mi.ad.Adam(lr=DEFAULT_LR)
     model._write(list(model.values), grad=False)
     for key in model.keys:
         optimizer[key] = model.params[key]
     model.params.update(optimizer)
-    every = np.arange(count, dtype=np.uint32)
     for iteration in range(iterations):
-        optimizer.set_learning_rate({k: r * decay[k] ** iteration for k, r in rates.items()})
-        chosen = every if size == count else draw.integers(0, count, size, dtype=np.uint32)
+        rates = {k: r * plan.decay[k] ** iteration for k, r in plan.rates.items()}
+        optimizer.set_learning_rate(rates)
+        size = min(batch_size, count)
+        if size == count:
+            chosen = np.arange(count, dtype=np.uint32)
+        else:
+            chosen = draw.integers(0, count, size, dtype=np.uint32)
         rows = mi.UInt32(chosen)
         lanes = mi.UInt32(np.repeat(chosen, model.spp)) if model.spp > 1 else rows
         ray = mi.Ray3f(
@@ -104,16 +133,26 @@ def _loop(model, dataset, iterations, batch_size, rates, decay, limits, callback
         )
         w = dr.gather(mi.Float, weight, rows)
         residual = model._trace(ray, model._next_seed()) - dr.gather(mi.Color3f, target, rows)
+        model.last_loss = float(dr.sum(w * dr.sum(dr.square(residual))).numpy()[0]) / float(
+            dr.sum(w).numpy()[0]
+        )
         # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples.
         model._backpropagate(ray, model._next_seed(), dr.detach(2.0 * w * residual / dr.sum(w)))
-        for key, strength in priors.items():
+        for key, strength in plan.priors.items():
             _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)
         optimizer.step()
         for key in model.keys:
-            optimizer[key] = dr.clip(optimizer[key], *limits[key])
+            optimizer[key] = dr.clip(optimizer[key], *plan.limits[key])
         model.params.update(optimizer)
         for key, value in zip(model.keys, model.values, strict=True):
             value.data.copy_(torch.from_numpy(np.array(optimizer[key], np.float32).reshape(-1)))
+        if plan.reselect_every and (iteration + 1) % plan.reselect_every == 0:
+            reselections = len(hook.history)
+            hook.step()  # renders with the current values, which replaces the parameters
+            model.params.update(optimizer)  # so the optimizer's variables go back in
+            if len(hook.history) > reselections:  # a new selection: train on it
+                origin, direction, target, weight = _upload(model, dataset)
+                count = len(dataset)
         if callback is not None and callback(iteration, model.named_values()):
             break
 

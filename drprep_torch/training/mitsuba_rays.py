@@ -116,6 +116,8 @@ class MitsubaRays(torch.nn.Module):
             self.sampler = self.mi.load_dict({"type": "independent"})
         self.spp = spp
         self.seed = seed
+        #: The weighted mean squared error of :meth:`fit`'s last batch (NaN before a step).
+        self.last_loss = math.nan
 
     def _fitted_keys(self, keys: Sequence[str] | None) -> list[str]:
         """``keys`` (default: every reflectance), each a differentiable floating-point
@@ -270,6 +272,8 @@ class MitsubaRays(torch.nn.Module):
         seed: int = 0,
         lr_end: float | Mapping[str, float] | None = None,
         smoothness: Mapping[str, float] | None = None,
+        hook=None,
+        reselect_every: int = 0,
     ) -> None:
         """Fit :attr:`values` with Mitsuba's Adam on the Dataset's selected rays, in drjit.
 
@@ -295,12 +299,19 @@ class MitsubaRays(torch.nn.Module):
             smoothness: weight by texture key of its smoothness prior
                 (:func:`~drprep_torch.training.parameters.texture_smoothness`), added to the
                 loss: it fills the texels no selected ray reads from their neighbours.
+            hook: a :class:`~drprep_torch.training.reselection.ReselectOnPlateau` of the
+                Dataset (``render_fn`` this model's :meth:`render`), stepped every
+                ``reselect_every`` iterations: it renders, compares with every target, and
+                on a plateau reselects, after which the fit trains on the new selection.
+
+        After each step :attr:`last_loss` is that batch's weighted mean squared error.
         """
         from .mitsuba_fit import fit_on_rays
 
         fit_on_rays(
-            self, dataset, iterations, batch_size, lr, bounds, callback, seed, lr_end, smoothness
-        )
+            self, dataset, iterations, batch_size, lr, bounds, callback, seed, lr_end,
+            smoothness, hook, reselect_every,
+        )  # fmt: skip
 
 
 def _shape(value) -> tuple[int, ...]:
