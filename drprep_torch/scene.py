@@ -200,12 +200,24 @@ class Scene:
 
 
 def _add(h, *parts: object) -> None:
+    """Hash ``parts``; real numbers rounded to :data:`_HASH_DECIMALS` decimals, so a scene
+    written back as text (a camera's ``lookat`` through a matrix and back moves an entry by
+    1e-16, and a 0 to -7e-16) keeps its hash."""
     for part in parts:
         if isinstance(part, np.ndarray):
+            if np.issubdtype(part.dtype, np.floating):
+                part = np.round(part.astype(np.float64), _HASH_DECIMALS) + 0.0  # no -0.0
             h.update(str(part.dtype).encode() + str(part.shape).encode())
             h.update(np.ascontiguousarray(part).tobytes())
+        elif isinstance(part, float):
+            h.update(repr(round(part, _HASH_DECIMALS) + 0.0).encode())
         else:
             h.update(repr(part).encode())
+
+
+#: Decimals a real number is hashed to: far below float32's step at any scene scale, far
+#: above a text round trip's error.
+_HASH_DECIMALS = 9
 
 
 def _geometry_hash(scene: Scene) -> str:

@@ -6,6 +6,8 @@
     python scripts/fit_mitsuba.py data/cornell_box/scene.xml --integrator prb \
         --images 'data/cornell_box/images/{name}.exr' --batch 16384 --lr-end 0.002 \
         --iterations 300 --methods images_spp4 rays_0.1 --json   # path-traced capture
+    python scripts/fit_mitsuba.py --case texture --iterations 150 --json   # bitmaps' texels
+    python scripts/fit_mitsuba.py --case roughness --iterations 250 --json  # GGX alpha
 
 The scene is preprocessed first (default options). The fitted keys are the reflectances of
 the objects with direct-lit points (the others, such as a box's ceiling beside its light,
@@ -76,10 +78,15 @@ def truth_of(scene_path: Path, scene, model: MitsubaRays) -> dict[str, torch.Ten
 
 
 class Tracker:
-    """Records when the worst error first falls within 2 % and 1 %."""
+    """An ``on_step``: records when the worst error first falls within 2 % and 1 %, and
+    stops there or at the budget. Its clock starts at :meth:`begin`, when the timed steps do
+    (after the warm-up)."""
 
-    def __init__(self, truth: dict[str, torch.Tensor]) -> None:
-        self.truth = truth
+    def __init__(self, truth: dict[str, torch.Tensor], budget: float = float("inf")) -> None:
+        self.truth, self.budget = truth, budget
+        self.begin()
+
+    def begin(self) -> None:
         self.start = time.perf_counter()
         self.reached: dict[str, tuple[int, float]] = {}
         self.worst = float("inf")
@@ -92,7 +99,7 @@ class Tracker:
         for name, level in (("2pct", 0.02), ("1pct", 0.01)):
             if self.worst <= level and name not in self.reached:
                 self.reached[name] = (self.iterations, elapsed)
-        return "1pct" in self.reached
+        return "1pct" in self.reached or elapsed > self.budget
 
     def result(self) -> dict:
         seconds = time.perf_counter() - self.start
@@ -106,42 +113,40 @@ class Tracker:
         return out
 
 
-def fit_images(model: MitsubaRays, *args) -> dict:
-    """Mitsuba's own loop, in the model's variant (the importer may have left another set)."""
+def fit_images(model: MitsubaRays, images, start, on_step, spp: int, **settings) -> None:
+    """Mitsuba's own loop, in the model's variant (the importer may have left another set):
+    ``mi.render`` of every sensor at ``spp``, L2 against ``images``, Adam from ``start`` (by
+    key, in the keys' shapes) with ``settings`` (``iterations``, ``lr``, ``bounds``,
+    ``lr_end``, each by key or one for all), calling ``on_step(iteration, values)`` after
+    each timed step until it returns True."""
     with using_variant(model.mi, model.variant):
-        return _fit_images(model, *args)
+        _fit_images(model, images, start, on_step, spp, **settings)
 
 
-def _fit_images(
-    model: MitsubaRays,
-    scene,
-    truth,
-    spp: int,
-    budget: float,
-    iterations: int,
-    lr_end: float | None,
-) -> dict:
+def _by_key(keys, setting) -> dict:
+    return dict(setting) if isinstance(setting, dict) else dict.fromkeys(keys, setting)
+
+
+def _fit_images(model, images, start, on_step, spp, iterations, lr=LR, bounds=(0.0, 1.0),
+                lr_end=None) -> None:  # fmt: skip
     mi, dr = model.mi, model.dr
-    params = model.params
-    for key in model.keys:
-        params[key] = type(params[key])(START, START, START)
-    params.update()
+    params, keys = model.params, model.keys
+    rates, limits, ends = _by_key(keys, lr), _by_key(keys, bounds), _by_key(keys, lr_end)
+    decay = {k: (ends[k] / rates[k]) ** (1 / max(iterations - 1, 1)) if ends[k] else 1.0
+             for k in keys}  # fmt: skip
     optimizer = mi.ad.Adam(lr=LR)
-    for key in model.keys:
-        optimizer[key] = params[key]
-    params.update(optimizer)
-    targets = [mi.TensorXf(np.ascontiguousarray(image)) for image in scene.images]
+    targets = [mi.TensorXf(np.ascontiguousarray(image)) for image in images]
     integrator = model.renderer._integrator
-    decay = (lr_end / LR) ** (1.0 / max(iterations - 1, 1)) if lr_end else 1.0
-    tracker = None
     for it in range(-WARM_UP, iterations):
-        optimizer.set_learning_rate(LR * decay ** max(it, 0))
-        if it == 0:  # the warm-up steps compiled the kernels: start over, and time
-            for key in model.keys:
-                optimizer.reset(key)
-                optimizer[key] = type(params[key])(START, START, START)
+        if it == -WARM_UP or it == 0:  # again once the warm-up steps compiled the kernels
+            for key in keys:
+                if it == 0:
+                    optimizer.reset(key)
+                optimizer[key] = type(params[key])(start[key].reshape(model.shapes[key] or 1))
             params.update(optimizer)
-            tracker = Tracker(truth)
+            if it == 0:
+                on_step.begin()
+        optimizer.set_learning_rate({k: rates[k] * decay[k] ** max(it, 0) for k in keys})
         for c, target in enumerate(targets):
             pass_index = (it + WARM_UP) * len(targets) + c
             image = mi.render(
@@ -155,46 +160,46 @@ def _fit_images(
             )
             dr.backward(dr.mean(dr.square(image[..., :3] - target), axis=None))
         optimizer.step()
-        for key in model.keys:
-            optimizer[key] = dr.clip(optimizer[key], 0.0, 1.0)
+        for key in keys:
+            optimizer[key] = dr.clip(optimizer[key], *limits[key])
         params.update(optimizer)
-        if tracker is None:
+        if it < 0:
             continue
-        values = {
-            k: torch.from_numpy(np.array(optimizer[k], np.float32).reshape(-1)) for k in model.keys
-        }
-        if tracker(it, values) or time.perf_counter() - tracker.start > budget:
+        values = {k: torch.from_numpy(np.array(optimizer[k], np.float32).reshape(-1)) for k in keys}
+        if on_step(it, values):
             break
-    return tracker.result()
 
 
-def fit_rays(
-    model: MitsubaRays,
-    points,
-    truth,
-    fraction: float,
-    batch: int,
-    budget: float,
-    iterations: int,
-    seed: int,
-    lr_end: float | None,
-) -> dict:
-    dataset = DRPointDataset(points, fraction=fraction)
-    tracker = Tracker(truth)  # restarted after the warm-up
+def fit_rays(model: MitsubaRays, dataset, start, on_step, **settings) -> None:
+    """:meth:`MitsubaRays.fit` from ``start`` after untimed warm-up steps, calling
+    ``on_step(iteration, values)`` after each step until it returns True; ``settings`` are
+    ``fit``'s."""
 
-    def callback(iteration: int, values: dict[str, torch.Tensor]) -> bool:
-        return tracker(iteration, values) or time.perf_counter() - tracker.start > budget
+    def restart() -> None:
+        for key, value in zip(model.keys, model.values, strict=True):
+            value.data.copy_(torch.as_tensor(start[key], dtype=torch.float32).reshape(-1))
 
-    for value in model.values:
-        value.data.fill_(START)
-    model.fit(dataset, WARM_UP, batch_size=batch, lr=LR, seed=seed)  # compiles the kernels
-    for value in model.values:
-        value.data.fill_(START)
-    tracker = Tracker(truth)
-    model.fit(
-        dataset, iterations, batch_size=batch, lr=LR, callback=callback, seed=seed, lr_end=lr_end
-    )
-    return {**tracker.result(), "samples": len(dataset), "batch": min(batch, len(dataset))}
+    restart()
+    warm = {k: v for k, v in settings.items() if k != "iterations"}
+    model.fit(dataset, WARM_UP, **warm)  # compiles the kernels
+    restart()
+    on_step.begin()
+    model.fit(dataset, callback=on_step, **settings)
+
+
+def reflectance_case(model, scene, points, truth, method: str, args) -> dict:
+    """Every fitted reflectance from 0.5 until all are within 1 % (or the budget)."""
+    tracker = Tracker(truth, args.budget)
+    start = {k: np.full(3, START, np.float32) for k in model.keys}
+    settings = {"iterations": args.iterations, "lr": LR, "lr_end": args.lr_end}
+    kind, _, value = method.partition("_")
+    if kind == "images":
+        spp = int(value.removeprefix("spp"))
+        fit_images(model, scene.images, start, tracker, spp, **settings)
+        return tracker.result()
+    dataset = DRPointDataset(points, fraction=float(value))
+    fit_rays(model, dataset, start, tracker, batch_size=args.batch, seed=0, **settings)
+    return {**tracker.result(), "samples": len(dataset), "batch": min(args.batch, len(dataset))}
 
 
 def main() -> None:
@@ -209,10 +214,33 @@ def main() -> None:
     parser.add_argument(
         "--integrator", default=None, help="an integrator name (prb, direct, ...) or a JSON dict"
     )
-    parser.add_argument("--max-depth", type=int, default=8, help="of a named integrator")
+    parser.add_argument(
+        "--max-depth", type=int, default=None, help="of a named integrator (8; 4 for the cases)"
+    )
     parser.add_argument("--lr-end", type=float, default=None, help="the learning rate's end")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--case", choices=["reflectance", "texture", "roughness"], default="reflectance",
+        help="what is fitted (texture, roughness: scripts/fit_materials.py)",
+    )  # fmt: skip
+    parser.add_argument("--texture-lr", type=float, default=0.05, help="texture case's rate")
+    parser.add_argument("--smoothness", type=float, default=1e-4, help="the rays' texture prior")
     args = parser.parse_args()
+    if args.case != "reflectance":
+        import fit_materials
+
+        if args.scene == DEFAULT_SCENE:
+            args.scene = fit_materials.SCENES[args.case]
+        if args.max_depth is None:
+            args.max_depth = 4  # as the fixtures were rendered
+        case = (
+            fit_materials.texture_case if args.case == "texture" else fit_materials.roughness_case
+        )
+        methods = args.methods or ["images_spp4", "rays_0.1"]
+        out = {"scene": str(args.scene), "case": args.case, **case(args, methods)}
+        print(json.dumps(out, indent=1 if args.json else None))
+        return
+    args.max_depth = 8 if args.max_depth is None else args.max_depth
     images = args.images or (DEFAULT_IMAGES if args.scene == DEFAULT_SCENE else None)
     start = time.perf_counter()
     scene = (
@@ -233,24 +261,7 @@ def main() -> None:
     methods = args.methods or ["images_spp4", "images_spp16", "rays_0.01", "rays_0.1", "rays_1.0"]
     results: dict = {}
     for method in methods:
-        kind, _, value = method.partition("_")
-        if kind == "images":
-            spp = int(value.removeprefix("spp"))
-            results[method] = fit_images(
-                model, scene, truth, spp, args.budget, args.iterations, args.lr_end
-            )
-        else:
-            results[method] = fit_rays(
-                model,
-                points,
-                truth,
-                float(value),
-                args.batch,
-                args.budget,
-                args.iterations,
-                0,
-                args.lr_end,
-            )
+        results[method] = reflectance_case(model, scene, points, truth, method, args)
         print(json.dumps({method: results[method]}), file=sys.stderr, flush=True)
     base = results.get("images_spp4", {})
     for result in results.values():

@@ -92,6 +92,10 @@ def test_fit_writes_a_fitted_texture_beside_the_scene_that_uses_it(mi, textured_
     assert float(np.abs(fitted - truth).mean()) < float(np.abs(0.5 - truth).mean())
     loaded = mi.traverse(mi.load_file(str(out / "scene.xml")))
     np.testing.assert_allclose(np.array(loaded[key]), fitted, rtol=1e-5, atol=1e-6)
+    # The same geometry, so the same points train it further.
+    from drprep_torch.importers.mitsuba_xml import mitsuba_geometry_hash
+
+    assert mitsuba_geometry_hash(out / "scene.xml") == mitsuba_geometry_hash(xml)
 
 
 def _one_line(capsys) -> str:

@@ -482,3 +482,23 @@ def test_every_file_an_xml_scene_reads_is_one_of_its_inputs(mi, tmp_path):
     expected.append("elsewhere/wall.ply")
     assert sorted(files) == sorted((tmp_path / name).resolve() for name in expected)
     assert mi.variant() == "llvm_ad_rgb"  # the caller's, given back
+
+
+@pytest.mark.parametrize("name", ["textured", "mitsuba_cbox"])
+def test_a_scene_mitsuba_writes_back_keeps_its_geometry_hash(mi, tmp_path, name):
+    """Mitsuba's writer turns a sensor's ``lookat`` into a matrix (entries move by 1e-16, a 0
+    becomes -7e-16): the same geometry, so the same points still train the copy."""
+    from drprep_torch.importers.mitsuba_xml import mitsuba_geometry_hash
+    from drprep_torch.mitsuba_loader import parse_scene_file
+    from drprep_torch.training.fitted_scene import write_state
+
+    xml = ROOT / "data" / name / ("cbox.xml" if name == "mitsuba_cbox" else "scene.xml")
+    defines = {"res": 96} if name == "mitsuba_cbox" else {}
+    write_state(mi, parse_scene_file(mi, xml, defines), tmp_path / "scene.xml")
+    original = mitsuba_geometry_hash(xml, defines)
+    assert mitsuba_geometry_hash(tmp_path / "scene.xml") == original
+    moved = (
+        (tmp_path / "scene.xml").read_text().replace('name="fov" value="', 'name="fov" value="1')
+    )
+    (tmp_path / "moved.xml").write_text(moved)
+    assert mitsuba_geometry_hash(tmp_path / "moved.xml") != original

@@ -73,7 +73,6 @@ def write_fitted_scene(
     to ``folder``.
     """
     state, placed = place_keys(mi, xml, list(values), defines)
-    _absolute_files(mi, state)
     written = {}
     for key, where in placed.items():
         props = state.nodes[where.node].props
@@ -91,10 +90,17 @@ def write_fitted_scene(
         else:
             props[where.prop] = mi.ScalarColor3f(*value.reshape(-1)[:3].tolist())
             written[key] = "scene.xml"
-    path = folder / "scene.xml"
+    write_state(mi, state, folder / "scene.xml")
+    return written
+
+
+def write_state(mi, state, path: Path) -> None:
+    """Write Mitsuba's parse of a scene (``state``, maybe edited) to ``path`` as one XML
+    file: every file it names absolute (a fitted texture's, already relative to ``path``'s
+    folder, stays), and its objects' ids kept."""
+    _absolute_files(mi, state)
     mi.parser.write_file(state, str(path))
     _restore_ids(state, path)
-    return written
 
 
 def _restore_ids(state, path: Path) -> None:
@@ -177,9 +183,12 @@ def _place(mi, state, roots, key: str) -> Placement | None:
 
 
 def _absolute_files(mi, state) -> None:
-    """Every ``filename`` property made absolute, against the folder of the file that
-    declares it, where a file is there (else Mitsuba's resolver finds it as before)."""
+    """Every ``filename`` property made absolute where Mitsuba would find the file: beside
+    the file that declares it, beside the scene file (an included fragment's meshes are
+    usually named from there), or on Mitsuba's file resolver's paths."""
     string = mi.Properties.Type.String
+    main = Path(str(state.files[0])).parent
+    resolver = [Path(str(p)) for p in mi.file_resolver()]
     for node in state.nodes:
         props = node.props
         if "filename" not in props.keys() or props.type("filename") != string:
@@ -187,6 +196,8 @@ def _absolute_files(mi, state) -> None:
         named = Path(props["filename"])
         if named.is_absolute():
             continue
-        candidate = Path(str(state.files[node.file_index])).parent / named
-        if candidate.is_file():
-            props["filename"] = str(candidate.resolve())
+        declared = Path(str(state.files[node.file_index])).parent
+        for base in (declared, main, *resolver):
+            if (base / named).is_file():
+                props["filename"] = str((base / named).resolve())
+                break
