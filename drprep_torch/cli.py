@@ -21,16 +21,26 @@ import argparse
 import contextlib
 import errno
 import json
-import math
 import os
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from .cli_arguments import (
+    COSINE,
+    COUNT,
+    FRACTION,
+    LENGTH,
+    POSITIVE,
+    RANK_BY,
+    SQUARE,
+    SQUARE_OR_ZERO,
+    definition,
+)
 from .errors import InputError, shown
 from .fit_run import add_fit_arguments, run_fit
 from .tracing.config import DEFAULT_CHUNK_RAYS, LightSamplingConfig, TracingConfig
@@ -94,43 +104,6 @@ def _read_report(folder: Path) -> dict:
 # -- options ---------------------------------------------------------------------------------
 
 
-def _checked(kind: Callable, rule: Callable[[Any], bool], what: str) -> Callable[[str], object]:
-    """An argparse ``type``: ``kind(text)``, refused unless ``rule`` holds."""
-
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {what}, got {shown(text)}") from None
-        if not rule(value):
-            raise argparse.ArgumentTypeError(f"must be {what}, got {shown(text)}")
-        return value
-
-    return parse
-
-
-_SQUARE = _checked(int, lambda v: v >= 1 and math.isqrt(v) ** 2 == v, "a perfect square >= 1")
-_SQUARE_OR_ZERO = _checked(
-    int, lambda v: v >= 0 and math.isqrt(v) ** 2 == v, "0 or a perfect square"
-)
-_COUNT = _checked(int, lambda v: v >= 0, "an integer >= 0")
-_POSITIVE = _checked(int, lambda v: v >= 1, "an integer >= 1")
-_LENGTH = _checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0")
-#: ``SelectionConfig``'s rules (``stages.selection.RANK_BY``, which imports torch; a test
-#: keeps the two equal).
-_RANK_BY = ("luminance", "irradiance", "coverage")
-_COSINE = _checked(float, lambda v: -1.0 <= v < 1.0, "a number in [-1, 1)")
-_FRACTION = _checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
-
-
-def _definition(text: str) -> tuple[str, str]:
-    """An argparse ``type`` for ``--define NAME=VALUE``."""
-    name, equals, value = text.partition("=")
-    if not equals or not name.strip():
-        raise argparse.ArgumentTypeError(f"must be NAME=VALUE, got {shown(text)}")
-    return name.strip(), value
-
-
 class _Parser(argparse.ArgumentParser):
     """argparse, with its errors as one line (no usage block) and exit status 2."""
 
@@ -169,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-D",
         "--define",
         metavar="NAME=VALUE",
-        type=_definition,
+        type=definition,
         action="append",
         default=[],
         help="Mitsuba XML only: set a <default> parameter of the scene file, as mitsuba -D "
@@ -184,41 +157,41 @@ def build_parser() -> argparse.ArgumentParser:
     defaults = LightSamplingConfig()
     pre.add_argument(
         "--light-samples",
-        type=_SQUARE,
+        type=SQUARE,
         default=defaults.area_samples,
         help="shadow rays per area light and point, a perfect square (default %(default)s)",
     )
     pre.add_argument(
         "--penumbra-samples",
-        type=_SQUARE_OR_ZERO,
+        type=SQUARE_OR_ZERO,
         default=defaults.penumbra_samples,
         help="area samples again for shadow-boundary points, a perfect square or 0 "
         "(default %(default)s)",
     )
     pre.add_argument(
         "--penumbra-outline-samples",
-        type=_COUNT,
+        type=COUNT,
         default=defaults.penumbra_outline_samples,
         help="samples along the light's outline for shadow-boundary points (default %(default)s)",
     )
     pre.add_argument(
         "--partial-samples",
-        type=_SQUARE_OR_ZERO,
+        type=SQUARE_OR_ZERO,
         default=defaults.partial_samples,
         help="area samples again for partly shadowed points, a perfect square or 0 "
         "(default %(default)s)",
     )
     pre.add_argument(
         "--cos-min",
-        type=_COSINE,
+        type=COSINE,
         default=defaults.cos_min,
         help="grazing cut-off on cos(normal, light) (default %(default)s, the paper's)",
     )
-    pre.add_argument("--seed", type=_COUNT, default=defaults.seed, help="light-sampling seed")
+    pre.add_argument("--seed", type=COUNT, default=defaults.seed, help="light-sampling seed")
     pre.add_argument(
-        "--chunk-rays", type=_POSITIVE, default=DEFAULT_CHUNK_RAYS, help="rays per batch"
+        "--chunk-rays", type=POSITIVE, default=DEFAULT_CHUNK_RAYS, help="rays per batch"
     )
-    pre.add_argument("--threads", type=_POSITIVE, default=None, help="threads (default: all cores)")
+    pre.add_argument("--threads", type=POSITIVE, default=None, help="threads (default: all cores)")
     pre.add_argument(
         "--no-denoise",
         action="store_true",
@@ -231,13 +204,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pre.add_argument(
         "--fraction",
-        type=_FRACTION,
+        type=FRACTION,
         default=None,
         help="select the brightest fraction of each object's points, e.g. 0.1 (default: all)",
     )
     pre.add_argument(
         "--rank-by",
-        choices=_RANK_BY,
+        choices=RANK_BY,
         default=None,
         help="what ranks a point: its luminance (the paper, default), its direct irradiance "
         "(light and dark texels alike), or its irradiance within each cell of the object "
@@ -245,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pre.add_argument(
         "--cell-size",
-        type=_LENGTH,
+        type=LENGTH,
         default=None,
         help="coverage's cell edge in world units (default: per object, cells that keep about "
         "8 points each)",
@@ -258,9 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep = commands.add_parser("report", help="print the statistics of a preprocessing output")
     rep.add_argument("folder", type=Path, help="a `drprep preprocess --out` folder")
     fit = commands.add_parser("fit", help="fit a Mitsuba scene's materials to a points file")
-    checked = {"fraction": _FRACTION, "rank_by": _RANK_BY, "count": _COUNT}
-    checked |= {"positive": _POSITIVE, "length": _LENGTH, "define": _definition}
-    add_fit_arguments(fit, checked)
+    add_fit_arguments(fit)
     bars = fit.add_mutually_exclusive_group()
     bars.add_argument("--progress", action="store_true", help="show the bar off a terminal")
     bars.add_argument("--no-progress", action="store_true", help="never show the bar")

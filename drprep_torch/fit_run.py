@@ -20,7 +20,6 @@ import json
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -30,8 +29,10 @@ from .errors import InputError, resolved
 DIFFERENTIABLE_TWIN = {"path": "prb", "volpath": "prbvolpath"}
 
 
-def add_fit_arguments(fit: argparse.ArgumentParser, checked: Mapping[str, Any]) -> None:
-    """The options of ``drprep fit`` (``checked``: the command line's argparse types)."""
+def add_fit_arguments(fit: argparse.ArgumentParser) -> None:
+    """The options of ``drprep fit``."""
+    from .cli_arguments import COUNT, FRACTION, LENGTH, POSITIVE, RANK_BY, definition
+
     fit.add_argument("scene", type=Path, help="the Mitsuba XML scene the points were made from")
     fit.add_argument("--points", type=Path, required=True, help="drprep preprocess's points file")
     fit.add_argument(
@@ -45,13 +46,13 @@ def add_fit_arguments(fit: argparse.ArgumentParser, checked: Mapping[str, Any]) 
     )
     fit.add_argument(
         "--fraction",
-        type=checked["fraction"],
+        type=FRACTION,
         default=None,
         help="select this share of each object's points (default: the file's)",
     )
     fit.add_argument(
         "--rank-by",
-        choices=checked["rank_by"],
+        choices=RANK_BY,
         default=None,
         help="the selection rule (default: the file's)",
     )
@@ -63,29 +64,29 @@ def add_fit_arguments(fit: argparse.ArgumentParser, checked: Mapping[str, Any]) 
     )
     fit.add_argument(
         "--max-depth",
-        type=checked["count"],
+        type=COUNT,
         default=None,
         help="the integrator's path depth (default: the scene file's, or 8)",
     )
-    fit.add_argument("--iterations", type=checked["count"], default=300)
-    fit.add_argument("--spp", type=checked["positive"], default=4, help="samples per ray")
-    fit.add_argument("--batch", type=checked["positive"], default=8192, help="rays per step")
-    fit.add_argument("--lr", type=checked["length"], default=0.02, help="Adam's learning rate")
+    fit.add_argument("--iterations", type=COUNT, default=300)
+    fit.add_argument("--spp", type=POSITIVE, default=4, help="samples per ray")
+    fit.add_argument("--batch", type=POSITIVE, default=8192, help="rays per step")
+    fit.add_argument("--lr", type=LENGTH, default=0.02, help="Adam's learning rate")
     fit.add_argument(
         "--lr-end",
-        type=checked["length"],
+        type=LENGTH,
         default=None,
         help="the rate falls geometrically to this over the iterations",
     )
     fit.add_argument(
         "--reselect-every",
-        type=checked["count"],
+        type=COUNT,
         default=0,
         help="step the reselection hook every N iterations (0: never)",
     )
     fit.add_argument(
         "--define",
-        type=checked["define"],
+        type=definition,
         action="append",
         default=[],
         metavar="NAME=VALUE",

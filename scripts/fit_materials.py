@@ -5,8 +5,11 @@
   the true ones over the texels the cameras see (those some observed pixel's ray reads:
   where the summed radiance of every observation's ray has a gradient under the ``direct``
   integrator, Mitsuba's own lookup). The full-image fit runs its iterations; the rays (a 10 %
-  ``coverage`` selection, with a smoothness prior) run as many. Reported: the seconds each
-  needs to reach the full-image fit's final PSNR minus 1 dB, and their ratio.
+  ``coverage`` selection) run as many, with the smoothness prior ``--smoothness`` (default
+  1): a tenth of the observations reads a small share of the seen texels, and the prior
+  fills the others from their neighbours (at 1e-4 the rays stayed at 9.9 dB from 9.7).
+  Reported: the seconds each needs to reach the full-image fit's final PSNR minus 1 dB, and
+  their ratio.
 - ``roughness`` (``data/glossy_sphere``): the sphere's GGX ``alpha`` and diffuse reflectance
   from alpha 0.3 and reflectance 0.5, through ``prb``, each with its own rate. Reported: the
   seconds each method needs to get both within 5 % of the truth, and their ratio.

@@ -224,7 +224,7 @@ def main() -> None:
         help="what is fitted (texture, roughness: scripts/fit_materials.py)",
     )  # fmt: skip
     parser.add_argument("--texture-lr", type=float, default=0.05, help="texture case's rate")
-    parser.add_argument("--smoothness", type=float, default=1e-4, help="the rays' texture prior")
+    parser.add_argument("--smoothness", type=float, default=1.0, help="the rays' texture prior")
     args = parser.parse_args()
     if args.case != "reflectance":
         import fit_materials

@@ -19,7 +19,7 @@ LAYERS = {
     "tracing": 1,
     "floor": 0,  # the data model and the helpers every layer uses
 }
-ORCHESTRATION = {"cli", "run", "fit_run", "pipeline", "report"}
+ORCHESTRATION = {"cli", "cli_arguments", "run", "fit_run", "pipeline", "report"}
 
 #: The pipeline's stages in the order it runs them; every other module of ``stages/`` is a
 #: helper, which may import helpers but no stage.

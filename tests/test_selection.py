@@ -193,7 +193,7 @@ def test_bad_rank_settings_are_refused(field, value):
 
 
 def test_the_command_line_offers_exactly_the_selection_rules():
-    from drprep_torch import cli
+    from drprep_torch import cli_arguments
     from drprep_torch.stages.selection import RANK_BY
 
-    assert cli._RANK_BY == RANK_BY
+    assert cli_arguments.RANK_BY == RANK_BY
