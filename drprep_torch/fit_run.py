@@ -25,6 +25,9 @@ import numpy as np
 
 from .errors import InputError, resolved
 
+#: The differentiable Mitsuba variant the fit runs in.
+VARIANT = "llvm_ad_rgb"
+
 #: A scene's own integrator that cannot be differentiated, and the one that fits its light.
 DIFFERENTIABLE_TWIN = {"path": "prb", "volpath": "prbvolpath"}
 
@@ -121,7 +124,7 @@ def named_integrator(name: str, max_depth: int | None) -> dict:
 
 def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     """Fit, then write ``args.out`` (module docstring). Returns what ``fitted.json`` holds."""
-    from .mitsuba_loader import using_variant
+    from .mitsuba_loader import import_mitsuba, using_variant
     from .output_folder import check_output_folder, output_folder, sweep_stale
     from .points import DRPoints
     from .progress import progress_bar
@@ -134,16 +137,19 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     check_output_folder(args.out, [xml, resolved(args.points, None, "--points")])
     defines = dict(args.define)
     points = DRPoints.load(args.points)
-    try:
-        probe = MitsubaRays(xml, keys=args.keys, spp=args.spp, defines=defines)
-    except KeyError as exc:  # a key the scene does not have
-        raise InputError(xml, "--keys", str(exc.args[0])) from None
     if args.integrator is None:
-        with using_variant(probe.mi, probe.variant):
-            integrator = scene_integrator(probe.mi, xml, defines, args.max_depth)
+        mi = import_mitsuba(None)
+        with using_variant(mi, VARIANT):
+            integrator = scene_integrator(mi, xml, defines, args.max_depth)
     else:
         integrator = named_integrator(args.integrator, args.max_depth)
-    model = MitsubaRays(xml, keys=probe.keys, spp=args.spp, integrator=integrator, defines=defines)
+    try:
+        model = MitsubaRays(
+            xml, keys=args.keys, spp=args.spp, integrator=integrator, variant=VARIANT,
+            defines=defines,
+        )  # fmt: skip
+    except KeyError as exc:  # a key the scene does not have
+        raise InputError(xml, "--keys", str(exc.args[0])) from None
     with using_variant(model.mi, model.variant):
         place_keys(model.mi, xml, model.keys, defines)  # before any pass: can it be written?
     dataset = DRPointDataset(points, fraction=args.fraction, rank_by=args.rank_by)

@@ -56,6 +56,8 @@ def write_xml(data: Path) -> None:
     <film type="hdrfilm">
       <integer name="width" value="{SIZE}"/>
       <integer name="height" value="{SIZE}"/>
+      <string name="pixel_format" value="rgb"/>
+      <string name="component_format" value="float32"/>
       <rfilter type="box"/>
     </film>
   </sensor>

@@ -41,6 +41,8 @@
     <film type="hdrfilm">
       <integer name="width" value="128"/>
       <integer name="height" value="128"/>
+      <string name="pixel_format" value="rgb"/>
+      <string name="component_format" value="float32"/>
       <rfilter type="box"/>
     </film>
   </sensor>
@@ -53,6 +55,8 @@
     <film type="hdrfilm">
       <integer name="width" value="128"/>
       <integer name="height" value="128"/>
+      <string name="pixel_format" value="rgb"/>
+      <string name="component_format" value="float32"/>
       <rfilter type="box"/>
     </film>
   </sensor>
@@ -65,6 +69,8 @@
     <film type="hdrfilm">
       <integer name="width" value="128"/>
       <integer name="height" value="128"/>
+      <string name="pixel_format" value="rgb"/>
+      <string name="component_format" value="float32"/>
       <rfilter type="box"/>
     </film>
   </sensor>
@@ -77,6 +83,8 @@
     <film type="hdrfilm">
       <integer name="width" value="128"/>
       <integer name="height" value="128"/>
+      <string name="pixel_format" value="rgb"/>
+      <string name="component_format" value="float32"/>
       <rfilter type="box"/>
     </film>
   </sensor>
