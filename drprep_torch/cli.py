@@ -282,10 +282,11 @@ def _run(args: argparse.Namespace) -> None:
     progress = True if args.progress else False if args.no_progress else None
     if args.command == "fit":
         result = run_fit(args, progress)
+        loss = result["final_loss"]
         print(
             f"fitted {len(result['values'])} keys on {result['samples']} samples in "
             f"{result['iterations']} steps ({result['integrator']['type']}, final loss "
-            f"{result['final_loss']:.4g}) -> {args.out}"
+            f"{'none' if loss is None else f'{loss:.4g}'}) -> {args.out}"
         )
         return
     from .run import run_preprocess
