@@ -6,6 +6,7 @@ data classes, mesh loading and the content hash that ties a DRPoints file to its
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import warnings
 from dataclasses import dataclass, field
@@ -191,6 +192,12 @@ class Scene:
             self._geometry_hash = _geometry_hash(self)
         return self._geometry_hash
 
+    @property
+    def geometry_hashes(self) -> tuple[str, str]:
+        """:attr:`geometry_hash`, and the same hash over the exact bytes of the real numbers,
+        which points files written by earlier versions carry: a renderer accepts both."""
+        return self.geometry_hash, _geometry_hash(self, decimals=None)
+
     def __repr__(self) -> str:
         sizes = sorted({f"{c.width}x{c.height}" for c in self.cameras})
         return (
@@ -199,42 +206,44 @@ class Scene:
         )
 
 
-def _add(h, *parts: object) -> None:
-    """Hash ``parts``; real numbers rounded to :data:`_HASH_DECIMALS` decimals, so a scene
-    written back as text (a camera's ``lookat`` through a matrix and back moves an entry by
-    1e-16, and a 0 to -7e-16) keeps its hash."""
+def _add(h, *parts: object, decimals: int | None = None) -> None:
+    """Hash ``parts``; real numbers rounded to ``decimals`` decimals where given."""
     for part in parts:
         if isinstance(part, np.ndarray):
-            if np.issubdtype(part.dtype, np.floating):
-                part = np.round(part.astype(np.float64), _HASH_DECIMALS) + 0.0  # no -0.0
+            if decimals is not None and np.issubdtype(part.dtype, np.floating):
+                part = np.round(part.astype(np.float64), decimals) + 0.0  # no -0.0
             h.update(str(part.dtype).encode() + str(part.shape).encode())
             h.update(np.ascontiguousarray(part).tobytes())
-        elif isinstance(part, float):
-            h.update(repr(round(part, _HASH_DECIMALS) + 0.0).encode())
+        elif decimals is not None and isinstance(part, float):
+            h.update(repr(round(part, decimals) + 0.0).encode())
         else:
             h.update(repr(part).encode())
 
 
-#: Decimals a real number is hashed to: far below float32's step at any scene scale, far
-#: above a text round trip's error.
+#: Decimals the geometry hash rounds a real number to: far below float32's step at any scene
+#: scale, far above a text round trip's error (a camera's ``lookat`` written as a matrix and
+#: read back moves an entry by 1e-16, and a 0 to -7e-16), so a scene Mitsuba writes back
+#: keeps its hash.
 _HASH_DECIMALS = 9
 
 
-def _geometry_hash(scene: Scene) -> str:
+def _geometry_hash(scene: Scene, decimals: int | None = _HASH_DECIMALS) -> str:
     h = hashlib.sha256()
+    add = functools.partial(_add, h, decimals=decimals)
+
     for obj in scene.objects:
-        _add(h, "object", obj.name, obj.mesh.vertices, obj.mesh.faces)
+        add("object", obj.name, obj.mesh.vertices, obj.mesh.faces)
     for light in scene.lights:
         if isinstance(light, AreaLight):
-            _add(h, "area", light.name, light.mesh.vertices, light.mesh.faces, light.radiance)
-            _add(h, light.two_sided, light.occluder)
+            add("area", light.name, light.mesh.vertices, light.mesh.faces, light.radiance)
+            add(light.two_sided, light.occluder)
         elif isinstance(light, PointLight):
-            _add(h, "point", light.name, light.position, light.intensity)
+            add("point", light.name, light.position, light.intensity)
         else:
-            _add(h, "directional", light.name, light.direction, light.irradiance)
+            add("directional", light.name, light.direction, light.irradiance)
     for cam in scene.cameras:
-        _add(h, "camera", cam.name, cam.to_world, cam.fx, cam.fy, cam.cx, cam.cy)
-        _add(h, cam.width, cam.height)
+        add("camera", cam.name, cam.to_world, cam.fx, cam.fy, cam.cx, cam.cy)
+        add(cam.width, cam.height)
     return h.hexdigest()
 
 

@@ -194,3 +194,15 @@ def test_a_differentiable_integrators_ray_gradients_are_the_derivative_of_its_ra
     model.values[floor].data.copy_(base)
     assert (gradient > 0).all()
     torch.testing.assert_close(gradient, difference, rtol=0.04, atol=0.0)
+
+
+def test_points_hashed_over_exact_bytes_are_of_the_same_scene(mi, direct_points):
+    """Points files of earlier versions hold the geometry hash over the reals' exact bytes;
+    the renderer accepts it beside the rounded one, and nothing else."""
+    scene = load_scene(XML, IMAGES)
+    rounded, exact = scene.geometry_hashes
+    assert rounded == direct_points.geometry_hash and exact != rounded
+    model = MitsubaRays(XML)
+    model.check_dataset(DRPointDataset(direct_points.replace(geometry_hash=exact), 0.1))
+    with pytest.raises(ValueError, match="another scene"):
+        model.check_dataset(DRPointDataset(direct_points.replace(geometry_hash="0" * 64), 0.1))

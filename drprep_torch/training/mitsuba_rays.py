@@ -160,7 +160,7 @@ class MitsubaRays(torch.nn.Module):
         theirs = getattr(dataset, "geometry_hash", None)
         if theirs is None:
             raise TypeError(f"expected a DRPointDataset, got {type(dataset).__name__}")
-        if theirs and theirs != self.geometry_hash:
+        if theirs and theirs not in (self.geometry_hash, self.renderer.earlier_geometry_hash):
             raise ValueError(
                 f"the Dataset's points were made from another scene (geometry hash "
                 f"{theirs[:12]}…) than this renderer's ({self.geometry_hash[:12]}…): other "

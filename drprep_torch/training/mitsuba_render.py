@@ -84,12 +84,13 @@ class MitsubaRenderer:
                 self.mitsuba_scene = load_mitsuba_file(self.mi, scene, defines)
                 self.object_names = [s.id() for s in self._objects()]
                 self._bsdfs: list = []  # an XML scene's BSDFs are set by key, not by albedo
-        if isinstance(scene, Scene):
-            self.geometry_hash = scene.geometry_hash
-        else:
-            from ..importers.mitsuba_xml import mitsuba_geometry_hash
+        if not isinstance(scene, Scene):
+            from ..importers.mitsuba_xml import load_mitsuba_scene
 
-            self.geometry_hash = mitsuba_geometry_hash(scene, defines)
+            scene = load_mitsuba_scene(scene, None, defines=defines)
+        #: The scene's geometry hash, and the one a points file of an earlier version holds
+        #: (:attr:`Scene.geometry_hashes`): a Dataset with either is of this scene.
+        self.geometry_hash, self.earlier_geometry_hash = scene.geometry_hashes
 
     def _objects(self) -> list:
         """The shapes that do not emit, in scene order (however their emitter is attached,
