@@ -54,8 +54,9 @@ class RayIntegrator:
             self.kind = "traced"
         else:
             raise ValueError(
-                f"integrator {name!r} cannot be differentiated on rays (its path loop has no "
-                f"reverse-mode derivative); use one of: {', '.join(DIFFERENTIABLE)}"
+                f"integrator {name!r} cannot be differentiated on rays (Mitsuba differentiates "
+                "its AD integrators and direct; a C++ path loop has no reverse-mode "
+                f"derivative): use one of: {', '.join(DIFFERENTIABLE)}"
             )
 
     def _sample(self, mode, scene, sampler, ray, δL=None, state_in=None):
