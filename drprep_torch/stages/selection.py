@@ -229,9 +229,9 @@ def selection_groups(
 
     The cell edge is ``config.cell_size``, or per object the smallest of its bounding-box
     diagonal halved again and again whose occupied cells hold on average at least
-    ``cell_samples / fraction`` points, so each cell keeps about ``cell_samples`` of them (a
-    fixed share of the diagonal gave a small box 3 points a cell, and it kept 29 % of its
-    points at a fraction of 10 %).
+    ``cell_samples / fraction`` points, so each cell keeps about ``cell_samples`` of them. (A
+    fixed share of the diagonal gives a small object a few points a cell, and since every
+    cell keeps one, far more than the fraction: the textured fixture's box kept 29 % at 10 %.)
 
     Args:
         position: ``(N, 3) float32`` world positions. object_id: ``(N,) int``.
