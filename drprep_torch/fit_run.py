@@ -124,7 +124,8 @@ def named_integrator(name: str, max_depth: int | None) -> dict:
 
 def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     """Fit, then write ``args.out`` (module docstring). Returns what ``fitted.json`` holds."""
-    from .mitsuba_loader import import_mitsuba, using_variant
+    from .importers.mitsuba_xml import mitsuba_reason
+    from .mitsuba_loader import import_mitsuba, scene_files, using_variant
     from .output_folder import check_output_folder, output_folder, sweep_stale
     from .points import DRPoints
     from .progress import progress_bar
@@ -134,22 +135,27 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     from .training.reselection import ReselectOnPlateau
 
     xml = resolved(args.scene, None, "")
-    check_output_folder(args.out, [xml, resolved(args.points, None, "--points")])
+    points_file = resolved(args.points, None, "--points")
+    check_output_folder(args.out, [xml, points_file])  # before anything is read
     defines = dict(args.define)
-    points = DRPoints.load(args.points)
-    if args.integrator is None:
-        mi = import_mitsuba(None)
-        with using_variant(mi, VARIANT):
-            integrator = scene_integrator(mi, xml, defines, args.max_depth)
-    else:
-        integrator = named_integrator(args.integrator, args.max_depth)
+    mi = import_mitsuba(None)
     try:
+        with using_variant(mi, VARIANT):
+            # Every file the scene reads (its includes, meshes, textures) is an input too.
+            check_output_folder(args.out, [*scene_files(mi, xml, defines), points_file])
+            if args.integrator is None:
+                integrator = scene_integrator(mi, xml, defines, args.max_depth)
+        if args.integrator is not None:
+            integrator = named_integrator(args.integrator, args.max_depth)
+        points = DRPoints.load(args.points)
         model = MitsubaRays(
             xml, keys=args.keys, spp=args.spp, integrator=integrator, variant=VARIANT,
             defines=defines,
         )  # fmt: skip
     except KeyError as exc:  # a key the scene does not have
         raise InputError(xml, "--keys", str(exc.args[0])) from None
+    except RuntimeError as exc:  # Mitsuba cannot read the scene file
+        raise InputError(xml, "", mitsuba_reason(exc)) from None
     with using_variant(model.mi, model.variant):
         place_keys(model.mi, xml, model.keys, defines)  # before any pass: can it be written?
     dataset = DRPointDataset(points, fraction=args.fraction, rank_by=args.rank_by)

@@ -143,6 +143,16 @@ def test_a_key_the_scene_file_does_not_set_exits_2(textured_quad, tmp_path, caps
     assert "cannot be written back" in _one_line(capsys) and not out.exists()
 
 
+def test_a_scene_file_mitsuba_cannot_read_exits_2(direct_box, tmp_path, capsys):
+    _, points, folder = direct_box
+    broken = folder / "broken.xml"
+    broken.write_text('<scene version="3.0.0"><shape type="ply"><string name="filename" '
+                      'value="meshes/missing.ply"/></shape></scene>')  # fmt: skip
+    out = tmp_path / "out"
+    assert main(["fit", str(broken), "--points", str(points), "--out", str(out)]) == 2
+    assert "broken.xml" in _one_line(capsys) and not out.exists()
+
+
 def test_a_scene_files_path_integrator_fits_through_prb(mi):
     from drprep_torch.fit_run import scene_integrator
 
