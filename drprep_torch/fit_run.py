@@ -18,7 +18,6 @@ import argparse
 import csv
 import json
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -97,13 +96,11 @@ def add_fit_arguments(fit: argparse.ArgumentParser) -> None:
     )
 
 
-def scene_integrator(mi, xml: Path, defines: Mapping[str, object], max_depth: int | None) -> dict:
-    """The integrator to fit with when none is named: the scene file's own where it can be
-    differentiated, its differentiable twin where not (``path`` -> ``prb``), with the file's
-    settings (its path depth unless ``max_depth`` is given)."""
-    from .mitsuba_loader import parse_scene_file
-
-    state = parse_scene_file(mi, xml, defines)
+def scene_integrator(mi, state, max_depth: int | None) -> dict:
+    """The integrator to fit with when none is named: the scene file's own (in Mitsuba's
+    parse of it, ``state``) where it can be differentiated, its differentiable twin where not
+    (``path`` -> ``prb``), with the file's settings (its path depth unless ``max_depth`` is
+    given)."""
     node = next((n for n in state.nodes if n.type == mi.ObjectType.Integrator), None)
     if node is None:  # Mitsuba's default is a path tracer
         return named_integrator("prb", max_depth)
@@ -125,7 +122,7 @@ def named_integrator(name: str, max_depth: int | None) -> dict:
 def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     """Fit, then write ``args.out`` (module docstring). Returns what ``fitted.json`` holds."""
     from .importers.mitsuba_xml import mitsuba_reason
-    from .mitsuba_loader import import_mitsuba, scene_files, using_variant
+    from .mitsuba_loader import import_mitsuba, parse_scene_file, scene_files, using_variant
     from .output_folder import check_output_folder, output_folder, sweep_stale
     from .points import DRPoints
     from .progress import progress_bar
@@ -141,10 +138,11 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     mi = import_mitsuba(None)
     try:
         with using_variant(mi, VARIANT):
+            state = parse_scene_file(mi, xml, defines)
             # Every file the scene reads (its includes, meshes, textures) is an input too.
-            check_output_folder(args.out, [*scene_files(mi, xml, defines), points_file])
+            check_output_folder(args.out, [*scene_files(mi, xml, state=state), points_file])
             if args.integrator is None:
-                integrator = scene_integrator(mi, xml, defines, args.max_depth)
+                integrator = scene_integrator(mi, state, args.max_depth)
         if args.integrator is not None:
             integrator = named_integrator(args.integrator, args.max_depth)
         points = DRPoints.load(args.points)
@@ -157,7 +155,7 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     except RuntimeError as exc:  # Mitsuba cannot read the scene file
         raise InputError(xml, "", mitsuba_reason(exc)) from None
     with using_variant(model.mi, model.variant):
-        place_keys(model.mi, xml, model.keys, defines)  # before any pass: can it be written?
+        place_keys(model.mi, xml, model.keys, state=state)  # before any pass: can it be written?
     dataset = DRPointDataset(points, fraction=args.fraction, rank_by=args.rank_by)
     model.check_dataset(dataset)
     hook = ReselectOnPlateau(dataset, model.render) if args.reselect_every else None

@@ -155,8 +155,9 @@ def test_a_scene_file_mitsuba_cannot_read_exits_2(direct_box, tmp_path, capsys):
 
 def test_a_scene_files_path_integrator_fits_through_prb(mi):
     from drprep_torch.fit_run import scene_integrator
+    from drprep_torch.mitsuba_loader import parse_scene_file
 
-    integrator = scene_integrator(mi, ROOT / "data" / "cornell_box" / "scene.xml", {}, None)
-    assert integrator == {"type": "prb", "max_depth": 8}
-    direct = scene_integrator(mi, DIRECT / "scene.xml", {}, 3)
+    path_traced = parse_scene_file(mi, ROOT / "data" / "cornell_box" / "scene.xml")
+    assert scene_integrator(mi, path_traced, None) == {"type": "prb", "max_depth": 8}
+    direct = scene_integrator(mi, parse_scene_file(mi, DIRECT / "scene.xml"), 3)
     assert direct == {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1, "max_depth": 3}

@@ -37,15 +37,15 @@ class Placement:
     texture: bool
 
 
-def place_keys(mi, xml: str | Path, keys, defines: Mapping[str, object] | None = None):
-    """``(state, {key: Placement})``: Mitsuba's parse of ``xml`` and where each key's value
-    is in it.
+def place_keys(mi, xml: str | Path, keys, defines: Mapping[str, object] | None = None, state=None):
+    """``(state, {key: Placement})``: Mitsuba's parse of ``xml`` (``state``, unless already
+    parsed) and where each key's value is in it.
 
     Raises:
         ValueError: a key the scene file does not hold where traverse names it (one line,
             naming the key and the file).
     """
-    state = parse_scene_file(mi, xml, defines)
+    state = state if state is not None else parse_scene_file(mi, xml, defines)
     roots = _roots(mi, state)
     placed = {}
     for key in keys:

@@ -133,11 +133,10 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
         )
         w = dr.gather(mi.Float, weight, rows)
         residual = model._trace(ray, model._next_seed()) - dr.gather(mi.Color3f, target, rows)
-        model.last_loss = float(dr.sum(w * dr.sum(dr.square(residual))).numpy()[0]) / float(
-            dr.sum(w).numpy()[0]
-        )
+        total = dr.sum(w)
+        model.last_loss = float((dr.sum(w * dr.sum(dr.square(residual))) / total).numpy()[0])
         # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples.
-        model._backpropagate(ray, model._next_seed(), dr.detach(2.0 * w * residual / dr.sum(w)))
+        model._backpropagate(ray, model._next_seed(), dr.detach(2.0 * w * residual / total))
         for key, strength in plan.priors.items():
             _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)
         optimizer.step()

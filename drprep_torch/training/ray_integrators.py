@@ -59,7 +59,7 @@ class RayIntegrator:
                 f"derivative): use one of: {', '.join(DIFFERENTIABLE)}"
             )
 
-    def _sample(self, mode, scene, sampler, ray, δL=None, state_in=None):
+    def _sample(self, mode, scene, sampler, ray, δL=None, state_in=None, **extra):
         return self.integrator.sample(
             mode=mode,
             scene=scene,
@@ -70,6 +70,7 @@ class RayIntegrator:
             δaovs=None,
             state_in=state_in,
             active=self.mi.Bool(True),
+            **extra,
         )
 
     def primal(self, scene, sampler, ray):
@@ -89,17 +90,7 @@ class RayIntegrator:
             dr.backward(dr.sum(dr.sum(radiance * δL)))
         elif self.kind == "attached":
             with dr.resume_grad():
-                radiance = self.integrator.sample(
-                    mode=dr.ADMode.Backward,
-                    scene=scene,
-                    sampler=sampler,
-                    ray=ray,
-                    depth=self.mi.UInt32(0),
-                    δL=None,
-                    state_in=None,
-                    active=self.mi.Bool(True),
-                    project=False,
-                )[0]
+                radiance = self._sample(dr.ADMode.Backward, scene, sampler, ray, project=False)[0]
                 dr.backward(dr.sum(dr.sum(radiance * δL)))
         else:
             with dr.suspend_grad():
