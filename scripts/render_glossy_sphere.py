@@ -45,7 +45,7 @@ CAMERAS = {
 def write_xml(data: Path) -> None:
     """``data/scene.xml``: the rendered scene as Mitsuba XML, its meshes and sensors as
     rendered (a ``MitsubaRays`` fit of the sphere's roughness reads it)."""
-    colour = lambda value: ", ".join(f"{v:g}" for v in value)  # noqa: E731
+    colour = lambda value: ", ".join(repr(float(v)) for v in value)  # noqa: E731
     sensors = "".join(
         f"""  <sensor type="perspective" id="{name}">
     <float name="fov" value="{FOV_Y:g}"/>

@@ -25,18 +25,18 @@
       <rgb name="reflectance" value="0, 0, 0"/>
     </bsdf>
     <emitter type="area">
-      <rgb name="radiance" value="20, 20, 20"/>
+      <rgb name="radiance" value="20.0, 20.0, 20.0"/>
     </emitter>
   </shape>
   <emitter type="point" id="bulb">
-    <point name="position" value="1.5, 1.5, 1"/>
-    <rgb name="intensity" value="6, 6, 6"/>
+    <point name="position" value="1.5, 1.5, 1.0"/>
+    <rgb name="intensity" value="6.0, 6.0, 6.0"/>
   </emitter>
   <sensor type="perspective" id="cam0">
     <float name="fov" value="40"/>
     <string name="fov_axis" value="y"/>
     <transform name="to_world">
-      <lookat origin="-1.41413, 0.9, 1.6853" target="0, 0, 0" up="0, 1, 0"/>
+      <lookat origin="-1.4141327413103866, 0.9, 1.6852977748617517" target="0, 0, 0" up="0, 1, 0"/>
     </transform>
     <film type="hdrfilm">
       <integer name="width" value="128"/>
@@ -50,7 +50,7 @@
     <float name="fov" value="40"/>
     <string name="fov_axis" value="y"/>
     <transform name="to_world">
-      <lookat origin="-0.569402, 0.9, 2.12504" target="0, 0, 0" up="0, 1, 0"/>
+      <lookat origin="-0.5694018992255456, 0.9, 2.1250368178359507" target="0, 0, 0" up="0, 1, 0"/>
     </transform>
     <film type="hdrfilm">
       <integer name="width" value="128"/>
@@ -64,7 +64,7 @@
     <float name="fov" value="40"/>
     <string name="fov_axis" value="y"/>
     <transform name="to_world">
-      <lookat origin="0.382026, 0.9, 2.16658" target="0, 0, 0" up="0, 1, 0"/>
+      <lookat origin="0.38202599086724676, 0.9, 2.1665770566268576" target="0, 0, 0" up="0, 1, 0"/>
     </transform>
     <film type="hdrfilm">
       <integer name="width" value="128"/>
@@ -78,7 +78,7 @@
     <float name="fov" value="40"/>
     <string name="fov_axis" value="y"/>
     <transform name="to_world">
-      <lookat origin="1.26187, 0.9, 1.80213" target="0, 0, 0" up="0, 1, 0"/>
+      <lookat origin="1.2618681599723014, 0.9, 1.802134497435782" target="0, 0, 0" up="0, 1, 0"/>
     </transform>
     <film type="hdrfilm">
       <integer name="width" value="128"/>
