@@ -42,19 +42,22 @@ ALPHA, DIFFUSE = "sphere.bsdf.alpha", "sphere.bsdf.diffuse_reflectance.value"
 
 
 class Trace:
-    """An ``on_step``: each timed step's seconds and measure; stops at the budget."""
+    """An ``on_step``: each timed step's seconds and measure; stops at the budget. The time
+    spent measuring is left out of the seconds, so they are the fit's own."""
 
     def __init__(self, measure, budget: float) -> None:
         self.measure, self.budget = measure, budget
         self.begin()
 
     def begin(self) -> None:
-        self.start, self.rows, self.last = time.perf_counter(), [], {}
+        self.start, self.measuring, self.rows, self.last = time.perf_counter(), 0.0, [], {}
 
     def __call__(self, iteration: int, values) -> bool:
-        elapsed = time.perf_counter() - self.start
+        now = time.perf_counter()
+        elapsed = now - self.start - self.measuring
         self.rows.append((elapsed, self.measure(values)))
         self.last = values
+        self.measuring += time.perf_counter() - now
         return elapsed > self.budget
 
     def first(self, reached) -> float | None:
@@ -97,7 +100,10 @@ def texture_case(args, methods) -> dict:
             xml = float_textures(mi, args.scene, Path(folder))
         integrator = {"type": "prb", "max_depth": args.max_depth}
         keys = [k for k in MitsubaRays(xml, keys=None).params.keys() if k.endswith(".data")]
-        model = MitsubaRays(xml, keys=keys, spp=args.ray_spp, integrator=integrator)
+        model = MitsubaRays(
+            xml, keys=keys, spp=args.ray_spp, integrator=integrator,
+            pixel_filter=args.pixel_filter,
+        )  # fmt: skip
         truth = {k: model.value_of(k).detach().clone() for k in keys}
         seen = seen_texels(xml, keys, points)
 
@@ -145,7 +151,10 @@ def roughness_case(args, methods) -> dict:
     scene = load_scene(args.scene, images)
     points = preprocess(scene, progress=False)
     integrator = {"type": "prb", "max_depth": args.max_depth}
-    model = MitsubaRays(args.scene, keys=[ALPHA, DIFFUSE], spp=args.ray_spp, integrator=integrator)
+    model = MitsubaRays(
+        args.scene, keys=[ALPHA, DIFFUSE], spp=args.ray_spp, integrator=integrator,
+        pixel_filter=args.pixel_filter,
+    )  # fmt: skip
     truth = model.named_values()
     start = {ALPHA: np.full((), 0.3, np.float32), DIFFUSE: np.full(3, 0.5, np.float32)}
     settings = {

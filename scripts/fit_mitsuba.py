@@ -208,6 +208,10 @@ def main() -> None:
     parser.add_argument("--images", default=None, help="an XML scene's image pattern")
     parser.add_argument("--batch", type=int, default=4096, help="ray samples per step")
     parser.add_argument("--ray-spp", type=int, default=4, help="samples per ray")
+    parser.add_argument(
+        "--pixel-filter", choices=["box", "point"], default="box",
+        help="how the rays' samples cover their pixels (MitsubaRays' pixel_filter)",
+    )  # fmt: skip
     parser.add_argument("--iterations", type=int, default=2000)
     parser.add_argument("--budget", type=float, default=240.0, help="seconds per method")
     parser.add_argument("--methods", nargs="*", default=None)
@@ -250,14 +254,19 @@ def main() -> None:
     preprocessing = time.perf_counter() - start
     target = args.scene if args.scene.suffix.lower() == ".xml" else scene
     integrator = integrator_of(args.integrator, args.max_depth)
-    model = MitsubaRays(target, spp=args.ray_spp, integrator=integrator)
+    model = MitsubaRays(
+        target, spp=args.ray_spp, integrator=integrator, pixel_filter=args.pixel_filter
+    )
     truth = truth_of(args.scene, scene, model)
     # An object with no direct-lit point (the box's ceiling, beside its light) has no target:
     # it is not fitted, and keeps the scene's value (a drprep Scene's is 0.5).
     lit = {points.object_names[i] for i in torch.unique(points.object_id).tolist()}
     truth = {k: v for k, v in truth.items() if k.split(".")[0] in lit}
     if set(truth) != set(model.keys):
-        model = MitsubaRays(target, keys=list(truth), spp=args.ray_spp, integrator=integrator)
+        model = MitsubaRays(
+            target, keys=list(truth), spp=args.ray_spp, integrator=integrator,
+            pixel_filter=args.pixel_filter,
+        )  # fmt: skip
     methods = args.methods or ["images_spp4", "images_spp16", "rays_0.01", "rays_0.1", "rays_1.0"]
     results: dict = {}
     for method in methods:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 
@@ -11,7 +12,9 @@ import torch
 import torch.multiprocessing as mp
 
 from drprep_torch import DRPoints
+from drprep_torch.points_info import VIEW_DEPENDENT
 from drprep_torch.training.dataset import DRPointDataset, SampleWeights
+from drprep_torch.training.sample_table import observed_target_mask
 from drprep_torch.training.sampling import DRPointBatchSampler, batch_loader
 
 
@@ -40,7 +43,11 @@ def test_samples_are_the_selected_observations_with_their_rays(cornell_scene, co
     assert torch.equal(batch["object"], cornell_points.object_id[point].long())
     assert torch.equal(batch["camera"], cornell_points.obs_camera[obs].long())
     assert torch.equal(batch["pixel"], cornell_points.obs_pixel[obs])
-    assert torch.equal(batch["radiance"], cornell_points.obs_denoised[obs])
+    observed = observed_target_mask(cornell_points, "view_dependent")[obs, None]
+    target = torch.where(
+        observed, cornell_points.obs_radiance[obs], cornell_points.obs_denoised[obs]
+    )
+    assert torch.equal(batch["radiance"], target)
     expected_weight = torch.ones(len(obs))
     expected_weight[flags.obs_noisy[obs]] = 0.25
     expected_weight[flags.obs_mixed[obs]] = 0.0
@@ -56,6 +63,60 @@ def test_samples_are_the_selected_observations_with_their_rays(cornell_scene, co
     off_ray = (to_point - along[:, None] * batch["direction"]).norm(dim=1)
     assert (along > 0).all()
     assert float(off_ray.max()) < 1e-4 * float(along.max())
+
+
+def test_an_observed_targets_footprint_is_its_pixels_square_a_denoised_ones_the_point(
+    cornell_scene, cornell_points
+):
+    """``direction + dx * footprint[0] + dy * footprint[1]`` points along the camera's ray
+    through ``pixel + (dx, dy)`` where the target is the pixel's observed value; a denoised
+    target, the radiance at the point, has a zero footprint."""
+    highlight = torch.arange(cornell_points.num_observations) % 2 == 0
+    flagged = cornell_points.replace(obs_highlight=highlight.to(torch.uint8))
+    batch = DRPointDataset(flagged, fraction=0.3, observed_targets="highlights")[
+        torch.arange(0, 20_000, 3)
+    ]
+    observed = highlight[batch["observation"]]
+    assert observed.any() and (~observed).any()
+    assert not batch["footprint"][~observed].any()
+    offset = torch.rand(len(batch["pixel"]), 2, generator=torch.Generator().manual_seed(3)) - 0.5
+    footprint = batch["footprint"]
+    moved = batch["direction"] + offset[:, :1] * footprint[:, 0] + offset[:, 1:] * footprint[:, 1]
+    moved = moved / moved.norm(dim=1, keepdim=True)
+    for c, camera in enumerate(cornell_scene.cameras):
+        mine = (batch["camera"] == c) & observed
+        _, expected = camera.rays((batch["pixel"][mine] + offset[mine]).double().numpy())
+        np.testing.assert_allclose(moved[mine].numpy(), expected, atol=1e-6)
+
+
+def test_view_dependent_objects_and_highlights_are_served_their_observed_radiance(cornell_points):
+    """Where denoising is biased (a highlight, a glossy object's per-view planes) the target is
+    the pixel's own radiance, unless asked otherwise."""
+    highlight = torch.arange(cornell_points.num_observations) % 3 == 0
+    kinds = dict(cornell_points.info.surfaces)
+    kinds["tall_box"] = dataclasses.replace(kinds["tall_box"], kind=VIEW_DEPENDENT)
+    flagged = cornell_points.replace(
+        obs_highlight=highlight.to(torch.uint8),
+        info=cornell_points.info.replace(surfaces=kinds),
+    )
+    obj = flagged.object_id.long()[flagged.obs_point]
+    glossy = obj == flagged.object_names.index("tall_box")
+    observed, denoised = flagged.obs_radiance, flagged.obs_denoised
+    for targets, chosen in (
+        ("view_dependent", highlight | glossy),
+        ("highlights", highlight),
+        ("none", torch.zeros_like(highlight)),
+        ("all", torch.ones_like(highlight)),
+    ):
+        ds = DRPointDataset(flagged, fraction=0.5, observed_targets=targets)
+        expected = torch.where(chosen[:, None], observed, denoised)
+        assert torch.equal(ds.observation_targets(), expected)
+        batch = ds[torch.arange(len(ds))]
+        assert torch.equal(batch["radiance"], expected[batch["observation"]])
+    assert (glossy & ~highlight).any() and not torch.equal(observed, denoised)
+    message = "observed_targets must be one of 'none', 'highlights', 'view_dependent', 'all'"
+    with pytest.raises(ValueError, match=message):
+        DRPointDataset(flagged, observed_targets="raw")
 
 
 def test_one_sample_matches_its_row_in_a_batch(dataset):

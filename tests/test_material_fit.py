@@ -49,6 +49,36 @@ def test_a_texture_fitted_from_the_coverage_selection_gains_10_db_on_the_seen_te
     assert fitted > start + 10.0, (start, fitted)
 
 
+def test_a_rays_samples_cover_its_pixel_as_mitsubas_box_filtered_render_does(mi, textured_quad):
+    """Under the default box filter, the samples of a ray whose target is its pixel's observed
+    value cover that pixel's square: their mean is the pixel Mitsuba renders, where the one ray
+    through the point misses what the rest of the pixel sees (texels about two pixels wide)."""
+    xml, points, _ = textured_quad
+    ds = DRPointDataset(points, fraction=1.0, observed_targets="all")
+    batch = ds[torch.arange(points.num_observations)]
+    box = MitsubaRays(xml, keys=[KEY], spp=256)
+    point = MitsubaRays(xml, keys=[KEY], spp=256, pixel_filter="point")
+    footprint = (batch["pixel"], batch["footprint"])
+    with torch.no_grad():
+        spread = box(batch["origin"], batch["direction"], *footprint)
+        through = point(batch["origin"], batch["direction"], *footprint)
+    scene = mi.load_file(str(xml))
+    rendered = [
+        torch.from_numpy(np.array(mi.render(scene, sensor=k, spp=1024, seed=99))[..., :3])
+        for k in range(len(scene.sensors()))
+    ]
+    xy = batch["pixel"].floor().long()
+    pixels = torch.stack(rendered)[batch["camera"], xy[:, 1], xy[:, 0]]
+    box_error = float((spread - pixels).square().mean())
+    point_error = float((through - pixels).square().mean())
+    assert box_error < 0.3 * point_error, (box_error, point_error)
+    torch.testing.assert_close(spread.mean(0), pixels.mean(0), rtol=0.01, atol=0.0)
+    with pytest.raises(ValueError, match="give both pixel and footprint"):
+        box(batch["origin"], batch["direction"], batch["pixel"])
+    with pytest.raises(ValueError, match="pixel_filter must be 'box' or 'point'"):
+        MitsubaRays(xml, keys=[KEY], pixel_filter="gaussian")
+
+
 def test_an_8_bit_bitmap_is_refused_with_the_format_that_fits_it(mi, textured_quad, tmp_path):
     xml, _, _ = textured_quad
     text = xml.read_text().replace('value="variant"', 'value="uint8"')
@@ -88,26 +118,22 @@ ALPHA, DIFFUSE = "sphere.bsdf.alpha", "sphere.bsdf.diffuse_reflectance.value"
 
 def test_a_roughness_and_a_reflectance_are_fitted_with_their_own_rates_and_bounds(mi):
     """The glossy sphere's GGX alpha (0.08) and diffuse reflectance, from alpha 0.3 and
-    reflectance 0.5, to within 5 %, on targets Mitsuba computes along the rays at the truth
-    (64 samples each): what is tested is the fit, not the denoised targets."""
+    reflectance 0.5, to within 5 %, from the brightest 10 % of its points with the Dataset's
+    own targets (the observed radiance on this view-dependent object) and rays over their
+    pixels' squares."""
     points = preprocess(load_scene(GLOSSY_XML, str(GLOSSY_XML.parent / "images" / "{name}.exr")),
                         progress=False)  # fmt: skip
+    assert points.info.surfaces["sphere"].kind == "view-dependent"
     integrator = {"type": "prb", "max_depth": 4}
-    model = MitsubaRays(GLOSSY_XML, keys=[ALPHA, DIFFUSE], spp=64, integrator=integrator)
+    model = MitsubaRays(GLOSSY_XML, keys=[ALPHA, DIFFUSE], spp=4, integrator=integrator)
     truth = model.named_values()
-    every = DRPointDataset(points, fraction=1.0)
-    rays = every[torch.arange(len(every))]
-    targets = points.obs_denoised.clone()
-    with torch.no_grad():
-        targets[rays["observation"]] = model(rays["origin"], rays["direction"])
-    ds = DRPointDataset(points.replace(obs_denoised=targets), fraction=0.3)
-    model.spp = 4
+    ds = DRPointDataset(points, fraction=0.1)
     model.values[0].data.fill_(0.3)
     model.values[1].data.fill_(0.5)
     model.fit(
         ds,
         250,
-        batch_size=8192,
+        batch_size=4096,
         lr={ALPHA: 0.01, DIFFUSE: 0.02},
         bounds={ALPHA: (0.01, 1.0)},
         lr_end={ALPHA: 0.0005, DIFFUSE: 0.001},

@@ -2,7 +2,9 @@
 
 Each sample is one observation of a selected point: the ray a differentiable renderer traces
 (camera centre, unit direction through the observed continuous pixel coordinates), the pixel,
-the camera, the target RGB (the denoised radiance), the point and its object, and a weight.
+the camera, the target RGB (the denoised radiance at the point, or the pixel's observed
+radiance where the denoised one is biased: :mod:`.sample_table`), the point and its object,
+and a weight.
 
 The Dataset holds every observation in one packed table, a row of twelve float32 columns and
 three int64 ones (72 bytes), so a batch is one row gather and views into it. The current
@@ -46,7 +48,11 @@ from .sample_table import (
     FLOAT_SLICES,
     INT_COLUMNS,
     SampleWeights,
+    observed_target_mask,
+    pixel_axes,
     sample_table,
+    target_footprints,
+    values_at_pixels,
 )
 
 
@@ -54,7 +60,8 @@ class DRPointDataset(torch.utils.data.Dataset):
     """Map-style Dataset of the selected points' observations.
 
     Args:
-        points: DRPoints after denoising (``obs_denoised`` is the target).
+        points: DRPoints after denoising (``obs_denoised`` is the target; ``obs_radiance``
+            where ``observed_targets`` says).
         fraction: select the top ``fraction`` of each object's points now (the paper's step 6);
             ``None`` keeps ``points.selected`` as it is.
         rank_by: select now by this rule (``"luminance"``, ``"irradiance"`` or
@@ -65,12 +72,20 @@ class DRPointDataset(torch.utils.data.Dataset):
             those ``points`` were selected with, as a points file keeps them; its ``fraction``
             is overridden by ``fraction`` when that is given).
         weights: the per-observation weights (:class:`SampleWeights`).
+        observed_targets: where the target is the observed radiance, not the denoised value
+            (:data:`~.sample_table.OBSERVED_TARGETS`): by default on view-dependent objects
+            and highlights, whose denoised values are biased, and a fit learns bias where it
+            averages noise away.
         device: where the tables live and batches are gathered. With a CUDA device use
             ``num_workers=0``; on the CPU the selection is shared with workers.
 
     A sample (``ds[i]``) and a batch (``ds[indices]``, a list or 1-D tensor) are dicts:
         origin ``(..., 3) float32`` camera centre; direction ``(..., 3) float32`` unit ray;
-        pixel ``(..., 2) float32`` continuous (x, y); radiance ``(..., 3) float32`` target RGB;
+        pixel ``(..., 2) float32`` continuous (x, y); radiance ``(..., 3) float32`` target RGB
+        (``observed_targets``); footprint ``(..., 2, 3) float32``, what the target averages
+        over: for an observed target ``direction + dx * footprint[..., 0, :] + dy *
+        footprint[..., 1, :]`` points through ``pixel + (dx, dy)`` (its pixel's square, which
+        :class:`MitsubaRays` samples), for a denoised one, a point's value, zero;
         weight ``(...) float32``; camera, point, object, observation ``(...) int64``
         (observation indexes the DRPoints' observation arrays); the point's position
         ``(..., 3)`` and unit normal ``(..., 3)`` (turned toward the camera that formed it),
@@ -89,6 +104,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         rank_by: str | None = None,
         selection: SelectionConfig | None = None,
         weights: SampleWeights | None = None,
+        observed_targets: str = "view_dependent",
         device: torch.device | str = "cpu",
     ) -> None:
         self.device = usable_device(device, "device")
@@ -109,7 +125,12 @@ class DRPointDataset(torch.utils.data.Dataset):
         self.object_names = list(points.object_names)
         # What a renderer checks the Dataset against: made from its scene.
         self.scene_hash, self.geometry_hash = points.scene_hash, points.geometry_hash
-        self._table = sample_table(points, self.weights).to(self.device)
+        self.observed_targets = observed_targets
+        observed = observed_target_mask(points, observed_targets)
+        self._table = sample_table(points, self.weights, observed).to(self.device)
+        self._observed = observed.to(self.device)
+        self._camera_to_world = points.camera_to_world.to(self.device, torch.float32)
+        self._pixel_axes = pixel_axes(points.camera_to_world, points.intrinsics).to(self.device)
         # Views of the one table, no copies.
         self._floats = self._table[:, :FLOAT_BYTES].view(torch.float32)
         self._ints = self._table[:, FLOAT_BYTES:].view(torch.int64)
@@ -167,36 +188,9 @@ class DRPointDataset(torch.utils.data.Dataset):
         Raises:
             ValueError: a wrong count, shape or size, or NaN, Inf or negative radiance.
         """
-        if len(renders) != self.num_cameras:
-            raise ValueError(f"expected {self.num_cameras} renders, got {len(renders)}")
-        images = []
-        for c, image in enumerate(renders):
-            image = torch.as_tensor(image, device=self.device, dtype=torch.float32)
-            name, expected = self.camera_names[c], self.image_shapes[c]
-            if (
-                image.ndim != 3
-                or tuple(image.shape[:2]) != expected
-                or image.shape[2] not in (3, 4)
-            ):
-                raise ValueError(
-                    f"render of camera {name} has shape {tuple(image.shape)}, expected "
-                    f"{expected} + (3,): one linear RGB image per camera"
-                )
-            rgb = image[..., :3]
-            if not bool(torch.isfinite(rgb).all()) or bool((rgb < 0).any()):
-                bad = int((~torch.isfinite(rgb) | (rgb < 0)).any(dim=2).sum())
-                raise ValueError(
-                    f"render of camera {name} has {bad} pixels with NaN, Inf or negative "
-                    "radiance: a render must be finite and >= 0"
-                )
-            images.append(rgb)
-        pixel = self._floats[:, FLOAT_SLICES["pixel"]].floor().long()
+        pixel = self._floats[:, FLOAT_SLICES["pixel"]]
         camera = self._ints[:, INT_COLUMNS["camera"]]
-        out = torch.zeros(len(camera), 3, device=self.device)
-        for c, rgb in enumerate(images):
-            mine = torch.nonzero(camera == c).squeeze(1)
-            out[mine] = rgb[pixel[mine, 1], pixel[mine, 0]]
-        return out
+        return values_at_pixels(renders, self.camera_names, self.image_shapes, pixel, camera)
 
     def observation_weights(self) -> torch.Tensor:
         """``(M,) float32`` the sample weight of every observation (selected or not)."""
@@ -318,6 +312,13 @@ class DRPointDataset(torch.utils.data.Dataset):
             zip(INT_COLUMNS, packed[:, FLOAT_BYTES:].view(torch.int64).unbind(1), strict=True)
         )
         batch["observation"] = rows
+        batch["footprint"] = target_footprints(
+            batch["direction"],
+            batch["camera"],
+            torch.index_select(self._observed, 0, rows),
+            self._camera_to_world,
+            self._pixel_axes,
+        )
         geometry = torch.index_select(self._point_floats, 0, batch["point"])
         batch["position"], batch["normal"] = geometry[:, :3], geometry[:, 3:6]
         per_light = geometry[:, 6:].reshape(-1, self.num_lights, 3)
@@ -403,7 +404,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         """Bytes of the tables the Dataset holds."""
         tables = [self._table, self._order, self._point_selected, self._point_group]
         tables.append(self._point_floats)
-        tables.append(self._obs_mixed)
+        tables += [self._obs_mixed, self._observed]
         return sum(t.numel() * t.element_size() for t in tables)
 
     def __repr__(self) -> str:

@@ -95,22 +95,33 @@ def fit_on_rays(
 
 
 def _upload(model, dataset) -> tuple:
-    """The Dataset's selected samples as drjit columns: origin, direction, target, weight."""
-    from .mitsuba_rays import _columns
+    """The Dataset's selected samples as drjit columns (origin, direction, target, weight),
+    and under a box pixel filter, where some target is observed, what :func:`square_rays`
+    reads of them (else None)."""
+    from .drjit_rays import columns, footprint_columns
 
     mi = model.mi
     samples = dataset[torch.arange(len(dataset))]
+    footprint = None
+    # Only observed targets have a pixel's square to sample; denoised ones keep their rays.
+    if model.pixel_filter == "box" and bool(samples["footprint"].any()):
+        footprint = footprint_columns(
+            mi, samples["direction"], samples["pixel"], samples["footprint"]
+        )
     return (
-        _columns(mi, samples["origin"], mi.Point3f),
-        _columns(mi, samples["direction"], mi.Vector3f),
-        _columns(mi, samples["radiance"], mi.Color3f),
+        columns(mi, samples["origin"], mi.Point3f),
+        columns(mi, samples["direction"], mi.Vector3f),
+        columns(mi, samples["radiance"], mi.Color3f),
         mi.Float(samples["weight"].to(torch.float32).contiguous()),
+        footprint,
     )
 
 
 def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, hook) -> None:
+    from .drjit_rays import square_rays
+
     mi, dr = model.mi, model.dr
-    origin, direction, target, weight = _upload(model, dataset)
+    origin, direction, target, weight, footprint = _upload(model, dataset)
     count = len(dataset)
     draw = np.random.default_rng(seed)
     optimizer = mi.ad.Adam(lr=DEFAULT_LR)
@@ -128,14 +139,20 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
             chosen = draw.integers(0, count, size, dtype=np.uint32)
         rows = mi.UInt32(chosen)
         lanes = mi.UInt32(np.repeat(chosen, model.spp)) if model.spp > 1 else rows
-        ray = mi.Ray3f(
-            dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes)
-        )
+        if footprint is None:
+            ray = mi.Ray3f(
+                dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes)
+            )
+        else:
+            ray = square_rays(mi, dr, origin, *footprint, lanes, model._next_seed())
         w = dr.gather(mi.Float, weight, rows)
         residual = model._trace(ray, model._next_seed()) - dr.gather(mi.Color3f, target, rows)
         total = dr.sum(w)
         model.last_loss = float((dr.sum(w * dr.sum(dr.square(residual))) / total).numpy()[0])
-        # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples.
+        # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples (of the
+        # pixels' squares too).
+        if footprint is not None:
+            ray = square_rays(mi, dr, origin, *footprint, lanes, model._next_seed())
         model._backpropagate(ray, model._next_seed(), dr.detach(2.0 * w * residual / total))
         for key, strength in plan.priors.items():
             _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)
@@ -150,7 +167,7 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
             hook.step()  # renders with the current values, which replaces the parameters
             model.params.update(optimizer)  # so the optimizer's variables go back in
             if len(hook.history) > reselections:  # a new selection: train on it
-                origin, direction, target, weight = _upload(model, dataset)
+                origin, direction, target, weight, footprint = _upload(model, dataset)
                 count = len(dataset)
         if callback is not None and callback(iteration, model.named_values()):
             break

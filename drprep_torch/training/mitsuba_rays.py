@@ -8,15 +8,20 @@ model. The same Mitsuba scene renders full images for
 :class:`~drprep_torch.training.reselection.ReselectOnPlateau` (:meth:`MitsubaRays.render`), and
 :meth:`MitsubaRays.fit` is the same fit as a pure drjit loop (no torch round trip per step).
 
-Two choices the fit's accuracy depends on:
+Three choices the fit's accuracy depends on:
 
+- An observed target is its pixel's value, which a box-filtered render integrates over the
+  pixel's square. That target's samples cover the square (``pixel_filter="box"``, from the
+  batch's ``pixel`` and ``footprint``), not the one ray through the point: a highlight or a
+  texel smaller than the pixel is averaged as the image averaged it (on the glossy sphere,
+  one ray through each point fitted alpha 0.091 where the pixels' squares fitted 0.084, truth
+  0.08). A denoised target is the radiance at the point, and is traced there.
 - The gradient pass draws samples independent of the primal pass (as ``mi.render``'s
   ``seed_grad``): with an L2 loss the gradient is ``2 (L - t) dL/dp``, and one set of samples
   for both ``L`` and ``dL/dp`` correlates them, which biases the fitted values (about 5 % low
   on the Cornell box).
-- Rays reach drjit as contiguous, 64-byte aligned float32 columns (torch's buffers, read in
-  place), so drjit compiles its kernels once: it compiles aligned and unaligned loads apart,
-  and columns that numpy had aligned by chance cost a new kernel for many a batch.
+- Rays reach drjit as aligned columns (:mod:`.drjit_rays`), so drjit compiles its kernels
+  once.
 """
 
 from __future__ import annotations
@@ -32,20 +37,10 @@ import torch
 from ..errors import is_count, require, shown
 from ..mitsuba_loader import in_own_variant, using_variant
 from ..scene import Scene
+from .drjit_rays import PIXEL_FILTERS, columns, footprint_columns, square_rays
 from .mitsuba_render import MitsubaRenderer
 from .parameters import texture_smoothness
 from .ray_integrators import RayIntegrator
-
-
-def _columns(mi, points: torch.Tensor, kind):
-    """``(B, 3)`` as a drjit 3-vector of ``kind``, one contiguous float32 column each.
-
-    The columns are torch's own allocations (64-byte aligned), which drjit reads in place:
-    drjit compiles aligned and unaligned loads into different kernels, so numpy's buffers,
-    aligned to 16 or 32 bytes by chance, made a new kernel for many a batch.
-    """
-    array = points.detach().to("cpu", torch.float32)
-    return kind(*(mi.Float(array[:, i].contiguous()) for i in range(3)))
 
 
 class MitsubaRays(torch.nn.Module):
@@ -58,6 +53,10 @@ class MitsubaRays(torch.nn.Module):
         keys: the ``traverse`` keys to fit; default every reflectance of a shape that does
             not emit. Any differentiable key works (a roughness ``...alpha``).
         spp: samples per ray of :meth:`forward` (the gradient pass takes as many).
+        pixel_filter: ``"box"`` (default) spreads the samples of a ray whose target is its
+            pixel's observed value uniformly over the pixel's square, as a box-filtered image
+            integrates it (a Mitsuba ``gaussian`` filter's pixel is close to it); ``"point"``
+            traces the one ray through the point for every target.
         render_spp: samples per pixel of :meth:`render`.
         integrator: a Mitsuba integrator dict (default ``direct``, one emitter and one BSDF
             sample: the direct-only fixture's integrator).
@@ -73,6 +72,7 @@ class MitsubaRays(torch.nn.Module):
         keys: Sequence[str] | None = None,
         *,
         spp: int = 1,
+        pixel_filter: str = "box",
         render_spp: int = 16,
         integrator: dict | None = None,
         variant: str = "llvm_ad_rgb",
@@ -84,6 +84,13 @@ class MitsubaRays(torch.nn.Module):
         require(
             is_count(render_spp) and render_spp >= 1, "render_spp", "an integer >= 1", render_spp
         )
+        require(
+            pixel_filter in PIXEL_FILTERS,
+            "pixel_filter",
+            " or ".join(map(repr, PIXEL_FILTERS)),
+            pixel_filter,
+        )
+        self.pixel_filter = pixel_filter
         require(
             isinstance(variant, str) and "_ad_" in variant,
             "variant",
@@ -211,13 +218,19 @@ class MitsubaRays(torch.nn.Module):
 
     # -- radiance of rays -------------------------------------------------------------------
 
-    def _rays(self, origin: torch.Tensor, direction: torch.Tensor):
-        """``Ray3f`` of ``B * spp`` lanes, each ray's samples side by side."""
-        mi = self.mi
+    def _rays(self, origin: torch.Tensor, direction: torch.Tensor, square=None, seed: int = 0):
+        """``Ray3f`` of ``B * spp`` lanes, each ray's samples side by side; under the box
+        filter, given a batch's ``square = (pixel, footprint)``, drawn from ``seed`` over the
+        pixel squares of the observed targets."""
+        mi, dr = self.mi, self.dr
+        if self.pixel_filter == "box" and square is not None and bool(square[1].any()):
+            corners = footprint_columns(mi, direction, *square)
+            lanes = dr.arange(mi.UInt32, len(origin) * self.spp) // self.spp
+            return square_rays(mi, dr, columns(mi, origin, mi.Point3f), *corners, lanes, seed)
         if self.spp > 1:
             origin = origin.repeat_interleave(self.spp, dim=0)
             direction = direction.repeat_interleave(self.spp, dim=0)
-        return mi.Ray3f(_columns(mi, origin, mi.Point3f), _columns(mi, direction, mi.Vector3f))
+        return mi.Ray3f(columns(mi, origin, mi.Point3f), columns(mi, direction, mi.Vector3f))
 
     def _trace(self, ray, seed: int):
         """Radiance of ``ray`` (``B * spp`` lanes, each ray's samples side by side), averaged
@@ -244,10 +257,29 @@ class MitsubaRays(torch.nn.Module):
         self.sampler.seed(seed, lanes)
         self.integrator.adjoint(self.renderer.mitsuba_scene, self.sampler, ray, adjoint)
 
-    def forward(self, origin: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        origin: torch.Tensor,
+        direction: torch.Tensor,
+        pixel: torch.Tensor | None = None,
+        footprint: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """``(B, 3) float32`` radiance along ``origin: (B, 3)``, ``direction: (B, 3)`` (a
-        Dataset batch's), differentiable with respect to :attr:`values`."""
-        return _Radiance.apply(self, origin, direction, *self.values)
+        Dataset batch's), differentiable with respect to :attr:`values`. With the batch's
+        ``pixel: (B, 2)`` and ``footprint: (B, 2, 3)`` too, what each target averages: under
+        the box :attr:`pixel_filter`, an observed target's pixel square; without them, or
+        for a denoised target, the ray itself."""
+        if (pixel is None) != (footprint is None):
+            raise ValueError("give both pixel and footprint (a Dataset batch's), or neither")
+        square = None
+        if pixel is not None:
+            square = (pixel.reshape(-1, 2), footprint.reshape(-1, 2, 3))
+            if len(square[0]) != len(origin) or len(square[1]) != len(origin):
+                raise ValueError(
+                    f"pixel {tuple(pixel.shape)} and footprint {tuple(footprint.shape)} must "
+                    f"have one entry per ray ({len(origin)})"
+                )
+        return _Radiance.apply(self, origin, direction, square, *self.values)
 
     # -- full renders -----------------------------------------------------------------------
 
@@ -327,31 +359,32 @@ class _Radiance(torch.autograd.Function):
     and propagates the incoming gradient to the parameters."""
 
     @staticmethod
-    def forward(ctx, module: MitsubaRays, origin, direction, *values):
-        ctx.module = module
+    def forward(ctx, module: MitsubaRays, origin, direction, square, *values):
+        ctx.module, ctx.square = module, square
         ctx.save_for_backward(origin, direction, *values)
         with using_variant(module.mi, module.variant), module.dr.suspend_grad():
             module._write(values, grad=False)
-            radiance = module._trace(module._rays(origin, direction), module._next_seed())
+            ray = module._rays(origin, direction, square, module._next_seed())
+            radiance = module._trace(ray, module._next_seed())
             return torch.from_numpy(np.array(radiance, np.float32).T.copy())
 
     @staticmethod
     def backward(ctx, grad_output):
         module = ctx.module
         with using_variant(module.mi, module.variant):
-            return _Radiance._gradients(module, grad_output, *ctx.saved_tensors)
+            return _Radiance._gradients(module, grad_output, ctx.square, *ctx.saved_tensors)
 
     @staticmethod
-    def _gradients(module: MitsubaRays, grad_output, origin, direction, *values):
+    def _gradients(module: MitsubaRays, grad_output, square, origin, direction, *values):
         mi, dr = module.mi, module.dr
         written = module._write(values, grad=True)
-        ray = module._rays(origin, direction)
-        module._backpropagate(ray, module._next_seed(), _columns(mi, grad_output, mi.Color3f))
+        ray = module._rays(origin, direction, square, module._next_seed())
+        module._backpropagate(ray, module._next_seed(), columns(mi, grad_output, mi.Color3f))
         grads = [
             torch.from_numpy(np.array(dr.grad(p), np.float32).reshape(-1)).reshape(v.shape)
             for p, v in zip(written, values, strict=True)
         ]
-        return (None, None, None, *grads)
+        return (None, None, None, None, *grads)
 
 
 @dataclass(frozen=True)
