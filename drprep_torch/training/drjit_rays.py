@@ -10,6 +10,8 @@ the integrator's kernel.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 #: How a ray's samples cover its pixel (:class:`MitsubaRays`'s ``pixel_filter``).
@@ -26,10 +28,11 @@ def pixel_corners(direction: torch.Tensor, pixel: torch.Tensor, axes: torch.Tens
     return direction.to(torch.float32) + offset[:, :1] * axes[:, 0] + offset[:, 1:] * axes[:, 1]
 
 
-def square_rays(mi, dr, origin, corner, axis_x, axis_y, lanes, seed: int):
-    """``Ray3f`` of a lane per entry of ``lanes`` (row indices into the columns ``origin``,
-    ``corner``, ``axis_x``, ``axis_y``: :func:`pixel_corners` and ``footprint``), each from
-    its row's origin through a uniform point of its row's pixel square."""
+def square_rays(mi, dr, origin, square: tuple[Any, Any, Any], lanes, seed: int):
+    """``Ray3f`` of a lane per entry of ``lanes`` (row indices into the columns ``origin`` and
+    ``square = (corner, axis_x, axis_y)``: :func:`footprint_columns`), each from its row's
+    origin through a uniform point of its row's pixel square."""
+    corner, axis_x, axis_y = square
     # An opaque seed keeps one compiled kernel for every step's seed.
     rng = mi.PCG32(dr.width(lanes), dr.opaque(mi.UInt64, seed))
     u, v = rng.next_float32(), rng.next_float32()
@@ -38,12 +41,17 @@ def square_rays(mi, dr, origin, corner, axis_x, axis_y, lanes, seed: int):
     return mi.Ray3f(dr.gather(mi.Point3f, origin, lanes), dr.normalize(d))
 
 
-def footprint_columns(mi, direction, pixel, axes) -> tuple:
+def footprint_columns(mi, direction, pixel, axes) -> tuple[Any, Any, Any]:
     """What :func:`square_rays` reads of rays ``direction: (B, 3)`` through ``pixel: (B, 2)``
     with ``axes: (B, 2, 3)``, as drjit columns: the corners and the two axes."""
     axes = axes.detach().to("cpu", torch.float32)
     corner = pixel_corners(direction.detach().cpu(), pixel.detach().cpu(), axes)
-    return tuple(columns(mi, t, mi.Vector3f) for t in (corner, axes[:, 0], axes[:, 1]))
+    vector = mi.Vector3f
+    return (
+        columns(mi, corner, vector),
+        columns(mi, axes[:, 0], vector),
+        columns(mi, axes[:, 1], vector),
+    )
 
 
 def columns(mi, points: torch.Tensor, kind):

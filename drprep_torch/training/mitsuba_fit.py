@@ -144,7 +144,7 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
                 dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes)
             )
         else:
-            ray = square_rays(mi, dr, origin, *footprint, lanes, model._next_seed())
+            ray = square_rays(mi, dr, origin, footprint, lanes, model._next_seed())
         w = dr.gather(mi.Float, weight, rows)
         residual = model._trace(ray, model._next_seed()) - dr.gather(mi.Color3f, target, rows)
         total = dr.sum(w)
@@ -152,7 +152,7 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
         # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples (of the
         # pixels' squares too).
         if footprint is not None:
-            ray = square_rays(mi, dr, origin, *footprint, lanes, model._next_seed())
+            ray = square_rays(mi, dr, origin, footprint, lanes, model._next_seed())
         model._backpropagate(ray, model._next_seed(), dr.detach(2.0 * w * residual / total))
         for key, strength in plan.priors.items():
             _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)

@@ -226,7 +226,7 @@ class MitsubaRays(torch.nn.Module):
         if self.pixel_filter == "box" and square is not None and bool(square[1].any()):
             corners = footprint_columns(mi, direction, *square)
             lanes = dr.arange(mi.UInt32, len(origin) * self.spp) // self.spp
-            return square_rays(mi, dr, columns(mi, origin, mi.Point3f), *corners, lanes, seed)
+            return square_rays(mi, dr, columns(mi, origin, mi.Point3f), corners, lanes, seed)
         if self.spp > 1:
             origin = origin.repeat_interleave(self.spp, dim=0)
             direction = direction.repeat_interleave(self.spp, dim=0)
@@ -272,7 +272,7 @@ class MitsubaRays(torch.nn.Module):
         if (pixel is None) != (footprint is None):
             raise ValueError("give both pixel and footprint (a Dataset batch's), or neither")
         square = None
-        if pixel is not None:
+        if pixel is not None and footprint is not None:
             square = (pixel.reshape(-1, 2), footprint.reshape(-1, 2, 3))
             if len(square[0]) != len(origin) or len(square[1]) != len(origin):
                 raise ValueError(
