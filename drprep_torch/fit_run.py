@@ -34,6 +34,7 @@ DIFFERENTIABLE_TWIN = {"path": "prb", "volpath": "prbvolpath"}
 def add_fit_arguments(fit: argparse.ArgumentParser) -> None:
     """The options of ``drprep fit``."""
     from .cli_arguments import COUNT, FRACTION, LENGTH, POSITIVE, RANK_BY, definition
+    from .training.choices import OBSERVED_TARGETS, PIXEL_FILTERS
 
     fit.add_argument("scene", type=Path, help="the Mitsuba XML scene the points were made from")
     fit.add_argument("--points", type=Path, required=True, help="drprep preprocess's points file")
@@ -69,6 +70,19 @@ def add_fit_arguments(fit: argparse.ArgumentParser) -> None:
         type=COUNT,
         default=None,
         help="the integrator's path depth (default: the scene file's, or 8)",
+    )
+    fit.add_argument(
+        "--observed-targets",
+        choices=OBSERVED_TARGETS,
+        default="view_dependent",
+        help="where a target is the observed radiance, not the denoised one (default: "
+        "view-dependent objects and highlights, whose denoised values are biased)",
+    )
+    fit.add_argument(
+        "--pixel-filter",
+        choices=PIXEL_FILTERS,
+        default="box",
+        help="an observed target's samples cover its pixel's square (box) or its point",
     )
     fit.add_argument("--iterations", type=COUNT, default=300)
     fit.add_argument("--spp", type=POSITIVE, default=4, help="samples per ray")
@@ -148,7 +162,7 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
         points = DRPoints.load(args.points)
         model = MitsubaRays(
             xml, keys=args.keys, spp=args.spp, integrator=integrator, variant=VARIANT,
-            defines=defines,
+            defines=defines, pixel_filter=args.pixel_filter,
         )  # fmt: skip
     except KeyError as exc:  # a key the scene does not have
         raise InputError(xml, "--keys", str(exc.args[0])) from None
@@ -156,7 +170,10 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
         raise InputError(xml, "", mitsuba_reason(exc)) from None
     with using_variant(model.mi, model.variant):
         place_keys(model.mi, xml, model.keys, state=state)  # before any pass: can it be written?
-    dataset = DRPointDataset(points, fraction=args.fraction, rank_by=args.rank_by)
+    dataset = DRPointDataset(
+        points, fraction=args.fraction, rank_by=args.rank_by,
+        observed_targets=args.observed_targets,
+    )  # fmt: skip
     model.check_dataset(dataset)
     hook = ReselectOnPlateau(dataset, model.render) if args.reselect_every else None
     sweep_stale(args.out)
@@ -182,6 +199,8 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
             "scene": str(xml),
             "points": str(Path(args.points).resolve()),
             "integrator": integrator,
+            "observed_targets": args.observed_targets,
+            "pixel_filter": args.pixel_filter,
             "iterations": len(rows),
             "seconds": seconds,
             "final_loss": rows[-1][1] if rows else None,

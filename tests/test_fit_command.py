@@ -64,6 +64,7 @@ def test_fit_writes_a_scene_that_renders_closer_to_the_images_than_its_start(
     assert "fitted 7 keys" in capsys.readouterr().out
     result = json.loads((out / "fitted.json").read_text())
     assert result["integrator"]["type"] == "direct"  # the scene file's own
+    assert (result["observed_targets"], result["pixel_filter"]) == ("view_dependent", "box")
     assert result["iterations"] == 150
     with open(out / "loss.csv") as f:
         rows = list(csv.DictReader(f))
@@ -102,6 +103,16 @@ def _one_line(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1, err
     return err[0]
+
+
+def test_the_targets_and_the_pixel_filter_are_chosen_and_recorded(direct_box, tmp_path):
+    start, points, _ = direct_box
+    out = tmp_path / "fitted"
+    args = ["fit", str(start), "--points", str(points), "--out", str(out), "--iterations", "2"]
+    choice = ["--observed-targets", "all", "--pixel-filter", "point", "--no-progress"]
+    assert main([*args, *choice]) == 0
+    result = json.loads((out / "fitted.json").read_text())
+    assert (result["observed_targets"], result["pixel_filter"]) == ("all", "point")
 
 
 def test_a_key_the_scene_does_not_have_exits_2_naming_it(direct_box, tmp_path, capsys):

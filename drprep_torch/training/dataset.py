@@ -73,7 +73,7 @@ class DRPointDataset(torch.utils.data.Dataset):
             is overridden by ``fraction`` when that is given).
         weights: the per-observation weights (:class:`SampleWeights`).
         observed_targets: where the target is the observed radiance, not the denoised value
-            (:data:`~.sample_table.OBSERVED_TARGETS`): by default on view-dependent objects
+            (:data:`~.choices.OBSERVED_TARGETS`): by default on view-dependent objects
             and highlights, whose denoised values are biased, and a fit learns bias where it
             averages noise away.
         device: where the tables live and batches are gathered. With a CUDA device use

@@ -14,9 +14,6 @@ from typing import Any
 
 import torch
 
-#: How a ray's samples cover its pixel (:class:`MitsubaRays`'s ``pixel_filter``).
-PIXEL_FILTERS = ("box", "point")
-
 
 def pixel_corners(direction: torch.Tensor, pixel: torch.Tensor, axes: torch.Tensor):
     """``(B, 3) float32``: for unit rays ``direction: (B, 3)`` through ``pixel: (B, 2)`` with

@@ -37,7 +37,8 @@ import torch
 from ..errors import is_count, require, shown
 from ..mitsuba_loader import in_own_variant, using_variant
 from ..scene import Scene
-from .drjit_rays import PIXEL_FILTERS, columns, footprint_columns, square_rays
+from .choices import PIXEL_FILTERS
+from .drjit_rays import columns, footprint_columns, square_rays
 from .mitsuba_render import MitsubaRenderer
 from .parameters import texture_smoothness
 from .ray_integrators import RayIntegrator

@@ -28,6 +28,7 @@ import torch
 from ..errors import is_real, require
 from ..points import DRPoints
 from ..points_info import VIEW_DEPENDENT
+from .choices import OBSERVED_TARGETS
 
 #: Float columns of a sample row: name -> width (weight is the last, a scalar).
 FLOAT_COLUMNS = {"origin": 3, "direction": 3, "pixel": 2, "radiance": 3, "weight": 1}
@@ -64,12 +65,6 @@ class SampleWeights:
         for name in ("mixed", "noisy", "clean"):
             value = getattr(self, name)
             require(is_real(value) and value >= 0, name, "a finite weight >= 0", value)
-
-
-#: Which observations are served their observed radiance rather than their denoised value:
-#: ``"none"``; ``"highlights"``; ``"view_dependent"`` (the default), every highlight and every
-#: observation of an object the per-view detail stage found view-dependent; ``"all"``.
-OBSERVED_TARGETS = ("none", "highlights", "view_dependent", "all")
 
 
 def observed_target_mask(points: DRPoints, observed_targets: str) -> torch.Tensor:
