@@ -3,14 +3,14 @@
 Twelve float32 columns (ray origin and direction, pixel, target RGB, weight) and three int64
 ones (camera, point, object), 72 bytes: a batch is one row gather and views into it.
 
-A target is the value of the pixel holding the observation: the denoised radiance, or where a
-denoiser is biased the observed one (:data:`OBSERVED_TARGETS`). An L2 fit averages a target's
-noise away over many samples but learns its bias, and two kinds of pixel are biased after
-denoising: a highlight changes within a pixel or two, faster than any neighbourhood averages
-over, and a view-dependent surface's per-view planes flatten its gloss. On the glossy sphere,
-from the brightest tenth of its points, the denoised targets fit a GGX alpha 10-20 % too wide
-and a diffuse reflectance 4 % too high; the observed ones fit alpha within 4 % and the
-reflectance within 1 %.
+A target is the denoised radiance at the observation's point or, where a denoiser is biased,
+the observed radiance of the pixel holding it (:data:`OBSERVED_TARGETS`). An L2 fit averages
+a target's noise away over many samples but learns its bias, and two kinds of pixel are
+biased after denoising: a highlight changes within a pixel or two, faster than any
+neighbourhood averages over, and a view-dependent surface's per-view planes flatten its
+gloss. On the glossy sphere, from the brightest tenth of its points, the denoised targets fit
+a GGX alpha 10-20 % too wide and a diffuse reflectance 4 % too high; the observed ones fit
+alpha within 3.5 % and the reflectance within 1 % (at 4,096 samples a step).
 
 An observed target is its pixel's mean over the pixel's square, a denoised one the radiance at
 the point (the multi-view fit is the surface's, even where the pixel's square reaches past
@@ -68,7 +68,9 @@ class SampleWeights:
 
 
 def observed_target_mask(points: DRPoints, observed_targets: str) -> torch.Tensor:
-    """``(M,) bool`` the observations whose target is their observed radiance.
+    """``(M,) bool`` the observations whose target is their observed radiance (under
+    ``"view_dependent"``, only the highlights of points that carry no surface kinds, such as
+    points made without the multi-view stages).
 
     Raises:
         ValueError: ``observed_targets`` is not one of :data:`OBSERVED_TARGETS`.
