@@ -48,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from drprep_torch import DRPointDataset, load_scene, preprocess  # noqa: E402
 from drprep_torch.mitsuba_loader import using_variant  # noqa: E402
+from drprep_torch.training.choices import PIXEL_FILTERS  # noqa: E402
 from drprep_torch.training.mitsuba_rays import MitsubaRays, worst_relative_error  # noqa: E402
 
 DEFAULT_SCENE = ROOT / "data" / "cornell_box_direct" / "scene.xml"
@@ -209,7 +210,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=4096, help="ray samples per step")
     parser.add_argument("--ray-spp", type=int, default=4, help="samples per ray")
     parser.add_argument(
-        "--pixel-filter", choices=["box", "point"], default="box",
+        "--pixel-filter", choices=PIXEL_FILTERS, default="box",
         help="how the rays' samples cover their pixels (MitsubaRays' pixel_filter)",
     )  # fmt: skip
     parser.add_argument("--iterations", type=int, default=2000)

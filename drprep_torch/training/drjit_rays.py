@@ -10,6 +10,7 @@ the integrator's kernel.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -25,6 +26,15 @@ def pixel_corners(direction: torch.Tensor, pixel: torch.Tensor, axes: torch.Tens
     return direction.to(torch.float32) + offset[:, :1] * axes[:, 0] + offset[:, 1:] * axes[:, 1]
 
 
+def lane_rays(mi, dr, origin, direction, square, lanes, next_seed: Callable[[], int]):
+    """``Ray3f`` of a lane per entry of ``lanes`` (row indices into the columns ``origin`` and
+    ``direction``): over the rows' pixel squares (:func:`square_rays`, from a seed of
+    ``next_seed()``) where ``square`` is given, else along the rows' own rays."""
+    if square is not None:
+        return square_rays(mi, dr, origin, square, lanes, next_seed())
+    return mi.Ray3f(dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes))
+
+
 def square_rays(mi, dr, origin, square: tuple[Any, Any, Any], lanes, seed: int):
     """``Ray3f`` of a lane per entry of ``lanes`` (row indices into the columns ``origin`` and
     ``square = (corner, axis_x, axis_y)``: :func:`footprint_columns`), each from its row's
@@ -38,9 +48,13 @@ def square_rays(mi, dr, origin, square: tuple[Any, Any, Any], lanes, seed: int):
     return mi.Ray3f(dr.gather(mi.Point3f, origin, lanes), dr.normalize(d))
 
 
-def footprint_columns(mi, direction, pixel, axes) -> tuple[Any, Any, Any]:
+def footprint_columns(mi, direction, pixel, axes) -> tuple[Any, Any, Any] | None:
     """What :func:`square_rays` reads of rays ``direction: (B, 3)`` through ``pixel: (B, 2)``
-    with ``axes: (B, 2, 3)``, as drjit columns: the corners and the two axes."""
+    with ``axes: (B, 2, 3)`` (a batch's ``footprint``), as drjit columns: the corners and the
+    two axes; None where every footprint is zero (no target is observed, so every ray is its
+    point's)."""
+    if not bool(axes.any()):
+        return None
     axes = axes.detach().to("cpu", torch.float32)
     corner = pixel_corners(direction.detach().cpu(), pixel.detach().cpu(), axes)
     vector = mi.Vector3f

@@ -103,8 +103,7 @@ def _upload(model, dataset) -> tuple:
     mi = model.mi
     samples = dataset[torch.arange(len(dataset))]
     footprint = None
-    # Only observed targets have a pixel's square to sample; denoised ones keep their rays.
-    if model.pixel_filter == "box" and bool(samples["footprint"].any()):
+    if model.pixel_filter == "box":
         footprint = footprint_columns(
             mi, samples["direction"], samples["pixel"], samples["footprint"]
         )
@@ -118,7 +117,7 @@ def _upload(model, dataset) -> tuple:
 
 
 def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, hook) -> None:
-    from .drjit_rays import square_rays
+    from .drjit_rays import lane_rays
 
     mi, dr = model.mi, model.dr
     origin, direction, target, weight, footprint = _upload(model, dataset)
@@ -139,20 +138,14 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
             chosen = draw.integers(0, count, size, dtype=np.uint32)
         rows = mi.UInt32(chosen)
         lanes = mi.UInt32(np.repeat(chosen, model.spp)) if model.spp > 1 else rows
-        if footprint is None:
-            ray = mi.Ray3f(
-                dr.gather(mi.Point3f, origin, lanes), dr.gather(mi.Vector3f, direction, lanes)
-            )
-        else:
-            ray = square_rays(mi, dr, origin, footprint, lanes, model._next_seed())
+        ray = lane_rays(mi, dr, origin, direction, footprint, lanes, model._next_seed)
         w = dr.gather(mi.Float, weight, rows)
         residual = model._trace(ray, model._next_seed()) - dr.gather(mi.Color3f, target, rows)
         total = dr.sum(w)
         model.last_loss = float((dr.sum(w * dr.sum(dr.square(residual))) / total).numpy()[0])
         # d/dp of sum w |L - t|^2 / sum w, with L and dL/dp from independent samples (of the
         # pixels' squares too).
-        if footprint is not None:
-            ray = square_rays(mi, dr, origin, footprint, lanes, model._next_seed())
+        ray = lane_rays(mi, dr, origin, direction, footprint, lanes, model._next_seed)
         model._backpropagate(ray, model._next_seed(), dr.detach(2.0 * w * residual / total))
         for key, strength in plan.priors.items():
             _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)

@@ -224,8 +224,10 @@ class MitsubaRays(torch.nn.Module):
         filter, given a batch's ``square = (pixel, footprint)``, drawn from ``seed`` over the
         pixel squares of the observed targets."""
         mi, dr = self.mi, self.dr
-        if self.pixel_filter == "box" and square is not None and bool(square[1].any()):
+        corners = None
+        if self.pixel_filter == "box" and square is not None:
             corners = footprint_columns(mi, direction, *square)
+        if corners is not None:
             lanes = dr.arange(mi.UInt32, len(origin) * self.spp) // self.spp
             return square_rays(mi, dr, columns(mi, origin, mi.Point3f), corners, lanes, seed)
         if self.spp > 1:
