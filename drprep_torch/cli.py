@@ -40,6 +40,7 @@ from .cli_arguments import (
     SQUARE,
     SQUARE_OR_ZERO,
     definition,
+    memory_size,
 )
 from .errors import InputError, shown
 from .fit_run import add_fit_arguments, run_fit
@@ -82,6 +83,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         formation=FormationConfig(lighting=lighting),
         multi_view=not args.no_denoise,
         selection=selection,
+        memory_limit=args.memory_limit,
     )
 
 
@@ -192,6 +194,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--chunk-rays", type=POSITIVE, default=DEFAULT_CHUNK_RAYS, help="rays per batch"
     )
     pre.add_argument("--threads", type=POSITIVE, default=None, help="threads (default: all cores)")
+    pre.add_argument(
+        "--memory-limit",
+        type=memory_size,
+        default=None,
+        help="resident memory to stay under, e.g. 8GB; a larger capture spills its arrays to "
+        "memory-mapped files in the output's temporary folder, with the same results "
+        "(default: 3/4 of the memory available at the start)",
+    )
     pre.add_argument(
         "--no-denoise",
         action="store_true",

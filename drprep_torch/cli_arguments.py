@@ -38,6 +38,29 @@ COSINE = checked(float, lambda v: -1.0 <= v < 1.0, "a number in [-1, 1)")
 FRACTION = checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
 
 
+_SIZE_UNITS = {"": 1, "b": 1, "k": 1e3, "kb": 1e3, "kib": 2**10, "m": 1e6, "mb": 1e6,
+               "mib": 2**20, "g": 1e9, "gb": 1e9, "gib": 2**30, "t": 1e12, "tb": 1e12,
+               "tib": 2**40}  # fmt: skip
+#: The smallest ``--memory-limit`` (``pipeline.MIN_MEMORY_LIMIT``, which imports torch; a
+#: test keeps the two equal).
+MIN_MEMORY_LIMIT = 1 << 30
+
+
+def memory_size(text: str) -> int:
+    """An argparse ``type`` for a size in bytes: ``8GB``, ``8G``, ``7.5GiB``, ``500MB``."""
+    number = text.strip().rstrip("bBiIkKmMgGtT")
+    unit = text.strip()[len(number) :].lower()
+    try:
+        value = float(number) * _SIZE_UNITS[unit]
+    except (KeyError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"must be a size such as 8GB or 512MiB, got {shown(text)}"
+        ) from None
+    if not (math.isfinite(value) and value >= MIN_MEMORY_LIMIT):
+        raise argparse.ArgumentTypeError(f"must be at least 1GiB, got {shown(text)}")
+    return int(value)
+
+
 def definition(text: str) -> tuple[str, str]:
     """An argparse ``type`` for ``--define NAME=VALUE``."""
     name, equals, value = text.partition("=")

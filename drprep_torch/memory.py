@@ -33,6 +33,7 @@ def release_free_memory() -> None:
 #: Resident bytes a run holds per camera pixel at its peak (the images, the per-pixel hit
 #: buffers, the points and observations they make), as the scale benchmark measures it: 6.4 GB
 #: at 100 cameras of 800² (108 bytes a pixel, the interpreter and its libraries included).
+#: A capture whose pixels need more than its memory limit spills (:mod:`drprep_torch.spill`).
 PIPELINE_BYTES_PER_PIXEL = 110
 
 

@@ -12,15 +12,26 @@ points (step 6).
 
 from __future__ import annotations
 
+import contextlib
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .errors import InputError
+from .errors import InputError, is_count, require
 from .memory import release_free_memory
 from .points import DRPoints
 from .progress import bars_shown, progress_bar, progress_note
 from .scene import Scene
+from .spill import (
+    SpillStore,
+    active_store,
+    available_memory,
+    engage_for,
+    open_store,
+    spill_tensor,
+    spilling,
+)
 from .stages.denoising import Denoise, DenoiseConfig
 from .stages.formation import FormationConfig, FormPoints
 from .stages.kernel_cache import uncompiled_kernels
@@ -31,6 +42,11 @@ from .stages.noise import DetectNoise, NoiseConfig
 from .stages.selection import Select, SelectionConfig
 from .stages.view_detail import ViewDetail, ViewDetailConfig
 from .tracing.config import TracingConfig
+
+#: The share of the available memory a run keeps under when no limit is given.
+MEMORY_SHARE = 0.75
+#: The smallest memory limit: the interpreter and its libraries take about 0.5 GB.
+MIN_MEMORY_LIMIT = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -51,6 +67,12 @@ class PreprocessConfig:
             point formation; off, ``obs_denoised`` is a copy of ``obs_radiance``.
         selection: select the top ``fraction`` of each object's points last; ``None`` leaves
             every point selected.
+        memory_limit: bytes of resident memory the run keeps under (``None``:
+            :data:`MEMORY_SHARE` of the memory available when it starts). A capture that
+            would need more spills its large arrays to memory-mapped files
+            (:mod:`drprep_torch.spill`); the results are the same bit for bit.
+        spill_folder: where those files go (``None``: the output's temporary folder under
+            :func:`~drprep_torch.run.run_preprocess`, else the system's temporary folder).
     """
 
     tracing: TracingConfig = field(default_factory=TracingConfig)
@@ -64,6 +86,23 @@ class PreprocessConfig:
     )
     multi_view: bool = True
     selection: SelectionConfig | None = None
+    memory_limit: int | None = None
+    spill_folder: str | None = None
+
+    def __post_init__(self) -> None:
+        limit = self.memory_limit
+        require(
+            limit is None or (is_count(limit) and limit >= MIN_MEMORY_LIMIT),
+            "memory_limit",
+            f"None or an integer >= {MIN_MEMORY_LIMIT} bytes",
+            limit,
+        )
+
+    def resident_limit(self) -> int:
+        """``memory_limit``, or :data:`MEMORY_SHARE` of the memory available now."""
+        if self.memory_limit is not None:
+            return int(self.memory_limit)
+        return int(available_memory() * MEMORY_SHARE)
 
 
 def _why_no_point(points: DRPoints) -> str:
@@ -101,6 +140,20 @@ def preprocess(
         InputError: no direct-lit point was formed (the message says what to check).
     """
     config = config or PreprocessConfig()
+    with contextlib.ExitStack() as stack:
+        if open_store() is None:
+            folder = stack.enter_context(tempfile.TemporaryDirectory(dir=config.spill_folder))
+            stack.enter_context(spilling(SpillStore(folder, config.resident_limit())))
+        engage_for(sum(c.width * c.height for c in scene.cameras))
+        return _preprocess(scene, config, progress)
+
+
+def _spilled(points: DRPoints) -> DRPoints:
+    """``points`` with its large tensors moved to the spill store, if one is spilling."""
+    return points.map_tensors(spill_tensor) if active_store() is not None else points
+
+
+def _preprocess(scene: Scene, config: PreprocessConfig, progress: bool | None) -> DRPoints:
     # Numba's cache index is read only where the note would be seen.
     uncompiled = uncompiled_kernels() if bars_shown(progress) else []
     if uncompiled:
@@ -110,7 +163,7 @@ def preprocess(
             progress,
         )
     tracing = config.tracing
-    points = FormPoints(config.formation, tracing=tracing, progress=progress)(scene)
+    points = _spilled(FormPoints(config.formation, tracing=tracing, progress=progress)(scene))
     release_free_memory()
     if points.num_points == 0:
         raise InputError(scene.path, "", _why_no_point(points))
@@ -137,9 +190,13 @@ def preprocess(
     for name, stage in stages.items():
         bar.set_postfix_str(f"{name}: {points.num_points} points, {points.num_observations} obs")
         start = time.perf_counter()
-        points = stage(points)
+        points = _spilled(stage(points))
         seconds[name] = time.perf_counter() - start
         release_free_memory()
         bar.update()
     bar.close()
-    return points.replace(info=points.info.replace(seconds=seconds))
+    store = open_store()
+    execution = dict(points.info.execution)
+    if store is not None:
+        execution.update(memory_limit=store.limit, spilled_bytes=store.spilled_bytes)
+    return points.replace(info=points.info.replace(seconds=seconds, execution=execution))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import torch
 from .errors import usable_device
 from .points_file import load_points, save_points
 from .points_info import PointsInfo
+from .spill import empty_tensor, spill_tensor
 
 #: obs_highlight codes.
 HIGHLIGHT_NONE, HIGHLIGHT_PHONG, HIGHLIGHT_MIRROR = 0, 1, 2
@@ -59,7 +61,11 @@ class CameraView:
         return self.point >= 0
 
     def to(self, device: torch.device | str) -> CameraView:
-        return CameraView(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+        return self.map_tensors(lambda t: t.to(device))
+
+    def map_tensors(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> CameraView:
+        """Every buffer passed through ``fn``."""
+        return CameraView(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
 
     def state(self) -> dict[str, torch.Tensor]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -84,6 +90,37 @@ _OBS_FIELDS = (
     "obs_mixed",
     "obs_denoised",
 )
+
+
+#: The cached properties of DRPoints and the fields each is computed from.
+_CACHED_FROM = {
+    "obs_point": ("obs_offsets",),
+    "_by_camera": ("obs_camera", "obs_pixel", "image_sizes", "camera_names"),
+}
+
+
+#: Observations sorted at once by :func:`_stable_order` (its temporaries are a few times this).
+_ORDER_CHUNK = 1 << 22
+
+
+def _stable_order(keys: torch.Tensor, starts: list[int]) -> torch.Tensor:
+    """``(M,) int64`` what ``torch.sort(keys, stable=True).indices`` gives, for small integer
+    keys whose runs start at ``starts`` in that order (``starts[k]``: how many keys are below
+    ``k``), sorted a chunk at a time into the output: a whole sort's temporaries would be
+    several times the capture's observations."""
+    order = empty_tensor((len(keys),), torch.int64, keys.device)
+    fill = torch.tensor(starts[:-1], dtype=torch.int64, device=keys.device)
+    for first in range(0, len(keys), _ORDER_CHUNK):
+        chunk = keys[first : first + _ORDER_CHUNK].long()
+        sorted_keys, index = torch.sort(chunk, stable=True)
+        counts = torch.bincount(chunk, minlength=len(fill))
+        within = (
+            torch.arange(len(chunk), device=keys.device)
+            - (torch.cumsum(counts, 0) - counts)[sorted_keys]
+        )
+        order[fill[sorted_keys] + within] = index + first
+        fill += counts
+    return order
 
 
 @dataclass
@@ -193,17 +230,17 @@ class DRPoints:
         """``(M,) int64`` the point each observation belongs to (computed once per DRPoints:
         stages return new DRPoints rather than changing tensors in place)."""
         idx = torch.arange(self.num_points, device=self.obs_offsets.device)
-        return torch.repeat_interleave(idx, self.obs_count)
+        return spill_tensor(torch.repeat_interleave(idx, self.obs_count))
 
     @functools.cached_property
     def _by_camera(self) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
         """Observations sorted by camera (stable), the flat pixel ``row * W + column`` of each
         in that order, and where each camera's run starts: one sort, so that asking for every
         camera's observations costs O(M), not O(C M)."""
-        order = torch.sort(self.obs_camera, stable=True).indices
         counts = torch.bincount(self.obs_camera.long(), minlength=len(self.camera_names))
         starts = [0, *torch.cumsum(counts, 0).tolist()]
-        pixel = torch.empty(len(order), dtype=torch.int32, device=order.device)
+        order = _stable_order(self.obs_camera, starts)
+        pixel = empty_tensor((len(order),), torch.int32, order.device)
         for c, width in enumerate(self.image_sizes[:, 0].tolist()):  # camera by camera: small
             xy = self.obs_pixel[order[starts[c] : starts[c + 1]]].floor_()  # temporaries
             pixel[starts[c] : starts[c + 1]] = (xy[:, 1].long() * width + xy[:, 0].long()).int()
@@ -263,19 +300,31 @@ class DRPoints:
         }
 
     def replace(self, **changes: Any) -> DRPoints:
-        """A shallow copy with some fields replaced (stages return new DRPoints this way)."""
-        return dataclasses.replace(self, **changes)
+        """A shallow copy with some fields replaced (stages return new DRPoints this way).
+
+        What is computed once per DRPoints from the observation tables carries over when the
+        tables it is made from are the same objects.
+        """
+        copy = dataclasses.replace(self, **changes)
+        for cached, made_from in _CACHED_FROM.items():
+            same = all(getattr(copy, name) is getattr(self, name) for name in made_from)
+            if cached in self.__dict__ and same:
+                copy.__dict__[cached] = self.__dict__[cached]
+        return copy
 
     def to(self, device: torch.device | str) -> DRPoints:
         """Every tensor, the camera views' included, on ``device``."""
-        moved = {name: getattr(self, name).to(device) for name in _POINT_FIELDS + _OBS_FIELDS}
+        return self.map_tensors(lambda t: t.to(device))
+
+    def map_tensors(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> DRPoints:
+        """Every tensor, the camera views' included, passed through ``fn``."""
+        names = (*_POINT_FIELDS, *_OBS_FIELDS, "obs_offsets")
         return self.replace(
-            **moved,
-            obs_offsets=self.obs_offsets.to(device),
-            views=[v.to(device) for v in self.views],
-            camera_to_world=self.camera_to_world.to(device),
-            intrinsics=self.intrinsics.to(device),
-            image_sizes=self.image_sizes.to(device),
+            **{name: fn(getattr(self, name)) for name in names},
+            views=[v.map_tensors(fn) for v in self.views],
+            camera_to_world=fn(self.camera_to_world),
+            intrinsics=fn(self.intrinsics),
+            image_sizes=fn(self.image_sizes),
         )
 
     def __repr__(self) -> str:

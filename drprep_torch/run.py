@@ -8,6 +8,7 @@ file, the masks and denoised images of every camera, and the report.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,6 +20,9 @@ if TYPE_CHECKING:
 
 #: The points file's name inside an output folder.
 POINTS_FILE = "points.safetensors"
+#: Where a run that spills keeps its memory-mapped files, inside the output's temporary
+#: folder (removed before the folder becomes the output).
+SPILL_FOLDER = ".spill"
 
 
 def run_preprocess(
@@ -46,26 +50,42 @@ def run_preprocess(
     """
     from .importers.yaml_scene import load_scene
     from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
-    from .pipeline import preprocess
+    from .pipeline import PreprocessConfig, preprocess
     from .report import build_report, write_report
+    from .spill import SpillStore, open_store, spilling
 
     start = time.perf_counter()
+    config = config or PreprocessConfig()
     check_output_folder(out, [resolved(Path(config_path), None, "")])  # before reading any image
-    scene = load_scene(config_path, images, references, defines)
-    check_output_folder(out, scene.files)
     sweep_stale(out)
-    loaded = time.perf_counter()
-    points = preprocess(scene, config, progress=progress)
-    processed = time.perf_counter()
-    with output_folder(out) as tmp, writer_pool(1) as saver:
-        # The points file streams to disk while the images are encoded beside it.
-        saved = saver.submit(points.save, tmp / POINTS_FILE, views=keep_views)
-        multi_view = config is None or config.multi_view
-        regions = _write_images(tmp, scene, points, multi_view, progress)
-        saved.result()
-        written = time.perf_counter()
-        timings = {"load": loaded - start, "write": written - processed, "total": written - start}
-        report = build_report(scene, points, timings, regions)
+    with output_folder(out) as tmp:
+        # The images are read into the spill store when the capture needs one, so its files
+        # live in the output's temporary folder, from the first image to the last write.
+        spill_folder = Path(config.spill_folder) if config.spill_folder else tmp / SPILL_FOLDER
+        spill_folder.mkdir(exist_ok=True)
+        store = None if open_store() else SpillStore(spill_folder, config.resident_limit())
+        try:
+            with spilling(store):
+                scene = load_scene(config_path, images, references, defines)
+                check_output_folder(out, scene.files)
+                loaded = time.perf_counter()
+                points = preprocess(scene, config, progress=progress)
+                processed = time.perf_counter()
+                with writer_pool(1) as saver:
+                    # The points file streams to disk while the images are encoded beside it.
+                    saved = saver.submit(points.save, tmp / POINTS_FILE, views=keep_views)
+                    regions = _write_images(tmp, scene, points, config.multi_view, progress)
+                    saved.result()
+                written = time.perf_counter()
+                timings = {
+                    "load": loaded - start,
+                    "write": written - processed,
+                    "total": written - start,
+                }
+                report = build_report(scene, points, timings, regions)
+        finally:
+            if not config.spill_folder:
+                shutil.rmtree(spill_folder, ignore_errors=True)
         write_report(tmp / "report.json", report)
     return report
 

@@ -38,11 +38,18 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from drprep_torch.cli_arguments import memory_size
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT))
 
-TARGETS = {"end_to_end_passes": 30.0, "peak_rss_gb": {32: 3.0, 100: 8.0}, "disk_bytes_per_obs": 60}
+TARGETS = {
+    "end_to_end_passes": 30.0,
+    "spilled_passes": 40.0,
+    "peak_rss_gb": {32: 3.0, 100: 8.0},
+    "disk_bytes_per_obs": 60,
+}
 FOV_Y = 39.3077
 DISTANCE = 3.9
 MAX_OFF_AXIS = math.radians(30.0)
@@ -165,8 +172,47 @@ def raw_primary_pass(config: Path, repeat: int) -> float:
     return statistics.median(times)
 
 
-def run_preprocess(config: Path, out: Path, package_root: Path) -> dict:
-    """``drprep preprocess`` in a fresh process: wall seconds, peak RSS, the report."""
+def tree_resident_bytes(pid: int) -> int:
+    """The resident set of ``pid`` and every process below it, summed (``/proc``)."""
+    total, stack = 0, [pid]
+    while stack:
+        p = stack.pop()
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+            total += next(int(x.split()[1]) for x in status.splitlines() if x.startswith("VmRSS"))
+            for task in Path(f"/proc/{p}/task").iterdir():
+                stack += [int(c) for c in (task / "children").read_text().split()]
+        except (OSError, StopIteration, ValueError):  # gone, or a kernel thread
+            continue
+    return total * 1024
+
+
+class TreePeak:
+    """Samples the resident set of a process tree every ``interval`` seconds, keeps the peak."""
+
+    def __init__(self, pid: int, interval: float = 0.05) -> None:
+        import threading
+
+        self.peak, self._pid, self._interval = 0, pid, interval
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._done.wait(self._interval):
+            self.peak = max(self.peak, tree_resident_bytes(self._pid))
+
+    def stop(self) -> int:
+        self._done.set()
+        self._thread.join()
+        return self.peak
+
+
+def run_preprocess(
+    config: Path, out: Path, package_root: Path, memory_limit: str | None = None
+) -> dict:
+    """``drprep preprocess`` in a fresh process: wall seconds, peak RSS (of the process, and
+    of its whole tree, sampled), the report."""
     # Import drprep_torch from package_root even where another checkout is installed
     # (an editable install's finder would otherwise win over sys.path).
     launcher = (
@@ -177,27 +223,37 @@ def run_preprocess(config: Path, out: Path, package_root: Path) -> dict:
     env = dict(os.environ)
     command = [sys.executable, "-c", launcher, "preprocess", str(config)]
     start = time.perf_counter()
+    limit = ["--memory-limit", memory_limit] if memory_limit else []
     process = subprocess.Popen(
-        [*command, "--out", str(out), "--no-progress"],
+        [*command, "--out", str(out), "--no-progress", *limit],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
+    tree = TreePeak(process.pid)
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
+    tree_peak = tree.stop()
     stderr = process.stderr.read()
     process.returncode = os.waitstatus_to_exitcode(status)
     if process.returncode != 0:
         return {"failed": process.returncode, "wall_seconds": wall, "stderr": stderr[-2000:]}
     report = json.loads((out / "report.json").read_text())
-    return {"wall_seconds": wall, "peak_rss_gb": usage.ru_maxrss / 2**20, "report": report}
+    return {
+        "wall_seconds": wall,
+        "peak_rss_gb": usage.ru_maxrss / 2**20,
+        "peak_tree_rss_gb": tree_peak / 2**30,
+        "report": report,
+    }
 
 
-def measure(config: Path, cameras: int, package_root: Path, raw: float) -> dict:
+def measure(
+    config: Path, cameras: int, size: int, package_root: Path, raw: float, memory_limit=None
+) -> dict:
     with tempfile.TemporaryDirectory(dir=config.parent) as tmp:
         out = Path(tmp) / "out"
-        result = run_preprocess(config, out, package_root)
+        result = run_preprocess(config, out, package_root, memory_limit)
         if "failed" in result:
             return {"cameras": cameras, **result, "raw_primary_pass_seconds": raw}
         report = result.pop("report")
@@ -216,8 +272,11 @@ def measure(config: Path, cameras: int, package_root: Path, raw: float) -> dict:
         "wall_seconds": result["wall_seconds"],
         "raw_primary_pass_seconds": raw,
         "end_to_end_passes": result["wall_seconds"] / raw,
+        "memory_limit": memory_limit,
         "peak_rss_gb": result["peak_rss_gb"],
-        "peak_rss_bytes_per_pixel": result["peak_rss_gb"] * 2**30 / (cameras * 800 * 800),
+        "peak_tree_rss_gb": result["peak_tree_rss_gb"],
+        "peak_rss_bytes_per_pixel": result["peak_rss_gb"] * 2**30 / (cameras * size * size),
+        "spilled_gb": report["config"].get("spilled_bytes", 0) / 2**30,
         "disk_bytes": disk,
         "disk_bytes_per_observation": disk / max(observations, 1),
         "memory_bytes_per_observation": report.get("memory", {}).get("bytes_per_observation"),
@@ -235,6 +294,9 @@ def main() -> None:
     parser.add_argument("--package-root", type=Path, default=ROOT)
     parser.add_argument("--render-only", action="store_true")
     parser.add_argument("--textured", action="store_true", help="the checkered box")
+    parser.add_argument(
+        "--memory-limit", default=None, help="drprep preprocess --memory-limit, e.g. 8GB"
+    )
     args = parser.parse_args()
     counts = args.cameras or ([8, 16, 32, 100] if args.big else [8, 16, 32])
     render_scene(args.cache, max(counts), args.size, args.spp, args.textured)
@@ -244,15 +306,22 @@ def main() -> None:
     for n in counts:
         config = render_scene(args.cache, n, args.size, args.spp, args.textured)
         raw = raw_primary_pass(config, args.repeat)
-        results.append(measure(config, n, args.package_root.resolve(), raw))
+        root = args.package_root.resolve()
+        results.append(measure(config, n, args.size, root, raw, args.memory_limit))
         print(json.dumps(results[-1]), file=sys.stderr)
     checks = {}
     for r in results:
         if "failed" in r:
             checks[f"{r['cameras']}_runs"] = False
             continue
-        checks[f"{r['cameras']}_passes"] = r["end_to_end_passes"] <= TARGETS["end_to_end_passes"]
-        if r["cameras"] in TARGETS["peak_rss_gb"]:
+        passes = TARGETS["end_to_end_passes"]
+        if args.size > 800:  # a capture that spills may take a few passes more
+            passes = TARGETS["spilled_passes"]
+        checks[f"{r['cameras']}_passes"] = r["end_to_end_passes"] <= passes
+        if args.memory_limit:
+            limit = memory_size(args.memory_limit) / 2**30
+            checks[f"{r['cameras']}_within_limit"] = r["peak_tree_rss_gb"] <= limit
+        elif r["cameras"] in TARGETS["peak_rss_gb"]:
             limit = TARGETS["peak_rss_gb"][r["cameras"]]
             checks[f"{r['cameras']}_peak_rss"] = r["peak_rss_gb"] <= limit
         checks[f"{r['cameras']}_disk"] = (

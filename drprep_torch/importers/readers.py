@@ -5,6 +5,7 @@ assembled from its parts (invalid pixels masked, inputs listed)."""
 from __future__ import annotations
 
 import math
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from ..errors import InputError, resolved, shown
 from ..imageio import invalid_pixel_mask, read_image
 from ..memory import PIPELINE_BYTES_PER_PIXEL, total_memory
 from ..scene import Light, Scene, SceneObject
+from ..spill import engage_for, spill_array
 
 #: Longest camera name: it becomes part of output file names.
 MAX_NAME_LENGTH = 128
@@ -123,10 +125,22 @@ def json_object(pairs: list[tuple[str, object]]) -> dict:
 
 
 def _check_memory(cameras: Sequence[Camera], where_of, path: Path | None) -> None:
-    """Refuse, from the images' headers, a capture this machine could not preprocess."""
+    """Refuse, from the images' headers, a capture this machine could not preprocess: one
+    larger than its memory, or where the arrays spill to files, than the disk they go to."""
     pixels = sum(c.width * c.height for c in cameras)
     need = pixels * PIPELINE_BYTES_PER_PIXEL
-    if need > total_memory():
+    store = engage_for(pixels)
+    if store is not None:
+        free = shutil.disk_usage(store.folder).free
+        if need > free:
+            raise InputError(
+                path,
+                "cameras",
+                f"the {len(cameras)} images hold {pixels / 1e6:.0f} M pixels: preprocessing "
+                f"them within the memory limit spills about {need / 2**30:.0f} GiB to "
+                f"{store.folder}, whose disk has {free / 2**30:.0f} GiB free",
+            )
+    elif need > total_memory():
         largest = max(range(len(cameras)), key=lambda c: cameras[c].width * cameras[c].height)
         file, field_name = where_of[largest]
         cam = cameras[largest]
@@ -171,8 +185,8 @@ def assemble_scene(
         ok, count = invalid_pixel_mask(image)
         if count.total:
             image = np.where(ok[..., None], image, np.float32(0))
-        images.append(image)
-        valid.append(ok)
+        images.append(spill_array(image))
+        valid.append(spill_array(ok))
         counts.append(count)
     named: list[Path | None] = [*files, *(o.source for o in objects)]
     named += [getattr(x, "source", None) for x in lights]

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .. import spill
 from ..colour import luminance
 from ..errors import is_real, require
 from ..numerics import TINY, TINY_F64
@@ -130,7 +131,7 @@ def denoise(
         points, neighbour_tables, config, weight, irradiance, pixel_irradiance
     )
     point = points.obs_point
-    fitted = value[point]
+    fitted = spill.index_rows(value, point)
     # Moved along the line to the irradiance the observation's pixel receives (a few).
     moved = torch.nonzero(pixel_irradiance != 1.0).squeeze(1)
     shift = (pixel_irradiance[moved] - 1.0)[:, None]
@@ -139,9 +140,9 @@ def denoise(
     # covariance: a dim channel whose line falls toward the point (a colour changing with
     # the light, or noise) can cross zero there. Radiance is never negative.
     fitted.clamp_(min=0.0)
-    averaged = (total > 0)[point] & (points.obs_highlight == 0)
-    denoised = torch.where(averaged[:, None], fitted, points.obs_radiance)
-    return points.replace(obs_denoised=denoised)
+    kept = ~((total > 0)[point] & (points.obs_highlight == 0))  # no fit, or a highlight
+    fitted[kept] = points.obs_radiance[kept]
+    return points.replace(obs_denoised=fitted)
 
 
 #: Observations handled at once where a stage builds per-observation temporaries.

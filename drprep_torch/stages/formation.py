@@ -23,6 +23,7 @@ import kornia
 import numpy as np
 import torch
 
+from .. import spill
 from ..cameras import Camera
 from ..points import CameraView, DRPoints
 from ..points_info import PointsInfo
@@ -48,18 +49,36 @@ class FormationConfig:
 
 @dataclass
 class _Collected:
-    """Points and observations gathered camera by camera, assembled at the end."""
+    """Points and observations gathered camera by camera, assembled at the end.
+
+    What one camera's step adds (its points, and their observations in every camera) is
+    joined into one block per field when the step ends, which goes to the spill store when
+    one is active: the many small parts of a step never pile up across cameras.
+    """
 
     points: dict[str, list[np.ndarray]] = field(default_factory=dict)
     obs: dict[str, list[np.ndarray]] = field(default_factory=dict)
     count: int = 0
+    _sealed: dict[int, int] = field(default_factory=dict)  # id(list) -> parts already joined
 
     def add(self, store: dict[str, list[np.ndarray]], **arrays: np.ndarray) -> None:
         for key, value in arrays.items():
             store.setdefault(key, []).append(value)
 
+    def seal(self) -> None:
+        """Join each field's parts added since the last seal into one block in the spill
+        store (without one, the parts are joined once at the end)."""
+        if spill.active_store() is None:
+            return
+        for store in (self.points, self.obs):
+            for parts in store.values():
+                done = self._sealed.get(id(parts), 0)
+                if len(parts) > done:
+                    parts[done:] = [spill.concatenate(parts[done:], parts[done])]
+                self._sealed[id(parts)] = len(parts)
+
     def cat(self, store: dict[str, list[np.ndarray]], key: str, empty: np.ndarray) -> np.ndarray:
-        return np.concatenate(store[key]) if store.get(key) else empty
+        return spill.concatenate(store.get(key, []), empty)
 
 
 class FormPoints:
@@ -122,6 +141,7 @@ def form_points(
         for k, camera in enumerate(scene.cameras):
             bar.set_postfix_str(camera.name)
             _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timings)
+            collected.seal()
             bar.update()
         start = time.perf_counter()
         points = _assemble(scene, buffers, collected)
@@ -160,13 +180,15 @@ def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[PixelBuffers]:
     buffers, tasks = [], []
     for c, camera in enumerate(scene.cameras):
         pixels = camera.height * camera.width
+        owner = spill.empty(pixels, np.int32)
+        owner.fill(-1)
         buffers.append(
             PixelBuffers(
-                object_id=np.empty(pixels, np.int32),
-                primitive_id=np.empty(pixels, np.int32),
-                position=np.empty((pixels, 3), np.float32),
-                normal=np.empty((pixels, 3), np.float32),
-                owner=np.full(pixels, -1, np.int32),
+                object_id=spill.empty(pixels, np.int32),
+                primitive_id=spill.empty(pixels, np.int32),
+                position=spill.empty((pixels, 3), np.float32),
+                normal=spill.empty((pixels, 3), np.float32),
+                owner=owner,
                 radiance=scene.images[c].reshape(-1, 3),
                 valid=scene.valid[c].reshape(-1),
             )
@@ -310,8 +332,13 @@ def _assemble(scene: Scene, buffers: list[PixelBuffers], collected: _Collected) 
     camera = collected.cat(obs, "camera", np.zeros(0, np.int32))
     n = collected.count
     order, offsets = order_by_point_kernel(point.astype(np.int64, copy=False), camera, n)
-    radiance = collected.cat(obs, "radiance", np.zeros((0, 3), np.float32))[order]
+    del point
+    radiance = spill.take(collected.cat(obs, "radiance", np.zeros((0, 3), np.float32)), order)
+    pixel = spill.take(collected.cat(obs, "pixel", np.zeros((0, 2), np.float32)), order)
+    camera = spill.take(camera, order)
+    obs.clear()
     m = len(order)
+    del order
 
     def t(array: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(array)).to(dtype)
@@ -339,15 +366,13 @@ def _assemble(scene: Scene, buffers: list[PixelBuffers], collected: _Collected) 
         ),
         irradiance=t(collected.cat(pts, "irradiance", np.zeros((0, n_lights, 3))), torch.float32),
         obs_offsets=t(offsets, torch.int64),
-        obs_camera=t(camera[order], torch.int32),
-        obs_pixel=t(
-            collected.cat(obs, "pixel", np.zeros((0, 2), np.float32))[order], torch.float32
-        ),
+        obs_camera=t(camera, torch.int32),
+        obs_pixel=t(pixel, torch.float32),
         obs_radiance=t(radiance, torch.float32),
         obs_noisy=torch.zeros(m, dtype=torch.bool),
         obs_highlight=torch.zeros(m, dtype=torch.uint8),
         obs_mixed=torch.zeros(m, dtype=torch.bool),
-        obs_denoised=t(radiance.copy(), torch.float32),
+        obs_denoised=t(spill.copy(radiance), torch.float32),
         score=torch.zeros(n, dtype=torch.float32),
         selected=torch.ones(n, dtype=torch.bool),
         views=views,

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .. import spill
 from ..cameras import SUBPIXEL_SAMPLES, subpixel_pattern
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
@@ -112,7 +113,7 @@ def reconstruct_mixed(
     targets = torch.nonzero(chosen).squeeze(1)
     if targets.numel() == 0:
         return points
-    denoised = points.obs_denoised.clone()
+    denoised = spill.clone(points.obs_denoised)
     sub = subpixel_pattern(config.samples)  # (S, 2)
     lookup = _OtherCameras.of(points, (tables or SharedTables())(points), config, mixed)
     own_view = own_view_objects(points)

@@ -27,6 +27,7 @@ import torch
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
 from ..projection import MAX_FOOTPRINT_STRETCH, CameraArrays, pixel_footprints
+from ..spill import empty_tensor, spill_tensor
 from .neighbour_kernels import (
     NeighbourArrays,
     NeighbourBounds,
@@ -93,7 +94,7 @@ def observation_map(points: DRPoints) -> tuple[torch.Tensor, torch.Tensor]:
     offset = torch.zeros(len(sizes) + 1, dtype=torch.int64, device=points.device)
     offset[1:] = torch.cumsum(sizes[:, 0] * sizes[:, 1], 0)
     flat = observation_pixels(points, offset)
-    mapping = torch.full((int(offset[-1]),), -1, dtype=torch.int32, device=points.device)
+    mapping = empty_tensor((int(offset[-1]),), torch.int32, points.device).fill_(-1)
     mapping[flat] = torch.arange(points.num_observations, dtype=torch.int32, device=points.device)
     return mapping, offset
 
@@ -184,18 +185,24 @@ class NeighbourTables:
 
     @classmethod
     def of(cls, points: DRPoints) -> NeighbourTables:
+        # Where a capture spills, so do the tables: each is moved as soon as it is made, so
+        # that no two of them are held in ordinary memory at once.
         visit, mean_footprint = _visit_order(points)
+        visit = spill_tensor(visit)
         mapping, offset = observation_map(points)
-        xy = points.obs_pixel.floor().int()
+        m, device = points.num_observations, points.device
+        obs_x, obs_y = (empty_tensor((m,), torch.int32, device) for _ in range(2))
+        obs_x.copy_(points.obs_pixel[:, 0].floor())
+        obs_y.copy_(points.obs_pixel[:, 1].floor())
         sizes = points.image_sizes.long()
         return cls(
             offsets=points.obs_offsets,
             visit=visit,
             obs_camera=points.obs_camera,
-            obs_x=xy[:, 0].contiguous(),
-            obs_y=xy[:, 1].contiguous(),
+            obs_x=obs_x,
+            obs_y=obs_y,
             obs_point=points.obs_point,
-            obs_usable=~points.obs_mixed,
+            obs_usable=spill_tensor(~points.obs_mixed),
             obs_map=mapping,
             cam_offset=offset,
             cam_width=sizes[:, 0].contiguous(),

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .. import spill
 from ..colour import luminance
 from ..errors import is_count, is_real, require
 from ..numerics import TINY, TINY_F64
@@ -133,7 +134,7 @@ def view_detail(
             # The fit and the output may be one tensor (one copy fewer of the capture's
             # values): each filter reads the fit only at its own targets, before it writes
             # them, and the kinds' objects are disjoint. The caller's tensor is never written.
-            out = out.clone() if out is given else out
+            out = spill.clone(out) if out is given else out
             apply(points, neighbour_tables, donors, targets, stats, config, out)
     surfaces = {
         name: SurfaceRecord(
@@ -192,9 +193,9 @@ def _texel_highlights_cleared(points, tables, donors, on_textured, config) -> DR
     if not texel.any():
         return points
     cleared = flagged[texel]
-    highlight = points.obs_highlight.clone()
+    highlight = spill.clone(points.obs_highlight)
     highlight[cleared] = 0
-    denoised = points.obs_denoised.clone()
+    denoised = spill.clone(points.obs_denoised)
     donor = donors[points.obs_point[cleared]]
     lent = donor >= 0
     denoised[cleared[lent]] = points.obs_denoised[donor[lent]]
