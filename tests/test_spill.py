@@ -141,3 +141,23 @@ def test_the_command_line_and_the_config_refuse_the_same_smallest_limit():
     with pytest.raises(ValueError, match="memory_limit"):
         PreprocessConfig(memory_limit=pipeline.MIN_MEMORY_LIMIT - 1)
     assert PreprocessConfig().resident_limit() > 0
+
+
+def test_a_capture_larger_than_the_spill_disk_is_refused_in_one_line_before_any_image(
+    tmp_path, monkeypatch
+):
+    import shutil
+
+    from drprep_torch import InputError, load_scene
+
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(
+        "drprep_torch.importers.readers.shutil.disk_usage",
+        lambda _: usage._replace(free=1 << 20),
+    )
+    monkeypatch.setattr("drprep_torch.importers.readers.read_image", None)  # never reached
+    with (
+        spilling(SpillStore(tmp_path, limit=1 << 30, engaged=True)),
+        pytest.raises(InputError, match=r"spills about .* GiB to the output's disk, which has 0"),
+    ):
+        load_scene(TEXTURED)

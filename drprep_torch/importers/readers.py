@@ -126,32 +126,38 @@ def json_object(pairs: list[tuple[str, object]]) -> dict:
 
 def _check_memory(cameras: Sequence[Camera], where_of, path: Path | None) -> None:
     """Refuse, from the images' headers, a capture this machine could not preprocess: one
-    larger than its memory, or where the arrays spill to files, than the disk they go to."""
+    larger than its memory, or where the arrays spill to files, one whose largest camera
+    does not fit its memory (a camera's image and buffers are made whole) or whose arrays do
+    not fit the disk they spill to."""
     pixels = sum(c.width * c.height for c in cameras)
-    need = pixels * PIPELINE_BYTES_PER_PIXEL
+    largest = max(range(len(cameras)), key=lambda c: cameras[c].width * cameras[c].height)
+    cam = cameras[largest]
+    memory = total_memory()
     store = engage_for(pixels)
-    if store is not None:
-        free = shutil.disk_usage(store.folder).free
-        if need > free:
-            raise InputError(
-                path,
-                "cameras",
-                f"the {len(cameras)} images hold {pixels / 1e6:.0f} M pixels: preprocessing "
-                f"them within the memory limit spills about {need / 2**30:.0f} GiB to "
-                f"{store.folder}, whose disk has {free / 2**30:.0f} GiB free",
-            )
-    elif need > total_memory():
-        largest = max(range(len(cameras)), key=lambda c: cameras[c].width * cameras[c].height)
+    if store is None:
+        need, room = pixels, memory
+        why = "preprocessing them needs about {need} GiB, more than this machine's {room} GiB"
+        why += " of memory"
+    elif cam.width * cam.height * PIPELINE_BYTES_PER_PIXEL > memory:
+        need, room = cam.width * cam.height, memory
+        why = "one camera needs about {need} GiB at once, more than this machine's {room} GiB"
+        why += " of memory"
+    else:
+        need, room = pixels, shutil.disk_usage(store.folder).free
+        why = "preprocessing them spills about {need} GiB to the output's disk, which has"
+        why += " {room} GiB free"
+    if need * PIPELINE_BYTES_PER_PIXEL > room:
         file, field_name = where_of[largest]
-        cam = cameras[largest]
+        gib = {
+            "need": f"{need * PIPELINE_BYTES_PER_PIXEL / 2**30:.0f}",
+            "room": f"{room / 2**30:.0f}",
+        }
         raise InputError(
             file or path,
             field_name,
             f"the {len(cameras)} images hold {pixels / 1e6:.0f} M pixels (the largest, "
             f"{cam.image.name if cam.image else cam.name}, is {cam.width}x{cam.height}): "
-            "preprocessing them needs about "
-            f"{need / 2**30:.0f} GiB, more than this machine's {total_memory() / 2**30:.0f} GiB "
-            "of memory; give smaller images or fewer cameras",
+            f"{why.format(**gib)}; give smaller images or fewer cameras",
         )
 
 
