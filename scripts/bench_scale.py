@@ -4,6 +4,7 @@
     python scripts/bench_scale.py --big           # and 100 cameras
     python scripts/bench_scale.py --cameras 32 --package-root ../old-checkout
     python scripts/bench_scale.py --textured      # the walls, floor and ceiling checkered
+    python scripts/bench_scale.py --cameras 200 --size 1024 --memory-limit 8GB --repeat 1
 
 The box is rendered with Mitsuba 3 (4 spp path tracing, box filter) from cameras on a cap in
 front of its open side, at most 30 degrees off the axis and 3.9 units from the centre; camera
@@ -18,7 +19,10 @@ and reports the seconds of every stage from ``report.json``, the wall time, the 
 memory of that process, the bytes per observation of the points file on disk, and as the
 baseline one raw embreex closest-hit pass over every pixel of every camera on the same scene in
 this process (rays made beforehand; one ``EmbreeScene.run`` per camera, as embreex runs:
-one thread). ``end_to_end_passes`` is the wall time over that pass. ``--package-root`` runs the
+one thread). ``end_to_end_passes`` is the wall time over that pass. ``--memory-limit`` is
+passed to ``drprep preprocess``; the run must then stay under it (``peak_rss_gb``: the
+high-water mark of the process tree, sampled from ``/proc`` every 50 ms) and reports the
+bytes it spilled. ``--package-root`` runs the
 preprocessing of another checkout on the same images (a before/after in one run).
 """
 
@@ -172,14 +176,15 @@ def raw_primary_pass(config: Path, repeat: int) -> float:
     return statistics.median(times)
 
 
-def tree_resident_bytes(pid: int) -> int:
-    """The resident set of ``pid`` and every process below it, summed (``/proc``)."""
+def tree_resident_bytes(pid: int, field: str = "VmRSS") -> int:
+    """``field`` of ``pid`` and every process below it, summed (``/proc``): ``VmRSS`` the
+    resident set now, ``VmHWM`` each process's peak since it started its program."""
     total, stack = 0, [pid]
     while stack:
         p = stack.pop()
         try:
             status = Path(f"/proc/{p}/status").read_text()
-            total += next(int(x.split()[1]) for x in status.splitlines() if x.startswith("VmRSS"))
+            total += next(int(x.split()[1]) for x in status.splitlines() if x.startswith(field))
             for task in Path(f"/proc/{p}/task").iterdir():
                 stack += [int(c) for c in (task / "children").read_text().split()]
         except (OSError, StopIteration, ValueError):  # gone, or a kernel thread
@@ -188,12 +193,19 @@ def tree_resident_bytes(pid: int) -> int:
 
 
 class TreePeak:
-    """Samples the resident set of a process tree every ``interval`` seconds, keeps the peak."""
+    """Samples a process tree every ``interval`` seconds: the peak of its summed resident set
+    (``peak``) and of its processes' own high-water marks (``high_water``, which also holds
+    what happened between two samples).
+
+    The child's ``ru_maxrss`` would not do: a forked child starts with its parent's
+    high-water mark and keeps it through ``exec``, so it holds this benchmark's own peak (the
+    raw pass's rays, 7.6 GB at 200 cameras of 1024²)."""
 
     def __init__(self, pid: int, interval: float = 0.05) -> None:
         import threading
 
-        self.peak, self._pid, self._interval = 0, pid, interval
+        self.peak = self.high_water = 0
+        self._pid, self._interval = pid, interval
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -201,11 +213,12 @@ class TreePeak:
     def _run(self) -> None:
         while not self._done.wait(self._interval):
             self.peak = max(self.peak, tree_resident_bytes(self._pid))
+            self.high_water = max(self.high_water, tree_resident_bytes(self._pid, "VmHWM"))
 
-    def stop(self) -> int:
+    def stop(self) -> tuple[int, int]:
         self._done.set()
         self._thread.join()
-        return self.peak
+        return self.high_water, self.peak
 
 
 def run_preprocess(
@@ -234,7 +247,7 @@ def run_preprocess(
     tree = TreePeak(process.pid)
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
-    tree_peak = tree.stop()
+    high_water, tree_peak = tree.stop()
     stderr = process.stderr.read()
     process.returncode = os.waitstatus_to_exitcode(status)
     if process.returncode != 0:
@@ -242,8 +255,9 @@ def run_preprocess(
     report = json.loads((out / "report.json").read_text())
     return {
         "wall_seconds": wall,
-        "peak_rss_gb": usage.ru_maxrss / 2**20,
+        "peak_rss_gb": high_water / 2**30,
         "peak_tree_rss_gb": tree_peak / 2**30,
+        "ru_maxrss_gb": usage.ru_maxrss / 2**20,
         "report": report,
     }
 
@@ -275,6 +289,7 @@ def measure(
         "memory_limit": memory_limit,
         "peak_rss_gb": result["peak_rss_gb"],
         "peak_tree_rss_gb": result["peak_tree_rss_gb"],
+        "ru_maxrss_gb": result["ru_maxrss_gb"],
         "peak_rss_bytes_per_pixel": result["peak_rss_gb"] * 2**30 / (cameras * size * size),
         "spilled_gb": report["config"].get("spilled_bytes", 0) / 2**30,
         "disk_bytes": disk,
@@ -320,7 +335,7 @@ def main() -> None:
         checks[f"{r['cameras']}_passes"] = r["end_to_end_passes"] <= passes
         if args.memory_limit:
             limit = memory_size(args.memory_limit) / 2**30
-            checks[f"{r['cameras']}_within_limit"] = r["peak_tree_rss_gb"] <= limit
+            checks[f"{r['cameras']}_within_limit"] = r["peak_rss_gb"] <= limit
         elif r["cameras"] in TARGETS["peak_rss_gb"]:
             limit = TARGETS["peak_rss_gb"][r["cameras"]]
             checks[f"{r['cameras']}_peak_rss"] = r["peak_rss_gb"] <= limit
