@@ -84,6 +84,8 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         multi_view=not args.no_denoise,
         selection=selection,
         memory_limit=args.memory_limit,
+        workers=args.workers,
+        scheduler=args.scheduler,
     )
 
 
@@ -201,6 +203,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="resident memory to stay under, e.g. 8GB; a larger capture spills its arrays to "
         "memory-mapped files in the output's temporary folder, with the same results "
         "(default: 3/4 of the memory available at the start)",
+    )
+    cluster = pre.add_mutually_exclusive_group()
+    cluster.add_argument(
+        "--workers",
+        type=POSITIVE,
+        default=None,
+        help="run the primary pass and the neighbourhood kernels on a local Dask cluster of "
+        "this many processes, with the same results (needs the distributed extra; default: "
+        "this process alone)",
+    )
+    cluster.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="the same on the workers of a running Dask scheduler, e.g. tcp://host:8786",
     )
     pre.add_argument(
         "--no-denoise",

@@ -15,9 +15,10 @@ from __future__ import annotations
 import contextlib
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
+from .engine import Engine, active_engine, running, start_engine
 from .errors import InputError, is_count, require
 from .memory import release_free_memory
 from .points import DRPoints
@@ -73,6 +74,12 @@ class PreprocessConfig:
             (:mod:`drprep_torch.spill`); the results are the same bit for bit.
         spill_folder: where those files go (``None``: the output's temporary folder under
             :func:`~drprep_torch.run.run_preprocess`, else the system's temporary folder).
+        workers: run the primary pass per block of cameras and the neighbourhood kernels per
+            shard of points on a local Dask cluster of this many worker processes
+            (:mod:`drprep_torch.engine`; needs the ``distributed`` extra). ``None`` or 1: this
+            process alone. The results are the same bit for bit.
+        scheduler: the address of a running Dask scheduler (``tcp://host:8786``) whose
+            workers do the same; not with ``workers``.
     """
 
     tracing: TracingConfig = field(default_factory=TracingConfig)
@@ -88,6 +95,8 @@ class PreprocessConfig:
     selection: SelectionConfig | None = None
     memory_limit: int | None = None
     spill_folder: str | None = None
+    workers: int | None = None
+    scheduler: str | None = None
 
     def __post_init__(self) -> None:
         limit = self.memory_limit
@@ -96,6 +105,25 @@ class PreprocessConfig:
             "memory_limit",
             f"None or an integer >= {MIN_MEMORY_LIMIT} bytes",
             limit,
+        )
+        workers, scheduler = self.workers, self.scheduler
+        require(
+            workers is None or (is_count(workers) and workers >= 1),
+            "workers",
+            "None or an integer >= 1",
+            workers,
+        )
+        require(
+            scheduler is None or (isinstance(scheduler, str) and scheduler.strip() != ""),
+            "scheduler",
+            "None or an address such as tcp://host:8786",
+            scheduler,
+        )
+        require(
+            workers is None or scheduler is None,
+            "workers",
+            "None when a scheduler is given (its cluster has its own workers)",
+            workers,
         )
 
     def resident_limit(self) -> int:
@@ -141,11 +169,26 @@ def preprocess(
     """
     config = config or PreprocessConfig()
     with contextlib.ExitStack() as stack:
+        stack.enter_context(engine_for(config))
         if open_store() is None:
             folder = stack.enter_context(tempfile.TemporaryDirectory(dir=config.spill_folder))
             stack.enter_context(spilling(SpillStore(folder, config.resident_limit())))
         engage_for(sum(c.width * c.height for c in scene.cameras))
         return _preprocess(scene, config, progress)
+
+
+@contextlib.contextmanager
+def engine_for(config: PreprocessConfig) -> Iterator[Engine]:
+    """The engine ``config``'s ``workers`` or ``scheduler`` ask for, active inside the block
+    and closed after it; the active one where it already runs on a cluster or none is asked
+    for."""
+    engine = active_engine()
+    if engine.remote or (config.workers is None and config.scheduler is None):
+        yield engine
+        return
+    with contextlib.closing(start_engine(config.workers, config.scheduler)) as engine:
+        with running(engine):
+            yield engine
 
 
 def _spilled(points: DRPoints) -> DRPoints:
@@ -197,6 +240,7 @@ def _preprocess(scene: Scene, config: PreprocessConfig, progress: bool | None) -
     bar.close()
     store = open_store()
     execution = dict(points.info.execution)
+    execution["workers"] = active_engine().workers
     if store is not None:
         execution.update(memory_limit=store.limit, spilled_bytes=store.spilled_bytes)
     return points.replace(info=points.info.replace(seconds=seconds, execution=execution))

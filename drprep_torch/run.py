@@ -50,7 +50,7 @@ def run_preprocess(
     """
     from .importers.yaml_scene import load_scene
     from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
-    from .pipeline import PreprocessConfig, preprocess
+    from .pipeline import PreprocessConfig, engine_for, preprocess
     from .report import build_report, write_report
     from .spill import SpillStore, open_store, spilling
 
@@ -65,7 +65,8 @@ def run_preprocess(
         spill_folder.mkdir(exist_ok=True)
         store = None if open_store() else SpillStore(spill_folder, config.resident_limit())
         try:
-            with spilling(store):
+            # A cluster is joined before any image is read: an unreachable one fails at once.
+            with spilling(store), engine_for(config):
                 scene = load_scene(config_path, images, references, defines)
                 check_output_folder(out, scene.files)
                 loaded = time.perf_counter()

@@ -5,6 +5,7 @@
     python scripts/bench_scale.py --cameras 32 --package-root ../old-checkout
     python scripts/bench_scale.py --textured      # the walls, floor and ceiling checkered
     python scripts/bench_scale.py --cameras 200 --size 1024 --memory-limit 8GB --repeat 1
+    python scripts/bench_scale.py --cameras 32 100 --workers 1 2   # alone, and a 2-worker cluster
 
 The box is rendered with Mitsuba 3 (4 spp path tracing, box filter) from cameras on a cap in
 front of its open side, at most 30 degrees off the axis and 3.9 units from the centre; camera
@@ -20,7 +21,8 @@ memory of that process, the bytes per observation of the points file on disk, an
 baseline one raw embreex closest-hit pass over every pixel of every camera on the same scene in
 this process (rays made beforehand; one ``EmbreeScene.run`` per camera, as embreex runs:
 one thread). ``end_to_end_passes`` is the wall time over that pass. ``--memory-limit`` is
-passed to ``drprep preprocess``; the run must then stay under it (``peak_rss_gb``: the
+passed to ``drprep preprocess``, and so is ``--workers`` (each N given is measured, 1 being
+the process alone); the run must then stay under the limit (``peak_rss_gb``: the
 high-water mark of the process tree, sampled from ``/proc`` every 50 ms) and reports the
 bytes it spilled. ``--package-root`` runs the
 preprocessing of another checkout on the same images (a before/after in one run).
@@ -222,7 +224,11 @@ class TreePeak:
 
 
 def run_preprocess(
-    config: Path, out: Path, package_root: Path, memory_limit: str | None = None
+    config: Path,
+    out: Path,
+    package_root: Path,
+    memory_limit: str | None = None,
+    workers: int | None = None,
 ) -> dict:
     """``drprep preprocess`` in a fresh process: wall seconds, peak RSS (of the process, and
     of its whole tree, sampled), the report."""
@@ -237,6 +243,7 @@ def run_preprocess(
     command = [sys.executable, "-c", launcher, "preprocess", str(config)]
     start = time.perf_counter()
     limit = ["--memory-limit", memory_limit] if memory_limit else []
+    limit += ["--workers", str(workers)] if workers and workers > 1 else []
     process = subprocess.Popen(
         [*command, "--out", str(out), "--no-progress", *limit],
         env=env,
@@ -263,11 +270,17 @@ def run_preprocess(
 
 
 def measure(
-    config: Path, cameras: int, size: int, package_root: Path, raw: float, memory_limit=None
+    config: Path,
+    cameras: int,
+    size: int,
+    package_root: Path,
+    raw: float,
+    memory_limit=None,
+    workers: int = 1,
 ) -> dict:
     with tempfile.TemporaryDirectory(dir=config.parent) as tmp:
         out = Path(tmp) / "out"
-        result = run_preprocess(config, out, package_root, memory_limit)
+        result = run_preprocess(config, out, package_root, memory_limit, workers)
         if "failed" in result:
             return {"cameras": cameras, **result, "raw_primary_pass_seconds": raw}
         report = result.pop("report")
@@ -279,6 +292,7 @@ def measure(
     formation += seconds.get("assemble", 0.0) + seconds.get("formation", 0.0)
     return {
         "cameras": cameras,
+        "workers": workers,
         "points": report["counts"]["points"],
         "observations": observations,
         "stage_seconds": seconds,
@@ -312,6 +326,13 @@ def main() -> None:
     parser.add_argument(
         "--memory-limit", default=None, help="drprep preprocess --memory-limit, e.g. 8GB"
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        nargs="*",
+        default=[1],
+        help="drprep preprocess --workers: each N is measured (1: this process alone)",
+    )
     args = parser.parse_args()
     counts = args.cameras or ([8, 16, 32, 100] if args.big else [8, 16, 32])
     render_scene(args.cache, max(counts), args.size, args.spp, args.textured)
@@ -322,26 +343,26 @@ def main() -> None:
         config = render_scene(args.cache, n, args.size, args.spp, args.textured)
         raw = raw_primary_pass(config, args.repeat)
         root = args.package_root.resolve()
-        results.append(measure(config, n, args.size, root, raw, args.memory_limit))
-        print(json.dumps(results[-1]), file=sys.stderr)
+        for workers in args.workers:
+            results.append(measure(config, n, args.size, root, raw, args.memory_limit, workers))
+            print(json.dumps(results[-1]), file=sys.stderr)
     checks = {}
     for r in results:
+        key = f"{r['cameras']}" if r.get("workers", 1) == 1 else f"{r['cameras']}x{r['workers']}"
         if "failed" in r:
-            checks[f"{r['cameras']}_runs"] = False
+            checks[f"{key}_runs"] = False
             continue
         passes = TARGETS["end_to_end_passes"]
         if args.size > 800:  # a capture that spills may take a few passes more
             passes = TARGETS["spilled_passes"]
-        checks[f"{r['cameras']}_passes"] = r["end_to_end_passes"] <= passes
+        checks[f"{key}_passes"] = r["end_to_end_passes"] <= passes
         if args.memory_limit:
             limit = memory_size(args.memory_limit) / 2**30
-            checks[f"{r['cameras']}_within_limit"] = r["peak_rss_gb"] <= limit
+            checks[f"{key}_within_limit"] = r["peak_rss_gb"] <= limit
         elif r["cameras"] in TARGETS["peak_rss_gb"]:
             limit = TARGETS["peak_rss_gb"][r["cameras"]]
-            checks[f"{r['cameras']}_peak_rss"] = r["peak_rss_gb"] <= limit
-        checks[f"{r['cameras']}_disk"] = (
-            r["disk_bytes_per_observation"] <= TARGETS["disk_bytes_per_obs"]
-        )
+            checks[f"{key}_peak_rss"] = r["peak_rss_gb"] <= limit
+        checks[f"{key}_disk"] = r["disk_bytes_per_observation"] <= TARGETS["disk_bytes_per_obs"]
     report = {
         "cpu_count": os.cpu_count(),
         "size": args.size,

@@ -30,12 +30,13 @@ import torch
 
 from .. import spill
 from ..colour import luminance
+from ..engine import joined, map_ranges
 from ..errors import is_real, require
 from ..numerics import TINY, TINY_F64
 from ..points import DRPoints
 from ..scene import Scene
 from ..tracing.config import TracingConfig
-from .neighbour_kernels import FitScales, FitValues, irradiance_fit_kernel
+from .neighbour_kernels import FitScales, FitValues, irradiance_fit_shard
 from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, gather
 from .shadow_edges import pixel_irradiance
 
@@ -174,10 +175,28 @@ def irradiance_fit(
     pixel_irradiance: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The fit of :func:`denoise`: compiled on the CPU
-    (:func:`.neighbour_kernels.irradiance_fit_kernel`), :func:`irradiance_fit_torch`
-    elsewhere; the arguments and results are :func:`irradiance_fit_torch`'s."""
+    (:func:`.neighbour_kernels.irradiance_fit_kernel`, per shard of points on the active
+    engine), :func:`irradiance_fit_torch` elsewhere; the arguments and results are
+    :func:`irradiance_fit_torch`'s."""
     if points.device.type != "cpu":
         return irradiance_fit_torch(points, tables, config, weight, irradiance, pixel_irradiance)
+    parts = map_ranges(
+        irradiance_fit_shard,
+        points.num_points,
+        *fit_inputs(points, tables, config, weight, irradiance, pixel_irradiance),
+        name="denoise",
+    )
+    empty = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), np.zeros(0))
+    value, slope, total = (
+        joined(part, e) for part, e in zip(parts or [[]] * 3, empty, strict=True)
+    )
+    return torch.from_numpy(value), torch.from_numpy(slope), torch.from_numpy(total)
+
+
+def fit_inputs(points, tables, config, weight, irradiance, pixel_irradiance) -> tuple:
+    """What every shard of the compiled fit reads (:func:`.neighbour_kernels.irradiance_fit_shard`
+    after its shard): the tables, the values, the neighbourhood's bounds and the weights'
+    scales; the arguments are :func:`irradiance_fit`'s."""
 
     def array(t: torch.Tensor, dtype=np.float32) -> np.ndarray:
         return np.ascontiguousarray(t.numpy(), dtype=dtype)
@@ -197,10 +216,7 @@ def irradiance_fit(
         inv_irradiance=1.0 / config.irradiance_scale,
         ridge=float(config.irradiance_ridge),
     )
-    value, slope, total = irradiance_fit_kernel(
-        tables.arrays(), config.neighbourhood.kernel_bounds(), values, scales
-    )
-    return torch.from_numpy(value), torch.from_numpy(slope), torch.from_numpy(total)
+    return tables.arrays(), values, config.neighbourhood.kernel_bounds(), scales
 
 
 def irradiance_fit_torch(points, tables, config, weight, irradiance, pixel_irradiance):

@@ -25,12 +25,14 @@ import torch
 
 from .. import spill
 from ..cameras import Camera
+from ..engine import active_engine
 from ..points import CameraView, DRPoints
 from ..points_info import PointsInfo
 from ..progress import progress_bar
 from ..scene import Scene
 from ..tracing.config import LightSamplingConfig, TracingConfig
 from ..tracing.lighting import direct_illumination, light_geometries
+from ..tracing.primary import trace_cameras
 from ..tracing.raytracing import RayTracer
 from .formation_kernels import NewPoints, PixelBuffers, order_by_point_kernel
 from .visibility import claim_pixels
@@ -167,17 +169,13 @@ def form_points(
     return points
 
 
-#: Pixels per primary-ray task: tasks of all cameras run on the tracer's threads.
-_PRIMARY_TASK_PIXELS = 1 << 15
-
-
 def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[PixelBuffers]:
-    """Every camera's hit buffers, from one ray through each pixel centre.
+    """Every camera's hit buffers, from one ray through each pixel centre, on the active engine.
 
-    The buffers are allocated first and each task writes its rows into them, so the hits of
-    all cameras are never held twice (as a list of parts and their concatenation).
+    The buffers are allocated first and the pass writes into them, so the hits of all cameras
+    are never held twice (as a list of parts and their concatenation).
     """
-    buffers, tasks = [], []
+    buffers = []
     for c, camera in enumerate(scene.cameras):
         pixels = camera.height * camera.width
         owner = spill.empty(pixels, np.int32)
@@ -193,25 +191,7 @@ def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[PixelBuffers]:
                 valid=scene.valid[c].reshape(-1),
             )
         )
-        rows = max(1, min(tracer.chunk_rays, _PRIMARY_TASK_PIXELS) // camera.width)
-        tasks += [
-            (c, slice(r, min(r + rows, camera.height))) for r in range(0, camera.height, rows)
-        ]
-
-    def trace(task: tuple[int, slice]) -> None:
-        c, rows = task
-        camera, out = scene.cameras[c], buffers[c]
-        origins, directions = camera.rays(camera.pixel_centers(rows))
-        hits = tracer.intersect(origins, directions, kind="primary")
-        facing = np.sum(hits.normal * directions, axis=1) > 0
-        hits.normal[facing] *= -1
-        span = slice(rows.start * camera.width, rows.stop * camera.width)
-        out.object_id[span] = hits.object_id
-        out.primitive_id[span] = hits.primitive_id
-        out.position[span] = hits.position
-        out.normal[span] = hits.normal
-
-    tracer.map(trace, tasks)
+    trace_cameras(tracer, scene, buffers, active_engine())
     return buffers
 
 

@@ -135,22 +135,24 @@ def _quantile(values, lo, n, q):
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def luminance_summary_kernel(t, bounds, luminance, fence):
-    """Per point, the robust summary of its neighbours' luminance: median, mean and IQR of the
-    values inside the IQR fences ``[Q1 - fence IQR, Q3 + fence IQR]``, and their count.
+def luminance_summary_kernel(t, bounds, luminance, fence, first, stop):
+    """Per point of ``first:stop``, the robust summary of its neighbours' luminance: median,
+    mean and IQR of the values inside the IQR fences ``[Q1 - fence IQR, Q3 + fence IQR]``,
+    and their count.
 
-    Returns four ``(N,)`` arrays (float32, float32, float32, int32); NaN where empty.
+    Returns four ``(stop - first,)`` arrays (float32, float32, float32, int32); NaN where
+    empty.
     """
-    n_points = t.offsets.shape[0] - 1
+    n_points = stop - first
     slots = bounds.max_neighbours + (2 * bounds.window + 1) ** 2
     median = np.full(n_points, np.nan, np.float32)
     mean = np.full(n_points, np.nan, np.float32)
     good_iqr = np.full(n_points, np.nan, np.float32)
     good = np.zeros(n_points, np.int32)
-    for n in numba.prange(n_points):
+    for row in numba.prange(n_points):
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
-        count = _gather(n, t, bounds, nb, dist)
+        count = _gather(first + row, t, bounds, nb, dist)
         if count == 0:
             continue
         values = np.empty(count, np.float64)
@@ -161,19 +163,25 @@ def luminance_summary_kernel(t, bounds, luminance, fence):
         q3 = _quantile(values, 0, count, 0.75)
         iqr = q3 - q1
         low, high = q1 - fence * iqr, q3 + fence * iqr
-        first = np.searchsorted(values, low, side="left")
-        last = np.searchsorted(values, high, side="right")
-        kept = last - first
-        good[n] = kept
+        begin = np.searchsorted(values, low, side="left")
+        end = np.searchsorted(values, high, side="right")
+        kept = end - begin
+        good[row] = kept
         if kept <= 0:
             continue
         total = 0.0
-        for i in range(first, last):
+        for i in range(begin, end):
             total += values[i]
-        mean[n] = total / kept
-        median[n] = _quantile(values, first, kept, 0.5)
-        good_iqr[n] = _quantile(values, first, kept, 0.75) - _quantile(values, first, kept, 0.25)
+        mean[row] = total / kept
+        median[row] = _quantile(values, begin, kept, 0.5)
+        good_iqr[row] = _quantile(values, begin, kept, 0.75) - _quantile(values, begin, kept, 0.25)
     return median, mean, good_iqr, good
+
+
+def luminance_summary_shard(shard, t, luminance, bounds, fence):
+    """:func:`luminance_summary_kernel` over the points ``shard = (first, stop)``: a task an
+    engine (:mod:`drprep_torch.engine`) runs where the tables were sent."""
+    return luminance_summary_kernel(t, bounds, luminance, fence, *shard)
 
 
 @numba.njit(**_NUMBA)
@@ -185,11 +193,11 @@ def _within(slope, most):
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def irradiance_fit_kernel(t, bounds, v, scales):
-    """Per point, the weighted least-squares line through its neighbours' radiance against
-    their irradiance relative to the point's, ``L = a + b x`` with ``x = E_q / E_n``, at
-    ``x = 1``. A neighbour's ``E_q`` is what its pixel receives: its point's irradiance times
-    ``obs_irradiance`` (other than 1 on a hard shadow's edge).
+def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
+    """Per point of ``first:stop``, the weighted least-squares line through its neighbours'
+    radiance against their irradiance relative to the point's, ``L = a + b x`` with
+    ``x = E_q / E_n``, at ``x = 1``. A neighbour's ``E_q`` is what its pixel receives: its
+    point's irradiance times ``obs_irradiance`` (other than 1 on a hard shadow's edge).
 
     A neighbour ``q``'s weight is ``obs_factor[q] * exp(-(d / s_d + theta_normal / s_n +
     |log x| / s_E))``, with ``d`` its distance over the radius and ``theta_normal`` the angle
@@ -200,20 +208,21 @@ def irradiance_fit_kernel(t, bounds, v, scales):
     the three channels' slopes scaled alike, so every channel is the same combination of the
     neighbours' radiance.
 
-    Returns ``value: (N, 3) float32`` (NaN without neighbours); ``slope: (N, 3) float32``,
-    the change of the value per unit of ``x``, shrunk toward proportional,
-    ``(cov + ridge mean) / (var + ridge)``, within the same bounds at ``x = 1`` (to move the
-    value to another irradiance: ``value + slope (x - 1)``); and ``weight: (N,) float64``, the
-    sum of the weights.
+    Returns, a row per point of ``first:stop``: ``value: (n, 3) float32`` (NaN without
+    neighbours); ``slope: (n, 3) float32``, the change of the value per unit of ``x``, shrunk
+    toward proportional, ``(cov + ridge mean) / (var + ridge)``, within the same bounds at
+    ``x = 1`` (to move the value to another irradiance: ``value + slope (x - 1)``); and
+    ``weight: (n,) float64``, the sum of the weights.
     """
-    n_points = t.offsets.shape[0] - 1
+    n_points = stop - first
     slots = bounds.max_neighbours + (2 * bounds.window + 1) ** 2
     normal, irradiance, log_irradiance = v.normal, v.irradiance, v.log_irradiance
     ridge = scales.ridge
     value = np.full((n_points, 3), np.nan, np.float32)
     slope = np.zeros((n_points, 3), np.float32)
     total = np.zeros(n_points, np.float64)
-    for n in numba.prange(n_points):
+    for row in numba.prange(n_points):
+        n = first + row
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
         count = _gather(n, t, bounds, nb, dist)
@@ -247,7 +256,7 @@ def irradiance_fit_kernel(t, bounds, v, scales):
             for k in range(3):
                 sr[k] += w * v.radiance[q, k]
                 sxr[k] += w * x * v.radiance[q, k]
-        total[n] = sw
+        total[row] = sw
         if sw <= 0.0:
             continue
         mean_x, mean_y = sx / sw, sy / sw
@@ -259,9 +268,15 @@ def irradiance_fit_kernel(t, bounds, v, scales):
         for k in range(3):
             mean_r = sr[k] / sw
             cov = sxr[k] / sw - mean_x * mean_r
-            value[n, k] = mean_r + fit * cov / spread * (1.0 - mean_x)
-            slope[n, k] = shrunk * (cov + ridge * mean_r) / spread
+            value[row, k] = mean_r + fit * cov / spread * (1.0 - mean_x)
+            slope[row, k] = shrunk * (cov + ridge * mean_r) / spread
     return value, slope, total
+
+
+def irradiance_fit_shard(shard, t, v, bounds, scales):
+    """:func:`irradiance_fit_kernel` over the points ``shard = (first, stop)`` (an engine's
+    task, as :func:`luminance_summary_shard`)."""
+    return irradiance_fit_kernel(t, bounds, v, scales, *shard)
 
 
 @numba.njit(parallel=True, **_NUMBA)

@@ -28,13 +28,14 @@ import numpy as np
 import torch
 
 from ..colour import luminance
+from ..engine import joined, map_ranges
 from ..errors import is_count, is_real, require
 from ..numerics import TINY
 from ..points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG, DRPoints
 from ..scene import AreaLight, DirectionalLight, Light, PointLight, Scene
 from ..tracing.light_geometry import LightGeometry
 from ..tracing.raytracing import rays_cross_mesh
-from .neighbour_kernels import luminance_summary_kernel
+from .neighbour_kernels import luminance_summary_shard
 from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, gather
 
 #: Points along a light's outline against which a reflected ray's angular distance is taken.
@@ -119,13 +120,20 @@ def luminance_summary(
     plain torch elsewhere (:func:`luminance_summary_torch`, the reference)."""
     if points.device.type != "cpu":
         return luminance_summary_torch(points, tables, config, y_obs)
-    median, mean, iqr, good = luminance_summary_kernel(
+    parts = map_ranges(
+        luminance_summary_shard,
+        points.num_points,
         tables.arrays(),
-        config.neighbourhood.kernel_bounds(),
         np.ascontiguousarray(y_obs.numpy(), dtype=np.float32),
+        config.neighbourhood.kernel_bounds(),
         float(config.fence),
+        name="noise",
     )
-    return tuple(torch.from_numpy(a) for a in (median, mean, iqr, good))
+    empty = (np.float32, np.float32, np.float32, np.int32)
+    return tuple(
+        torch.from_numpy(joined(part, np.zeros(0, dtype)))
+        for part, dtype in zip(parts or [[]] * 4, empty, strict=True)
+    )
 
 
 def luminance_summary_torch(

@@ -1,0 +1,270 @@
+"""Where a stage's shards run: in this process, or on a Dask cluster.
+
+A stage that splits into shards (blocks of cameras for the primary pass, ranges of points for
+the neighbourhood kernels) asks the active engine for its shards, shares once what every shard
+reads (the scene's geometry, the neighbourhood tables), and maps a task over the shards. The
+results come back in shard order and each shard's result depends only on its own range (every
+kernel writes only its own points' outputs), so what the stage assembles is the same bit for
+bit whatever the engine and the number of workers.
+
+:class:`InProcess` (the default) runs one shard covering everything, on this process's
+threads. :class:`DaskEngine` (``pip install "drprep_torch[distributed]"``) runs them on the
+workers of a Dask ``distributed`` cluster: a local one of N worker processes, or an existing
+one joined by its scheduler's address. Dask reschedules the tasks of a worker that dies (its
+nanny starts another), and retries a task that raised, so a lost worker costs its shards' time,
+not the run. DESIGN.md says why Dask and not Ray.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, Protocol
+
+from .errors import InputError, shown
+
+#: How many shards each worker gets per stage: a lost worker's share is redone by the others in
+#: a quarter of its time, and the last shards to finish leave few workers idle.
+SHARDS_PER_WORKER = 4
+#: Times Dask reruns a task that raised before the run fails (a worker that dies is counted by
+#: the scheduler's ``allowed-failures`` instead).
+RETRIES = 2
+#: Seconds to wait for a scheduler given by address.
+CONNECT_TIMEOUT = 10.0
+#: What to install for :class:`DaskEngine`.
+EXTRA = 'pip install "drprep_torch[distributed]"'
+
+
+class Engine(Protocol):
+    """Runs the shards of a stage.
+
+    Attributes:
+        workers: how many processes share the shards.
+        remote: the shards run in other processes, which must be sent what they read.
+    """
+
+    @property
+    def workers(self) -> int: ...
+
+    @property
+    def remote(self) -> bool: ...
+
+    def shards_wanted(self) -> int: ...
+
+    def shards(self, count: int, smallest: int = 1) -> list[tuple[int, int]]: ...
+
+    def share(self, value: Any) -> Any: ...
+
+    def each(
+        self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard"
+    ) -> Iterator[tuple[int, Any]]: ...
+
+    def map(self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard") -> list: ...
+
+    def close(self) -> None: ...
+
+
+def split(count: int, shards: int, smallest: int = 1) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: ``range(count)`` in at most ``shards`` contiguous ranges of
+    near-equal size, none under ``smallest`` (but the only one); none when ``count`` is 0."""
+    if count <= 0:
+        return []
+    shards = max(1, min(shards, count // max(smallest, 1)))
+    step = math.ceil(count / shards)
+    return [(start, min(start + step, count)) for start in range(0, count, step)]
+
+
+class InProcess:
+    """Every stage in this process: one shard over everything, run at once."""
+
+    workers = 1
+    remote = False
+
+    def shards_wanted(self) -> int:
+        return 1
+
+    def shards(self, count: int, smallest: int = 1) -> list[tuple[int, int]]:
+        return split(count, 1)
+
+    def share(self, value: Any) -> Any:
+        return value
+
+    def each(
+        self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard"
+    ) -> Iterator[tuple[int, Any]]:
+        for i, task in enumerate(tasks):
+            yield i, fn(task, *shared)
+
+    def map(self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard") -> list:
+        return [fn(task, *shared) for task in tasks]
+
+    def close(self) -> None:
+        pass
+
+    def __repr__(self) -> str:
+        return "InProcess()"
+
+
+class DaskEngine:
+    """Shards on the workers of a Dask ``distributed`` cluster.
+
+    Build one with :meth:`local` or :meth:`connect`; :meth:`close` ends the client (and the
+    cluster it started).
+    """
+
+    def __init__(self, client: Any, cluster: Any = None) -> None:
+        self.client = client
+        self._cluster = cluster
+
+    @classmethod
+    def local(cls, workers: int) -> DaskEngine:
+        """A cluster of ``workers`` processes on this machine, one task at a time each (the
+        kernels use every core through numba's threads)."""
+        distributed = _import_distributed("workers")
+        cluster = distributed.LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
+        return cls(distributed.Client(cluster), cluster)
+
+    @classmethod
+    def connect(cls, address: str, timeout: float | None = None) -> DaskEngine:
+        """The cluster whose scheduler listens at ``address`` (``tcp://host:8786``).
+
+        Raises:
+            InputError: no scheduler answered there within ``timeout`` seconds (default
+                :data:`CONNECT_TIMEOUT`).
+        """
+        distributed = _import_distributed("scheduler")
+        timeout = CONNECT_TIMEOUT if timeout is None else timeout
+        try:
+            client = distributed.Client(address, timeout=timeout)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(
+                None,
+                "scheduler",
+                f"no Dask scheduler answered at {shown(address)} within {timeout:g} s "
+                f"({type(exc).__name__}: {shown(str(exc))})",
+            ) from None
+        return cls(client)
+
+    @property
+    def workers(self) -> int:
+        return max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    remote = True
+
+    def shards_wanted(self) -> int:
+        return SHARDS_PER_WORKER * self.workers
+
+    def shards(self, count: int, smallest: int = 1) -> list[tuple[int, int]]:
+        return split(count, self.shards_wanted(), smallest)
+
+    def share(self, value: Any) -> Any:
+        """``value`` on every worker, sent once: a future the tasks take as an argument."""
+        # A list of one: scatter would send a tuple's items (a NamedTuple of tables) apart.
+        return self.client.scatter([value], broadcast=True, hash=False)[0]
+
+    def _submit(self, fn: Callable, tasks: Sequence, shared: tuple, name: str) -> list:
+        run = uuid.uuid4().hex[:8]
+        return [
+            self.client.submit(
+                fn, task, *shared, key=f"drprep-{name}-{i}-{run}", pure=False, retries=RETRIES
+            )
+            for i, task in enumerate(tasks)
+        ]
+
+    def each(
+        self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard"
+    ) -> Iterator[tuple[int, Any]]:
+        """``(i, fn(tasks[i], *shared))`` on the workers, as each finishes: a result is
+        dropped here once the caller has taken it."""
+        from distributed import as_completed
+
+        futures = self._submit(fn, tasks, shared, name)
+        index = {future.key: i for i, future in enumerate(futures)}
+        for future, result in as_completed(futures, with_results=True):
+            i = index[future.key]
+            futures[i] = None  # the workers may drop it now
+            yield i, result
+
+    def map(self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard") -> list:
+        """``[fn(task, *shared) for task in tasks]`` on the workers, in order."""
+        return self.client.gather(self._submit(fn, tasks, shared, name))
+
+    def close(self) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+    def __repr__(self) -> str:
+        return f"DaskEngine({self.client.scheduler.address!r}, workers={self.workers})"
+
+
+def _import_distributed(field: str) -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise InputError(
+            None, field, f"a cluster needs Dask's distributed scheduler: {EXTRA}"
+        ) from None
+    return distributed
+
+
+def start_engine(workers: int | None = None, scheduler: str | None = None) -> Engine:
+    """The engine for these settings: :class:`InProcess` for neither (or one worker), a local
+    cluster of ``workers`` processes, or the cluster at ``scheduler``."""
+    if scheduler is not None:
+        return DaskEngine.connect(scheduler)
+    if workers is not None and workers > 1:
+        return DaskEngine.local(workers)
+    return InProcess()
+
+
+_ACTIVE: list[Engine] = []
+
+
+@contextlib.contextmanager
+def running(engine: Engine) -> Iterator[Engine]:
+    """Make ``engine`` the one :func:`active_engine` gives inside the block."""
+    _ACTIVE.append(engine)
+    try:
+        yield engine
+    finally:
+        _ACTIVE.remove(engine)
+
+
+def active_engine() -> Engine:
+    """The innermost engine made active by :func:`running`, else :class:`InProcess`."""
+    return _ACTIVE[-1] if _ACTIVE else InProcess()
+
+
+#: The fewest points a shard of a neighbourhood kernel holds: below this, sending the task
+#: costs more than running it.
+SMALLEST_POINT_SHARD = 1 << 14
+
+
+def map_ranges(fn: Callable, count: int, *shared: Any, name: str) -> list[list]:
+    """``fn((start, stop), *shared)`` over the active engine's shards of ``range(count)``.
+
+    ``shared`` is sent once to every worker. ``fn`` returns a tuple of arrays of
+    ``stop - start`` rows each; the result holds, per position in that tuple, the parts in
+    shard order (:func:`joined` puts them together).
+    """
+    engine = active_engine()
+    handles = [engine.share(value) for value in shared]
+    results = engine.map(fn, engine.shards(count, SMALLEST_POINT_SHARD), *handles, name=name)
+    return [list(parts) for parts in zip(*results, strict=True)] if results else []
+
+
+def joined(parts: list, empty: Any) -> Any:
+    """One array from a shard's parts (the only part itself, with nothing copied)."""
+    from . import spill
+
+    return parts[0] if len(parts) == 1 else spill.concatenate(parts, empty)

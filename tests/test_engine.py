@@ -1,0 +1,206 @@
+"""Engines: a run's shards on a Dask cluster give the files of the single-process run bit for
+bit, a worker that dies has its shards redone, and a cluster that cannot be reached is one line
+and exit status 2."""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drprep_torch import engine
+from drprep_torch.engine import InProcess, map_ranges, running, split
+from drprep_torch.pipeline import PreprocessConfig
+from drprep_torch.run import run_preprocess
+
+from .conftest import TEXTURED
+
+
+@pytest.mark.parametrize(("count", "shards", "smallest"), [(10, 3, 1), (7, 8, 1), (100, 8, 30)])
+def test_split_covers_the_range_in_order_with_near_equal_shards(count, shards, smallest):
+    parts = split(count, shards, smallest)
+    assert [a for a, _ in parts] == [0] + [b for _, b in parts[:-1]] and parts[-1][1] == count
+    sizes = [b - a for a, b in parts]
+    assert len(parts) <= shards and max(sizes) - min(sizes) <= max(sizes) // 2 + 1
+    assert len(parts) == 1 or min(sizes) >= smallest
+    assert split(0, shards) == []
+
+
+def _sums(shard, values, scale):
+    first, stop = shard
+    return values[first:stop] * scale, np.arange(first, stop)
+
+
+class _Shards:
+    """An engine that runs in this process but as many shards as a cluster of four would."""
+
+    workers, remote = 4, False
+
+    def shards_wanted(self):
+        return 16
+
+    def shards(self, count, smallest=1):
+        return split(count, 16, smallest)
+
+    share = staticmethod(InProcess().share)
+    each = InProcess.each
+    map = InProcess.map
+
+    def close(self):
+        pass
+
+
+def test_ranged_results_come_back_in_shard_order_whatever_the_shards(monkeypatch):
+    monkeypatch.setattr(engine, "SMALLEST_POINT_SHARD", 10)
+    values = np.random.default_rng(0).standard_normal(1000)
+    whole = map_ranges(_sums, 1000, values, 2.0, name="test")
+    assert [len(parts) for parts in whole] == [1, 1]  # in this process: one shard
+    with running(_Shards()):
+        parts = map_ranges(_sums, 1000, values, 2.0, name="test")
+    assert len(parts[0]) == 16
+    np.testing.assert_array_equal(np.concatenate(parts[0]), whole[0][0])
+    np.testing.assert_array_equal(np.concatenate(parts[1]), np.arange(1000))
+
+
+@pytest.mark.parametrize(
+    ("settings", "field"),
+    [({"workers": 0}, "workers"), ({"workers": 2, "scheduler": "tcp://h:1"}, "workers"),
+     ({"scheduler": " "}, "scheduler"), ({"workers": 1.5}, "workers")],
+)  # fmt: skip
+def test_bad_cluster_settings_are_refused_by_name(settings, field):
+    with pytest.raises(ValueError, match=f"^{field} must be"):
+        PreprocessConfig(**settings)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("distributed")
+    from drprep_torch.cli import main
+
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT", 1.0)
+    out = tmp_path / "out"
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    assert main(["preprocess", str(TEXTURED), "--out", str(out), "--scheduler", address]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scheduler" in err[0] and address in err[0], err
+    assert not out.exists() and os.listdir(tmp_path) == []
+
+
+def test_workers_without_the_extra_name_what_to_install(tmp_path, capsys, monkeypatch):
+    from drprep_torch.cli import main
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
+    out = tmp_path / "out"
+    assert main(["preprocess", str(TEXTURED), "--out", str(out), "--workers", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "workers" in err[0] and "[distributed]" in err[0], err
+    assert not out.exists()
+
+
+def test_workers_and_a_scheduler_together_are_refused_by_the_command_line(tmp_path, capsys):
+    from drprep_torch.cli import main
+
+    args = ["preprocess", str(TEXTURED), "--out", str(tmp_path / "o"), "--workers", "2"]
+    assert main([*args, "--scheduler", "tcp://h:1"]) == 2
+    assert "not allowed" in capsys.readouterr().err
+
+
+# -- on a cluster ------------------------------------------------------------------------------
+
+
+def _files(out: Path) -> dict[str, bytes]:
+    """Every file of an output folder but the report, which holds the run's timings."""
+    return {
+        str(p.relative_to(out)): p.read_bytes()
+        for p in sorted(out.rglob("*"))
+        if p.is_file() and p.name != "report.json"
+    }
+
+
+@pytest.fixture(scope="module")
+def single_process(tmp_path_factory) -> dict[str, bytes]:
+    out = tmp_path_factory.mktemp("single") / "out"
+    run_preprocess(TEXTURED, out, progress=False, keep_views=True)
+    return _files(out)
+
+
+@pytest.fixture
+def small_shards(monkeypatch) -> list[int]:
+    """Shards of a few hundred points (the fixture has ~20 k), counted as they are made."""
+    monkeypatch.setattr(engine, "SMALLEST_POINT_SHARD", 512)
+    made: list[int] = []
+    shards = engine.DaskEngine.shards
+
+    def counted(self, count, smallest=1):
+        out = shards(self, count, smallest)
+        made.append(len(out))
+        return out
+
+    monkeypatch.setattr(engine.DaskEngine, "shards", counted)
+    return made
+
+
+@pytest.mark.slow
+@pytest.mark.distributed
+def test_a_two_worker_cluster_writes_the_single_process_files(
+    tmp_path, single_process, small_shards
+):
+    pytest.importorskip("distributed")
+    out = tmp_path / "out"
+    report = run_preprocess(
+        TEXTURED, out, PreprocessConfig(workers=2), progress=False, keep_views=True
+    )
+    assert report["config"]["workers"] == 2
+    assert small_shards and all(n == 8 for n in small_shards)  # noise and denoise, 4 a worker
+    files = _files(out)
+    assert files.keys() == single_process.keys()
+    for name, data in files.items():
+        assert data == single_process[name], name
+
+
+def _die_once(distributed, marker: str):
+    """A worker plugin: the first worker to start a denoising shard exits on the spot, as a
+    machine that goes down does (no exception, no clean-up)."""
+
+    class DieOnce(distributed.WorkerPlugin):
+        name = "die-once"
+
+        def transition(self, key, start, finish, **kwargs) -> None:
+            if finish == "executing" and str(key).startswith("drprep-denoise-"):
+                try:
+                    os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+                except FileExistsError:
+                    return
+                os._exit(1)
+
+    return DieOnce()
+
+
+@pytest.mark.slow
+@pytest.mark.distributed
+def test_a_worker_that_dies_mid_run_has_its_shard_redone(tmp_path, single_process, small_shards):
+    distributed = pytest.importorskip("distributed")
+    marker = tmp_path / "died"
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, dashboard_address=None, silence_logs=50
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        client.register_plugin(_die_once(distributed, str(marker)))
+        config = PreprocessConfig(scheduler=cluster.scheduler_address)
+        run_preprocess(TEXTURED, tmp_path / "out", config, progress=False, keep_views=True)
+    assert marker.exists()  # a worker did die
+    files = _files(tmp_path / "out")
+    assert files.keys() == single_process.keys()
+    for name, data in files.items():
+        assert data == single_process[name], name
