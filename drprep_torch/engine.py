@@ -13,6 +13,11 @@ workers of a Dask ``distributed`` cluster: a local one of N worker processes, or
 one joined by its scheduler's address. Dask reschedules the tasks of a worker that dies (its
 nanny starts another), and retries a task that raised, so a lost worker costs its shards' time,
 not the run. DESIGN.md says why Dask and not Ray.
+
+The workers of a local cluster are not sent the shared tables: they are written once to files
+in the spill store's folder, and each worker maps them copy-on-write, its resident set kept
+under :data:`WORKER_MEMORY` by a spill store's governor, which the run's memory limit sets
+aside for it. A cluster elsewhere is sent them, once per worker.
 """
 
 from __future__ import annotations
@@ -20,9 +25,15 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import tempfile
+import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
+
+import numpy as np
 
 from .errors import InputError, shown
 
@@ -34,6 +45,10 @@ SHARDS_PER_WORKER = 4
 RETRIES = 2
 #: Seconds to wait for a scheduler given by address.
 CONNECT_TIMEOUT = 10.0
+#: Resident bytes each worker of a local cluster keeps under, out of the run's memory limit:
+#: its interpreter and libraries (about 0.5 GB) and the pages of the shared tables it has
+#: read, which it drops above 80 % of this as the spill store drops its own.
+WORKER_MEMORY = 3 << 29
 #: What to install for :class:`DaskEngine`.
 EXTRA = 'pip install "drprep_torch[distributed]"'
 
@@ -57,6 +72,10 @@ class Engine(Protocol):
     def shards(self, count: int, smallest: int = 1) -> list[tuple[int, int]]: ...
 
     def share(self, value: Any) -> Any: ...
+
+    def release(self, handle: Any) -> None: ...
+
+    def resident_reserve(self) -> int: ...
 
     def each(
         self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard"
@@ -92,6 +111,12 @@ class InProcess:
     def share(self, value: Any) -> Any:
         return value
 
+    def release(self, handle: Any) -> None:
+        pass
+
+    def resident_reserve(self) -> int:
+        return 0
+
     def each(
         self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard"
     ) -> Iterator[tuple[int, Any]]:
@@ -118,11 +143,13 @@ class DaskEngine:
     def __init__(self, client: Any, cluster: Any = None) -> None:
         self.client = client
         self._cluster = cluster
+        self._files: dict[str, list[Path]] = {}  # a shared value's key -> the files it wrote
 
     @classmethod
     def local(cls, workers: int) -> DaskEngine:
         """A cluster of ``workers`` processes on this machine, one task at a time each (the
-        kernels use every core through numba's threads)."""
+        kernels use every core through numba's threads). What the shards share is written
+        once to files that every worker maps (:class:`MappedArray`), not sent to each."""
         distributed = _import_distributed("workers")
         cluster = distributed.LocalCluster(
             n_workers=workers,
@@ -167,15 +194,44 @@ class DaskEngine:
         return split(count, self.shards_wanted(), smallest)
 
     def share(self, value: Any) -> Any:
-        """``value`` on every worker, sent once: a future the tasks take as an argument."""
+        """``value`` on every worker, sent once: a future the tasks take as an argument.
+
+        On a local cluster its large arrays go to files in the spill store's folder, and the
+        workers are sent where they are (:meth:`release` removes them)."""
+        from . import spill
+
+        store = spill.open_store()
+        files: list[Path] = []
+        if self._cluster is not None and store is not None:
+            value = _to_files(value, store.folder, files)
         # A list of one: scatter would send a tuple's items (a NamedTuple of tables) apart.
-        return self.client.scatter([value], broadcast=True, hash=False)[0]
+        handle = self.client.scatter([value], broadcast=True, hash=False)[0]
+        self._files[handle.key] = files
+        return handle
+
+    def release(self, handle: Any) -> None:
+        """Forget a shared value: the workers drop it, and the files it was written to go."""
+        for path in self._files.pop(handle.key, []):
+            path.unlink(missing_ok=True)
+        handle.release()
+
+    def resident_reserve(self) -> int:
+        """Of the run's memory limit, what this machine's workers take: each worker's
+        :data:`WORKER_MEMORY` on a local cluster, none for one elsewhere."""
+        return self.workers * WORKER_MEMORY if self._cluster is not None else 0
 
     def _submit(self, fn: Callable, tasks: Sequence, shared: tuple, name: str) -> list:
         run = uuid.uuid4().hex[:8]
         return [
             self.client.submit(
-                fn, task, *shared, key=f"drprep-{name}-{i}-{run}", pure=False, retries=RETRIES
+                run_task,
+                fn,
+                task,
+                WORKER_MEMORY,
+                *shared,
+                key=f"drprep-{name}-{i}-{run}",
+                pure=False,
+                retries=RETRIES,
             )
             for i, task in enumerate(tasks)
         ]
@@ -187,16 +243,19 @@ class DaskEngine:
         dropped here once the caller has taken it."""
         from distributed import as_completed
 
-        futures = self._submit(fn, tasks, shared, name)
+        futures: list[Any] = self._submit(fn, tasks, shared, name)
         index = {future.key: i for i, future in enumerate(futures)}
-        for future, result in as_completed(futures, with_results=True):
+        for future in as_completed(futures):
             i = index[future.key]
-            futures[i] = None  # the workers may drop it now
-            yield i, result
+            futures[i] = None  # the workers may drop it once taken
+            yield i, _fetched(future)
 
     def map(self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard") -> list:
         """``[fn(task, *shared) for task in tasks]`` on the workers, in order."""
-        return self.client.gather(self._submit(fn, tasks, shared, name))
+        results: list[Any] = [None] * len(tasks)
+        for i, result in self.each(fn, tasks, *shared, name=name):
+            results[i] = result
+        return results
 
     def close(self) -> None:
         self.client.close()
@@ -205,6 +264,77 @@ class DaskEngine:
 
     def __repr__(self) -> str:
         return f"DaskEngine({self.client.scheduler.address!r}, workers={self.workers})"
+
+
+@dataclass(frozen=True)
+class MappedArray:
+    """An array written to a file that the workers on this machine map rather than receive."""
+
+    path: str
+    dtype: str
+    shape: tuple[int, ...]
+
+
+def _to_files(value: Any, folder: Path, files: list[Path]) -> Any:
+    """``value`` with its arrays of at least ``spill.MIN_SPILL_BYTES`` (itself, or the fields
+    of a tuple of them) written to files in ``folder`` and replaced by :class:`MappedArray`."""
+    from .spill import MIN_SPILL_BYTES
+
+    if isinstance(value, tuple):
+        fields = [_to_files(v, folder, files) for v in value]
+        return type(value)(*fields) if hasattr(value, "_fields") else tuple(fields)
+    if not isinstance(value, np.ndarray) or value.nbytes < MIN_SPILL_BYTES:
+        return value
+    path = folder / f"shared-{uuid.uuid4().hex}.bin"
+    files.append(path)
+    np.ascontiguousarray(value).tofile(path)
+    return MappedArray(str(path), value.dtype.str, tuple(value.shape))
+
+
+def _opened(value: Any, store: Any) -> Any:
+    if isinstance(value, tuple):
+        fields = [_opened(v, store) for v in value]
+        return type(value)(*fields) if hasattr(value, "_fields") else tuple(fields)
+    if isinstance(value, MappedArray):
+        return store.map_file(value.path, value.dtype, value.shape)
+    return value
+
+
+def _maps_files(value: Any) -> bool:
+    if isinstance(value, tuple):
+        return any(_maps_files(v) for v in value)
+    return isinstance(value, MappedArray)
+
+
+def run_task(fn: Callable, task: Any, limit: int, *shared: Any) -> Any:
+    """``fn(task, *shared)`` on a worker, the :class:`MappedArray` among ``shared`` mapped
+    from their files for the task's duration, under a spill store's governor that keeps
+    the worker under ``limit`` resident bytes."""
+    if not any(_maps_files(v) for v in shared):
+        return fn(task, *shared)
+    from .spill import SpillStore
+
+    with SpillStore(tempfile.gettempdir(), limit, engaged=True) as store:
+        return fn(task, *(_opened(v, store) for v in shared))
+
+
+#: Times a finished shard's result is fetched again when the connection to the worker holding
+#: it breaks (the worker died after the shard finished; the scheduler then runs it again).
+FETCH_ATTEMPTS = 4
+
+
+def _fetched(future: Any) -> Any:
+    """``future.result()``, fetched again while the worker it is on goes away mid-transfer:
+    distributed raises an ``OSError`` then, and tornado's stream an ``AssertionError``
+    (its read buffer is gone under it). A shard's own errors are raised at once."""
+    for attempt in range(FETCH_ATTEMPTS):
+        try:
+            return future.result()
+        except (OSError, AssertionError):
+            if future.status == "error" or attempt == FETCH_ATTEMPTS - 1:
+                raise
+            time.sleep(0.5 * (attempt + 1))
+    raise AssertionError("unreachable")
 
 
 def _import_distributed(field: str) -> Any:
@@ -259,7 +389,11 @@ def map_ranges(fn: Callable, count: int, *shared: Any, name: str) -> list[list]:
     """
     engine = active_engine()
     handles = [engine.share(value) for value in shared]
-    results = engine.map(fn, engine.shards(count, SMALLEST_POINT_SHARD), *handles, name=name)
+    try:
+        results = engine.map(fn, engine.shards(count, SMALLEST_POINT_SHARD), *handles, name=name)
+    finally:
+        for handle in handles:
+            engine.release(handle)
     return [list(parts) for parts in zip(*results, strict=True)] if results else []
 
 

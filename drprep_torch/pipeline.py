@@ -13,12 +13,13 @@ points (step 6).
 from __future__ import annotations
 
 import contextlib
+import os
 import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-from .engine import Engine, active_engine, running, start_engine
+from .engine import WORKER_MEMORY, Engine, active_engine, running, start_engine
 from .errors import InputError, is_count, require
 from .memory import release_free_memory
 from .points import DRPoints
@@ -94,7 +95,7 @@ class PreprocessConfig:
     multi_view: bool = True
     selection: SelectionConfig | None = None
     memory_limit: int | None = None
-    spill_folder: str | None = None
+    spill_folder: str | os.PathLike | None = None
     workers: int | None = None
     scheduler: str | None = None
 
@@ -105,6 +106,13 @@ class PreprocessConfig:
             "memory_limit",
             f"None or an integer >= {MIN_MEMORY_LIMIT} bytes",
             limit,
+        )
+        folder = self.spill_folder
+        require(
+            folder is None or (isinstance(folder, str | os.PathLike) and os.path.isdir(folder)),
+            "spill_folder",
+            "None or an existing folder",
+            folder,
         )
         workers, scheduler = self.workers, self.scheduler
         require(
@@ -169,12 +177,33 @@ def preprocess(
     """
     config = config or PreprocessConfig()
     with contextlib.ExitStack() as stack:
-        stack.enter_context(engine_for(config))
+        engine = stack.enter_context(engine_for(config))
         if open_store() is None:
             folder = stack.enter_context(tempfile.TemporaryDirectory(dir=config.spill_folder))
-            stack.enter_context(spilling(SpillStore(folder, config.resident_limit())))
+            limit = resident_limit(config, engine.resident_reserve(), engine.workers)
+            stack.enter_context(spilling(SpillStore(folder, limit)))
         engage_for(sum(c.width * c.height for c in scene.cameras))
         return _preprocess(scene, config, progress)
+
+
+def resident_limit(config: PreprocessConfig, reserve: int = 0, workers: int = 0) -> int:
+    """What this process keeps under: the run's limit less ``reserve``, what ``workers``
+    local workers take of it (:meth:`~drprep_torch.engine.Engine.resident_reserve`).
+
+    Raises:
+        InputError: that leaves this process under :data:`MIN_MEMORY_LIMIT`.
+    """
+    limit = config.resident_limit()
+    if limit - reserve < MIN_MEMORY_LIMIT:
+        raise InputError(
+            None,
+            "workers",
+            f"{workers} local workers take {reserve / 2**30:.1f} GiB of the "
+            f"{limit / 2**30:.1f} GiB memory limit, leaving under "
+            f"{MIN_MEMORY_LIMIT / 2**30:.0f} GiB for the run: give fewer workers or a larger "
+            "memory limit",
+        )
+    return limit - reserve
 
 
 @contextlib.contextmanager
@@ -186,6 +215,8 @@ def engine_for(config: PreprocessConfig) -> Iterator[Engine]:
     if engine.remote or (config.workers is None and config.scheduler is None):
         yield engine
         return
+    if config.workers is not None and config.workers > 1:  # refused before a worker starts
+        resident_limit(config, config.workers * WORKER_MEMORY, config.workers)
     with contextlib.closing(start_engine(config.workers, config.scheduler)) as engine:
         with running(engine):
             yield engine

@@ -50,7 +50,7 @@ def run_preprocess(
     """
     from .importers.yaml_scene import load_scene
     from .output_folder import check_output_folder, output_folder, sweep_stale, writer_pool
-    from .pipeline import PreprocessConfig, engine_for, preprocess
+    from .pipeline import PreprocessConfig, engine_for, preprocess, resident_limit
     from .report import build_report, write_report
     from .spill import SpillStore, open_store, spilling
 
@@ -63,27 +63,29 @@ def run_preprocess(
         # live in the output's temporary folder, from the first image to the last write.
         spill_folder = Path(config.spill_folder) if config.spill_folder else tmp / SPILL_FOLDER
         spill_folder.mkdir(exist_ok=True)
-        store = None if open_store() else SpillStore(spill_folder, config.resident_limit())
         try:
             # A cluster is joined before any image is read: an unreachable one fails at once.
-            with spilling(store), engine_for(config):
-                scene = load_scene(config_path, images, references, defines)
-                check_output_folder(out, scene.files)
-                loaded = time.perf_counter()
-                points = preprocess(scene, config, progress=progress)
-                processed = time.perf_counter()
-                with writer_pool(1) as saver:
-                    # The points file streams to disk while the images are encoded beside it.
-                    saved = saver.submit(points.save, tmp / POINTS_FILE, views=keep_views)
-                    regions = _write_images(tmp, scene, points, config.multi_view, progress)
-                    saved.result()
-                written = time.perf_counter()
-                timings = {
-                    "load": loaded - start,
-                    "write": written - processed,
-                    "total": written - start,
-                }
-                report = build_report(scene, points, timings, regions)
+            with engine_for(config) as engine:
+                limit = resident_limit(config, engine.resident_reserve(), engine.workers)
+                store = None if open_store() else SpillStore(spill_folder, limit)
+                with spilling(store):
+                    scene = load_scene(config_path, images, references, defines)
+                    check_output_folder(out, scene.files)
+                    loaded = time.perf_counter()
+                    points = preprocess(scene, config, progress=progress)
+                    processed = time.perf_counter()
+                    with writer_pool(1) as saver:
+                        # The points file streams to disk while the images are encoded beside it.
+                        saved = saver.submit(points.save, tmp / POINTS_FILE, views=keep_views)
+                        regions = _write_images(tmp, scene, points, config.multi_view, progress)
+                        saved.result()
+                    written = time.perf_counter()
+                    timings = {
+                        "load": loaded - start,
+                        "write": written - processed,
+                        "total": written - start,
+                    }
+                    report = build_report(scene, points, timings, regions)
         finally:
             if not config.spill_folder:
                 shutil.rmtree(spill_folder, ignore_errors=True)

@@ -137,6 +137,22 @@ class SpillStore:
         self.spilled_bytes += nbytes
         return array
 
+    def map_file(self, path: str | Path, dtype, shape: tuple[int, ...]) -> np.ndarray:
+        """The array another process wrote to the file ``path``, mapped copy-on-write (pages
+        are shared with every process that maps the file until written, and never written
+        back), its pages dropped by the governor as this store's own are."""
+        dtype = np.dtype(dtype)
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        with open(path, "rb") as f:
+            mapping = mmap.mmap(f.fileno(), nbytes, access=mmap.ACCESS_COPY)
+        array = np.ndarray(tuple(shape), dtype, buffer=mapping)
+        start = array.ctypes.data
+        with self._lock:
+            self._maps[id(mapping)] = mapping
+            self._spans[start] = start + nbytes
+            weakref.finalize(mapping, self._forget, start)
+        return array
+
     def _forget(self, start: int) -> None:
         with self._lock:
             self._spans.pop(start, None)

@@ -47,6 +47,7 @@ class _Shards:
         return split(count, 16, smallest)
 
     share = staticmethod(InProcess().share)
+    release = staticmethod(InProcess().release)
     each = InProcess.each
     map = InProcess.map
 
@@ -103,6 +104,20 @@ def test_workers_without_the_extra_name_what_to_install(tmp_path, capsys, monkey
     assert main(["preprocess", str(TEXTURED), "--out", str(out), "--workers", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "workers" in err[0] and "[distributed]" in err[0], err
+    assert not out.exists()
+
+
+def test_workers_that_would_take_the_memory_limit_are_refused_before_one_starts(
+    tmp_path, capsys, monkeypatch
+):
+    from drprep_torch.cli import main
+
+    monkeypatch.setattr(engine.DaskEngine, "local", None)  # starting one would fail loudly
+    out = tmp_path / "out"
+    args = ["--workers", "8", "--memory-limit", "4GB"]  # 8 x 1.5 GiB of 3.7 GiB
+    assert main(["preprocess", str(TEXTURED), "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "workers" in err[0] and "memory limit" in err[0], err
     assert not out.exists()
 
 
@@ -165,6 +180,44 @@ def test_a_two_worker_cluster_writes_the_single_process_files(
     assert files.keys() == single_process.keys()
     for name, data in files.items():
         assert data == single_process[name], name
+
+
+def _mapped_sum(shard, tables, scale):
+    first, stop = shard
+    return (tables.values[first:stop] * scale + tables.offset,)
+
+
+@pytest.mark.distributed
+def test_a_local_cluster_maps_what_it_shares_from_files_it_removes(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    from typing import NamedTuple
+
+    from drprep_torch.spill import SpillStore, spilling
+
+    class Tables(NamedTuple):
+        values: np.ndarray
+        offset: float
+
+    monkeypatch.setattr(engine, "SMALLEST_POINT_SHARD", 1000)
+    tables = Tables(np.arange(1 << 20, dtype=np.float64), 0.5)  # 8 MB: written to a file
+    made = []
+    to_files = engine._to_files
+
+    def spied(value, folder, files):
+        out = to_files(value, folder, files)
+        made.extend(files)
+        return out
+
+    monkeypatch.setattr(engine, "_to_files", spied)
+    cluster = engine.DaskEngine.local(2)
+    try:
+        with spilling(SpillStore(tmp_path, limit=1 << 40)), running(cluster):
+            parts = map_ranges(_mapped_sum, len(tables.values), tables, 2.0, name="test")
+    finally:
+        cluster.close()
+    assert len(parts[0]) == 8 and made and all(p.parent == tmp_path for p in made)
+    np.testing.assert_array_equal(np.concatenate(parts[0]), tables.values * 2.0 + 0.5)
+    assert list(tmp_path.iterdir()) == []  # released with the stage
 
 
 def _die_once(distributed, marker: str):

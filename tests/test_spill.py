@@ -134,6 +134,12 @@ def test_a_bad_memory_limit_exits_2_in_one_line(tmp_path, capsys, text):
     assert not out.exists()
 
 
+def test_a_spill_folder_that_is_not_a_folder_is_refused_by_name(tmp_path):
+    with pytest.raises(ValueError, match=r"^spill_folder must be None or an existing folder"):
+        PreprocessConfig(spill_folder=str(tmp_path / "missing"))
+    assert PreprocessConfig(spill_folder=tmp_path).spill_folder == tmp_path
+
+
 def test_the_command_line_and_the_config_refuse_the_same_smallest_limit():
     from drprep_torch import cli_arguments, pipeline
 

@@ -80,13 +80,16 @@ def _trace_on_workers(tracer: RayTracer, scene: Scene, buffers: list, engine: En
     geometry = engine.share(dataclasses.replace(scene, images=[], valid=[], invalid_counts=[]))
     config = TracingConfig(chunk_rays=tracer.chunk_rays)
     blocks = split(len(cameras), count)
-    for index, (hits, rays, seconds) in engine.each(
-        primary_block, blocks, geometry, config, name="primary"
-    ):
-        for c, camera_hits in zip(range(*blocks[index]), hits, strict=True):
-            _write(buffers[c], slice(None), camera_hits)
-        tracer.rays["primary"] += rays
-        tracer.embree_seconds["primary"] += seconds
+    try:
+        for index, (hits, rays, seconds) in engine.each(
+            primary_block, blocks, geometry, config, name="primary"
+        ):
+            for c, camera_hits in zip(range(*blocks[index]), hits, strict=True):
+                _write(buffers[c], slice(None), camera_hits)
+            tracer.rays["primary"] += rays
+            tracer.embree_seconds["primary"] += seconds
+    finally:
+        engine.release(geometry)
 
 
 _TRACERS: dict[str, RayTracer] = {}
