@@ -314,6 +314,7 @@ def run_task(fn: Callable, task: Any, limit: int, *shared: Any) -> Any:
         return fn(task, *shared)
     from .spill import SpillStore
 
+    # The store only maps files here and makes none, so its folder is never written.
     with SpillStore(tempfile.gettempdir(), limit, engaged=True) as store:
         return fn(task, *(_opened(v, store) for v in shared))
 
