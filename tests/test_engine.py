@@ -182,6 +182,31 @@ def test_a_two_worker_cluster_writes_the_single_process_files(
         assert data == single_process[name], name
 
 
+@pytest.mark.slow
+@pytest.mark.distributed
+def test_a_spilling_run_on_a_two_worker_cluster_writes_the_single_process_files(
+    tmp_path, single_process, small_shards
+):
+    """Every array spilled and the client's governor trimming all the time, while the
+    workers map the shared tables from the store's folder."""
+    pytest.importorskip("distributed")
+    from drprep_torch.spill import SpillStore, spilling
+
+    (tmp_path / "spill").mkdir()
+    store = SpillStore(tmp_path / "spill", limit=1, min_bytes=1, engaged=True)
+    with spilling(store):
+        run_preprocess(
+            TEXTURED, tmp_path / "out", PreprocessConfig(workers=2), progress=False,
+            keep_views=True,
+        )  # fmt: skip
+    assert store.trims > 0 and small_shards
+    files = _files(tmp_path / "out")
+    assert files.keys() == single_process.keys()
+    for name, data in files.items():
+        assert data == single_process[name], name
+    assert list((tmp_path / "spill").iterdir()) == []  # the shared files went with their stage
+
+
 def _mapped_sum(shard, tables, scale):
     first, stop = shard
     return (tables.values[first:stop] * scale + tables.offset,)
