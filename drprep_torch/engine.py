@@ -69,8 +69,6 @@ class Engine(Protocol):
 
     def shards_wanted(self) -> int: ...
 
-    def shards(self, count: int, smallest: int = 1) -> list[tuple[int, int]]: ...
-
     def share(self, value: Any) -> Any: ...
 
     def release(self, handle: Any) -> None: ...
@@ -84,6 +82,11 @@ class Engine(Protocol):
     def map(self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard") -> list: ...
 
     def close(self) -> None: ...
+
+
+def local_reserve(workers: int) -> int:
+    """Of a run's memory limit, what ``workers`` workers on this machine take."""
+    return workers * WORKER_MEMORY
 
 
 def split(count: int, shards: int, smallest: int = 1) -> list[tuple[int, int]]:
@@ -104,9 +107,6 @@ class InProcess:
 
     def shards_wanted(self) -> int:
         return 1
-
-    def shards(self, count: int, smallest: int = 1) -> list[tuple[int, int]]:
-        return split(count, 1)
 
     def share(self, value: Any) -> Any:
         return value
@@ -190,9 +190,6 @@ class DaskEngine:
     def shards_wanted(self) -> int:
         return SHARDS_PER_WORKER * self.workers
 
-    def shards(self, count: int, smallest: int = 1) -> list[tuple[int, int]]:
-        return split(count, self.shards_wanted(), smallest)
-
     def share(self, value: Any) -> Any:
         """``value`` on every worker, sent once: a future the tasks take as an argument.
 
@@ -218,7 +215,7 @@ class DaskEngine:
     def resident_reserve(self) -> int:
         """Of the run's memory limit, what this machine's workers take: each worker's
         :data:`WORKER_MEMORY` on a local cluster, none for one elsewhere."""
-        return self.workers * WORKER_MEMORY if self._cluster is not None else 0
+        return local_reserve(self.workers) if self._cluster is not None else 0
 
     def _submit(self, fn: Callable, tasks: Sequence, shared: tuple, name: str) -> list:
         run = uuid.uuid4().hex[:8]
@@ -275,48 +272,49 @@ class MappedArray:
     shape: tuple[int, ...]
 
 
+def _map_arrays(value: Any, fn: Callable[[Any], Any]) -> Any:
+    """``value`` with ``fn`` applied to itself, or to each field of a tuple of values (a
+    NamedTuple of tables), recursively."""
+    if isinstance(value, tuple):
+        fields = [_map_arrays(v, fn) for v in value]
+        return type(value)(*fields) if hasattr(value, "_fields") else tuple(fields)
+    return fn(value)
+
+
 def _to_files(value: Any, folder: Path, files: list[Path]) -> Any:
-    """``value`` with its arrays of at least ``spill.MIN_SPILL_BYTES`` (itself, or the fields
-    of a tuple of them) written to files in ``folder`` and replaced by :class:`MappedArray`."""
+    """``value`` with its arrays of at least ``spill.MIN_SPILL_BYTES`` written to files in
+    ``folder`` (appended to ``files``) and replaced by :class:`MappedArray`."""
     from .spill import MIN_SPILL_BYTES
 
-    if isinstance(value, tuple):
-        fields = [_to_files(v, folder, files) for v in value]
-        return type(value)(*fields) if hasattr(value, "_fields") else tuple(fields)
-    if not isinstance(value, np.ndarray) or value.nbytes < MIN_SPILL_BYTES:
-        return value
-    path = folder / f"shared-{uuid.uuid4().hex}.bin"
-    files.append(path)
-    np.ascontiguousarray(value).tofile(path)
-    return MappedArray(str(path), value.dtype.str, tuple(value.shape))
+    def written(array: Any) -> Any:
+        if not isinstance(array, np.ndarray) or array.nbytes < MIN_SPILL_BYTES:
+            return array
+        path = folder / f"shared-{uuid.uuid4().hex}.bin"
+        files.append(path)
+        np.ascontiguousarray(array).tofile(path)
+        return MappedArray(str(path), array.dtype.str, tuple(array.shape))
 
-
-def _opened(value: Any, store: Any) -> Any:
-    if isinstance(value, tuple):
-        fields = [_opened(v, store) for v in value]
-        return type(value)(*fields) if hasattr(value, "_fields") else tuple(fields)
-    if isinstance(value, MappedArray):
-        return store.map_file(value.path, value.dtype, value.shape)
-    return value
-
-
-def _maps_files(value: Any) -> bool:
-    if isinstance(value, tuple):
-        return any(_maps_files(v) for v in value)
-    return isinstance(value, MappedArray)
+    return _map_arrays(value, written)
 
 
 def run_task(fn: Callable, task: Any, limit: int, *shared: Any) -> Any:
     """``fn(task, *shared)`` on a worker, the :class:`MappedArray` among ``shared`` mapped
     from their files for the task's duration, under a spill store's governor that keeps
     the worker under ``limit`` resident bytes."""
-    if not any(_maps_files(v) for v in shared):
+    mapped: list[MappedArray] = []
+    _map_arrays(shared, lambda v: mapped.append(v) if isinstance(v, MappedArray) else None)
+    if not mapped:
         return fn(task, *shared)
     from .spill import SpillStore
 
+    def opened(value: Any) -> Any:
+        if isinstance(value, MappedArray):
+            return store.map_file(value.path, value.dtype, value.shape)
+        return value
+
     # The store only maps files here and makes none, so its folder is never written.
     with SpillStore(tempfile.gettempdir(), limit, engaged=True) as store:
-        return fn(task, *(_opened(v, store) for v in shared))
+        return fn(task, *_map_arrays(shared, opened))
 
 
 #: Times a finished shard's result is fetched again when the connection to the worker holding
@@ -391,7 +389,8 @@ def map_ranges(fn: Callable, count: int, *shared: Any, name: str) -> list[list]:
     engine = active_engine()
     handles = [engine.share(value) for value in shared]
     try:
-        results = engine.map(fn, engine.shards(count, SMALLEST_POINT_SHARD), *handles, name=name)
+        shards = split(count, engine.shards_wanted(), SMALLEST_POINT_SHARD)
+        results = engine.map(fn, shards, *handles, name=name)
     finally:
         for handle in handles:
             engine.release(handle)

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-from .engine import WORKER_MEMORY, Engine, active_engine, running, start_engine
+from .engine import Engine, active_engine, local_reserve, running, start_engine
 from .errors import InputError, is_count, require
 from .memory import release_free_memory
 from .points import DRPoints
@@ -216,7 +216,7 @@ def engine_for(config: PreprocessConfig) -> Iterator[Engine]:
         yield engine
         return
     if config.workers is not None and config.workers > 1:  # refused before a worker starts
-        resident_limit(config, config.workers * WORKER_MEMORY, config.workers)
+        resident_limit(config, local_reserve(config.workers), config.workers)
     with contextlib.closing(start_engine(config.workers, config.scheduler)) as engine:
         with running(engine):
             yield engine

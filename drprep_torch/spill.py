@@ -128,12 +128,7 @@ class SpillStore:
             mapping = mmap.mmap(fd, nbytes, flags=mmap.MAP_SHARED)
         finally:
             os.close(fd)
-        array = np.ndarray(shape, dtype, buffer=mapping)
-        start = array.ctypes.data
-        with self._lock:
-            self._maps[id(mapping)] = mapping
-            self._spans[start] = start + nbytes
-            weakref.finalize(mapping, self._forget, start)
+        array = self._register(mapping, np.ndarray(shape, dtype, buffer=mapping))
         self.spilled_bytes += nbytes
         return array
 
@@ -145,11 +140,15 @@ class SpillStore:
         nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
         with open(path, "rb") as f:
             mapping = mmap.mmap(f.fileno(), nbytes, access=mmap.ACCESS_COPY)
-        array = np.ndarray(tuple(shape), dtype, buffer=mapping)
+        return self._register(mapping, np.ndarray(tuple(shape), dtype, buffer=mapping))
+
+    def _register(self, mapping: mmap.mmap, array: np.ndarray) -> np.ndarray:
+        """``array``, the whole of ``mapping``, known to :meth:`holds` and to the governor
+        until the mapping is freed."""
         start = array.ctypes.data
         with self._lock:
             self._maps[id(mapping)] = mapping
-            self._spans[start] = start + nbytes
+            self._spans[start] = start + array.nbytes
             weakref.finalize(mapping, self._forget, start)
         return array
 

@@ -8,8 +8,9 @@ DRPoints are formed once in this process, with the mixed-pixel and noise flags, 
 stages are run, on the same shards, three ways:
 
 - in this process, as one shard: the baseline, what ``drprep preprocess`` does alone;
-- on a local Dask ``distributed`` cluster of N worker processes (one thread each; the kernels
-  use numba's threads), what is shared scattered to every worker once, a task per shard;
+- on a local Dask ``distributed`` cluster of N worker processes, through the package's own
+  engine (``drprep_torch.engine.DaskEngine``; one thread each, the kernels use numba's
+  threads), what is shared scattered to every worker once, a task per shard;
 - on a local Ray cluster of N CPUs (a worker process per CPU), what is shared put once in
   its object store, a task per shard.
 
@@ -117,7 +118,7 @@ def _measure(name: str, start_engine, stages: dict, baselines: dict, workers: in
             t0 = time.perf_counter()
             handles = [engine.share(value) for value in shared]
             t1 = time.perf_counter()
-            results = engine.run(timed, shards, fn, handles)
+            results = engine.map(timed, shards, fn, *handles)
             t2 = time.perf_counter()
             parts = [r for r, _ in results]
             out[stage] = {
@@ -135,31 +136,12 @@ def _measure(name: str, start_engine, stages: dict, baselines: dict, workers: in
     return out
 
 
-class _Dask:
-    def __init__(self, workers: int) -> None:
-        import logging
+def _dask(workers: int):
+    """The package's own engine: a local Dask cluster, outside a spill store (the tables are
+    scattered to each worker, as to a cluster elsewhere)."""
+    from drprep_torch.engine import DaskEngine
 
-        import distributed
-
-        self.cluster = distributed.LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            dashboard_address=None,
-            silence_logs=logging.ERROR,
-        )
-        self.client = distributed.Client(self.cluster)
-        self.client.wait_for_workers(workers)
-
-    def share(self, value):
-        return self.client.scatter([value], broadcast=True, hash=False)[0]
-
-    def run(self, fn, shards, task, handles):
-        futures = [self.client.submit(fn, s, task, *handles, pure=False) for s in shards]
-        return self.client.gather(futures)
-
-    def close(self) -> None:
-        self.client.close()
-        self.cluster.close()
+    return DaskEngine.local(workers)
 
 
 class _Ray:
@@ -168,13 +150,13 @@ class _Ray:
 
         self.ray = ray
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        self.remote = ray.remote(timed)
+        self.remote = ray.remote(timed)  # the only task: ``map``'s fn is always ``timed``
 
     def share(self, value):
         return self.ray.put(value)
 
-    def run(self, fn, shards, task, handles):
-        return self.ray.get([self.remote.remote(s, task, *handles) for s in shards])
+    def map(self, fn, tasks, *shared, name="shard"):
+        return self.ray.get([self.remote.remote(s, *shared) for s in tasks])
 
     def close(self) -> None:
         self.ray.shutdown()
@@ -255,7 +237,7 @@ def main() -> None:
         result = fn(whole[0], *shared)
         baseline_seconds[stage] = time.perf_counter() - start
         baselines[stage] = [result] if stage == "primary" else result
-    engines = {"dask": _Dask, "ray": _Ray}
+    engines = {"dask": _dask, "ray": _Ray}
     report = {
         "cpu_count": os.cpu_count(),
         "cameras": args.cameras,

@@ -43,9 +43,6 @@ class _Shards:
     def shards_wanted(self):
         return 16
 
-    def shards(self, count, smallest=1):
-        return split(count, 16, smallest)
-
     share = staticmethod(InProcess().share)
     release = staticmethod(InProcess().release)
     each = InProcess.each
@@ -141,6 +138,13 @@ def _files(out: Path) -> dict[str, bytes]:
     }
 
 
+def _assert_same_files(out: Path, expected: dict[str, bytes]) -> None:
+    files = _files(out)
+    assert files.keys() == expected.keys()
+    for name, data in files.items():
+        assert data == expected[name], name
+
+
 @pytest.fixture(scope="module")
 def single_process(tmp_path_factory) -> dict[str, bytes]:
     out = tmp_path_factory.mktemp("single") / "out"
@@ -153,14 +157,13 @@ def small_shards(monkeypatch) -> list[int]:
     """Shards of a few hundred points (the fixture has ~20 k), counted as they are made."""
     monkeypatch.setattr(engine, "SMALLEST_POINT_SHARD", 512)
     made: list[int] = []
-    shards = engine.DaskEngine.shards
 
-    def counted(self, count, smallest=1):
-        out = shards(self, count, smallest)
+    def counted(count, shards, smallest=1):
+        out = split(count, shards, smallest)
         made.append(len(out))
         return out
 
-    monkeypatch.setattr(engine.DaskEngine, "shards", counted)
+    monkeypatch.setattr(engine, "split", counted)  # as map_ranges makes the shards
     return made
 
 
@@ -176,10 +179,7 @@ def test_a_two_worker_cluster_writes_the_single_process_files(
     )
     assert report["config"]["workers"] == 2
     assert small_shards and all(n == 8 for n in small_shards)  # noise and denoise, 4 a worker
-    files = _files(out)
-    assert files.keys() == single_process.keys()
-    for name, data in files.items():
-        assert data == single_process[name], name
+    _assert_same_files(out, single_process)
 
 
 @pytest.mark.slow
@@ -200,10 +200,7 @@ def test_a_spilling_run_on_a_two_worker_cluster_writes_the_single_process_files(
             keep_views=True,
         )  # fmt: skip
     assert store.trims > 0 and small_shards
-    files = _files(tmp_path / "out")
-    assert files.keys() == single_process.keys()
-    for name, data in files.items():
-        assert data == single_process[name], name
+    _assert_same_files(tmp_path / "out", single_process)
     assert list((tmp_path / "spill").iterdir()) == []  # the shared files went with their stage
 
 
@@ -278,7 +275,4 @@ def test_a_worker_that_dies_mid_run_has_its_shard_redone(tmp_path, single_proces
         config = PreprocessConfig(scheduler=cluster.scheduler_address)
         run_preprocess(TEXTURED, tmp_path / "out", config, progress=False, keep_views=True)
     assert marker.exists()  # a worker did die
-    files = _files(tmp_path / "out")
-    assert files.keys() == single_process.keys()
-    for name, data in files.items():
-        assert data == single_process[name], name
+    _assert_same_files(tmp_path / "out", single_process)
