@@ -374,8 +374,9 @@ def active_engine() -> Engine:
     return _ACTIVE[-1] if _ACTIVE else InProcess()
 
 
-#: The fewest points a shard of a neighbourhood kernel holds: below this, sending the task
-#: costs more than running it.
+#: The fewest points a shard of a neighbourhood kernel holds, and the fewest points or rays a
+#: batch of ray queries sends to the workers: below this, sending the task costs more than
+#: running it.
 SMALLEST_POINT_SHARD = 1 << 14
 
 

@@ -26,7 +26,6 @@ task, and the bytes, are what DESIGN.md's cluster estimates are made from.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import pickle
@@ -86,8 +85,9 @@ def _stages(scene, points, summary, fit, shards: int):
     from drprep_torch.stages.neighbour_kernels import irradiance_fit_shard, luminance_summary_shard
     from drprep_torch.tracing.config import TracingConfig
     from drprep_torch.tracing.primary import primary_block
+    from drprep_torch.tracing.worker_rays import geometry_only
 
-    geometry = dataclasses.replace(scene, images=[], valid=[], invalid_counts=[])
+    geometry = geometry_only(scene)
     return {
         "primary": (primary_block, split(len(scene.cameras), shards), (geometry, TracingConfig())),
         "noise": (luminance_summary_shard, split(points.num_points, shards), summary),

@@ -4,6 +4,7 @@ and exit status 2."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import sys
@@ -139,7 +140,9 @@ def _files(out: Path) -> dict[str, bytes]:
 
 
 def _assert_same_files(out: Path, expected: dict[str, bytes]) -> None:
-    files = _files(out)
+    """The same files, and the same rays cast by kind (the workers' counted with the rest)."""
+    report = json.loads((out / "report.json").read_text())
+    files = {**_files(out), "rays": json.dumps(report["rays"], sort_keys=True).encode()}
     assert files.keys() == expected.keys()
     for name, data in files.items():
         assert data == expected[name], name
@@ -148,8 +151,8 @@ def _assert_same_files(out: Path, expected: dict[str, bytes]) -> None:
 @pytest.fixture(scope="module")
 def single_process(tmp_path_factory) -> dict[str, bytes]:
     out = tmp_path_factory.mktemp("single") / "out"
-    run_preprocess(TEXTURED, out, progress=False, keep_views=True)
-    return _files(out)
+    report = run_preprocess(TEXTURED, out, progress=False, keep_views=True)
+    return {**_files(out), "rays": json.dumps(report["rays"], sort_keys=True).encode()}
 
 
 @pytest.fixture
@@ -167,10 +170,24 @@ def small_shards(monkeypatch) -> list[int]:
     return made
 
 
+@pytest.fixture
+def submitted(monkeypatch) -> dict[str, int]:
+    """The tasks sent to a cluster, counted by stage name."""
+    counts: dict[str, int] = {}
+    submit = engine.DaskEngine._submit
+
+    def spied(self, fn, tasks, shared, name):
+        counts[name] = counts.get(name, 0) + len(tasks)
+        return submit(self, fn, tasks, shared, name)
+
+    monkeypatch.setattr(engine.DaskEngine, "_submit", spied)
+    return counts
+
+
 @pytest.mark.slow
 @pytest.mark.distributed
 def test_a_two_worker_cluster_writes_the_single_process_files(
-    tmp_path, single_process, small_shards
+    tmp_path, single_process, small_shards, submitted
 ):
     pytest.importorskip("distributed")
     out = tmp_path / "out"
@@ -179,6 +196,9 @@ def test_a_two_worker_cluster_writes_the_single_process_files(
     )
     assert report["config"]["workers"] == 2
     assert small_shards and all(n == 8 for n in small_shards)  # noise and denoise, 4 a worker
+    # Formation's shadow and visibility rays went to the workers too, in shards.
+    assert {"primary", "direct-light", "visibility", "noise", "denoise"} <= submitted.keys()
+    assert submitted["direct-light"] > 8 and submitted["visibility"] > 8, submitted
     _assert_same_files(out, single_process)
 
 

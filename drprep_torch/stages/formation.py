@@ -31,9 +31,10 @@ from ..points_info import PointsInfo
 from ..progress import progress_bar
 from ..scene import Scene
 from ..tracing.config import LightSamplingConfig, TracingConfig
-from ..tracing.lighting import direct_illumination, light_geometries
+from ..tracing.lighting import light_geometries
 from ..tracing.primary import trace_cameras
 from ..tracing.raytracing import RayTracer
+from ..tracing.worker_rays import WorkerRays
 from .formation_kernels import NewPoints, PixelBuffers, order_by_point_kernel
 from .visibility import claim_pixels
 
@@ -132,17 +133,18 @@ def form_points(
     total = 2 * len(scene.cameras)
     with (
         RayTracer(scene, tracing) as tracer,
+        WorkerRays.shared(tracer, scene, active_engine()) as rays,
         progress_bar(total, "points", "step", progress) as bar,
     ):
         start = time.perf_counter()
-        buffers = _trace_cameras(tracer, scene)
+        buffers = _trace_cameras(rays, scene)
         timings["primary"] += time.perf_counter() - start
         bar.update(len(scene.cameras))
         collected = _Collected()
         geometry = light_geometries(scene.lights)
         for k, camera in enumerate(scene.cameras):
             bar.set_postfix_str(camera.name)
-            _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timings)
+            _spawn_points(rays, scene, k, buffers, collected, config, geometry, timings)
             collected.seal()
             bar.update()
         start = time.perf_counter()
@@ -169,8 +171,9 @@ def form_points(
     return points
 
 
-def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[PixelBuffers]:
-    """Every camera's hit buffers, from one ray through each pixel centre, on the active engine.
+def _trace_cameras(rays: WorkerRays, scene: Scene) -> list[PixelBuffers]:
+    """Every camera's hit buffers, from one ray through each pixel centre, on the workers when
+    there are any.
 
     The buffers are allocated first and the pass writes into them, so the hits of all cameras
     are never held twice (as a list of parts and their concatenation).
@@ -191,7 +194,7 @@ def _trace_cameras(tracer: RayTracer, scene: Scene) -> list[PixelBuffers]:
                 valid=scene.valid[c].reshape(-1),
             )
         )
-    trace_cameras(tracer, scene, buffers, active_engine())
+    trace_cameras(rays, scene, buffers)
     return buffers
 
 
@@ -219,22 +222,22 @@ def _shadow_boundary(
     return (lit[candidates] == 0) & (near_lit[candidates] > 0)
 
 
-def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timings) -> None:
+def _spawn_points(rays, scene, k, buffers, collected, config, geometry, timings) -> None:
     """Form the new points of camera ``k`` and offer them to every other camera."""
+    tracer = rays.tracer
     src = buffers[k]
     camera = scene.cameras[k]
     candidates = np.flatnonzero((src.object_id >= 0) & src.valid & (src.owner < 0))
     start = time.perf_counter()
     position, normal = src.position[candidates], src.normal[candidates]
     lighting = config.lighting
-    visibility, irradiance = direct_illumination(
-        tracer, position, normal, scene.lights, lighting, stream=k, geometry=geometry
+    visibility, irradiance = rays.direct_illumination(
+        position, normal, scene.lights, lighting, stream=k, geometry=geometry
     )
     if lighting.penumbra_samples:
         band = _shadow_boundary(camera, src.owner, candidates, visibility)
         refine = dataclasses.replace(lighting, area_samples=lighting.penumbra_samples)
-        visibility[band], irradiance[band] = direct_illumination(
-            tracer,
+        visibility[band], irradiance[band] = rays.direct_illumination(
             position[band],
             normal[band],
             scene.lights,
@@ -246,8 +249,7 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
     partial = np.flatnonzero(((visibility > 0) & (visibility < 1)).any(axis=1))
     if lighting.partial_samples and partial.size:
         finer = dataclasses.replace(lighting, area_samples=lighting.partial_samples)
-        vis, irr = direct_illumination(
-            tracer,
+        vis, irr = rays.direct_illumination(
             position[partial],
             normal[partial],
             scene.lights,
@@ -297,10 +299,7 @@ def _spawn_points(tracer, scene, k, buffers, collected, config, geometry, timing
     # Cameras are independent (each writes only its own buffers), so they run in parallel.
     # Each sees all new points at once, so which point wins a pixel never depends on chunking.
     others = [c for c in range(len(scene.cameras)) if c != k]
-    claims = tracer.map(
-        lambda c: claim_pixels(tracer, scene.cameras[c], c, buffers[c], new), others
-    )
-    for obs in claims:
+    for obs in claim_pixels(rays, scene, others, buffers, new):
         collected.add(collected.obs, **obs)
     timings["visibility"] += time.perf_counter() - start
 

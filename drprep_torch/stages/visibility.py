@@ -13,9 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 from ..cameras import Camera
-from ..tracing.lighting import SHADOW_SHORTEN
-from ..tracing.raytracing import RayTracer
+from ..scene import Scene
+from ..tracing.worker_rays import WorkerRays, visible_segments
 from .formation_kernels import CameraGeometry, NewPoints, PixelBuffers, free_pixels_kernel
+
+#: Visibility rays sent to the workers at most at once, bounding what the landing pixels of a
+#: group of cameras hold (about 32 bytes a ray).
+QUERY_BLOCK = 1 << 23
 
 
 def pixel_in_float32(xy: np.ndarray, column: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -30,21 +34,74 @@ def pixel_in_float32(xy: np.ndarray, column: np.ndarray, row: np.ndarray) -> np.
     return out
 
 
-def claim_pixels(
-    tracer: RayTracer, camera: Camera, c: int, dst: PixelBuffers, new: NewPoints
-) -> dict:
-    """Give camera ``c``'s free pixels to the new points that it sees.
+def claim_pixels(rays: WorkerRays, scene: Scene, cameras: list[int], buffers, new) -> list[dict]:
+    """Give each of ``cameras``' free pixels to the new points that camera sees.
+
+    In this process the cameras run in parallel on the tracer's threads, each end to end. With
+    workers, the visibility rays of a group of cameras go to them as one batch, between
+    finding the landing pixels and taking them here; the pixels taken are the same.
 
     Args:
-        tracer: the scene's ray tracer.
-        camera: the camera the points are offered to, index ``c``.
-        dst: that camera's flat hit buffers (``owner``, ``valid``, ``object_id``,
-            ``radiance``); ``dst.owner`` is updated in place.
+        rays: the tracer, and the workers when there are any.
+        scene: the scene whose cameras these are.
+        cameras: indices of the cameras the points are offered to.
+        buffers: every camera's flat hit buffers (``PixelBuffers``); the offered cameras'
+            ``owner`` is updated in place.
         new: the points just formed from another camera.
 
     Returns:
-        The new observations: ``point (k,) int64``, ``camera (k,) int32``,
+        Per offered camera, the new observations: ``point (k,) int64``, ``camera (k,) int32``,
         ``pixel (k, 2) float32`` (continuous coordinates), ``radiance (k, 3) float32``.
+    """
+    tracer = rays.tracer
+    if rays.geometry is None:
+
+        def claim(c: int) -> dict:
+            camera = scene.cameras[c]
+            cand, q, xy = landing_pixels(camera, buffers[c], new)
+            centre = camera.center.astype(np.float32)[None]
+            ok = visible_segments(tracer, new.origin, centre, cand, np.zeros_like(cand))
+            return take_pixels(camera, c, buffers[c], new, cand[ok], q[ok], xy[ok])
+
+        return tracer.map(claim, cameras)
+    group = max(1, QUERY_BLOCK // max(len(new.ids), 1))
+    out = []
+    for first in range(0, len(cameras), group):
+        out += _claim_on_workers(rays, scene, cameras[first : first + group], buffers, new)
+    return out
+
+
+def _claim_on_workers(rays: WorkerRays, scene: Scene, cameras: list[int], buffers, new):
+    """:func:`claim_pixels` with one batch of visibility rays for all ``cameras``."""
+    tracer = rays.tracer
+    landed = tracer.map(lambda c: landing_pixels(scene.cameras[c], buffers[c], new), cameras)
+    counts = [len(cand) for cand, _, _ in landed]
+    ends = np.cumsum(counts)
+    centres = np.stack([camera.center for camera in scene.cameras]).astype(np.float32)
+    clear = rays.visible(
+        new.origin,
+        centres,
+        np.concatenate([cand for cand, _, _ in landed]),
+        np.repeat(np.asarray(cameras, np.int64), counts),
+    )
+
+    def take(i: int) -> dict:
+        cand, q, xy = landed[i]
+        ok = clear[ends[i] - counts[i] : ends[i]]
+        c = cameras[i]
+        return take_pixels(scene.cameras[c], c, buffers[c], new, cand[ok], q[ok], xy[ok])
+
+    return tracer.map(take, range(len(cameras)))
+
+
+def landing_pixels(
+    camera: Camera, dst: PixelBuffers, new: NewPoints
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The new points that would land on a free pixel of ``camera`` were they visible.
+
+    Returns:
+        ``cand (k,) int64`` indices into ``new``, the flat pixels ``q (k,) int64`` they land on,
+        and their continuous coordinates ``xy (k, 2) float64``.
     """
     geometry = CameraGeometry(
         np.ascontiguousarray(camera.to_world[None], np.float64),
@@ -54,13 +111,24 @@ def claim_pixels(
     )
     xy, landing = free_pixels_kernel(new, geometry, dst)
     cand = np.flatnonzero(landing >= 0)
-    q = landing[cand]
-    if cand.size:
-        # Unnormalised directions to the camera centre: the segment ends at t = 1.
-        seg = camera.center.astype(np.float32) - new.origin[cand]
-        tmax = np.full(cand.size, 1.0 - SHADOW_SHORTEN, np.float32)
-        visible = ~tracer.occluded(new.origin[cand], seg, tmax, kind="visibility")
-        cand, q = cand[visible], q[visible]
+    return cand, landing[cand], xy[cand]
+
+
+def take_pixels(
+    camera: Camera,
+    c: int,
+    dst: PixelBuffers,
+    new: NewPoints,
+    cand: np.ndarray,
+    q: np.ndarray,
+    xy: np.ndarray,
+) -> dict:
+    """Camera ``c``'s pixels ``q`` to the visible new points ``cand`` landing on them (in id
+    order, with coordinates ``xy``); ``dst.owner`` is updated in place.
+
+    Returns:
+        The new observations, as :func:`claim_pixels` gives them.
+    """
     if cand.size:
         # Two points on one free pixel: the one nearest the pixel centre wins, then the lower
         # id (a stable sort of candidates already in id order). Only clashing pixels are sorted.
@@ -70,16 +138,16 @@ def claim_pixels(
         if clash.any():
             idx = np.flatnonzero(clash)
             centre = np.stack([q[idx] % camera.width, q[idx] // camera.width], axis=-1) + 0.5
-            off_centre = np.sum((xy[cand[idx]] - centre) ** 2, axis=1)  # < 0.5: key stays in q
+            off_centre = np.sum((xy[idx] - centre) ** 2, axis=1)  # < 0.5: key stays in q
             order = idx[np.argsort(q[idx] + off_centre, kind="stable")]
             first = np.ones(order.size, bool)
             first[1:] = q[order][1:] != q[order][:-1]
             keep = np.sort(np.concatenate([np.flatnonzero(~clash), order[first]]))
-            cand, q = cand[keep], q[keep]
+            cand, q, xy = cand[keep], q[keep], xy[keep]
         dst.owner[q] = new.ids[cand]
     return {
         "point": new.ids[cand],
         "camera": np.full(cand.size, c, np.int32),
-        "pixel": pixel_in_float32(xy[cand], q % camera.width, q // camera.width),
+        "pixel": pixel_in_float32(xy, q % camera.width, q // camera.width),
         "radiance": dst.radiance[q],
     }

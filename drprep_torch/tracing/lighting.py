@@ -54,6 +54,18 @@ def light_geometries(lights: list[Light]) -> dict[int, LightGeometry]:
     return {i: LightGeometry.of(x) for i, x in enumerate(lights) if isinstance(x, AreaLight)}
 
 
+def light_block_points(
+    n_points: int, lights: list[Light], config: LightSamplingConfig, outline_samples: int = 0
+) -> int:
+    """Points per block of light sampling in a call over ``n_points`` points: each block draws
+    its own jitter, so a call's result is the same however its blocks are shared out."""
+    has_area = any(isinstance(light, AreaLight) for light in lights)
+    per_point = config.area_samples + outline_samples if has_area else 1
+    # Small calls still split into a few blocks, so every thread gets work; the split depends
+    # on the number of points only, never on the machine.
+    return max(1, min(LIGHT_BLOCK_RAYS // per_point, -(-n_points // MIN_BLOCKS)))
+
+
 def direct_illumination(
     tracer: RayTracer,
     positions: np.ndarray,
@@ -63,6 +75,7 @@ def direct_illumination(
     stream: int = 0,
     outline_samples: int = 0,
     geometry: dict[int, LightGeometry] | None = None,
+    blocks: tuple[int, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Visibility and irradiance of every light at every point.
 
@@ -77,6 +90,9 @@ def direct_illumination(
         outline_samples: extra samples per area light spread along its outline, counted with
             the area samples (for shadow boundaries, where a sliver of light hides).
         geometry: :func:`light_geometries` of ``lights``, when the caller makes many calls.
+        blocks: ``(block_points, first_block)`` when ``positions`` are rows
+            ``first_block * block_points`` on of a larger call (one shard of it), whose
+            :func:`light_block_points` is ``block_points``: the shard draws that call's jitter.
 
     Returns:
         ``visibility: (N, L) float32``, the fraction of a light's samples that illuminate the
@@ -86,17 +102,16 @@ def direct_illumination(
     visibility = np.zeros((n_points, len(lights)), np.float32)
     irradiance = np.zeros((n_points, len(lights), 3), np.float32)
     tables = geometry if geometry is not None else light_geometries(lights)
-    per_point = config.area_samples + outline_samples if tables else 1
-    # Small calls still split into a few blocks, so every thread gets work; the split depends
-    # on the number of points only, never on the machine.
-    block_points = max(1, min(LIGHT_BLOCK_RAYS // per_point, -(-n_points // MIN_BLOCKS)))
+    if blocks is None:
+        blocks = (light_block_points(n_points, lights, config, outline_samples), 0)
+    block_points, first_block = blocks
 
     def block(start: int) -> None:
         end = min(start + block_points, n_points)
         p, n = positions[start:end], normals[start:end]
         for index, light in enumerate(lights):
             if isinstance(light, AreaLight):
-                key = [config.seed, stream, index, start // block_points]
+                key = [config.seed, stream, index, first_block + start // block_points]
                 rng = np.random.default_rng(key)
                 geometry_i = tables[index]
                 if geometry_i.parallelogram is not None and not outline_samples:

@@ -9,16 +9,16 @@ Embree's answer for that ray alone, so both give the same buffers bit for bit.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 
 from ..cameras import Camera
-from ..engine import Engine, split
+from ..engine import split
 from ..scene import Scene
 from .config import TracingConfig
 from .raytracing import RayTracer
+from .worker_rays import WorkerRays, worker_tracer
 
 #: Pixels per primary-ray task on the tracer's threads.
 TASK_PIXELS = 1 << 15
@@ -46,17 +46,18 @@ def _write(buffer, span: slice, hits: tuple[np.ndarray, ...]) -> None:
     buffer.position[span], buffer.normal[span] = hits[2], hits[3]
 
 
-def trace_cameras(tracer: RayTracer, scene: Scene, buffers: list, engine: Engine) -> None:
+def trace_cameras(rays: WorkerRays, scene: Scene, buffers: list) -> None:
     """Fill every camera's ``object_id``, ``primitive_id``, ``position`` and ``normal``.
 
     Args:
-        tracer: this process's tracer (its ray counts include the workers' rays).
+        rays: this process's tracer (its ray counts include the workers' rays), and the
+            workers, when its engine is remote.
         buffers: a ``PixelBuffers`` per camera, allocated.
-        engine: where the cameras are traced.
     """
-    if engine.remote:
-        _trace_on_workers(tracer, scene, buffers, engine)
+    if rays.geometry is not None:
+        _trace_on_workers(rays, scene, buffers)
         return
+    tracer = rays.tracer
     tasks = []
     for c, camera in enumerate(scene.cameras):
         rows = max(1, min(tracer.chunk_rays, TASK_PIXELS) // camera.width)
@@ -73,26 +74,18 @@ def trace_cameras(tracer: RayTracer, scene: Scene, buffers: list, engine: Engine
     tracer.map(trace, tasks)
 
 
-def _trace_on_workers(tracer: RayTracer, scene: Scene, buffers: list, engine: Engine) -> None:
+def _trace_on_workers(rays: WorkerRays, scene: Scene, buffers: list) -> None:
     cameras = scene.cameras
     pixels = sum(c.width * c.height for c in cameras)
-    count = max(engine.shards_wanted(), math.ceil(pixels / BLOCK_PIXELS))
-    geometry = engine.share(dataclasses.replace(scene, images=[], valid=[], invalid_counts=[]))
-    config = TracingConfig(chunk_rays=tracer.chunk_rays)
+    count = max(rays.engine.shards_wanted(), math.ceil(pixels / BLOCK_PIXELS))
     blocks = split(len(cameras), count)
-    try:
-        for index, (hits, rays, seconds) in engine.each(
-            primary_block, blocks, geometry, config, name="primary"
-        ):
-            for c, camera_hits in zip(range(*blocks[index]), hits, strict=True):
-                _write(buffers[c], slice(None), camera_hits)
-            tracer.rays["primary"] += rays
-            tracer.embree_seconds["primary"] += seconds
-    finally:
-        engine.release(geometry)
-
-
-_TRACERS: dict[str, RayTracer] = {}
+    for index, (hits, cast, seconds) in rays.engine.each(
+        primary_block, blocks, rays.geometry, rays.tracing, name="primary"
+    ):
+        for c, camera_hits in zip(range(*blocks[index]), hits, strict=True):
+            _write(buffers[c], slice(None), camera_hits)
+        rays.tracer.rays["primary"] += cast
+        rays.tracer.embree_seconds["primary"] += seconds
 
 
 def primary_block(
@@ -100,19 +93,11 @@ def primary_block(
 ) -> tuple[list[tuple[np.ndarray, ...]], int, float]:
     """The hits of cameras ``block = (first, stop)``: an engine's task, run on a worker.
 
-    The worker keeps the Embree scene of the last geometry it saw, so a run builds it once per
-    worker.
-
     Returns:
         Per camera, :func:`trace_rows`' four arrays over all its pixels; the rays cast; the
         seconds spent in Embree.
     """
-    tracer = _TRACERS.get(geometry.geometry_hash)
-    if tracer is None:
-        for old in _TRACERS.values():
-            old.close()
-        _TRACERS.clear()
-        tracer = _TRACERS[geometry.geometry_hash] = RayTracer(geometry, tracing)
+    tracer = worker_tracer(geometry, tracing)
     rays, seconds = tracer.rays["primary"], tracer.embree_seconds["primary"]
     out = []
     for camera in geometry.cameras[block[0] : block[1]]:
