@@ -380,6 +380,21 @@ def active_engine() -> Engine:
 SMALLEST_POINT_SHARD = 1 << 14
 
 
+@contextlib.contextmanager
+def sharing(*values: Any) -> Iterator[tuple]:
+    """``values`` shared once with the active engine's workers for the block's duration: the
+    handles its tasks take as arguments (the values themselves in this process)."""
+    engine = active_engine()
+    handles: list[Any] = []
+    try:
+        for value in values:
+            handles.append(engine.share(value))
+        yield tuple(handles)
+    finally:
+        for handle in handles:
+            engine.release(handle)
+
+
 def map_ranges(fn: Callable, count: int, *shared: Any, name: str) -> list[list]:
     """``fn((start, stop), *shared)`` over the active engine's shards of ``range(count)``.
 
@@ -387,14 +402,19 @@ def map_ranges(fn: Callable, count: int, *shared: Any, name: str) -> list[list]:
     ``stop - start`` rows each; the result holds, per position in that tuple, the parts in
     shard order (:func:`joined` puts them together).
     """
+    with sharing(*shared) as handles:
+        return map_shared_ranges(fn, (0, count), *handles, name=name)
+
+
+def map_shared_ranges(fn: Callable, span: tuple[int, int], *handles: Any, name: str) -> list[list]:
+    """:func:`map_ranges` over ``range(*span)``, with values already shared (:func:`sharing`)."""
     engine = active_engine()
-    handles = [engine.share(value) for value in shared]
-    try:
-        shards = split(count, engine.shards_wanted(), SMALLEST_POINT_SHARD)
-        results = engine.map(fn, shards, *handles, name=name)
-    finally:
-        for handle in handles:
-            engine.release(handle)
+    first, stop = span
+    shards = [
+        (first + a, first + b)
+        for a, b in split(stop - first, engine.shards_wanted(), SMALLEST_POINT_SHARD)
+    ]
+    results = engine.map(fn, shards, *handles, name=name)
     return [list(parts) for parts in zip(*results, strict=True)] if results else []
 
 

@@ -18,7 +18,7 @@ from drprep_torch.engine import InProcess, map_ranges, running, split
 from drprep_torch.pipeline import PreprocessConfig
 from drprep_torch.run import run_preprocess
 
-from .conftest import TEXTURED
+from .conftest import GLOSSY_SPHERE, TEXTURED
 
 
 @pytest.mark.parametrize(("count", "shards", "smallest"), [(10, 3, 1), (7, 8, 1), (100, 8, 30)])
@@ -131,18 +131,19 @@ def test_workers_and_a_scheduler_together_are_refused_by_the_command_line(tmp_pa
 
 
 def _files(out: Path) -> dict[str, bytes]:
-    """Every file of an output folder but the report, which holds the run's timings."""
-    return {
+    """Every file of an output folder but the report, which holds the run's timings; and
+    from the report, the rays cast by kind (the workers' counted with the rest)."""
+    files = {
         str(p.relative_to(out)): p.read_bytes()
         for p in sorted(out.rglob("*"))
         if p.is_file() and p.name != "report.json"
     }
+    report = json.loads((out / "report.json").read_text())
+    return {**files, "rays": json.dumps(report["rays"], sort_keys=True).encode()}
 
 
 def _assert_same_files(out: Path, expected: dict[str, bytes]) -> None:
-    """The same files, and the same rays cast by kind (the workers' counted with the rest)."""
-    report = json.loads((out / "report.json").read_text())
-    files = {**_files(out), "rays": json.dumps(report["rays"], sort_keys=True).encode()}
+    files = _files(out)
     assert files.keys() == expected.keys()
     for name, data in files.items():
         assert data == expected[name], name
@@ -151,8 +152,8 @@ def _assert_same_files(out: Path, expected: dict[str, bytes]) -> None:
 @pytest.fixture(scope="module")
 def single_process(tmp_path_factory) -> dict[str, bytes]:
     out = tmp_path_factory.mktemp("single") / "out"
-    report = run_preprocess(TEXTURED, out, progress=False, keep_views=True)
-    return {**_files(out), "rays": json.dumps(report["rays"], sort_keys=True).encode()}
+    run_preprocess(TEXTURED, out, progress=False, keep_views=True)
+    return _files(out)
 
 
 @pytest.fixture
@@ -196,10 +197,29 @@ def test_a_two_worker_cluster_writes_the_single_process_files(
     )
     assert report["config"]["workers"] == 2
     assert small_shards and all(n == 8 for n in small_shards)  # noise and denoise, 4 a worker
-    # Formation's shadow and visibility rays went to the workers too, in shards.
-    assert {"primary", "direct-light", "visibility", "noise", "denoise"} <= submitted.keys()
+    # Formation's rays, the per-view stage's texture filter and the mixed-pixel blend too.
+    stages = {"primary", "direct-light", "visibility", "noise", "denoise", "view-estimate",
+              "view-textures", "mixed-blend"}  # fmt: skip
+    assert stages <= submitted.keys()
     assert submitted["direct-light"] > 8 and submitted["visibility"] > 8, submitted
     _assert_same_files(out, single_process)
+
+
+@pytest.mark.slow
+@pytest.mark.distributed
+def test_a_glossy_scene_on_a_two_worker_cluster_writes_the_single_process_files(
+    tmp_path, small_shards, submitted
+):
+    """A view-dependent object: its local planes run per block of cameras on the workers."""
+    pytest.importorskip("distributed")
+    run_preprocess(GLOSSY_SPHERE, tmp_path / "single", progress=False, keep_views=True)
+    expected = _files(tmp_path / "single")
+    run_preprocess(
+        GLOSSY_SPHERE, tmp_path / "out", PreprocessConfig(workers=2), progress=False,
+        keep_views=True,
+    )  # fmt: skip
+    assert "view-planes" in submitted
+    _assert_same_files(tmp_path / "out", expected)
 
 
 @pytest.mark.slow

@@ -13,12 +13,14 @@ The mean over the sub-samples is the mixed observation's value.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
 from .. import spill
 from ..cameras import SUBPIXEL_SAMPLES, subpixel_pattern
+from ..engine import active_engine, split
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
 from ..points_info import TEXTURED, VIEW_DEPENDENT
@@ -26,13 +28,15 @@ from ..projection import MAX_FOOTPRINT_STRETCH, CameraArrays
 from ..scene import AreaLight, Scene
 from ..tracing.config import TracingConfig
 from ..tracing.raytracing import RayTracer
-from .mixed_pixels import MixedPixelConfig, mixed_pixel_mask
+from ..tracing.worker_rays import geometry_only, worker_tracer
+from .mixed_pixels import MixedPixelConfig
 from .neighbourhoods import NeighbourTables, SharedTables
 from .pixel_kernels import (
     AreaLightValues,
     HeldObservations,
     OwnView,
     SubSampleHits,
+    mixed_pixel_mask_kernel,
     other_camera_values_kernel,
     window_values_kernel,
 )
@@ -95,6 +99,9 @@ def reconstruct_mixed(
     """Replace ``obs_denoised`` of mixed observations (highlights and textured objects'
     excepted, :func:`blended_objects`) by the blend of their surfaces' denoised values.
 
+    Every camera's blend reads the values before the blend, so the cameras are independent:
+    on an engine's workers they run per block of cameras, with the same values.
+
     Args:
         points: denoised DRPoints with ``obs_mixed`` set.
         scene: the scene they were made from (its geometry is traced again).
@@ -110,152 +117,196 @@ def reconstruct_mixed(
     points.require_views("the mixed-pixel blend")
     blended = blended_objects(points).to(points.device)[points.object_id.long()][points.obs_point]
     chosen = points.obs_mixed & (points.obs_highlight == 0) & blended
-    targets = torch.nonzero(chosen).squeeze(1)
-    if targets.numel() == 0:
+    if not chosen.any():
         return points
     denoised = spill.clone(points.obs_denoised)
-    sub = subpixel_pattern(config.samples)  # (S, 2)
-    lookup = _OtherCameras.of(points, (tables or SharedTables())(points), config, mixed)
-    own_view = own_view_objects(points)
-    with RayTracer(scene, tracing) as tracer:
-        for c, camera in enumerate(scene.cameras):
-            index, _ = points.pixels_of(c)
-            mine = index[chosen[index]]
-            if mine.numel() == 0:
-                continue
-            image = points.paint(c, points.obs_denoised, points.views[c].radiance.clone())
-            xy = points.obs_pixel[mine].floor().numpy().astype(np.float64)
-            pixels = (xy[:, None, :] + sub[None]).reshape(-1, 2)
-            origins, directions = camera.rays(pixels)
-            hits = tracer.intersect(origins, directions, kind="mixed")
-            sub_hits = SubSampleHits(
-                position=np.ascontiguousarray(hits.position, np.float64),
-                object_id=hits.object_id.astype(np.int32),
-                light_id=hits.light_id.astype(np.int32),
-                normal=np.ascontiguousarray(hits.normal, np.float32),
-                direction=np.ascontiguousarray(directions, np.float64),
-                row=np.repeat(np.arange(len(mine), dtype=np.int64), len(sub)),
-            )
-            observed = points.obs_radiance[mine]
-            values = _window_values(
-                points, scene, c, image, xy, sub, sub_hits, observed, config, mixed
-            )
-            # Where another camera sees a sub-sample's surface spot, its denoised pixel there
-            # is the better value: at grazing angles this camera's window cannot resolve the
-            # footprint's length along the view.
-            other, seen = lookup.values(points, c, mine, sub_hits)
-            seen &= ~own_view[np.maximum(hits.object_id, 0)] | (hits.object_id < 0)
-            values = np.where(seen[..., None], other, values).reshape(len(xy), len(sub), 3)
-            denoised[mine] = torch.from_numpy(values.mean(axis=1).astype(np.float32))
+    inputs = BlendTables.of(points, (tables or SharedTables())(points), chosen)
+    cameras = len(scene.cameras)
+    engine = active_engine()
+    if not engine.remote:
+        with RayTracer(scene, tracing) as tracer:
+            for c in range(cameras):
+                mine, values = blend_camera(inputs, scene, c, tracer, config, mixed)
+                denoised[mine] = torch.from_numpy(values)
+        return points.replace(obs_denoised=denoised)
+    shared = engine.share(inputs)
+    geometry = engine.share(geometry_only(scene))
+    tracing = TracingConfig() if tracing is None else tracing
+    try:
+        for _, blocks in engine.each(
+            blend_cameras, split(cameras, engine.shards_wanted()), shared, geometry, tracing,
+            config, mixed, name="mixed-blend",
+        ):  # fmt: skip
+            for mine, values in blocks:
+                denoised[mine] = torch.from_numpy(values)
+    finally:
+        engine.release(shared)
+        engine.release(geometry)
     return points.replace(obs_denoised=denoised)
 
 
-@dataclass
-class _OtherCameras:
-    """The tables the other-camera lookup reads (the observation map and the cameras)."""
+class BlendTables(NamedTuple):
+    """What the blend of any camera's mixed observations reads, as arrays (sent once to an
+    engine's workers, which map a local cluster's from files)."""
 
-    cameras: CameraArrays
-    obs_map: np.ndarray
-    cam_offset: np.ndarray
-    width: np.ndarray
-    height: np.ndarray
-    visit: torch.Tensor
-    config: MixedReconstructionConfig
-    mixed: MixedPixelConfig
+    held: HeldObservations  # every camera's pixels, holding the values before the blend
+    cameras: CameraArrays  # float64
+    chosen: np.ndarray  # (M,) bool, the observations blended
+    obs_pixel: np.ndarray  # (M, 2) float32
+    obs_radiance: np.ndarray  # (M, 3) float32
+    obs_mixed: np.ndarray  # (M,) bool
+    obs_offsets: np.ndarray  # (N + 1,) int64
+    obs_camera: np.ndarray  # (M,) int32
+    visit: np.ndarray  # (M,) int64, each point's observations, best view first
+    own_view: np.ndarray  # (objects,) bool, :func:`own_view_objects`
+    views: tuple  # per camera: object_id, valid, normal (H, W, 3), radiance (H, W, 3)
 
     @classmethod
-    def of(
-        cls,
-        points: DRPoints,
-        tables: NeighbourTables,
-        config: MixedReconstructionConfig,
-        mixed: MixedPixelConfig,
-    ) -> _OtherCameras:
+    def of(cls, points: DRPoints, tables: NeighbourTables, chosen: torch.Tensor) -> BlendTables:
         return cls(
+            held=HeldObservations(
+                obs_map=tables.obs_map.numpy(),
+                cam_offset=tables.cam_offset.numpy(),
+                cam_width=tables.cam_width.numpy(),
+                cam_height=tables.cam_height.numpy(),
+                obs_point=points.obs_point.numpy(),
+                obs_value=points.obs_denoised.numpy(),
+                object_id=points.object_id.numpy(),
+                position=points.position.numpy(),
+                normal=points.normal.numpy(),
+            ),
             cameras=CameraArrays.of(points.camera_to_world, points.intrinsics, np.float64),
-            obs_map=tables.obs_map.numpy(),
-            cam_offset=tables.cam_offset.numpy(),
-            width=tables.cam_width.numpy(),
-            height=tables.cam_height.numpy(),
-            visit=tables.visit,
-            config=config,
-            mixed=mixed,
+            chosen=chosen.numpy(),
+            obs_pixel=points.obs_pixel.numpy(),
+            obs_radiance=points.obs_radiance.numpy(),
+            obs_mixed=points.obs_mixed.numpy(),
+            obs_offsets=points.obs_offsets.numpy(),
+            obs_camera=points.obs_camera.numpy(),
+            visit=tables.visit.numpy(),
+            own_view=own_view_objects(points),
+            views=tuple(
+                (v.object_id.numpy(), v.valid.numpy(), v.normal.numpy(), v.radiance.numpy())
+                for v in points.views
+            ),
         )
 
-    def candidates(self, points: DRPoints, observations: torch.Tensor) -> np.ndarray:
-        """``(n, K) int32`` the cameras asked for each observation's sub-samples, -1 padded."""
-        cameras, most = len(points.camera_names), self.config.max_other_cameras
-        if cameras <= most:
-            return np.tile(np.arange(cameras, dtype=np.int32), (len(observations), 1))
-        point = points.obs_point[observations]
-        first, stop = points.obs_offsets[point], points.obs_offsets[point + 1]
-        slot = first[:, None] + torch.arange(most)[None]
-        inside = slot < stop[:, None]
-        camera = points.obs_camera[self.visit[torch.where(inside, slot, first[:, None])]]
-        return torch.where(inside, camera, -1).int().numpy()
 
-    def values(
-        self, points: DRPoints, c: int, observations: torch.Tensor, hits: SubSampleHits
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """``(R, 3)`` the view-cosine-weighted mean of the denoised pixels of other cameras that
-        see each hit's surface spot, and ``(R,) bool`` where at least one does."""
-        held = HeldObservations(
-            obs_map=self.obs_map,
-            cam_offset=self.cam_offset,
-            cam_width=self.width,
-            cam_height=self.height,
-            obs_point=points.obs_point.numpy(),
-            obs_value=points.obs_denoised.numpy(),
-            object_id=points.object_id.numpy(),
-            position=points.position.numpy(),
-            normal=points.normal.numpy(),
-        )
-        total, weight = other_camera_values_kernel(
-            hits,
-            self.candidates(points, observations),
-            c,
-            self.cameras,
-            held,
-            self.mixed.cos_crease,
-            MAX_FOOTPRINT_STRETCH,
-        )
-        seen = weight > 0
-        return total / np.where(seen, weight, 1.0)[:, None], seen
+def blend_cameras(
+    block: tuple[int, int],
+    inputs: BlendTables,
+    geometry: Scene,
+    tracing: TracingConfig,
+    config: MixedReconstructionConfig,
+    mixed: MixedPixelConfig,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """An engine's task: :func:`blend_camera` of cameras ``block = (first, stop)``."""
+    tracer = worker_tracer(geometry, tracing)
+    return [blend_camera(inputs, geometry, c, tracer, config, mixed) for c in range(*block)]
 
 
-def _window_values(points, scene, c, image, xy, sub, hits, observed, config, mixed):
-    """``(n * S, 3)`` each sub-sample's value from camera ``c``'s own window
-    (:func:`.pixel_kernels.window_values_kernel`)."""
-    view = points.views[c]
+def blend_camera(
+    inputs: BlendTables,
+    scene: Scene,
+    c: int,
+    tracer: RayTracer,
+    config: MixedReconstructionConfig,
+    mixed: MixedPixelConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The blended values of camera ``c``'s chosen observations.
+
+    Returns:
+        ``mine (k,) int64`` the observations, in index order, and their values
+        ``(k, 3) float32``.
+    """
+    held = inputs.held
+    index, pixel = _held_by(held, c)
+    take = inputs.chosen[index]
+    mine = index[take]
+    if len(mine) == 0:
+        return mine, np.zeros((0, 3), np.float32)
+    object_id, valid, normal, radiance = inputs.views[c]
+    image = np.array(radiance, np.float32, copy=True)
+    image.reshape(-1, 3)[pixel] = held.obs_value[index]
+    sub = subpixel_pattern(config.samples)  # (S, 2)
+    xy = np.floor(inputs.obs_pixel[mine]).astype(np.float64)
+    pixels = (xy[:, None, :] + sub[None]).reshape(-1, 2)
+    origins, directions = scene.cameras[c].rays(pixels)
+    hits = tracer.intersect(origins, directions, kind="mixed")
+    sub_hits = SubSampleHits(
+        position=np.ascontiguousarray(hits.position, np.float64),
+        object_id=hits.object_id.astype(np.int32),
+        light_id=hits.light_id.astype(np.int32),
+        normal=np.ascontiguousarray(hits.normal, np.float32),
+        direction=np.ascontiguousarray(directions, np.float64),
+        row=np.repeat(np.arange(len(mine), dtype=np.int64), len(sub)),
+    )
     # Pixels without an observation have no obs_mixed flag: the geometric test decides there.
-    mixed_image = points.paint(c, points.obs_mixed, mixed_pixel_mask(view, mixed))
+    normal = np.ascontiguousarray(normal, np.float32)
+    mixed_image = mixed_pixel_mask_kernel(object_id, normal, mixed.cos_crease)
+    mixed_image.reshape(-1)[pixel] = inputs.obs_mixed[index]
     # A pixel shows its observation's point, which at a crease seen edge-on may lie on the
     # other face than the pixel's centre ray: the face test reads the point's normal there.
-    index, pixel = points.pixels_of(c)
-    shown = view.normal.clone()
-    shown.view(-1, 3)[pixel] = points.normal[points.obs_point[index]]
+    shown = normal.copy()
+    shown.reshape(-1, 3)[pixel] = held.normal[held.obs_point[index]]
+    own = OwnView(object_id=object_id, valid=valid, normal=shown, image=image, mixed=mixed_image)
+    values = window_values_kernel(
+        xy.astype(np.int64),
+        np.ascontiguousarray(sub, np.float64),
+        sub_hits,
+        np.ascontiguousarray(inputs.obs_radiance[mine], np.float32),
+        own,
+        _light_values(scene),
+        mixed.cos_crease,
+        float(config.mixed_penalty),
+    )
+    # Where another camera sees a sub-sample's surface spot, its denoised pixel there is the
+    # better value: at grazing angles this camera's window cannot resolve the footprint's
+    # length along the view.
+    total, weight = other_camera_values_kernel(
+        sub_hits,
+        _asked(inputs, mine, config.max_other_cameras),
+        c,
+        inputs.cameras,
+        held,
+        mixed.cos_crease,
+        MAX_FOOTPRINT_STRETCH,
+    )
+    seen = weight > 0
+    other = total / np.where(seen, weight, 1.0)[:, None]
+    seen &= ~inputs.own_view[np.maximum(hits.object_id, 0)] | (hits.object_id < 0)
+    values = np.where(seen[..., None], other, values).reshape(len(xy), len(sub), 3)
+    return mine, values.mean(axis=1).astype(np.float32)
+
+
+def _held_by(held: HeldObservations, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera ``c``'s observations in index order and the flat pixel holding each."""
+    pixel = np.flatnonzero(held.obs_map[held.cam_offset[c] : held.cam_offset[c + 1]] >= 0)
+    index = held.obs_map[held.cam_offset[c] + pixel].astype(np.int64)
+    order = np.argsort(index)
+    return index[order], pixel[order]
+
+
+def _asked(inputs: BlendTables, observations: np.ndarray, most: int) -> np.ndarray:
+    """``(n, K) int32`` the cameras asked for each observation's sub-samples, -1 padded: every
+    camera up to ``most``, else the point's best views."""
+    cameras = len(inputs.views)
+    if cameras <= most:
+        return np.tile(np.arange(cameras, dtype=np.int32), (len(observations), 1))
+    point = inputs.held.obs_point[observations]
+    first, stop = inputs.obs_offsets[point], inputs.obs_offsets[point + 1]
+    slot = first[:, None] + np.arange(most)[None]
+    inside = slot < stop[:, None]
+    camera = inputs.obs_camera[inputs.visit[np.where(inside, slot, first[:, None])]]
+    return np.where(inside, camera, -1).astype(np.int32)
+
+
+def _light_values(scene: Scene) -> AreaLightValues:
     radiance = np.zeros((len(scene.lights), 3))
     two_sided = np.zeros(len(scene.lights), bool)
     for i, light in enumerate(scene.lights):
         if isinstance(light, AreaLight):
             radiance[i], two_sided[i] = light.radiance, light.two_sided
-    own = OwnView(
-        object_id=view.object_id.numpy(),
-        valid=view.valid.numpy(),
-        normal=np.ascontiguousarray(shown.numpy(), np.float32),
-        image=np.ascontiguousarray(image.numpy(), np.float32),
-        mixed=mixed_image.numpy(),
-    )
-    return window_values_kernel(
-        xy.astype(np.int64),
-        np.ascontiguousarray(sub, np.float64),
-        hits,
-        np.ascontiguousarray(observed.numpy(), np.float32),
-        own,
-        AreaLightValues(radiance, two_sided),
-        mixed.cos_crease,
-        float(config.mixed_penalty),
-    )
+    return AreaLightValues(radiance, two_sided)
 
 
 class ReconstructMixed:

@@ -28,10 +28,8 @@ import torch
 from .. import spill
 from ..colour import luminance
 from ..errors import is_count, is_real, require
-from ..numerics import TINY, TINY_F64
 from ..points import DRPoints
 from ..points_info import TEXTURED, VIEW_DEPENDENT, SurfaceRecord
-from .image_filters import local_linear_fit, nonlocal_means
 from .neighbourhoods import SharedTables
 from .surface_kinds import (
     fit_at,
@@ -39,8 +37,8 @@ from .surface_kinds import (
     surface_kinds,
     surface_statistics,
 )
+from .view_filters import textures, view_planes
 from .view_samples import (
-    multi_view_estimate,
     other_view_taps,
     own_view_neighbours,
     tap_means,
@@ -127,7 +125,7 @@ def view_detail(
     points = _texel_highlights_cleared(points, neighbour_tables, donors, on_textured, config)
     del on_textured
     out = points.obs_denoised
-    for kind, apply in ((VIEW_DEPENDENT, _view_planes), (TEXTURED, _textures)):
+    for kind, apply in ((VIEW_DEPENDENT, view_planes), (TEXTURED, textures)):
         chosen = torch.tensor([k == kind for k in kinds], dtype=torch.bool, device=obj.device)
         if chosen.any():
             targets = torch.nonzero(chosen[obj][points.obs_point]).squeeze(1)
@@ -245,134 +243,6 @@ def _surroundings_fitted(points, tables, donors, observations, y):
 
 #: Observations whose surroundings are judged at once (each asks for up to 128 taps).
 _CHUNK_SURROUNDED = 1 << 15
-
-
-def _crop(points: DRPoints, camera: int, index: torch.Tensor, margin: int):
-    """Rows and columns of a camera's observations ``index`` within the bounding box (widened
-    by ``margin``) they lie in, and that box's size: ``(row, col, height, width)``."""
-    width, height = points.image_sizes[camera].tolist()
-    xy = points.obs_pixel[index].floor().long()
-    col, row = xy[:, 0], xy[:, 1]
-    top, left = max(int(row.min()) - margin, 0), max(int(col.min()) - margin, 0)
-    bottom = min(int(row.max()) + margin + 1, height)
-    right = min(int(col.max()) + margin + 1, width)
-    return row - top, col - left, bottom - top, right - left
-
-
-def _view_planes(points, tables, donors, targets, stats, config, out) -> None:
-    """Each camera's own residual from the fit, fitted by local planes, on the targets (the
-    observations of view-dependent objects). The residual is absolute, per channel: gloss
-    adds radiance, and a channel the fit puts near zero has no ratio to speak of."""
-    fit, has_fit = fit_at(points, donors, targets)
-    usable = (~points.obs_mixed & ~points.obs_noisy)[targets] & has_fit
-    highlight = points.obs_highlight[targets] > 0
-    residual = points.obs_radiance[targets].double() - fit.double()
-    obj = points.object_id[points.obs_point[targets]]
-    camera = points.obs_camera[targets]
-    margin = config.view_window // 2
-    for c in torch.unique(camera).tolist():
-        for k in torch.unique(obj[camera == c]).tolist():
-            mine = torch.nonzero((camera == c) & (obj == k)).squeeze(1)
-            row, col, h, w = _crop(points, c, targets[mine], margin)
-            image = torch.zeros(3, h, w, dtype=torch.float64, device=fit.device)
-            image[:, row, col] = residual[mine].T
-            for group, window in ((~highlight, config.view_window),
-                                  (highlight, config.highlight_window)):  # fmt: skip
-                mask = torch.zeros(h, w, dtype=torch.float64, device=fit.device)
-                mask[row, col] = (usable & group)[mine].double()
-                plane, count = local_linear_fit(image, mask, window)
-                take = (group & has_fit)[mine] & (count[row, col] >= 3)
-                corrected = fit[mine].double() + plane[:, row, col].T
-                out[targets[mine[take]]] = corrected[take].clamp(min=0).float()
-
-
-def _textures(points, tables, donors, targets, stats, config, out) -> None:
-    """Non-local means of the aligned multi-view estimates, demodulated by the direct
-    irradiance, on the targets (the observations of textured objects) but highlights.
-
-    The estimates are made in observation order, a point's observations one after another:
-    they read the same few pixels of the same other cameras, which a camera-by-camera order
-    fetches from memory once per observation (about twice as slow at 32 cameras). They wait
-    in ``out`` and the filter then runs camera by camera, so what it builds is one camera's
-    and the memory does not grow with the number of cameras."""
-    device = points.device
-    targets = targets[points.obs_highlight[targets] == 0]
-    irradiance_of_point = luminance(points.irradiance.sum(dim=1)).double()
-    objects = len(points.object_names)
-    floor = _shading_floor(points, targets, irradiance_of_point)  # reads the fit: first
-    tap_total = torch.zeros(points.num_observations, dtype=torch.float32, device=device)
-    for start in range(0, len(targets), _CHUNK):
-        chosen = targets[start : start + _CHUNK]
-        noise = stats["log_noise"][points.object_id[points.obs_point[chosen]].long()]
-        aligned, total = multi_view_estimate(
-            points, tables, chosen, noise, config.max_views, config.footprint_ratio,
-            config.robust_scale,
-        )  # fmt: skip
-        out[chosen] = aligned.float()
-        tap_total[chosen] = total.float()
-    on_target = torch.zeros(points.num_observations, dtype=torch.bool, device=device)
-    on_target[targets] = True
-    margin = config.search // 2 + config.patch // 2
-    for c in range(points.num_cameras):
-        index, _ = points.pixels_of(c)
-        mine = index[on_target[index]]
-        if len(mine) == 0:
-            continue
-        point = points.obs_point[mine]
-        obj = points.object_id[point].long()
-        noise = stats["log_noise"][obj]
-        aligned = out[mine].double()
-        irradiance = irradiance_of_point[point]
-        shading = aligned / irradiance.clamp(min=TINY)[:, None]
-        log_shading = torch.log(shading.clamp(min=0) + floor[obj][:, None])
-        mixed = points.obs_mixed[mine]
-        row, col, h, w = _crop(points, c, mine, margin)
-        values = torch.zeros(3, h, w, dtype=torch.float64, device=device)
-        values[:, row, col] = log_shading.T
-        var = torch.zeros(h, w, dtype=torch.float64, device=device)
-        var[row, col] = noise / (1.0 + tap_total[mine].double())
-        mask = torch.zeros(h, w, dtype=torch.bool, device=device)
-        mask[row, col] = ~mixed
-        object_image = torch.full((h, w), -1, dtype=torch.int64, device=device)
-        object_image[row, col] = obj
-        mean, weight = nonlocal_means(
-            values, var, mask, object_image, config.patch, config.search, config.similarity
-        )
-        # A mixed observation keeps its aligned estimate: the blend of its surfaces' values
-        # (:mod:`.mixed_reconstruction`) reads another texel from every other camera's
-        # nearest pixel, and on the textured fixture the aligned estimate was the better.
-        filtered = (weight[row, col] > 0) & ~mixed
-        level = torch.exp(mean[:, row[filtered], col[filtered]].T) - floor[obj[filtered]][:, None]
-        estimate = irradiance[filtered][:, None] * level.clamp(min=0)
-        # Per object in this camera and per channel (a noisier channel's log average is lower:
-        # one factor for all three shifted the colour), the observed mean is kept: the log
-        # average and the robust taps both lose fireflies' energy, the observations do not.
-        o = obj[filtered]
-        sums = torch.zeros(objects, 3, dtype=torch.float64, device=device)
-        want = sums.index_add(0, o, points.obs_radiance[mine[filtered]].double())
-        got = sums.index_add(0, o, estimate)
-        scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
-        aligned[filtered] = estimate * scale[o]
-        out[mine] = aligned.clamp(min=0).float()
-
-
-def _shading_floor(points, observations, irradiance_of_point) -> torch.Tensor:
-    """``(objects,) float64`` a soft floor under each object's log shading, 1 % of its mean
-    (of the multi-view fit over the direct irradiance, on ``observations``): it keeps the log
-    differences of near-black channels from reading as texture."""
-    obj = points.object_id[points.obs_point[observations]].long()
-    objects = len(points.object_names)
-    floor = torch.zeros(objects, dtype=torch.float64, device=points.device)
-    for start in range(0, len(observations), _CHUNK):
-        span = slice(start, start + _CHUNK)
-        chosen = observations[span]
-        irradiance = irradiance_of_point[points.obs_point[chosen]].clamp(min=TINY)
-        floor.index_add_(0, obj[span], luminance(points.obs_denoised[chosen].double()) / irradiance)
-    return 1e-2 * floor / torch.bincount(obj, minlength=objects).clamp(min=1)
-
-
-#: Observations handled at once where a whole-capture sum builds temporaries.
-_CHUNK = 1 << 20
 
 
 class ViewDetail:

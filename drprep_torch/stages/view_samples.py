@@ -18,6 +18,7 @@ in plain torch, on any device.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -26,6 +27,7 @@ from ..colour import LUMINANCE_WEIGHTS, luminance
 from ..numerics import PARALLEL, TINY
 from ..points import DRPoints
 from ..projection import MAX_FOOTPRINT_STRETCH, CameraArrays, project
+from .neighbour_kernels import NeighbourArrays
 from .neighbourhoods import NeighbourTables, footprints
 from .view_sample_kernels import EstimateSettings, multi_view_estimate_kernel
 
@@ -259,29 +261,79 @@ def multi_view_estimate(
         return multi_view_estimate_torch(
             points, tables, observations, relative_var, max_views, footprint_ratio, robust_scale
         )
-
-    def array(t: torch.Tensor, dtype=None) -> np.ndarray:
-        return np.ascontiguousarray(t.numpy(), dtype=dtype)
-
-    settings = EstimateSettings(
-        luminance_weights=np.array(LUMINANCE_WEIGHTS, np.float64),
-        max_views=int(max_views),
-        footprint_ratio=float(footprint_ratio),
-        robust_scale=float(robust_scale),
-        tap_weight=float(TAP_WEIGHT),
-        max_stretch=float(MAX_FOOTPRINT_STRETCH),
+    inputs = EstimateInputs.of(
+        points, tables, observations, relative_var, max_views, footprint_ratio, robust_scale
     )
-    estimate, total = multi_view_estimate_kernel(
-        array(observations, np.int64),
-        array(relative_var, np.float64),
-        tables.arrays(),
-        array(points.obs_pixel),
-        array(points.normal),
-        CameraArrays.of(points.camera_to_world, points.intrinsics),
-        array(points.obs_radiance),
-        settings,
-    )
+    estimate, total = multi_view_estimate_shard((0, len(observations)), inputs)
     return torch.from_numpy(estimate), torch.from_numpy(total)
+
+
+class EstimateInputs(NamedTuple):
+    """What :func:`multi_view_estimate_shard` reads: arrays, shared once with an engine's
+    workers, and the observations to estimate with their relative noise variance."""
+
+    observations: np.ndarray  # (k,) int64
+    relative_var: np.ndarray  # (k,) float64
+    tables: NeighbourArrays
+    obs_pixel: np.ndarray  # (M, 2) float32
+    normal: np.ndarray  # (N, 3) float32
+    cameras: CameraArrays
+    obs_radiance: np.ndarray  # (M, 3) float32
+    settings: EstimateSettings
+
+    @classmethod
+    def of(
+        cls,
+        points: DRPoints,
+        tables: NeighbourTables,
+        observations: torch.Tensor,
+        relative_var: torch.Tensor,
+        max_views: int = 4,
+        footprint_ratio: float = 1.5,
+        robust_scale: float = 2.0,
+    ) -> EstimateInputs:
+        def array(t: torch.Tensor, dtype=None) -> np.ndarray:
+            return np.ascontiguousarray(t.numpy(), dtype=dtype)
+
+        return cls(
+            observations=array(observations, np.int64),
+            relative_var=array(relative_var, np.float64),
+            tables=tables.arrays(),
+            obs_pixel=array(points.obs_pixel),
+            normal=array(points.normal),
+            cameras=CameraArrays.of(points.camera_to_world, points.intrinsics),
+            obs_radiance=array(points.obs_radiance),
+            settings=EstimateSettings(
+                luminance_weights=np.array(LUMINANCE_WEIGHTS, np.float64),
+                max_views=int(max_views),
+                footprint_ratio=float(footprint_ratio),
+                robust_scale=float(robust_scale),
+                tap_weight=float(TAP_WEIGHT),
+                max_stretch=float(MAX_FOOTPRINT_STRETCH),
+            ),
+        )
+
+
+def multi_view_estimate_shard(
+    span: tuple[int, int], inputs: EstimateInputs
+) -> tuple[np.ndarray, np.ndarray]:
+    """The estimates of ``inputs.observations[first:stop]`` (an engine's task): each
+    observation's is its own, so shards join into the whole call's.
+
+    Returns:
+        ``(n, 3) float64`` the estimates and ``(n,) float64`` the taps' total weight.
+    """
+    first, stop = span
+    return multi_view_estimate_kernel(
+        inputs.observations[first:stop],
+        inputs.relative_var[first:stop],
+        inputs.tables,
+        inputs.obs_pixel,
+        inputs.normal,
+        inputs.cameras,
+        inputs.obs_radiance,
+        inputs.settings,
+    )
 
 
 def multi_view_estimate_torch(
