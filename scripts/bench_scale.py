@@ -23,8 +23,12 @@ this process (rays made beforehand; one ``EmbreeScene.run`` per camera, as embre
 one thread). ``end_to_end_passes`` is the wall time over that pass. ``--memory-limit`` is
 passed to ``drprep preprocess``, and so is ``--workers`` (each N given is measured, 1 being
 the process alone); the run must then stay under the limit (``peak_rss_gb``: the
-high-water mark of the process tree, sampled from ``/proc`` every 50 ms) and reports the
-bytes it spilled. ``--package-root`` runs the
+sum of the tree's processes' high-water marks, read from ``/proc`` every 50 ms) and reports
+the bytes it spilled. With workers that sum overstates the peak: it adds peaks that came at
+different times and counts the pages of a file that several workers map once in each, so
+the tree's summed resident set (``peak_tree_rss_gb``) and proportional set
+(``peak_tree_pss_gb``, each shared page split among the processes that map it; every
+250 ms) are reported beside it. ``--package-root`` runs the
 preprocessing of another checkout on the same images (a before/after in one run).
 """
 
@@ -180,13 +184,18 @@ def raw_primary_pass(config: Path, repeat: int) -> float:
 
 def tree_resident_bytes(pid: int, field: str = "VmRSS") -> int:
     """``field`` of ``pid`` and every process below it, summed (``/proc``): ``VmRSS`` the
-    resident set now, ``VmHWM`` each process's peak since it started its program."""
+    resident set now, ``VmHWM`` each process's peak since it started its program, ``Pss``
+    the resident set now with each page shared by k processes counted 1/k in each (what
+    the workers' mappings of one file really take)."""
     total, stack = 0, [pid]
+    source = "smaps_rollup" if field == "Pss" else "status"
     while stack:
         p = stack.pop()
         try:
-            status = Path(f"/proc/{p}/status").read_text()
-            total += next(int(x.split()[1]) for x in status.splitlines() if x.startswith(field))
+            status = Path(f"/proc/{p}/{source}").read_text()
+            total += next(
+                int(x.split()[1]) for x in status.splitlines() if x.startswith(field + ":")
+            )
             for task in Path(f"/proc/{p}/task").iterdir():
                 stack += [int(c) for c in (task / "children").read_text().split()]
         except (OSError, StopIteration, ValueError):  # gone, or a kernel thread
@@ -197,7 +206,9 @@ def tree_resident_bytes(pid: int, field: str = "VmRSS") -> int:
 class TreePeak:
     """Samples a process tree every ``interval`` seconds: the peak of its summed resident set
     (``peak``) and of its processes' own high-water marks (``high_water``, which also holds
-    what happened between two samples).
+    what happened between two samples, but adds peaks that came at different times); and
+    every fifth sample, the peak of its proportional set (``pss``: reading it walks every
+    mapping, too slow for each sample).
 
     The child's ``ru_maxrss`` would not do: a forked child starts with its parent's
     high-water mark and keeps it through ``exec``, so it holds this benchmark's own peak (the
@@ -206,21 +217,25 @@ class TreePeak:
     def __init__(self, pid: int, interval: float = 0.05) -> None:
         import threading
 
-        self.peak = self.high_water = 0
+        self.peak = self.high_water = self.pss = 0
         self._pid, self._interval = pid, interval
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        sample = 0
         while not self._done.wait(self._interval):
             self.peak = max(self.peak, tree_resident_bytes(self._pid))
             self.high_water = max(self.high_water, tree_resident_bytes(self._pid, "VmHWM"))
+            if sample % 5 == 0:
+                self.pss = max(self.pss, tree_resident_bytes(self._pid, "Pss"))
+            sample += 1
 
-    def stop(self) -> tuple[int, int]:
+    def stop(self) -> tuple[int, int, int]:
         self._done.set()
         self._thread.join()
-        return self.high_water, self.peak
+        return self.high_water, self.peak, self.pss
 
 
 def run_preprocess(
@@ -254,7 +269,7 @@ def run_preprocess(
     tree = TreePeak(process.pid)
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
-    high_water, tree_peak = tree.stop()
+    high_water, tree_peak, tree_pss = tree.stop()
     stderr = process.stderr.read()
     process.returncode = os.waitstatus_to_exitcode(status)
     if process.returncode != 0:
@@ -264,6 +279,7 @@ def run_preprocess(
         "wall_seconds": wall,
         "peak_rss_gb": high_water / 2**30,
         "peak_tree_rss_gb": tree_peak / 2**30,
+        "peak_tree_pss_gb": tree_pss / 2**30,
         "ru_maxrss_gb": usage.ru_maxrss / 2**20,
         "report": report,
     }
@@ -303,6 +319,7 @@ def measure(
         "memory_limit": memory_limit,
         "peak_rss_gb": result["peak_rss_gb"],
         "peak_tree_rss_gb": result["peak_tree_rss_gb"],
+        "peak_tree_pss_gb": result["peak_tree_pss_gb"],
         "ru_maxrss_gb": result["ru_maxrss_gb"],
         "peak_rss_bytes_per_pixel": result["peak_rss_gb"] * 2**30 / (cameras * size * size),
         "spilled_gb": report["config"].get("spilled_bytes", 0) / 2**30,

@@ -31,7 +31,6 @@ from ..points_info import PointsInfo
 from ..progress import progress_bar
 from ..scene import Scene
 from ..tracing.config import LightSamplingConfig, TracingConfig
-from ..tracing.lighting import light_geometries
 from ..tracing.primary import trace_cameras
 from ..tracing.raytracing import RayTracer
 from ..tracing.worker_rays import WorkerRays
@@ -141,10 +140,9 @@ def form_points(
         timings["primary"] += time.perf_counter() - start
         bar.update(len(scene.cameras))
         collected = _Collected()
-        geometry = light_geometries(scene.lights)
         for k, camera in enumerate(scene.cameras):
             bar.set_postfix_str(camera.name)
-            _spawn_points(rays, scene, k, buffers, collected, config, geometry, timings)
+            _spawn_points(rays, scene, k, buffers, collected, config, timings)
             collected.seal()
             bar.update()
         start = time.perf_counter()
@@ -222,7 +220,7 @@ def _shadow_boundary(
     return (lit[candidates] == 0) & (near_lit[candidates] > 0)
 
 
-def _spawn_points(rays, scene, k, buffers, collected, config, geometry, timings) -> None:
+def _spawn_points(rays, scene, k, buffers, collected, config, timings) -> None:
     """Form the new points of camera ``k`` and offer them to every other camera."""
     tracer = rays.tracer
     src = buffers[k]
@@ -231,20 +229,16 @@ def _spawn_points(rays, scene, k, buffers, collected, config, geometry, timings)
     start = time.perf_counter()
     position, normal = src.position[candidates], src.normal[candidates]
     lighting = config.lighting
-    visibility, irradiance = rays.direct_illumination(
-        position, normal, scene.lights, lighting, stream=k, geometry=geometry
-    )
+    visibility, irradiance = rays.direct_illumination(position, normal, lighting, stream=k)
     if lighting.penumbra_samples:
         band = _shadow_boundary(camera, src.owner, candidates, visibility)
         refine = dataclasses.replace(lighting, area_samples=lighting.penumbra_samples)
         visibility[band], irradiance[band] = rays.direct_illumination(
             position[band],
             normal[band],
-            scene.lights,
             refine,
             stream=len(scene.cameras) + k,
             outline_samples=lighting.penumbra_outline_samples,
-            geometry=geometry,
         )
     partial = np.flatnonzero(((visibility > 0) & (visibility < 1)).any(axis=1))
     if lighting.partial_samples and partial.size:
@@ -252,10 +246,8 @@ def _spawn_points(rays, scene, k, buffers, collected, config, geometry, timings)
         vis, irr = rays.direct_illumination(
             position[partial],
             normal[partial],
-            scene.lights,
             finer,
             stream=2 * len(scene.cameras) + k,
-            geometry=geometry,
         )
         # A point lit through a sliver that the finer grid misses keeps what found it.
         seen = (vis > 0).any(axis=1)

@@ -20,7 +20,7 @@ import torch
 
 from .. import spill
 from ..cameras import SUBPIXEL_SAMPLES, subpixel_pattern
-from ..engine import active_engine, split
+from ..engine import active_engine, sharing, split
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
 from ..points_info import TEXTURED, VIEW_DEPENDENT
@@ -129,19 +129,14 @@ def reconstruct_mixed(
                 mine, values = blend_camera(inputs, scene, c, tracer, config, mixed)
                 denoised[mine] = torch.from_numpy(values)
         return points.replace(obs_denoised=denoised)
-    shared = engine.share(inputs)
-    geometry = engine.share(geometry_only(scene))
     tracing = TracingConfig() if tracing is None else tracing
-    try:
+    with sharing(inputs, geometry_only(scene)) as (shared, geometry):
         for _, blocks in engine.each(
             blend_cameras, split(cameras, engine.shards_wanted()), shared, geometry, tracing,
             config, mixed, name="mixed-blend",
         ):  # fmt: skip
             for mine, values in blocks:
                 denoised[mine] = torch.from_numpy(values)
-    finally:
-        engine.release(shared)
-        engine.release(geometry)
     return points.replace(obs_denoised=denoised)
 
 

@@ -283,10 +283,10 @@ def _per_camera(task, inputs: Any, points: DRPoints, config, name: str) -> Itera
         return
     engine = active_engine()
     arrays = type(inputs)(*(_array(value) for value in inputs))
+    # Here, one camera a task: its results are written before the next camera's are made.
+    blocks = split(cameras, engine.shards_wanted() if engine.remote else cameras)
     with sharing(arrays) as (shared,):
-        for _, part in engine.each(
-            task, split(cameras, engine.shards_wanted()), shared, config, name=name
-        ):
+        for _, part in engine.each(task, blocks, shared, config, name=name):
             yield from part
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import engine as engines
 from ..engine import Engine, split
-from ..scene import Light, Scene
+from ..scene import Scene
 from .config import LightSamplingConfig, TracingConfig
 from .light_geometry import LightGeometry
 from .lighting import SHADOW_SHORTEN, direct_illumination, light_block_points, light_geometries
@@ -72,8 +72,12 @@ class WorkerRays:
         geometry: the engine's handle of :func:`geometry_only` (``None`` in this process).
     """
 
-    def __init__(self, tracer: RayTracer, engine: Engine, geometry: Any = None) -> None:
+    def __init__(
+        self, tracer: RayTracer, scene: Scene, engine: Engine, geometry: Any = None
+    ) -> None:
         self.tracer = tracer
+        self.lights = scene.lights
+        self.light_tables = light_geometries(scene.lights)
         self.engine = engine
         self.geometry = geometry
         self.tracing = TracingConfig(chunk_rays=tracer.chunk_rays)
@@ -84,7 +88,7 @@ class WorkerRays:
         """The scene's geometry on the engine's workers for the block's duration."""
         handle = engine.share(geometry_only(scene)) if engine.remote else None
         try:
-            yield cls(tracer, engine, handle)
+            yield cls(tracer, scene, engine, handle)
         finally:
             if handle is not None:
                 engine.release(handle)
@@ -102,19 +106,18 @@ class WorkerRays:
         self,
         positions: np.ndarray,
         normals: np.ndarray,
-        lights: list[Light],
         config: LightSamplingConfig,
         stream: int = 0,
         outline_samples: int = 0,
-        geometry: dict[int, LightGeometry] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """:func:`~drprep_torch.tracing.lighting.direct_illumination` of the scene's lights,
         a shard of whole sampling blocks per task on the workers."""
-        n = len(positions)
+        n, lights = len(positions), self.lights
         if not self._on_workers(n):
             return direct_illumination(
-                self.tracer, positions, normals, lights, config, stream, outline_samples, geometry
-            )
+                self.tracer, positions, normals, lights, config, stream, outline_samples,
+                self.light_tables,
+            )  # fmt: skip
         block_points = light_block_points(n, lights, config, outline_samples)
         shards = split(math.ceil(n / block_points), self.engine.shards_wanted())
         tasks = [
