@@ -210,7 +210,7 @@ def blend_camera(
     """The blended values of camera ``c``'s chosen observations.
 
     Returns:
-        ``mine (k,) int64`` the observations, in index order, and their values
+        ``mine (k,) int64`` the observations and their values
         ``(k, 3) float32``.
     """
     held = inputs.held
@@ -274,11 +274,10 @@ def blend_camera(
 
 
 def _held_by(held: HeldObservations, c: int) -> tuple[np.ndarray, np.ndarray]:
-    """Camera ``c``'s observations in index order and the flat pixel holding each."""
+    """Camera ``c``'s observations in pixel order and the flat pixel holding each (every
+    value below is made per observation, so their order changes none)."""
     pixel = np.flatnonzero(held.obs_map[held.cam_offset[c] : held.cam_offset[c + 1]] >= 0)
-    index = held.obs_map[held.cam_offset[c] + pixel].astype(np.int64)
-    order = np.argsort(index)
-    return index[order], pixel[order]
+    return held.obs_map[held.cam_offset[c] + pixel].astype(np.int64), pixel
 
 
 def _asked(inputs: BlendTables, observations: np.ndarray, most: int) -> np.ndarray:
