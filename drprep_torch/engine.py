@@ -1,11 +1,12 @@
 """Where a stage's shards run: in this process, or on a Dask cluster.
 
-A stage that splits into shards (blocks of cameras for the primary pass, ranges of points for
-the neighbourhood kernels) asks the active engine for its shards, shares once what every shard
-reads (the scene's geometry, the neighbourhood tables), and maps a task over the shards. The
-results come back in shard order and each shard's result depends only on its own range (every
-kernel writes only its own points' outputs), so what the stage assembles is the same bit for
-bit whatever the engine and the number of workers.
+A stage that splits into shards (blocks of cameras for the primary pass and the per-camera
+filters, batches of rays for formation's shadow and visibility queries, ranges of points or
+observations for the neighbourhood kernels) asks the active engine for its shards, shares once
+what every shard reads (the scene's geometry, the neighbourhood tables), and maps a task over
+the shards. Each shard's result depends only on its own range (every task writes only its own
+rays', points' or cameras' outputs), and the stage puts each where it belongs, so what it
+assembles is the same bit for bit whatever the engine and the number of workers.
 
 :class:`InProcess` (the default) runs one shard covering everything, on this process's
 threads. :class:`DaskEngine` (``pip install "drprep_torch[distributed]"``) runs them on the
