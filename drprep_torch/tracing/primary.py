@@ -18,7 +18,7 @@ from ..engine import split
 from ..scene import Scene
 from .config import TracingConfig
 from .raytracing import RayTracer
-from .worker_rays import WorkerRays, worker_tracer
+from .worker_rays import WorkerRays, counted, worker_tracer
 
 #: Pixels per primary-ray task on the tracer's threads.
 TASK_PIXELS = 1 << 15
@@ -84,21 +84,20 @@ def _trace_on_workers(rays: WorkerRays, scene: Scene, buffers: list) -> None:
     ):
         for c, camera_hits in zip(range(*blocks[index]), hits, strict=True):
             _write(buffers[c], slice(None), camera_hits)
-        rays.tracer.rays["primary"] += cast
-        rays.tracer.embree_seconds["primary"] += seconds
+        rays.add_counts(cast, seconds)
 
 
 def primary_block(
     block: tuple[int, int], geometry: Scene, tracing: TracingConfig
-) -> tuple[list[tuple[np.ndarray, ...]], int, float]:
+) -> tuple[list[tuple[np.ndarray, ...]], dict[str, int], dict[str, float]]:
     """The hits of cameras ``block = (first, stop)``: an engine's task, run on a worker.
 
     Returns:
-        Per camera, :func:`trace_rows`' four arrays over all its pixels; the rays cast; the
-        seconds spent in Embree.
+        Per camera, :func:`trace_rows`' four arrays over all its pixels; the rays cast and the
+        seconds spent in Embree, by kind (:func:`~.worker_rays.counted`).
     """
     tracer = worker_tracer(geometry, tracing)
-    rays, seconds = tracer.rays["primary"], tracer.embree_seconds["primary"]
+    rays, seconds = dict(tracer.rays), dict(tracer.embree_seconds)
     out = []
     for camera in geometry.cameras[block[0] : block[1]]:
         rows = max(1, tracer.chunk_rays // camera.width)
@@ -109,4 +108,5 @@ def primary_block(
             range(0, camera.height, rows),
         )
         out.append(tuple(np.concatenate(field) for field in zip(*parts, strict=True)))
-    return out, tracer.rays["primary"] - rays, tracer.embree_seconds["primary"] - seconds
+    cast, spent = counted(tracer, rays, seconds)
+    return out, cast, spent

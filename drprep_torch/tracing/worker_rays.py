@@ -30,22 +30,32 @@ def geometry_only(scene: Scene) -> Scene:
     return dataclasses.replace(scene, images=[], valid=[], invalid_counts=[])
 
 
-_TRACERS: dict[str, RayTracer] = {}
+#: The last geometry a worker saw: its tracer and its lights' sampling layouts.
+_WORKER_SCENE: dict[str, tuple[RayTracer, dict[int, LightGeometry]]] = {}
 
 
 def worker_tracer(geometry: Scene, tracing: TracingConfig) -> RayTracer:
     """The tracer of ``geometry`` on this worker, built the first time a task needs it (a
     worker keeps only the last geometry it saw)."""
-    tracer = _TRACERS.get(geometry.geometry_hash)
-    if tracer is None:
-        for old in _TRACERS.values():
+    return _worker_scene(geometry, tracing)[0]
+
+
+def _worker_scene(
+    geometry: Scene, tracing: TracingConfig
+) -> tuple[RayTracer, dict[int, LightGeometry]]:
+    cached = _WORKER_SCENE.get(geometry.geometry_hash)
+    if cached is None:
+        for old, _ in _WORKER_SCENE.values():
             old.close()
-        _TRACERS.clear()
-        tracer = _TRACERS[geometry.geometry_hash] = RayTracer(geometry, tracing)
-    return tracer
+        _WORKER_SCENE.clear()
+        cached = (RayTracer(geometry, tracing), light_geometries(geometry.lights))
+        _WORKER_SCENE[geometry.geometry_hash] = cached
+    return cached
 
 
-def counted(tracer: RayTracer, rays: dict[str, int], seconds: dict[str, float]) -> tuple:
+def counted(
+    tracer: RayTracer, rays: dict[str, int], seconds: dict[str, float]
+) -> tuple[dict[str, int], dict[str, float]]:
     """What ``tracer`` cast and spent in Embree since it held ``rays`` and ``seconds``.
 
     A worker runs one task at a time (:meth:`~drprep_torch.engine.DaskEngine.local`), so the
@@ -96,7 +106,8 @@ class WorkerRays:
     def _on_workers(self, count: int) -> bool:
         return self.geometry is not None and count >= engines.SMALLEST_POINT_SHARD
 
-    def _add(self, rays: dict[str, int], seconds: dict[str, float]) -> None:
+    def add_counts(self, rays: dict[str, int], seconds: dict[str, float]) -> None:
+        """Count a task's rays and Embree seconds (:func:`counted`) as this tracer's."""
         for kind, n in rays.items():
             self.tracer.rays[kind] += n
         for kind, s in seconds.items():
@@ -143,7 +154,7 @@ class WorkerRays:
         ):
             span = slice(shards[i][0] * block_points, shards[i][0] * block_points + len(vis))
             visibility[span], irradiance[span] = vis, irr
-            self._add(rays, seconds)
+            self.add_counts(rays, seconds)
         return visibility, irradiance
 
     def visible(
@@ -180,7 +191,7 @@ class WorkerRays:
                 name="visibility",
             ):
                 out[shards[i][0] : shards[i][1]] = clear
-                self._add(rays, seconds)
+                self.add_counts(rays, seconds)
         finally:
             self.engine.release(shared)
         return out
@@ -216,7 +227,7 @@ def illumination_shard(
         ``visibility``, ``irradiance``, the rays cast and the Embree seconds by kind.
     """
     first, positions, normals = task
-    tracer = worker_tracer(geometry, tracing)
+    tracer, tables = _worker_scene(geometry, tracing)
     rays, seconds = dict(tracer.rays), dict(tracer.embree_seconds)
     vis, irr = direct_illumination(
         tracer,
@@ -226,7 +237,7 @@ def illumination_shard(
         config,
         stream,
         outline_samples,
-        _light_tables(geometry),
+        tables,
         blocks=(block_points, first),
     )
     return (vis, irr, *counted(tracer, rays, seconds))
@@ -248,14 +259,3 @@ def visibility_shard(
     rays, seconds = dict(tracer.rays), dict(tracer.embree_seconds)
     clear = visible_segments(tracer, origins, centers, *task)
     return (clear, *counted(tracer, rays, seconds))
-
-
-_LIGHT_TABLES: dict[str, dict[int, LightGeometry]] = {}
-
-
-def _light_tables(geometry: Scene) -> dict[int, LightGeometry]:
-    tables = _LIGHT_TABLES.get(geometry.geometry_hash)
-    if tables is None:
-        _LIGHT_TABLES.clear()
-        tables = _LIGHT_TABLES[geometry.geometry_hash] = light_geometries(geometry.lights)
-    return tables
