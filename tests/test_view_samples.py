@@ -121,6 +121,29 @@ def test_non_local_means_averages_each_side_of_an_edge_alone(rng):
     assert (weight[mask] > 0).all()
 
 
+def test_a_guided_pass_averages_what_its_less_noisy_guide_finds_alike(rng):
+    """Stripes six pixels wide under noise of 0.5 (the contrast is 1). Compared on the noisy
+    values, few patches look like their like; compared on a guide with a tenth of the noise,
+    each stripe averages its own pixels and no column is pulled toward the next stripe."""
+    height, width = 40, 48
+    truth = ((torch.arange(width) // 6) % 2).double().expand(height, width)[None].repeat(3, 1, 1)
+    values = truth + torch.from_numpy(rng.normal(0, 0.5, (1, height, width))).expand(3, -1, -1)
+    guide = truth + torch.from_numpy(rng.normal(0, 0.05, (1, height, width))).expand(3, -1, -1)
+    mask = torch.ones(height, width, dtype=torch.bool)
+    objects = torch.zeros(height, width, dtype=torch.int64)
+    noisy = torch.full((height, width), 0.25, dtype=torch.float64)
+    plain, _ = nonlocal_means(values, noisy, mask, objects)
+    clean = torch.full((height, width), 0.0025, dtype=torch.float64)
+    guided, weight = nonlocal_means(values, clean, mask, objects, 3, 7, 1.0, guide)
+    inner = (slice(None), slice(4, -4), slice(4, -4))
+    error = (guided - truth)[inner]
+    assert error.pow(2).mean() < 0.1 * (values - truth)[inner].pow(2).mean()
+    assert error.pow(2).mean() < 0.45 * (plain - truth)[inner].pow(2).mean()
+    # Per column: averaging across an edge would pull the columns beside it by up to 0.5.
+    assert error.mean(dim=(0, 1)).abs().max() < 0.25
+    assert weight[4:-4, 4:-4].mean() > 15
+
+
 def test_the_compiled_multi_view_estimate_is_the_torch_one(textured_points):
     points = textured_points
     tables = NeighbourTables.of(points)
@@ -145,14 +168,16 @@ def _random_image(rng, height, width):
     return values, variance, mask, objects
 
 
+@pytest.mark.parametrize("guided", [False, True])
 @pytest.mark.parametrize(
     "height, width, patch, search", [(41, 37, 3, 7), (23, 50, 5, 9), (5, 6, 3, 11), (1, 9, 1, 3)]
 )
-def test_the_compiled_non_local_means_is_the_torch_one(rng, height, width, patch, search):
+def test_the_compiled_non_local_means_is_the_torch_one(rng, height, width, patch, search, guided):
     values, variance, mask, objects = _random_image(rng, height, width)
-    mean, weight = nonlocal_means(values, variance, mask, objects, patch, search, 0.5)
+    guide = values + torch.from_numpy(rng.normal(0, 0.3, values.shape)) if guided else None
+    mean, weight = nonlocal_means(values, variance, mask, objects, patch, search, 0.5, guide)
     expected, expected_weight = nonlocal_means_torch(
-        values, variance, mask, objects, patch, search, 0.5
+        values, variance, mask, objects, patch, search, 0.5, guide
     )
     torch.testing.assert_close(mean, expected, rtol=1e-10, atol=1e-10)
     torch.testing.assert_close(weight, expected_weight, rtol=1e-10, atol=1e-10)

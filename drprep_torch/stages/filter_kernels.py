@@ -29,10 +29,12 @@ VARIANCE_FLOOR = 1e-12
 
 
 class MaskedImage(NamedTuple):
-    """One camera's image as non-local means reads it."""
+    """One camera's image as non-local means reads it: patches of ``guide`` are compared, and
+    ``values`` averaged (the same array but in a guided pass)."""
 
     values: np.ndarray  # (C, H, W) float64
-    variance: np.ndarray  # (H, W) float64, each pixel's noise variance
+    guide: np.ndarray  # (C, H, W) float64
+    variance: np.ndarray  # (H, W) float64, each guide pixel's noise variance
     mask: np.ndarray  # (H, W) bool, the pixels read and written
     objects: np.ndarray  # (H, W) int64, who each pixel belongs to
 
@@ -84,7 +86,8 @@ def nonlocal_means_kernel(image, window):
 def _nonlocal_means_band(image, half, pad, inverse_h2, top, bottom, total, weights):
     """The pairs of :func:`nonlocal_means_kernel` whose first pixel lies in rows
     ``top:bottom``, each offset ``(dy, dx)`` of the search window's lower half."""
-    values, variance, mask, objects = image.values, image.variance, image.mask, image.objects
+    values, guide, variance = image.values, image.guide, image.variance
+    mask, objects = image.mask, image.objects
     channels, height, width = values.shape
     rows = bottom - top + 2 * half
     squared = np.zeros((rows, width), np.float64)  # per offset, rows top - half ...
@@ -110,7 +113,7 @@ def _nonlocal_means_band(image, half, pad, inverse_h2, top, bottom, total, weigh
                     if mask[y, x] and mask[yy, xx] and objects[yy, xx] == objects[y, x]:
                         s = 0.0
                         for c in range(channels):
-                            d = values[c, y, x] - values[c, yy, xx]
+                            d = guide[c, y, x] - guide[c, yy, xx]
                             s += d * d
                         squared[i, x] = s / channels
                         both[i, x] = 1.0

@@ -75,10 +75,12 @@ def nonlocal_means(
     patch: int = 3,
     search: int = 7,
     similarity: float = 0.35,
+    guide: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Non-local means on log values: each pixel averages the pixels of its search window
     whose ``patch x patch`` surroundings look alike, so a texel is averaged with texels of
-    its own kind and never across an edge.
+    its own kind and never across an edge. With a ``guide`` (a first pass's result, say) the
+    patches compared are the guide's, and ``variance`` is the guide's noise.
 
     The patch distance is the mean squared log difference over the pixels both patches hold,
     compared with what noise alone gives (the two pixels' variances summed): a candidate's
@@ -87,17 +89,23 @@ def nonlocal_means(
 
     Args:
         log_values: ``(C, H, W) float64`` log radiance (any normalisation).
-        variance: ``(H, W) float64`` each pixel's noise variance in the log domain.
+        variance: ``(H, W) float64`` each pixel's noise variance in the log domain (of the
+            guide's pixel where there is one).
         mask: ``(H, W) bool`` pixels that are read and written. objects: ``(H, W) int64``.
+        guide: ``(C, H, W) float64`` whose patches weigh the pairs; ``log_values`` if None.
 
     Returns:
         ``(C, H, W)`` the weighted mean of the log values and ``(H, W)`` the sum of the
         weights (0 outside the mask).
     """
     if log_values.device.type != "cpu":
-        return nonlocal_means_torch(log_values, variance, mask, objects, patch, search, similarity)
+        return nonlocal_means_torch(
+            log_values, variance, mask, objects, patch, search, similarity, guide
+        )
+    values = _array(log_values, np.float64)
     image = filter_kernels.MaskedImage(
-        values=_array(log_values, np.float64),
+        values=values,
+        guide=values if guide is None else _array(guide, np.float64),
         variance=_array(variance, np.float64),
         mask=_array(mask, np.bool_),
         objects=_array(objects, np.int64),
@@ -116,17 +124,20 @@ def nonlocal_means_torch(
     patch: int = 3,
     search: int = 7,
     similarity: float = 0.35,
+    guide: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`nonlocal_means` as one shifted image and box filter per search offset (any
     device)."""
     channels, height, width = log_values.shape
     pad, half = search // 2, patch // 2
     inside = mask.to(log_values.dtype)
+    guide = log_values if guide is None else guide
 
     def padded(t: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
         return F.pad(t[None], (pad, pad, pad, pad), value=fill)[0]
 
     values_p = padded(log_values * inside)
+    guide_p = padded(guide * inside)
     inside_p = padded(inside[None])[0]
     objects_p = padded(objects[None].to(log_values.dtype), -1.0)[0]
     variance_p = padded(variance[None])[0]
@@ -139,7 +150,7 @@ def nonlocal_means_torch(
             cols = slice(pad + dx, pad + dx + width)
             other = values_p[:, rows, cols]
             both = inside * inside_p[rows, cols] * (objects_p[rows, cols] == own_object)
-            squared = ((log_values - other) ** 2).mean(0) * both
+            squared = ((guide - guide_p[:, rows, cols]) ** 2).mean(0) * both
             pooled = F.avg_pool2d(
                 torch.stack([squared, both])[None], patch, stride=1, padding=half
             )[0]

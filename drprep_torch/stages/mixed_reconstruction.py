@@ -80,10 +80,10 @@ def own_view_objects(points: DRPoints) -> np.ndarray:
 
 def blended_objects(points: DRPoints) -> torch.Tensor:
     """``(objects,) bool`` the objects whose mixed observations are blended here: all but the
-    textured ones, whose mixed observations keep the per-view stage's aligned estimate
-    (another camera's nearest pixel shows another texel; on the textured fixture the blend
-    left the mixed pixels' relMSE 1.3x the aligned estimate's, and above the noisy input's on
-    one camera)."""
+    textured ones, whose mixed observations keep the per-view stage's value, their aligned
+    estimates filtered along their own edge (another camera's nearest pixel shows another
+    texel; on the textured fixture the blend left the mixed pixels' relMSE 1.3x the aligned
+    estimate's, and above the noisy input's on one camera)."""
     kinds = _surface_kinds(points)
     return torch.tensor([kind != TEXTURED for kind in kinds], dtype=torch.bool)
 

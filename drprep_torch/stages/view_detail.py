@@ -9,9 +9,12 @@ view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). T
   its highlight observations are fitted among themselves in a 3x3 window;
 - on a textured object each observation gets the non-local mean of its aligned multi-view
   estimate (own pixel and the other views' taps at its spot), demodulated by the direct
-  irradiance and averaged in the log domain (:func:`.image_filters.nonlocal_means`), then
-  rescaled per object, camera and channel to the mean of the observed radiance (the log
-  average of noisy values is low by about half their variance).
+  irradiance and averaged in the log domain (:func:`.image_filters.nonlocal_means`, twice:
+  the second pass compares the first's patches), then rescaled per object, camera and
+  channel to the mean of the observed radiance (the log average of noisy values is low by
+  about half their variance) and kept within its own pixel's noise. Both the taps' test and
+  the patches' judge noise by the object's noise curve over the direct irradiance
+  (:func:`.surface_kinds.log_noise_at`).
 
 Before either, the other views' taps judge the highlight flags again (a bright texel, or a
 firefly whose surroundings the other views see as bright, is no highlight).
@@ -64,6 +67,11 @@ class ViewDetailConfig:
         highlight_window: the window highlight observations are fitted in, among themselves.
         patch, search: non-local means' patch and search window, pixels.
         similarity: non-local means' ``h`` in units of the noise expected between two patches.
+        guided_similarity: the same in the second pass, whose patches are the first pass's
+            (:func:`.view_filters.texture_cameras`).
+        own_interval: a textured observation's value stays within this many noise deviations
+            of its own pixel (log luminance).
+        noise_bins: bins of direct irradiance the noise is measured in, per object.
     """
 
     significance: float = 5.0
@@ -76,12 +84,16 @@ class ViewDetailConfig:
     patch: int = 3
     search: int = 7
     similarity: float = 0.35
+    guided_similarity: float = 1.0
+    own_interval: float = 2.0
+    noise_bins: int = 8
 
     def __post_init__(self) -> None:
-        for name in ("significance", "footprint_ratio", "robust_scale", "similarity"):
+        reals = ("significance", "footprint_ratio", "robust_scale", "similarity")
+        for name in (*reals, "guided_similarity", "own_interval"):
             value = getattr(self, name)
             require(is_real(value) and value > 0, name, "> 0", value)
-        for name in ("gate_samples", "max_views"):
+        for name in ("gate_samples", "max_views", "noise_bins"):
             value = getattr(self, name)
             require(is_count(value) and value >= 1, name, "an integer >= 1", value)
         for name in ("view_window", "highlight_window", "patch", "search"):
@@ -116,6 +128,7 @@ def view_detail(
         config.gate_samples,
         config.max_views,
         config.footprint_ratio,
+        config.noise_bins,
     )
     kinds = surface_kinds(stats, config.significance, config.view_window)
     obj = points.object_id.long()

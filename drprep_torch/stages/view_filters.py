@@ -22,7 +22,7 @@ from ..numerics import TINY, TINY_F64
 from ..points import DRPoints
 from .image_filters import local_linear_fit, nonlocal_means
 from .neighbourhoods import NeighbourTables
-from .surface_kinds import fit_at
+from .surface_kinds import fit_at, log_noise_at
 from .view_samples import EstimateInputs, multi_view_estimate, multi_view_estimate_shard
 
 #: Observations handled at once where a whole-capture sum builds temporaries.
@@ -59,7 +59,8 @@ class TextureInputs(NamedTuple):
     obs_radiance: Any  # (M, 3) float32
     object_id: Any  # (N,) int32
     irradiance: Any  # (N,) float64, the luminance of the direct irradiance
-    log_noise: Any  # (objects,) float64
+    noise_levels: Any  # (objects, bins) float64, :func:`.surface_kinds.log_noise_at`
+    noise_curve: Any  # (objects, bins) float64
     floor: Any  # (objects,) float64, :func:`shading_floor`
 
 
@@ -117,7 +118,8 @@ def plane_cameras(block: tuple[int, int], inputs: PlaneInputs, config) -> list[t
 
 def textures(points, tables: NeighbourTables, donors, targets, stats, config, out) -> None:
     """Non-local means of the aligned multi-view estimates, demodulated by the direct
-    irradiance, on the targets (the observations of textured objects) but highlights.
+    irradiance, on the targets (the observations of textured objects) but highlights
+    (:func:`texture_cameras`).
 
     The estimates are made first, in observation order, a point's observations one after
     another: they read the same few pixels of the same other cameras, which a camera-by-camera
@@ -129,8 +131,9 @@ def textures(points, tables: NeighbourTables, donors, targets, stats, config, ou
     irradiance_of_point = luminance(points.irradiance.sum(dim=1)).double()
     floor = shading_floor(points, targets, irradiance_of_point)  # reads the fit: first
     tap_total = torch.zeros(points.num_observations, dtype=torch.float32, device=device)
-    log_noise = stats["log_noise"]
-    _aligned_estimates(points, tables, targets, log_noise, config, out, tap_total)
+    levels = stats["noise_levels"].to(device, torch.float64)
+    curve = stats["noise_curve"].to(device, torch.float64)
+    _aligned_estimates(points, tables, targets, (levels, curve), config, out, tap_total)
     on_target = torch.zeros(points.num_observations, dtype=torch.bool, device=device)
     on_target[targets] = True
     inputs = TextureInputs(
@@ -146,20 +149,29 @@ def textures(points, tables: NeighbourTables, donors, targets, stats, config, ou
         obs_radiance=points.obs_radiance,
         object_id=points.object_id,
         irradiance=irradiance_of_point,
-        log_noise=log_noise.to(device, torch.float64),
+        noise_levels=levels,
+        noise_curve=curve,
         floor=floor,
     )
     for mine, values in _per_camera(texture_cameras, inputs, points, config, "view-textures"):
         out[mine] = values
 
 
-def _aligned_estimates(points, tables, targets, log_noise, config, out, tap_total) -> None:
+def _aligned_estimates(points, tables, targets, noise_curve, config, out, tap_total) -> None:
     """``out`` and ``tap_total`` on the targets: their aligned multi-view estimates, a chunk of
     targets at a time, in shards of the chunk on the engine's workers (on the CPU)."""
     settings = (config.max_views, config.footprint_ratio, config.robust_scale)
+    irradiance = luminance(points.irradiance.sum(dim=1))
+    levels, curve = noise_curve
 
     def noise_of(chosen: torch.Tensor) -> torch.Tensor:
-        return log_noise[points.object_id[points.obs_point[chosen]].long()]
+        # In chunks: the interpolation's temporaries are a dozen values per observation.
+        out = torch.empty(len(chosen), dtype=torch.float64, device=chosen.device)
+        for start in range(0, len(chosen), CHUNK):
+            point = points.obs_point[chosen[start : start + CHUNK]]
+            obj = points.object_id[point].long()
+            out[start : start + CHUNK] = log_noise_at(levels, curve, obj, irradiance[point])
+        return out
 
     if points.device.type != "cpu":
         for start in range(0, len(targets), CHUNK):
@@ -185,13 +197,23 @@ def _aligned_estimates(points, tables, targets, log_noise, config, out, tap_tota
 def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> list[tuple]:
     """An engine's task: non-local means on the targets of cameras ``block = (first, stop)``.
 
+    Per camera, on the log of the aligned estimates over the direct irradiance:
+    - a first pass compares the patches themselves (``config.similarity``);
+    - a second pass averages the same values but compares the first pass's patches, whose
+      noise is lower, so a flat texel finds many more of its like while an edge still parts
+      them (``config.guided_similarity``: wide, as neighbouring estimates share other views'
+      pixels and their differences are noisier than their weights say);
+    - the result is rescaled per object and channel to the observed mean, and kept within
+      ``config.own_interval`` noise deviations of the observation's own pixel (a mark that
+      no other view resolves and no patch repeats would otherwise take its surroundings).
+
     Returns:
         ``(observations, values)`` pairs, the values ``(n, 3) float32``.
     """
     inputs = _tensors(inputs)
     out = []
     margin = config.search // 2 + config.patch // 2
-    objects = len(inputs.log_noise)
+    objects = len(inputs.noise_levels)
     for c in range(*block):
         index = _held_by(inputs.obs_map, inputs.cam_offset, c)
         mine = index[inputs.on_target[index]]
@@ -200,9 +222,9 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
         device = mine.device
         point = inputs.obs_point[mine]
         obj = inputs.object_id[point].long()
-        noise = inputs.log_noise[obj]
-        aligned = inputs.aligned[mine].double()
         irradiance = inputs.irradiance[point]
+        own_noise = log_noise_at(inputs.noise_levels, inputs.noise_curve, obj, irradiance)
+        aligned = inputs.aligned[mine].double()
         shading = aligned / irradiance.clamp(min=TINY)[:, None]
         log_shading = torch.log(shading.clamp(min=0) + inputs.floor[obj][:, None])
         mixed = inputs.obs_mixed[mine]
@@ -210,34 +232,64 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
         values = torch.zeros(3, h, w, dtype=torch.float64, device=device)
         values[:, row, col] = log_shading.T
         var = torch.zeros(h, w, dtype=torch.float64, device=device)
-        var[row, col] = noise / (1.0 + inputs.tap_total[mine].double())
-        mask = torch.zeros(h, w, dtype=torch.bool, device=device)
-        mask[row, col] = ~mixed
+        var[row, col] = own_noise / (1.0 + inputs.tap_total[mine].double())
         object_image = torch.full((h, w), -1, dtype=torch.int64, device=device)
         object_image[row, col] = obj
-        mean, weight = nonlocal_means(
-            values, var, mask, object_image, config.patch, config.search, config.similarity
-        )
-        # A mixed observation keeps its aligned estimate: the blend of its surfaces' values
-        # (:mod:`.mixed_reconstruction`) reads another texel from every other camera's
-        # nearest pixel, and on the textured fixture the aligned estimate was the better.
-        filtered = (weight[row, col] > 0) & ~mixed
-        level = (
-            torch.exp(mean[:, row[filtered], col[filtered]].T)
-            - inputs.floor[obj[filtered]][:, None]
-        )
-        estimate = irradiance[filtered][:, None] * level.clamp(min=0)
-        # Per object in this camera and per channel (a noisier channel's log average is lower:
-        # one factor for all three shifted the colour), the observed mean is kept: the log
-        # average and the robust taps both lose fireflies' energy, the observations do not.
-        o = obj[filtered]
-        sums = torch.zeros(objects, 3, dtype=torch.float64, device=device)
-        want = sums.index_add(0, o, inputs.obs_radiance[mine[filtered]].double())
-        got = sums.index_add(0, o, estimate)
-        scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
-        aligned[filtered] = estimate * scale[o]
+        observed = inputs.obs_radiance[mine].double()
+        floor = inputs.floor[obj] * irradiance
+        deviation = config.own_interval * own_noise.sqrt()
+        # The surfaces' own pixels, then the silhouettes' mixed ones among themselves: a mixed
+        # pixel's patch is alike only along its own edge.
+        for part in (~mixed, mixed):
+            mask = torch.zeros(h, w, dtype=torch.bool, device=device)
+            mask[row, col] = part
+            mean, weight = _two_passes(values, var, mask, object_image, config)
+            filtered = (weight[row, col] > 0) & part
+            o = obj[filtered]
+            level = torch.exp(mean[:, row[filtered], col[filtered]].T) - inputs.floor[o][:, None]
+            estimate = irradiance[filtered][:, None] * level.clamp(min=0)
+            # Per object in this camera and per channel (a noisier channel's log average is
+            # lower: one factor for all three shifted the colour), the observed mean is kept:
+            # the log average and the robust taps both lose fireflies' energy, the
+            # observations do not.
+            sums = torch.zeros(objects, 3, dtype=torch.float64, device=device)
+            want = sums.index_add(0, o, observed[filtered])
+            got = sums.index_add(0, o, estimate)
+            scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
+            aligned[filtered] = within_own_noise(
+                estimate * scale[o], observed[filtered], floor[filtered], deviation[filtered]
+            )
         out.append((mine, aligned.clamp(min=0).float()))
     return out
+
+
+def _two_passes(values, variance, mask, objects, config) -> tuple[torch.Tensor, torch.Tensor]:
+    """Non-local means on ``values``, then again with the first result as the guide (its
+    noise: the variance over the first pass's weight)."""
+    window = (config.patch, config.search)
+    pilot, first = nonlocal_means(values, variance, mask, objects, *window, config.similarity)
+    pilot_var = variance / first.clamp(min=1.0)
+    return nonlocal_means(
+        values, pilot_var, mask, objects, *window, config.guided_similarity, pilot
+    )
+
+
+def within_own_noise(
+    estimate: torch.Tensor, own: torch.Tensor, floor: torch.Tensor, deviation: torch.Tensor
+) -> torch.Tensor:
+    """``estimate: (k, 3)`` scaled so that its luminance lies within ``deviation: (k,)`` of
+    the own pixel's ``own: (k, 3)`` in the log domain (``log(Y + floor)``, ``floor: (k,)``
+    the radiance below which differences stop counting); an estimate with no luminance
+    takes the own pixel's colour."""
+    y, own_y = luminance(estimate), luminance(own)
+    log_own = torch.log(own_y.clamp(min=0) + floor)
+    log_y = torch.log(y.clamp(min=0) + floor)
+    kept = torch.exp(torch.minimum(torch.maximum(log_y, log_own - deviation), log_own + deviation))
+    kept = (kept - floor).clamp(min=0)
+    dark = y <= TINY_F64
+    colour = torch.where(dark[:, None], own / own_y.clamp(min=TINY_F64)[:, None], estimate)
+    base = torch.where(dark, 1.0, y.clamp(min=TINY_F64))
+    return colour * (kept / base)[:, None]
 
 
 def shading_floor(points, observations, irradiance_of_point) -> torch.Tensor:
