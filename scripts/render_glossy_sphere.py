@@ -1,6 +1,6 @@
 """Render the glossy fixture: a rough-plastic sphere on a diffuse floor, seen by four cameras.
 
-    python scripts/render_glossy_sphere.py
+    python scripts/render_glossy_sphere.py [--alpha A --turn DEGREES --seed S --name NAME]
 
 Mitsuba 3 (llvm_ad_rgb): an icosphere mesh with ``roughplastic`` (GGX, alpha 0.08) over a
 diffuse floor, lit by an area light above and a point light to the side; four 128 x 128 views
@@ -8,10 +8,16 @@ on an arc, box pixel filter, path tracing (depth 4) at 8 spp (the noisy images) 
 (the references). Writes ``data/glossy_sphere/`` (meshes, images, references, materials.json,
 and the same scene as Mitsuba XML, ``scene.xml``, for fitting its roughness) and
 ``configs/glossy_sphere.yaml``. The highlight tests read it.
+
+``--alpha`` sets the sphere's roughness, ``--turn`` swings the arc of cameras by that many
+degrees about the vertical, ``--seed`` draws other noise and ``--name`` writes
+``data/<name>`` and ``configs/<name>.yaml`` instead: a fresh glossy scene, to check a change
+made after looking at this one.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -35,14 +41,22 @@ SPHERE_COLOUR = [0.2, 0.3, 0.6]
 FLOOR_COLOUR = [0.6, 0.6, 0.6]
 PANEL_RADIANCE = [20.0, 20.0, 20.0]
 BULB = {"position": [1.5, 1.5, 1.0], "intensity": [6.0, 6.0, 6.0]}
-#: Camera centres on an arc in front of the sphere, all looking at the origin.
-CAMERAS = {
-    f"cam{k}": [2.2 * math.sin(a), 0.9, 2.2 * math.cos(a)]
-    for k, a in enumerate(np.radians([-40.0, -15.0, 10.0, 35.0]))
-}
+ARC = (-40.0, -15.0, 10.0, 35.0)
 
 
-def write_xml(data: Path) -> None:
+def arc_cameras(turn: float = 0.0) -> dict[str, list[float]]:
+    """Camera centres on an arc in front of the sphere (degrees about the vertical, swung by
+    ``turn``), all looking at the origin."""
+    return {
+        f"cam{k}": [2.2 * math.sin(a), 0.9, 2.2 * math.cos(a)]
+        for k, a in enumerate(np.radians(np.array(ARC) + turn))
+    }
+
+
+CAMERAS = arc_cameras()
+
+
+def write_xml(data: Path, cameras: dict = CAMERAS, alpha: float = ALPHA) -> None:
     """``data/scene.xml``: the rendered scene as Mitsuba XML, its meshes and sensors as
     rendered (a ``MitsubaRays`` fit of the sphere's roughness reads it)."""
     colour = lambda value: ", ".join(repr(float(v)) for v in value)  # noqa: E731
@@ -62,7 +76,7 @@ def write_xml(data: Path) -> None:
     </film>
   </sensor>
 """
-        for name, origin in CAMERAS.items()
+        for name, origin in cameras.items()
     )
     (data / "scene.xml").write_text(
         f"""<scene version="3.0.0">
@@ -74,7 +88,7 @@ def write_xml(data: Path) -> None:
     <boolean name="face_normals" value="true"/>
     <bsdf type="roughplastic">
       <string name="distribution" value="ggx"/>
-      <float name="alpha" value="{ALPHA:g}"/>
+      <float name="alpha" value="{alpha:g}"/>
       <rgb name="diffuse_reflectance" value="{colour(SPHERE_COLOUR)}"/>
     </bsdf>
   </shape>
@@ -105,8 +119,15 @@ def write_xml(data: Path) -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--alpha", type=float, default=ALPHA)
+    parser.add_argument("--turn", type=float, default=0.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--name", default="glossy_sphere")
+    args = parser.parse_args()
+    cameras_at = arc_cameras(args.turn)
     mi = import_mitsuba("llvm_ad_rgb")
-    data = ROOT / "data" / "glossy_sphere"
+    data = ROOT / "data" / args.name
     for sub in ("meshes", "images", "reference"):
         (data / sub).mkdir(parents=True, exist_ok=True)
     meshes = {
@@ -131,7 +152,7 @@ def main() -> None:
         "integrator": {"type": "path", "max_depth": 4},
         "sphere": ply(
             "sphere",
-            {"type": "roughplastic", "distribution": "ggx", "alpha": ALPHA,
+            {"type": "roughplastic", "distribution": "ggx", "alpha": args.alpha,
              "diffuse_reflectance": rgb(SPHERE_COLOUR)},
         ),
         "floor": ply("floor", {"type": "diffuse", "reflectance": rgb(FLOOR_COLOUR)}),
@@ -143,36 +164,43 @@ def main() -> None:
         "bulb": {"type": "point", "position": BULB["position"],
                  "intensity": rgb(BULB["intensity"])},
     }  # fmt: skip
-    for name, origin in CAMERAS.items():
+    for name, origin in cameras_at.items():
         scene[name] = perspective_sensor(mi, origin, [0, 0, 0], SIZE, FOV_Y)
     loaded = mi.load_dict(scene)
-    cameras = render_views(mi, loaded, CAMERAS, "glossy_sphere", SPP, REFERENCE_SPP, 0, FOV_Y)
+    cameras = render_views(mi, loaded, cameras_at, args.name, SPP, REFERENCE_SPP, args.seed, FOV_Y)
     config = {
         "luminance_scale": 1.0,
         "objects": [
-            {"name": n, "mesh": f"../data/glossy_sphere/meshes/{n}.ply"}
+            {"name": n, "mesh": f"../data/{args.name}/meshes/{n}.ply"}
             for n in ("sphere", "floor")
         ],
         "lights": [
-            {"name": "panel", "type": "area", "mesh": "../data/glossy_sphere/meshes/panel.ply",
+            {"name": "panel", "type": "area", "mesh": f"../data/{args.name}/meshes/panel.ply",
              "radiance": PANEL_RADIANCE},
             {"name": "bulb", "type": "point", **BULB},
         ],
         "cameras": {"convention": "mitsuba", "list": cameras},
     }  # fmt: skip
-    header = "# Glossy sphere (roughplastic GGX 0.08), written by scripts/render_glossy_sphere.py\n"
-    (ROOT / "configs" / "glossy_sphere.yaml").write_text(
+    header = (
+        f"# Glossy sphere (roughplastic GGX {args.alpha:g}), written by"
+        " scripts/render_glossy_sphere.py\n"
+    )
+    (ROOT / "configs" / f"{args.name}.yaml").write_text(
         header + yaml.safe_dump(config, sort_keys=False, width=100, default_flow_style=None)
     )
     materials = {
-        "sphere": {"bsdf": "roughplastic", "alpha": ALPHA, "diffuse_reflectance": SPHERE_COLOUR},
+        "sphere": {
+            "bsdf": "roughplastic",
+            "alpha": args.alpha,
+            "diffuse_reflectance": SPHERE_COLOUR,
+        },
         "floor": {"bsdf": "diffuse", "reflectance": FLOOR_COLOUR},
     }
     (data / "materials.json").write_text(
         json.dumps({"spp": SPP, "reference_spp": REFERENCE_SPP, "objects": materials}, indent=2)
     )
-    write_xml(data)
-    print(f"wrote configs/glossy_sphere.yaml and {data.relative_to(ROOT)}/")
+    write_xml(data, cameras_at, args.alpha)
+    print(f"wrote configs/{args.name}.yaml and {data.relative_to(ROOT)}/")
 
 
 if __name__ == "__main__":

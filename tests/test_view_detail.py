@@ -221,8 +221,10 @@ def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
     glossy_scene, glossy_points
 ):
     """The sphere (rough plastic) is found view-dependent; its mean is within 2 % of the
-    reference on every camera (one value per point was 4-6 % off) and its relMSE at most half
-    the multi-view fit's. The diffuse floor is plain and keeps the fit bit for bit."""
+    reference on every camera (one value per point was 4-6 % off), its silhouette's mixed
+    pixels within 10 % (they were 10-21 % bright when they took the pixel inside), and its
+    relMSE at most 0.3 of the multi-view fit's (0.27; 0.36 with the fit unsmoothed and the
+    bright silhouettes). The diffuse floor is plain and keeps the fit bit for bit."""
     assert glossy_points.info.surfaces["sphere"].kind == VIEW_DEPENDENT
     assert glossy_points.info.surfaces["floor"].kind == PLAIN
     fit_only = dataclasses.replace(PreprocessConfig().view_detail, significance=1e9)
@@ -232,9 +234,19 @@ def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
     assert len(ours) == 4
     for got, _, reference in ours:
         assert abs(got["mean"] / reference["mean"] - 1) < 0.02
-    assert np.mean([g["relmse"] for g, _, _ in ours]) < 0.5 * np.mean(
+    assert np.mean([g["relmse"] for g, _, _ in ours]) < 0.3 * np.mean(
         [f["relmse"] for f, _, _ in before]
     )
+    sphere = glossy_scene.object_names.index("sphere")
+    for c, (camera, image) in enumerate(
+        zip(glossy_scene.cameras, denoised_images(glossy_points), strict=True)
+    ):
+        view = glossy_points.views[c]
+        mixed = glossy_points.paint(c, glossy_points.obs_mixed)
+        silhouette = view.direct & (view.object_id == sphere) & mixed
+        reference = torch.from_numpy(read_exr(camera.reference))[silhouette]
+        ratio = luminance(image[silhouette].double()).mean() / luminance(reference).mean()
+        assert abs(float(ratio) - 1) < 0.1, (camera.name, float(ratio))
     floor = glossy_points.object_id[glossy_points.obs_point] == 1
     mixed = glossy_points.obs_mixed
     torch.testing.assert_close(

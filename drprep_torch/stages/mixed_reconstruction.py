@@ -239,6 +239,10 @@ def blend_camera(
     normal = np.ascontiguousarray(normal, np.float32)
     mixed_image = mixed_pixel_mask_kernel(object_id, normal, mixed.cos_crease)
     mixed_image.reshape(-1)[pixel] = inputs.obs_mixed[index]
+    # A view-dependent object's mixed pixel lends its own value as readily as an unmixed one:
+    # it is its camera's planes read at the silhouette's point, where the pixel inside, lit
+    # and seen at another angle, was 8-21 % brighter than the silhouette on the glossy sphere.
+    mixed_image &= ~inputs.own_view[np.maximum(object_id, 0)] | (object_id < 0)
     # A pixel shows its observation's point, which at a crease seen edge-on may lie on the
     # other face than the pixel's centre ray: the face test reads the point's normal there.
     shown = normal.copy()

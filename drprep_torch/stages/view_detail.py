@@ -64,6 +64,7 @@ class ViewDetailConfig:
         robust_scale: taps farther than this many noise deviations from the first average
             are down-weighted (:func:`.view_samples.aligned_estimate`).
         view_window: the local plane's window on a view-dependent object, pixels.
+        fit_window: the window its multi-view fit is first smoothed over (a plane), pixels.
         highlight_window: the window highlight observations are fitted in, among themselves.
         patch, search: non-local means' patch and search window, pixels.
         similarity: non-local means' ``h`` in units of the noise expected between two patches.
@@ -80,6 +81,7 @@ class ViewDetailConfig:
     footprint_ratio: float = 1.5
     robust_scale: float = 2.0
     view_window: int = 9
+    fit_window: int = 5
     highlight_window: int = 3
     patch: int = 3
     search: int = 7
@@ -96,7 +98,7 @@ class ViewDetailConfig:
         for name in ("gate_samples", "max_views", "noise_bins"):
             value = getattr(self, name)
             require(is_count(value) and value >= 1, name, "an integer >= 1", value)
-        for name in ("view_window", "highlight_window", "patch", "search"):
+        for name in ("view_window", "fit_window", "highlight_window", "patch", "search"):
             value = getattr(self, name)
             ok = is_count(value) and value >= 1 and value % 2 == 1
             require(ok, name, "an odd integer >= 1", value)
