@@ -98,6 +98,8 @@ def nonlocal_means(
         ``(C, H, W)`` the weighted mean of the log values and ``(H, W)`` the sum of the
         weights (0 outside the mask).
     """
+    if guide is not None and guide.shape != log_values.shape:
+        raise ValueError(f"guide shape {tuple(guide.shape)} != {tuple(log_values.shape)}")
     if log_values.device.type != "cpu":
         return nonlocal_means_torch(
             log_values, variance, mask, objects, patch, search, similarity, guide

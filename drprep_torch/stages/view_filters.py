@@ -219,6 +219,10 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
     - the result is rescaled per object and channel to the observed mean, and kept within
       ``config.own_interval`` noise deviations of the observation's own pixel (a mark that
       no other view resolves and no patch repeats would otherwise take its surroundings).
+    The pixels that are not mixed are filtered among themselves, then the mixed ones: a
+    silhouette's pixel is alike only to others along its edge. Each pixel's noise is its
+    object's at its direct irradiance (:func:`.surface_kinds.log_noise_at`), over the taps
+    it averages.
 
     Returns:
         ``(observations, values)`` pairs, the values ``(n, 3) float32``.
@@ -246,32 +250,35 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
         values[:, row, col] = log_shading.T
         var = torch.zeros(h, w, dtype=torch.float64, device=device)
         var[row, col] = own_noise / (1.0 + inputs.tap_total[mine].double())
+        # A silhouette's mixed pixel is alike only to others along its edge: they are a
+        # group of their own, so one filter serves both.
+        group = obj + objects * mixed.long()
         object_image = torch.full((h, w), -1, dtype=torch.int64, device=device)
-        object_image[row, col] = obj
-        observed = inputs.obs_radiance[mine].double()
-        floor = inputs.floor[obj] * irradiance
-        deviation = config.own_interval * own_noise.sqrt()
-        # The surfaces' own pixels, then the silhouettes' mixed ones among themselves: a mixed
-        # pixel's patch is alike only along its own edge.
-        for part in (~mixed, mixed):
-            mask = torch.zeros(h, w, dtype=torch.bool, device=device)
-            mask[row, col] = part
-            mean, weight = _two_passes(values, var, mask, object_image, config)
-            filtered = (weight[row, col] > 0) & part
-            o = obj[filtered]
-            level = torch.exp(mean[:, row[filtered], col[filtered]].T) - inputs.floor[o][:, None]
-            estimate = irradiance[filtered][:, None] * level.clamp(min=0)
-            # Per object in this camera and per channel (a noisier channel's log average is
-            # lower: one factor for all three shifted the colour), the observed mean is kept:
-            # the log average and the robust taps both lose fireflies' energy, the
-            # observations do not.
-            sums = torch.zeros(objects, 3, dtype=torch.float64, device=device)
-            want = sums.index_add(0, o, observed[filtered])
-            got = sums.index_add(0, o, estimate)
-            scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
-            aligned[filtered] = within_own_noise(
-                estimate * scale[o], observed[filtered], floor[filtered], deviation[filtered]
-            )
+        object_image[row, col] = group
+        mask = torch.zeros(h, w, dtype=torch.bool, device=device)
+        mask[row, col] = True
+        mean, weight = _two_passes(values, var, mask, object_image, config)
+        filtered = weight[row, col] > 0
+        g = group[filtered]
+        level = (
+            torch.exp(mean[:, row[filtered], col[filtered]].T)
+            - inputs.floor[obj[filtered]][:, None]
+        )
+        estimate = irradiance[filtered][:, None] * level.clamp(min=0)
+        # Per group in this camera and per channel (a noisier channel's log average is lower:
+        # one factor for all three shifted the colour), the observed mean is kept: the log
+        # average and the robust taps both lose fireflies' energy, the observations do not.
+        observed = inputs.obs_radiance[mine[filtered]].double()
+        sums = torch.zeros(2 * objects, 3, dtype=torch.float64, device=device)
+        want = sums.index_add(0, g, observed)
+        got = sums.index_add(0, g, estimate)
+        scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
+        aligned[filtered] = within_own_noise(
+            estimate * scale[g],
+            observed,
+            inputs.floor[obj[filtered]] * irradiance[filtered],
+            config.own_interval * own_noise[filtered].sqrt(),
+        )
         out.append((mine, aligned.clamp(min=0).float()))
     return out
 
