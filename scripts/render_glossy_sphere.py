@@ -53,10 +53,7 @@ def arc_cameras(turn: float = 0.0) -> dict[str, list[float]]:
     }
 
 
-CAMERAS = arc_cameras()
-
-
-def write_xml(data: Path, cameras: dict = CAMERAS, alpha: float = ALPHA) -> None:
+def write_xml(data: Path, cameras: dict[str, list[float]], alpha: float) -> None:
     """``data/scene.xml``: the rendered scene as Mitsuba XML, its meshes and sensors as
     rendered (a ``MitsubaRays`` fit of the sphere's roughness reads it)."""
     colour = lambda value: ", ".join(repr(float(v)) for v in value)  # noqa: E731

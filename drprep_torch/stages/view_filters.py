@@ -146,7 +146,8 @@ def textures(points, tables: NeighbourTables, donors, targets, stats, config, ou
     tap_total = torch.zeros(points.num_observations, dtype=torch.float32, device=device)
     levels = stats["noise_levels"].to(device, torch.float64)
     curve = stats["noise_curve"].to(device, torch.float64)
-    _aligned_estimates(points, tables, targets, (levels, curve), config, out, tap_total)
+    noise = (levels, curve, irradiance_of_point)
+    _aligned_estimates(points, tables, targets, noise, config, out, tap_total)
     on_target = torch.zeros(points.num_observations, dtype=torch.bool, device=device)
     on_target[targets] = True
     inputs = TextureInputs(
@@ -170,12 +171,12 @@ def textures(points, tables: NeighbourTables, donors, targets, stats, config, ou
         out[mine] = values
 
 
-def _aligned_estimates(points, tables, targets, noise_curve, config, out, tap_total) -> None:
+def _aligned_estimates(points, tables, targets, noise, config, out, tap_total) -> None:
     """``out`` and ``tap_total`` on the targets: their aligned multi-view estimates, a chunk of
-    targets at a time, in shards of the chunk on the engine's workers (on the CPU)."""
+    targets at a time, in shards of the chunk on the engine's workers (on the CPU).
+    ``noise``: the noise curve's levels and values and each point's irradiance luminance."""
     settings = (config.max_views, config.footprint_ratio, config.robust_scale)
-    irradiance = luminance(points.irradiance.sum(dim=1))
-    levels, curve = noise_curve
+    levels, curve, irradiance = noise
 
     def noise_of(chosen: torch.Tensor) -> torch.Tensor:
         # In chunks: the interpolation's temporaries are a dozen values per observation.
@@ -304,7 +305,7 @@ def within_own_noise(
     y, own_y = luminance(estimate), luminance(own)
     log_own = torch.log(own_y.clamp(min=0) + floor)
     log_y = torch.log(y.clamp(min=0) + floor)
-    kept = torch.exp(torch.minimum(torch.maximum(log_y, log_own - deviation), log_own + deviation))
+    kept = torch.exp(torch.clamp(log_y, log_own - deviation, log_own + deviation))
     kept = (kept - floor).clamp(min=0)
     dark = y <= TINY_F64
     colour = torch.where(dark[:, None], own / own_y.clamp(min=TINY_F64)[:, None], estimate)
