@@ -23,7 +23,7 @@ def luminance(rgb: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
     """
     wr, wg, wb = LUMINANCE_WEIGHTS
     y = rgb[..., 0] * wr + rgb[..., 1] * wg + rgb[..., 2] * wb
-    return y * scale
+    return y if scale == 1.0 else y * scale  # the stages' (M,) calls keep one pass fewer
 
 
 def chromaticity(rgb: torch.Tensor) -> torch.Tensor:

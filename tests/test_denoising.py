@@ -272,3 +272,17 @@ def test_a_channel_that_falls_toward_the_point_is_never_fitted_below_zero(cornel
     dark = hinge == 0
     assert (denoised[dark, 1] == 0).float().mean() > 0.01
     torch.testing.assert_close(denoised[:, 0], bright, rtol=1e-4, atol=0)
+
+
+def test_the_compiled_row_copy_is_numpys_fancy_assignment(rng):
+    """The mixed-pixel blend paints a camera's pixels from its observations' rows."""
+    from drprep_torch.stages.pixel_kernels import copy_rows_kernel
+
+    source = rng.standard_normal((500, 3)).astype(np.float32)
+    target_rows = rng.permutation(400)[:300]
+    source_rows = rng.integers(0, 500, 300)
+    expected = rng.standard_normal((400, 3)).astype(np.float32)
+    target = expected.copy()
+    expected[target_rows] = source[source_rows]
+    copy_rows_kernel(target, target_rows, source, source_rows)
+    np.testing.assert_array_equal(target, expected)

@@ -12,7 +12,14 @@ import torch
 from drprep_torch import form_points, load_scene, preprocess
 from drprep_torch.imageio import write_exr
 from drprep_torch.points import HIGHLIGHT_MIRROR, HIGHLIGHT_NONE, HIGHLIGHT_PHONG
-from drprep_torch.stages.noise import NoiseConfig, detect_noise, highlight_codes
+from drprep_torch.scene import AreaLight
+from drprep_torch.stages.noise import (
+    NoiseConfig,
+    _angle_to_light,
+    _beyond,
+    detect_noise,
+    highlight_codes,
+)
 
 from .conftest import ROOT
 from .scenes import look_at, quad, write_scene
@@ -120,6 +127,25 @@ def test_nine_in_ten_real_highlights_of_a_glossy_sphere_are_flagged():
     assert (flagged & real).sum() / real.sum() >= 0.9
     floor = points.object_id[points.obs_point] == scene.object_names.index("floor")
     assert not (flagged & floor).any()  # the diffuse floor has none
+
+
+def test_rays_the_cone_test_skips_pass_farther_than_the_angle_from_an_area_light(
+    cornell_scene, rng
+):
+    """The bounding-cone test only skips rays whose full outline test gives no code: every
+    skipped ray passes farther than the angle from the light, some of them just farther."""
+    light = next(light for light in cornell_scene.lights if isinstance(light, AreaLight))
+    centre = light.mesh.vertices.mean(axis=0)
+    origins = centre + rng.uniform(-1.5, 1.5, (20_000, 3))
+    directions = centre + rng.normal(0.0, 0.6, (20_000, 3)) - origins
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    origins, directions = (torch.from_numpy(a).float() for a in (origins, directions))
+    angle = NoiseConfig().phong_angle
+    skipped = _beyond(origins, directions, light, angle)
+    full = _angle_to_light(origins, directions, light)
+    assert skipped.float().mean() > 0.2
+    assert (full[skipped] > angle).all()
+    assert (full[skipped] < angle + math.radians(5.0)).any()
 
 
 @pytest.mark.parametrize("fixture", ["cornell_points", "still_life_points"])

@@ -36,6 +36,7 @@ from .pixel_kernels import (
     HeldObservations,
     OwnView,
     SubSampleHits,
+    copy_rows_kernel,
     mixed_pixel_mask_kernel,
     other_camera_values_kernel,
     window_values_kernel,
@@ -221,7 +222,7 @@ def blend_camera(
         return mine, np.zeros((0, 3), np.float32)
     object_id, valid, normal, radiance = inputs.views[c]
     image = np.array(radiance, np.float32, copy=True)
-    image.reshape(-1, 3)[pixel] = held.obs_value[index]
+    copy_rows_kernel(image.reshape(-1, 3), pixel, held.obs_value, index)
     sub = subpixel_pattern(config.samples)  # (S, 2)
     xy = np.floor(inputs.obs_pixel[mine]).astype(np.float64)
     pixels = (xy[:, None, :] + sub[None]).reshape(-1, 2)
@@ -246,7 +247,7 @@ def blend_camera(
     # A pixel shows its observation's point, which at a crease seen edge-on may lie on the
     # other face than the pixel's centre ray: the face test reads the point's normal there.
     shown = normal.copy()
-    shown.reshape(-1, 3)[pixel] = held.normal[held.obs_point[index]]
+    copy_rows_kernel(shown.reshape(-1, 3), pixel, held.normal, held.obs_point[index])
     own = OwnView(object_id=object_id, valid=valid, normal=shown, image=image, mixed=mixed_image)
     values = window_values_kernel(
         xy.astype(np.int64),

@@ -42,6 +42,9 @@ from .neighbourhoods import NeighbourhoodConfig, NeighbourTables, SharedTables, 
 OUTLINE_POINTS = 64
 #: Observations whose highlight code is computed at once (bounds the per-outline temporaries).
 CODES_CHUNK = 1 << 16
+#: Radians a ray must miss an area light's bounding cone by, beyond the widest highlight
+#: angle, to skip its outline test: float32 directions are off by ~1e-6.
+CONE_MARGIN = 1e-3
 
 
 #: Neighbours whose luminance a point's statistics are taken from: about 100 estimate the
@@ -265,16 +268,19 @@ def _patches(
     mean luminance of the 3x3 pixels around each (a box filter: the view of a patch, not of
     one noisy pixel) and of the 8 around it without its own (what a firefly there does not
     light), each ``(k,)``."""
+    counts: dict[tuple[int, int], torch.Tensor] = {}  # pixels in each window: by image size
     for c, view in enumerate(points.views):
         held = tables.obs_map[tables.cam_offset[c] : tables.cam_offset[c + 1]]
         pixel = torch.nonzero(held >= 0).squeeze(1)
         index = held[pixel].long()
         y = luminance(view.radiance).reshape(1, 1, *view.shape)
         total = torch.nn.functional.avg_pool2d(y, 3, 1, 1, divisor_override=1).reshape(-1)
-        count = torch.nn.functional.avg_pool2d(
-            torch.ones_like(y), 3, 1, 1, divisor_override=1
-        ).reshape(-1)
-        own, total, count = y.reshape(-1)[pixel], total[pixel], count[pixel]
+        if view.shape not in counts:
+            ones = torch.ones_like(y)
+            counts[view.shape] = torch.nn.functional.avg_pool2d(
+                ones, 3, 1, 1, divisor_override=1
+            ).reshape(-1)
+        own, total, count = y.reshape(-1)[pixel], total[pixel], counts[view.shape][pixel]
         yield index, total / count, (total - own) / (count - 1)
 
 
@@ -299,7 +305,16 @@ def highlight_codes(
     reflected = 2.0 * (normal * view).sum(dim=1, keepdim=True) * normal - view
     angle = torch.full((len(observations),), math.pi, device=points.device)
     for light in lights:
-        angle = torch.minimum(angle, _angle_to_light(position, reflected, light))
+        if not isinstance(light, AreaLight):
+            angle = torch.minimum(angle, _angle_to_light(position, reflected, light))
+            continue
+        # The outline test costs a ray OUTLINE_POINTS directions; a ray that misses the cone
+        # of the light's bounding sphere by more than the widest angle gets no code from it.
+        widest = max(config.phong_angle, config.mirror_angle)
+        near = torch.nonzero(~_beyond(position, reflected, light, widest))[:, 0]
+        if len(near):
+            to_light = _angle_to_light(position[near], reflected[near], light)
+            angle[near] = torch.minimum(angle[near], to_light)
     codes = torch.full(
         (len(observations),), HIGHLIGHT_NONE, dtype=torch.uint8, device=points.device
     )
@@ -329,6 +344,23 @@ def _angle_to_light(origin: torch.Tensor, direction: torch.Tensor, light: Light)
     cos = (to_boundary * direction[:, None]).sum(dim=-1).amax(dim=1)
     angle = torch.arccos(cos.clamp(-1, 1))
     return torch.where(_hits(origin, direction, light), 0.0, angle)
+
+
+def _beyond(
+    origin: torch.Tensor, direction: torch.Tensor, light: AreaLight, angle: float
+) -> torch.Tensor:
+    """``(M,) bool`` the unit rays that pass more than ``angle`` from every point of the
+    light: outside the cone its bounding sphere fills seen from the origin, by more than
+    ``angle`` (and :data:`CONE_MARGIN`). Rays from inside the sphere are never beyond."""
+    vertices = torch.as_tensor(light.mesh.vertices, dtype=torch.float64)
+    centre = (vertices.amax(dim=0) + vertices.amin(dim=0)) / 2
+    radius = float((vertices - centre).norm(dim=1).max())
+    to_centre = centre.to(origin) - origin
+    distance = to_centre.norm(dim=1)
+    cos = (to_centre * direction).sum(dim=1) / distance.clamp(min=TINY)
+    cone = torch.arcsin((radius / distance.clamp(min=TINY)).clamp(max=1.0))
+    outside = distance > radius
+    return outside & (torch.arccos(cos.clamp(-1, 1)) > cone + (angle + CONE_MARGIN))
 
 
 def _hits(origin: torch.Tensor, direction: torch.Tensor, light: AreaLight) -> torch.Tensor:

@@ -61,6 +61,17 @@ class AreaLightValues(NamedTuple):
 
 
 @numba.njit(parallel=True, **_NUMBA)
+def copy_rows_kernel(target, target_rows, source, source_rows):
+    """``target[target_rows] = source[source_rows]`` for ``(n, K)`` arrays and distinct
+    ``target_rows``: numpy's fancy assignment of whole rows, several times faster (a camera's
+    pixels from its ~10^5-10^6 observations)."""
+    for i in numba.prange(target_rows.shape[0]):
+        t, s = target_rows[i], source_rows[i]
+        for k in range(source.shape[1]):
+            target[t, k] = source[s, k]
+
+
+@numba.njit(parallel=True, **_NUMBA)
 def other_camera_values_kernel(
     hits, candidates, own_camera, cameras, held, same_face_cos, max_stretch
 ):
