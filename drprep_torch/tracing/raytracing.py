@@ -19,7 +19,9 @@ from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import NamedTuple
 
+import numba
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
@@ -37,6 +39,53 @@ HIT_LIGHT = -2
 _OFFSET_ORIGIN = 1.0 / 32.0
 _OFFSET_FLOAT_SCALE = 1.0 / 65536.0
 _OFFSET_INT_SCALE = 256.0
+
+
+class FaceTable(NamedTuple):
+    """Every face of the Embree scene's meshes, and a last dummy row for misses, as
+    :func:`_resolve_hits` reads them: a hit's row is ``face_offset[geomID] + primID``."""
+
+    geom_object: np.ndarray  # (G + 1,) int32, each mesh's object id (last: HIT_NONE)
+    geom_light: np.ndarray  # (G + 1,) int32, each mesh's area light, -1 none
+    face_offset: np.ndarray  # (G + 1,) int64, each mesh's first row
+    face_id: np.ndarray  # (F + 1,) int32, the face's index in its mesh file
+    v0: np.ndarray  # (F + 1, 3) float32, the first corner
+    e1: np.ndarray  # (F + 1, 3) float32, the second corner less the first
+    e2: np.ndarray  # (F + 1, 3) float32, the third corner less the first
+    normal: np.ndarray  # (F + 1, 3) float32, the face normal as wound
+
+
+@numba.njit(nogil=True, cache=True)
+def _resolve_hits(geom, prim, u, v, tfar, faces):
+    """:class:`Hits`' fields from Embree's closest-hit records, in one loop that releases the
+    GIL: numpy's row gathers took longer than the query and held the GIL, so the tracer's
+    threads waited on each other."""
+    n = geom.shape[0]
+    object_id = np.empty(n, np.int32)
+    light_id = np.empty(n, np.int32)
+    primitive_id = np.empty(n, np.int32)
+    t = np.empty(n, np.float32)
+    position = np.empty((n, 3), np.float32)
+    normal = np.empty((n, 3), np.float32)
+    miss_geom, miss_row = faces.geom_object.shape[0] - 1, faces.v0.shape[0] - 1
+    for i in range(n):
+        g = geom[i]
+        if g >= 0:
+            row = faces.face_offset[g] + prim[i]
+            t[i] = tfar[i]
+            a, b = u[i], v[i]
+            for k in range(3):
+                position[i, k] = faces.v0[row, k] + a * faces.e1[row, k] + b * faces.e2[row, k]
+        else:
+            g, row = miss_geom, miss_row
+            t[i] = np.inf
+            position[i, :] = 0.0
+        object_id[i] = faces.geom_object[g]
+        light_id[i] = faces.geom_light[g]
+        primitive_id[i] = faces.face_id[row]
+        for k in range(3):
+            normal[i, k] = faces.normal[row, k]
+    return object_id, light_id, primitive_id, t, position, normal
 
 
 def offset_ray_origin(
@@ -156,6 +205,10 @@ class RayTracer:
         normals = [m.face_normals for m in meshes] + [np.zeros((1, 3))]
         self._face_normal = np.concatenate(normals).astype(RAY_DTYPE)
         self._face_id = np.concatenate([m.face_ids for m in meshes] + [[-1]]).astype(np.int32)
+        self._faces = FaceTable(
+            self._geom_object, self._geom_light, self._face_offset.astype(np.int64),
+            self._face_id, self._v0, self._e1, self._e2, self._face_normal,
+        )  # fmt: skip
         #: Largest absolute coordinate of the geometry: the scale of ray-origin offsets.
         self.magnitude = float(max(np.abs(m.vertices).max() for m in meshes))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
@@ -242,18 +295,7 @@ class RayTracer:
 
         geom, prim = field("geomID", np.int32), field("primID", np.int32)
         u, v, tfar = field("u", RAY_DTYPE), field("v", RAY_DTYPE), field("tfar", RAY_DTYPE)
-        hit = geom >= 0
-        geom_index = np.where(hit, geom, len(self._geom_object) - 1)
-        row = np.where(hit, self._face_offset[geom_index] + prim, -1)  # -1: the dummy row
-        position = self._v0[row] + u[:, None] * self._e1[row] + v[:, None] * self._e2[row]
-        return Hits(
-            object_id=self._geom_object[geom_index],
-            light_id=self._geom_light[geom_index],
-            primitive_id=self._face_id[row],
-            t=np.where(hit, tfar, np.inf).astype(RAY_DTYPE),
-            position=np.where(hit[:, None], position, RAY_DTYPE(0)),
-            normal=self._face_normal[row],
-        )
+        return Hits(*_resolve_hits(geom, prim, u, v, tfar, self._faces))
 
     def occluded(
         self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray, kind: str = "shadow"
