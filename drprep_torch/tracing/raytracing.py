@@ -194,21 +194,20 @@ class RayTracer:
                 np.ascontiguousarray(mesh.vertices, dtype=RAY_DTYPE),
                 np.ascontiguousarray(mesh.faces, dtype=np.int32),
             )
-        self._geom_object = np.array([k[0] for k in kinds] + [HIT_NONE], dtype=np.int32)
-        self._geom_light = np.array([k[1] for k in kinds] + [-1], dtype=np.int32)
         # One table of every face of every mesh (plus a dummy row for misses), indexed by
-        # face_offset[geomID] + primID, so hits are resolved with one gather per field.
-        self._face_offset = np.cumsum([0] + [len(m.faces) for m in meshes])
+        # face_offset[geomID] + primID.
         tri = np.concatenate([m.triangles for m in meshes] + [np.zeros((1, 3, 3))])
-        corners = (tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        self._v0, self._e1, self._e2 = (c.astype(RAY_DTYPE) for c in corners)
         normals = [m.face_normals for m in meshes] + [np.zeros((1, 3))]
-        self._face_normal = np.concatenate(normals).astype(RAY_DTYPE)
-        self._face_id = np.concatenate([m.face_ids for m in meshes] + [[-1]]).astype(np.int32)
         self._faces = FaceTable(
-            self._geom_object, self._geom_light, self._face_offset.astype(np.int64),
-            self._face_id, self._v0, self._e1, self._e2, self._face_normal,
-        )  # fmt: skip
+            geom_object=np.array([k[0] for k in kinds] + [HIT_NONE], dtype=np.int32),
+            geom_light=np.array([k[1] for k in kinds] + [-1], dtype=np.int32),
+            face_offset=np.cumsum([0] + [len(m.faces) for m in meshes]).astype(np.int64),
+            face_id=np.concatenate([m.face_ids for m in meshes] + [[-1]]).astype(np.int32),
+            v0=tri[:, 0].astype(RAY_DTYPE),
+            e1=(tri[:, 1] - tri[:, 0]).astype(RAY_DTYPE),
+            e2=(tri[:, 2] - tri[:, 0]).astype(RAY_DTYPE),
+            normal=np.concatenate(normals).astype(RAY_DTYPE),
+        )
         #: Largest absolute coordinate of the geometry: the scale of ray-origin offsets.
         self.magnitude = float(max(np.abs(m.vertices).max() for m in meshes))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
