@@ -49,15 +49,18 @@ def grouped_region_statistics(
     regions: int,
     reference: torch.Tensor | None = None,
     luminance_scale: float = 1.0,
+    union: bool = False,
 ) -> list[dict[str, float]]:
     """:func:`region_statistics` of several regions at once, in one pass over the pixels.
 
     Args:
         rgb: ``(N, 3)`` linear RGB; reference: ``(N, 3)`` or None.
         labels: ``(N,) int64`` the region of each pixel, in ``[0, regions)``.
+        union: also the statistics of all the pixels, combined from the regions' sums
+            (the spread by the law of total variance) rather than by a second pass.
 
     Returns:
-        One statistics dict per region, in label order.
+        One statistics dict per region, in label order, and with ``union`` the whole last.
     """
     rgb = torch.as_tensor(rgb, dtype=torch.float64)
     if rgb.ndim != 2 or rgb.shape[1] != 3:
@@ -67,7 +70,6 @@ def grouped_region_statistics(
         ["rmse", "relmse", "psnr"] if reference is not None else []
     )
     count = torch.bincount(labels, minlength=regions).double()
-    safe = count.clamp(min=1)
 
     def per_region(values: torch.Tensor) -> torch.Tensor:
         return torch.zeros(regions, dtype=torch.float64, device=rgb.device).index_add_(
@@ -79,17 +81,15 @@ def grouped_region_statistics(
         return start.scatter_reduce(0, labels, values, reduce, include_self=False)
 
     y = luminance(rgb, luminance_scale)
-    mean = per_region(y) / safe
-    variance = (per_region((y - mean[labels]) ** 2) / safe).clamp(min=0)
-    mean_rgb = torch.stack([per_region(rgb[:, k]) for k in range(3)], dim=1) / safe[:, None]
-    xy = chromaticity(mean_rgb)
-    columns = {
+    total_y = per_region(y)
+    mean = total_y / count.clamp(min=1)
+    sums = {
+        "pixels": count,
+        "y": total_y,
+        "deviation": per_region((y - mean[labels]) ** 2),
+        "rgb": torch.stack([per_region(rgb[:, k]) for k in range(3)], dim=1),
         "max": extreme(y, "amax"),
         "min": extreme(y, "amin"),
-        "mean": mean,
-        "std": variance.sqrt(),
-        "x": xy[:, 0],
-        "y": xy[:, 1],
     }
     if reference is not None:
         reference = torch.as_tensor(reference, dtype=torch.float64)
@@ -97,12 +97,49 @@ def grouped_region_statistics(
             raise ValueError(f"reference shape {tuple(reference.shape)} != {tuple(rgb.shape)}")
         y_ref = luminance(reference, luminance_scale)
         error = (y - y_ref) ** 2
-        columns["relmse"] = per_region(error / (y_ref**2 + RELMSE_EPSILON)) / safe
-        mse = per_region(error) / safe
+        sums["relative"] = per_region(error / (y_ref**2 + RELMSE_EPSILON))
+        sums["error"] = per_region(error)
+        sums["peak"] = extreme(y_ref, "amax")
+    if union:
+        sums = {name: torch.cat([value, _union(name, value, sums)]) for name, value in sums.items()}
+    return _statistics(sums, keys)
+
+
+def _union(name: str, value: torch.Tensor, sums: dict) -> torch.Tensor:
+    """``(1, ...)`` the sum ``name`` over every region (extremes: over the non-empty ones)."""
+    if name in ("max", "min", "peak"):
+        empty = sums["pixels"] == 0
+        if bool(empty.all()):
+            return value[:1] * math.nan
+        reduce = torch.amin if name == "min" else torch.amax
+        return reduce(value[~empty], dim=0, keepdim=True)
+    if name != "deviation":
+        return value.sum(dim=0, keepdim=True)
+    count = sums["pixels"]
+    mean = sums["y"] / count.clamp(min=1)
+    overall = sums["y"].sum() / count.sum().clamp(min=1)
+    return (value + count * (mean - overall) ** 2).sum(dim=0, keepdim=True)
+
+
+def _statistics(sums: dict[str, torch.Tensor], keys: list[str]) -> list[dict[str, float]]:
+    """Each region's statistics dict from its sums."""
+    count = sums["pixels"]
+    safe = count.clamp(min=1)
+    xy = chromaticity(sums["rgb"] / safe[:, None])
+    columns = {
+        "max": sums["max"],
+        "min": sums["min"],
+        "mean": sums["y"] / safe,
+        "std": (sums["deviation"] / safe).clamp(min=0).sqrt(),
+        "x": xy[:, 0],
+        "y": xy[:, 1],
+    }
+    if "error" in sums:
+        columns["relmse"] = sums["relative"] / safe
+        mse = sums["error"] / safe
         columns["rmse"] = mse.sqrt()
-        peak = extreme(y_ref, "amax")
         with torch.no_grad():
-            psnr = 10.0 * torch.log10(peak**2 / mse)
+            psnr = 10.0 * torch.log10(sums["peak"] ** 2 / mse)
         columns["psnr"] = torch.where(mse > 0, psnr, math.inf)
     table = {k: v.tolist() for k, v in columns.items()}
     out = []

@@ -149,7 +149,6 @@ def camera_regions(
     camera, view = scene.cameras[c], points.views[c]
     direct = view.direct.reshape(-1)
     objects = view.object_id.reshape(-1)[direct].long()
-    everything = torch.zeros_like(objects)
     k = len(scene.object_names)
     images = {"noisy": torch.from_numpy(scene.images[c]).reshape(-1, 3)[direct]}
     if denoised is not None:
@@ -159,13 +158,13 @@ def camera_regions(
         ref = torch.from_numpy(read_exr(camera.reference, "reference")).reshape(-1, 3)[direct]
         images["reference"] = ref
     scale = scene.luminance_scale
-    out: dict = {name: {} for name in [*scene.object_names, "direct"]}
+    names = [*scene.object_names, "direct"]
+    out: dict = {name: {} for name in names}
     for image, rgb in images.items():
         against = None if image == "reference" else ref
-        by_object = grouped_region_statistics(rgb, objects, k, against, scale)
-        (whole,) = grouped_region_statistics(rgb, everything, 1, against, scale)
-        for name, stats in zip([*scene.object_names, "direct"], [*by_object, whole], strict=True):
-            out[name][image] = stats
+        stats = grouped_region_statistics(rgb, objects, k, against, scale, union=True)
+        for name, region in zip(names, stats, strict=True):
+            out[name][image] = region
     return out
 
 

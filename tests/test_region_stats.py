@@ -62,3 +62,21 @@ def test_grouped_statistics_equal_the_statistics_of_each_region(rng):
             else:
                 assert stats[key] == pytest.approx(value, rel=1e-9, abs=1e-12), (r, key)
     assert grouped[2]["pixels"] == 0
+
+
+def test_the_union_of_the_regions_is_the_statistics_of_all_their_pixels(rng):
+    from drprep_torch.region_stats import grouped_region_statistics
+
+    rgb = torch.from_numpy(rng.gamma(2.0, 0.3, (500, 3)))
+    reference = rgb * torch.from_numpy(rng.uniform(0.8, 1.2, (500, 1)))
+    labels = torch.from_numpy(rng.integers(0, 4, 500))
+    labels[labels == 2] = 3  # an empty region changes nothing
+    rgb[labels == 1] *= 5.0  # regions of different means: their spread counts too
+    grouped = grouped_region_statistics(rgb, labels, 4, reference, 1.5, union=True)
+    assert len(grouped) == 5
+    whole = region_statistics(rgb, reference, 1.5)
+    assert grouped[4].keys() == whole.keys()
+    for key, value in whole.items():
+        assert grouped[4][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    without = grouped_region_statistics(rgb, labels, 4, reference, 1.5)
+    assert grouped[:4] == without
