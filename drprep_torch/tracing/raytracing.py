@@ -58,8 +58,8 @@ class FaceTable(NamedTuple):
 @numba.njit(nogil=True, cache=True)
 def _resolve_hits(geom, prim, u, v, tfar, faces):
     """:class:`Hits`' fields from Embree's closest-hit records, in one loop that releases the
-    GIL: numpy's row gathers took longer than the query and held the GIL, so the tracer's
-    threads waited on each other."""
+    GIL: numpy's row gathers of the same fields cost more than the query itself and hold the
+    GIL, which would serialise the tracer's threads."""
     n = geom.shape[0]
     object_id = np.empty(n, np.int32)
     light_id = np.empty(n, np.int32)
