@@ -294,7 +294,17 @@ class RayTracer:
 
         geom, prim = field("geomID", np.int32), field("primID", np.int32)
         u, v, tfar = field("u", RAY_DTYPE), field("v", RAY_DTYPE), field("tfar", RAY_DTYPE)
-        return Hits(*_resolve_hits(geom, prim, u, v, tfar, self._faces))
+        object_id, light_id, primitive_id, t, position, normal = _resolve_hits(
+            geom, prim, u, v, tfar, self._faces
+        )
+        return Hits(
+            object_id=object_id,
+            light_id=light_id,
+            primitive_id=primitive_id,
+            t=t,
+            position=position,
+            normal=normal,
+        )
 
     def occluded(
         self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray, kind: str = "shadow"
