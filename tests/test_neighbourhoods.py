@@ -16,7 +16,12 @@ from drprep_torch.stages.denoising import (
     view_weight,
 )
 from drprep_torch.stages.formation_kernels import order_by_point_kernel
-from drprep_torch.stages.neighbourhoods import NeighbourhoodConfig, NeighbourTables, gather
+from drprep_torch.stages.neighbourhoods import (
+    NeighbourhoodConfig,
+    NeighbourTables,
+    gather,
+    z_order,
+)
 from drprep_torch.stages.noise import NoiseConfig, luminance_summary, luminance_summary_torch
 
 
@@ -72,6 +77,37 @@ def test_points_are_visited_best_view_first(cornell_points):
     footprint = footprints(cornell_points)[tables.visit]
     same_point = point[1:] == point[:-1]
     assert (footprint[1:][same_point] >= footprint[:-1][same_point]).all()
+
+
+def test_z_order_is_a_permutation_that_steps_to_a_nearby_point():
+    side = 64
+    grid = torch.stack(torch.meshgrid(*[torch.arange(side)] * 2, indexing="ij"), -1)
+    plane = torch.cat([grid.reshape(-1, 2).float(), torch.zeros(side * side, 1)], dim=1)
+    position = plane[torch.randperm(len(plane), generator=torch.Generator().manual_seed(0))]
+    order = z_order(position)
+    assert torch.equal(torch.sort(order).values, torch.arange(len(position)))
+    steps = torch.linalg.norm(position[order][1:] - position[order][:-1], dim=1)
+    # A Z-order curve over a grid mostly steps to an adjacent cell and seldom jumps far.
+    assert float(steps.median()) == 1.0 and float(steps.mean()) < 2.0
+    assert float(torch.linalg.norm(position[1:] - position[:-1], dim=1).mean()) > 10.0
+    # Points at one position are ties, left in index order.
+    twice = z_order(torch.cat([position, position]))
+    assert (twice.view(-1, 2)[:, 0] < twice.view(-1, 2)[:, 1]).all()
+
+
+def test_the_kernels_results_do_not_depend_on_the_visiting_order(cornell_points):
+    tables = NeighbourTables.of(cornell_points)
+    assert not torch.equal(tables.order, torch.arange(cornell_points.num_points))
+    shuffled = dataclasses.replace(
+        tables, order=torch.randperm(cornell_points.num_points, generator=torch.Generator())
+    )
+    config, y = NoiseConfig(), luminance(cornell_points.obs_radiance)
+    for a, b in zip(
+        luminance_summary(cornell_points, tables, config, y),
+        luminance_summary(cornell_points, shuffled, config, y),
+        strict=True,
+    ):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
 
 
 def test_mixed_pixel_kernel_equals_the_torch_reference(cornell_points):

@@ -188,7 +188,8 @@ def irradiance_fit(
     )
     empty = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), np.zeros(0))
     value, slope, total = (
-        joined(part, e) for part, e in zip(parts or [[]] * 3, empty, strict=True)
+        tables.in_point_order(joined(part, e))
+        for part, e in zip(parts or [[]] * 3, empty, strict=True)
     )
     return torch.from_numpy(value), torch.from_numpy(slope), torch.from_numpy(total)
 

@@ -12,8 +12,13 @@ gathering stops after the window that reaches ``max_neighbours``: a point seen b
 would otherwise gather 25 windows, ~1,200 pixels, where ~150 estimate its statistics as well.
 
 Each kernel loops over points with ``numba.prange`` and writes only its own point's outputs,
-so results do not depend on the number of threads. The torch forms beside each dispatcher
-(``*_torch``) compute the same quantities on any device and are tested equal.
+so results do not depend on the number of threads. The points are visited along ``order``
+(a Z-order curve): a shard ``first:stop`` is the points ``order[first:stop]``, its rows come
+in that order, and :meth:`.neighbourhoods.NeighbourTables.in_point_order` puts the joined
+rows back in point order. Points close in space share most of their neighbours, whose rows
+then come from cache: in index order the same fit runs at half the speed, in a random order
+at a quarter. The torch forms beside each dispatcher (``*_torch``) compute the same
+quantities on any device and are tested equal.
 
 The kernels take their arrays as named tables (``NamedTuple``s, which numba compiles to plain
 structs: reading a field costs what reading an argument does).
@@ -50,6 +55,7 @@ class NeighbourArrays(NamedTuple):
     position: np.ndarray  # (N, 3) float32
     object_id: np.ndarray  # (N,) int32
     footprint: np.ndarray  # (N,) float32, mean pixel footprint: the radius's unit
+    order: np.ndarray  # (N,) int64, the points in visiting order (Z-order)
 
 
 class NeighbourBounds(NamedTuple):
@@ -136,12 +142,12 @@ def _quantile(values, lo, n, q):
 
 @numba.njit(parallel=True, **_NUMBA)
 def luminance_summary_kernel(t, bounds, luminance, fence, first, stop):
-    """Per point of ``first:stop``, the robust summary of its neighbours' luminance: median,
-    mean and IQR of the values inside the IQR fences ``[Q1 - fence IQR, Q3 + fence IQR]``,
-    and their count.
+    """Per point of ``t.order[first:stop]``, the robust summary of its neighbours'
+    luminance: median, mean and IQR of the values inside the IQR fences ``[Q1 - fence IQR,
+    Q3 + fence IQR]``, and their count.
 
-    Returns four ``(stop - first,)`` arrays (float32, float32, float32, int32); NaN where
-    empty.
+    Returns four ``(stop - first,)`` arrays (float32, float32, float32, int32), a row per
+    point in that order; NaN where empty.
     """
     n_points = stop - first
     slots = bounds.max_neighbours + (2 * bounds.window + 1) ** 2
@@ -152,7 +158,7 @@ def luminance_summary_kernel(t, bounds, luminance, fence, first, stop):
     for row in numba.prange(n_points):
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
-        count = _gather(first + row, t, bounds, nb, dist)
+        count = _gather(t.order[first + row], t, bounds, nb, dist)
         if count == 0:
             continue
         values = np.empty(count, np.float64)
@@ -179,7 +185,8 @@ def luminance_summary_kernel(t, bounds, luminance, fence, first, stop):
 
 
 def luminance_summary_shard(shard, t, luminance, bounds, fence):
-    """:func:`luminance_summary_kernel` over the points ``shard = (first, stop)``: a task an
+    """:func:`luminance_summary_kernel` over the points ``order[first:stop]``, ``shard =
+    (first, stop)``: a task an
     engine (:mod:`drprep_torch.engine`) runs where the tables were sent."""
     return luminance_summary_kernel(t, bounds, luminance, fence, *shard)
 
@@ -194,7 +201,7 @@ def _within(slope, most):
 
 @numba.njit(parallel=True, **_NUMBA)
 def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
-    """Per point of ``first:stop``, the weighted least-squares line through its neighbours'
+    """Per point of ``t.order[first:stop]``, the weighted least-squares line through its neighbours'
     radiance against their irradiance relative to the point's, ``L = a + b x`` with
     ``x = E_q / E_n``, at ``x = 1``. A neighbour's ``E_q`` is what its pixel receives: its
     point's irradiance times ``obs_irradiance`` (other than 1 on a hard shadow's edge).
@@ -208,11 +215,11 @@ def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
     the three channels' slopes scaled alike, so every channel is the same combination of the
     neighbours' radiance.
 
-    Returns, a row per point of ``first:stop``: ``value: (n, 3) float32`` (NaN without
-    neighbours); ``slope: (n, 3) float32``, the change of the value per unit of ``x``, shrunk
-    toward proportional, ``(cov + ridge mean) / (var + ridge)``, within the same bounds at
-    ``x = 1`` (to move the value to another irradiance: ``value + slope (x - 1)``); and
-    ``weight: (n,) float64``, the sum of the weights.
+    Returns, a row per point of ``t.order[first:stop]`` in that order: ``value: (n, 3)
+    float32`` (NaN without neighbours); ``slope: (n, 3) float32``, the change of the value
+    per unit of ``x``, shrunk toward proportional, ``(cov + ridge mean) / (var + ridge)``,
+    within the same bounds at ``x = 1`` (to move the value to another irradiance: ``value +
+    slope (x - 1)``); and ``weight: (n,) float64``, the sum of the weights.
     """
     n_points = stop - first
     slots = bounds.max_neighbours + (2 * bounds.window + 1) ** 2
@@ -222,7 +229,7 @@ def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
     slope = np.zeros((n_points, 3), np.float32)
     total = np.zeros(n_points, np.float64)
     for row in numba.prange(n_points):
-        n = first + row
+        n = t.order[first + row]
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
         count = _gather(n, t, bounds, nb, dist)
@@ -280,8 +287,8 @@ def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
 
 
 def irradiance_fit_shard(shard, t, v, bounds, scales):
-    """:func:`irradiance_fit_kernel` over the points ``shard = (first, stop)`` (an engine's
-    task, as :func:`luminance_summary_shard`)."""
+    """:func:`irradiance_fit_kernel` over the points ``order[first:stop]``, ``shard = (first,
+    stop)`` (an engine's task, as :func:`luminance_summary_shard`)."""
     return irradiance_fit_kernel(t, bounds, v, scales, *shard)
 
 

@@ -134,7 +134,7 @@ def luminance_summary(
     )
     empty = (np.float32, np.float32, np.float32, np.int32)
     return tuple(
-        torch.from_numpy(joined(part, np.zeros(0, dtype)))
+        torch.from_numpy(tables.in_point_order(joined(part, np.zeros(0, dtype))))
         for part, dtype in zip(parts or [[]] * 4, empty, strict=True)
     )
 
