@@ -69,6 +69,39 @@ def test_area_light_irradiance_within_one_percent_at_default_samples(rng):
     np.testing.assert_array_equal(vis[:, 0], 1.0)
 
 
+@pytest.mark.parametrize("two_sided", [False, True])
+def test_polygon_irradiance_equals_the_integral_over_the_part_above_the_receivers_plane(
+    rng, two_sided
+):
+    """Receivers tilted at random, many with their tangent plane cutting the light (the
+    closed form clips the polygon there), against a midpoint sum over a fine grid."""
+    from drprep_torch.tracing.form_factors import polygon_irradiance
+
+    corners = np.array([[-0.5, 1, -0.5], [-0.5, 1, 0.5], [0.5, 1, 0.5], [0.5, 1, -0.5]])
+    facing = -UP  # the light faces down
+    points = rng.uniform([-1.0, 0.2, -1.0], [1.0, 0.9, 1.0], size=(300, 3))
+    normals = rng.normal(size=(300, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    closed = polygon_irradiance(points, normals, corners[None], facing[None], two_sided)[:, 0]
+    cells = 400
+    u = (np.arange(cells) + 0.5) / cells - 0.5
+    grid = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
+    light = np.stack([grid[:, 0], np.ones(len(grid)), grid[:, 1]], axis=1)
+    to_light = light[None] - points[:, None]
+    distance = np.linalg.norm(to_light, axis=2)
+    cos_receiver = np.einsum("nsk,nk->ns", to_light, normals) / distance
+    cos_light = np.einsum("nsk,k->ns", -to_light, facing) / distance  # > 0: below the light
+    integrand = np.clip(cos_receiver, 0, None) * cos_light / distance**2
+    summed = integrand.sum(axis=1) / cells**2  # the light's area is 1
+    heights = np.einsum("nvk,nk->nv", corners[None] - points[:, None], normals)
+    straddles = (heights > 0).any(axis=1) & (heights <= 0).any(axis=1)
+    assert straddles.mean() > 0.3
+    significant = summed > 0.01
+    assert (significant & straddles).sum() > 50
+    np.testing.assert_allclose(closed[significant], summed[significant], rtol=2e-3)
+    np.testing.assert_allclose(closed[~significant], summed[~significant], atol=2e-4)
+
+
 def test_area_light_samples_are_uniform_on_the_light(rng):
     panel = area_light(quad([0, 1, 0], -UP, 2.0, up=(0, 0, 1)), [1, 1, 1])
     positions, normals = sample_area_light(panel, rng.random((20000, 2)))

@@ -34,6 +34,7 @@ from ..scene import AreaLight, DirectionalLight, Light, PointLight
 from .config import LightSamplingConfig
 from .form_factors import polygon_irradiance
 from .light_geometry import LightGeometry
+from .light_kernels import parallelogram_shadow_rays, shadow_sums
 from .raytracing import RayTracer
 
 #: Shadow segments stop this fraction short of their end (which is already lifted a few ulps
@@ -206,73 +207,60 @@ def _area_light(
     if light.two_sided:
         np.abs(cos_e, out=cos_e)
     ok = (cos_r > config.cos_min) & (cos_e > 0)
-    vis = ok
-    if ok.any():
-        # End each segment a few ulps off the light, on the receiver's side: at grazing angles a
-        # segment that ends on the light plane would hit the light it is aimed at.
-        side = np.sign(dot_e) if light.two_sided else np.float32(1)
-        ray = [seg[a] + (tris.lift * side) * light_normals[a] for a in range(3)]
-        tmax = np.where(ok, np.float32(1.0 - SHADOW_SHORTEN), np.float32(-1.0)).reshape(-1)
-        blocked = tracer.occluded(
-            np.repeat(origins, count, axis=0), np.stack(ray, axis=-1).reshape(-1, 3), tmax, "shadow"
-        )
-        vis = ok & ~blocked.reshape(n, count)
+    # End each segment a few ulps off the light, on the receiver's side: at grazing angles a
+    # segment that ends on the light plane would hit the light it is aimed at.
+    side = np.sign(dot_e) if light.two_sided else np.float32(1)
+    ray = [seg[a] + (tris.lift * side) * light_normals[a] for a in range(3)]
+    tmax = np.where(ok, np.float32(1.0 - SHADOW_SHORTEN), np.float32(-1.0)).reshape(-1)
+    origins = np.repeat(origins, count, axis=0)
+    blocked = _blocked(tracer, ok, origins, np.stack(ray, axis=-1).reshape(-1, 3), tmax)
     weight = cos_r * cos_e * inv_dist * inv_dist
-    return _ratio_estimate(positions, normals, light, tris, ok, vis, weight)
+    return _ratio_estimate(positions, normals, light, tris, ok, blocked, weight)
 
 
 def _parallelogram_light(tracer, positions, normals, light: AreaLight, tris, config, rng):
-    """:func:`_area_light` for a light that is one parallelogram, without outline samples.
-
-    Every point's samples are one shared grid of offsets ``G`` (``(S, 3)``, in the light's
-    plane) added to a per-point base ``D`` (the randomly shifted corner minus the ray origin),
-    so distances and cosines come from two small matrix products instead of per-sample
-    arithmetic on three axes, and the distance to the light's plane is one number per point.
-    """
+    """:func:`_area_light` for a light that is one parallelogram, without outline samples:
+    the rays and their integrand weights come from one compiled loop
+    (:func:`.light_kernels.parallelogram_shadow_rays`)."""
     n, count = len(positions), config.area_samples
-    k = math.isqrt(count)
+    shift = rng.random((2, n), dtype=np.float32)
+    nrm = np.ascontiguousarray(normals, dtype=np.float32)
     corner, edge_a, edge_b, light_normal = tris.parallelogram
-    cells = np.arange(count)
-    g0 = (cells // k).astype(np.float32)[:, None] * np.float32(1 / k)
-    g1 = (cells % k).astype(np.float32)[:, None] * np.float32(1 / k)
-    grid = g0 * edge_a + g1 * edge_b  # (S, 3)
-    shift = rng.random((2, n, 1), dtype=np.float32) * np.float32(1 / k)
-    nrm = normals.astype(np.float32)
-    origins = tracer.offset(positions, nrm)
-    base = corner + shift[0] * edge_a + shift[1] * edge_b - origins  # (n, 3)
-    height = -(base @ light_normal)  # receiver's signed distance to the light's plane
-    dist2 = np.einsum("ij,ij->i", base, base)[:, None] + 2.0 * (base @ grid.T)
-    dist2 += np.einsum("ij,ij->i", grid, grid)[None, :]
-    inv_dist = 1.0 / np.sqrt(dist2)
-    cos_r = (np.einsum("ij,ij->i", nrm, base)[:, None] + nrm @ grid.T) * inv_dist
-    cos_e = (np.abs(height) if light.two_sided else height)[:, None] * inv_dist
-    ok = (cos_r > config.cos_min) & (cos_e > 0)
-    vis = ok
-    if ok.any():
-        side = np.sign(height) if light.two_sided else np.float32(1)
-        lifted = base + (np.float32(tris.lift) * side)[..., None] * light_normal
-        directions = np.empty((n, count, 3), np.float32)
-        for a in range(3):
-            np.add(lifted[:, a, None], grid[None, :, a], out=directions[:, :, a])
-        tmax = np.where(ok, np.float32(1.0 - SHADOW_SHORTEN), np.float32(-1.0)).reshape(-1)
-        blocked = tracer.occluded(
-            np.repeat(origins, count, axis=0), directions.reshape(-1, 3), tmax, "shadow"
-        )
-        vis = ok & ~blocked.reshape(n, count)
-    weight = cos_r * cos_e * inv_dist * inv_dist
-    return _ratio_estimate(positions, normals, light, tris, ok, vis, weight)
+    origins, directions, tmax, counts, weight = parallelogram_shadow_rays(
+        tracer.offset(positions, nrm),
+        nrm,
+        shift,
+        corner,
+        edge_a,
+        edge_b,
+        light_normal,
+        math.isqrt(count),
+        float(tris.lift),
+        bool(light.two_sided),
+        float(config.cos_min),
+        np.float32(1.0 - SHADOW_SHORTEN),
+    )
+    blocked = _blocked(tracer, counts, origins, directions, tmax)
+    return _ratio_estimate(positions, normals, light, tris, counts, blocked, weight)
 
 
-def _ratio_estimate(positions, normals, light, tris, ok, vis, weight):
+def _blocked(tracer, counts, origins, directions, tmax) -> np.ndarray:
+    """``(n S,) bool`` the shadow rays that hit something (none cast where no sample counts)."""
+    if not counts.any():
+        return np.zeros(counts.size, bool)
+    return tracer.occluded(origins, directions, tmax, "shadow")
+
+
+def _ratio_estimate(positions, normals, light, tris, counts, blocked, weight):
     """Visibility fraction and irradiance: the closed form shadowed by ``sum(w V) / sum(w)``.
 
     Args:
-        ok, vis: ``(n, S) bool`` samples that pass the cosine rules, and those also unoccluded.
+        counts: ``(n, S) bool`` samples that pass the cosine rules.
+        blocked: ``(n S,) bool`` their shadow rays that hit something.
         weight: ``(n, S) float32`` the integrand ``cos cos' / r^2`` of each sample.
     """
-    n, count = ok.shape
-    total = weight.sum(axis=1, where=ok, dtype=np.float64)
-    seen = weight.sum(axis=1, where=vis, dtype=np.float64)
+    n, count = counts.shape
+    total, seen, visible = shadow_sums(counts, blocked, weight)
     irr = np.zeros((n, 3))
     lit = np.flatnonzero(seen > 0)  # the closed form only where some light arrives
     if lit.size:
@@ -280,4 +268,4 @@ def _ratio_estimate(positions, normals, light, tris, ok, vis, weight):
             positions[lit], normals[lit], tris.polygons, tris.polygon_normals, light.two_sided
         ).sum(axis=1)
         irr[lit] = (exact * (seen[lit] / total[lit]))[:, None] * light.radiance
-    return np.count_nonzero(vis, axis=1).astype(np.float32) / np.float32(count), irr
+    return visible.astype(np.float32) / np.float32(count), irr
