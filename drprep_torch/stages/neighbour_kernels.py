@@ -16,9 +16,9 @@ so results do not depend on the number of threads. The points are visited along 
 (a Z-order curve): a shard ``first:stop`` is the points ``order[first:stop]``, its rows come
 in that order, and :meth:`.neighbourhoods.NeighbourTables.in_point_order` puts the joined
 rows back in point order. Points close in space share most of their neighbours, whose rows
-then come from cache: in index order the same fit runs at half the speed, in a random order
-at a quarter. The torch forms beside each dispatcher (``*_torch``) compute the same
-quantities on any device and are tested equal.
+then come from cache: in index order the same fit takes about twice as long, in a random
+order six to eight times. The torch forms beside each dispatcher (``*_torch``) compute the
+same quantities on any device and are tested equal.
 
 The kernels take their arrays as named tables (``NamedTuple``s, which numba compiles to plain
 structs: reading a field costs what reading an argument does).
@@ -186,8 +186,8 @@ def luminance_summary_kernel(t, bounds, luminance, fence, first, stop):
 
 def luminance_summary_shard(shard, t, luminance, bounds, fence):
     """:func:`luminance_summary_kernel` over the points ``order[first:stop]``, ``shard =
-    (first, stop)``: a task an
-    engine (:mod:`drprep_torch.engine`) runs where the tables were sent."""
+    (first, stop)``: a task an engine (:mod:`drprep_torch.engine`) runs where the tables
+    were sent."""
     return luminance_summary_kernel(t, bounds, luminance, fence, *shard)
 
 
