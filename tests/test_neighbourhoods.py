@@ -98,15 +98,21 @@ def test_z_order_is_a_permutation_that_steps_to_a_nearby_point():
 def test_the_kernels_results_do_not_depend_on_the_visiting_order(cornell_points):
     tables = NeighbourTables.of(cornell_points)
     assert not torch.equal(tables.order, torch.arange(cornell_points.num_points))
-    shuffled = dataclasses.replace(
-        tables, order=torch.randperm(cornell_points.num_points, generator=torch.Generator())
-    )
-    config, y = NoiseConfig(), luminance(cornell_points.obs_radiance)
-    for a, b in zip(
-        luminance_summary(cornell_points, tables, config, y),
-        luminance_summary(cornell_points, shuffled, config, y),
-        strict=True,
-    ):
+    shuffle = torch.randperm(cornell_points.num_points, generator=torch.Generator().manual_seed(1))
+    shuffled = dataclasses.replace(tables, order=shuffle)
+    noise, y = NoiseConfig(), luminance(cornell_points.obs_radiance)
+    fit = DenoiseConfig()
+    weight = view_weight(cornell_points, fit)
+    irradiance = luminance(cornell_points.irradiance.sum(dim=1)).clamp(min=1e-30)
+    ratio = torch.ones(cornell_points.num_observations)
+    results = [
+        (
+            *luminance_summary(cornell_points, t, noise, y),
+            *irradiance_fit(cornell_points, t, fit, weight, irradiance, ratio),
+        )
+        for t in (tables, shuffled)
+    ]
+    for a, b in zip(*results, strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
 
 
