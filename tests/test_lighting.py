@@ -87,12 +87,15 @@ def test_polygon_irradiance_equals_the_integral_over_the_part_above_the_receiver
     u = (np.arange(cells) + 0.5) / cells - 0.5
     grid = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
     light = np.stack([grid[:, 0], np.ones(len(grid)), grid[:, 1]], axis=1)
-    to_light = light[None] - points[:, None]
-    distance = np.linalg.norm(to_light, axis=2)
-    cos_receiver = np.einsum("nsk,nk->ns", to_light, normals) / distance
-    cos_light = np.einsum("nsk,k->ns", -to_light, facing) / distance  # > 0: below the light
-    integrand = np.clip(cos_receiver, 0, None) * cos_light / distance**2
-    summed = integrand.sum(axis=1) / cells**2  # the light's area is 1
+    summed = np.empty(len(points))
+    for start in range(0, len(points), 25):  # 25 receivers' samples at a time: 100 MB
+        p, n = points[start : start + 25], normals[start : start + 25]
+        to_light = light[None] - p[:, None]
+        distance = np.linalg.norm(to_light, axis=2)
+        cos_receiver = np.einsum("nsk,nk->ns", to_light, n) / distance
+        cos_light = np.einsum("nsk,k->ns", -to_light, facing) / distance  # > 0: below it
+        integrand = np.clip(cos_receiver, 0, None) * cos_light / distance**2
+        summed[start : start + 25] = integrand.sum(axis=1) / cells**2  # the light's area is 1
     heights = np.einsum("nvk,nk->nv", corners[None] - points[:, None], normals)
     straddles = (heights > 0).any(axis=1) & (heights <= 0).any(axis=1)
     assert straddles.mean() > 0.3
