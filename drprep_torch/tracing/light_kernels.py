@@ -54,9 +54,9 @@ def parallelogram_shadow_rays(
         by = corner[1] + sa * edge_a[1] + sb * edge_b[1] - oy
         bz = corner[2] + sa * edge_a[2] + sb * edge_b[2] - oz
         height = -(bx * lx + by * ly + bz * lz)  # the receiver's side of the light's plane
-        side = 1.0
+        lifted = lift
         if two_sided:
-            side = -1.0 if height < 0.0 else 1.0
+            lifted = -lift if height < 0.0 else lift
             height = abs(height)
         for s in range(count):
             ga, gb = (s // k) * step, (s % k) * step
@@ -69,7 +69,6 @@ def parallelogram_shadow_rays(
             good = cos_r > cos_min and cos_e > 0.0
             row = i * count + s
             ray_origins[row, 0], ray_origins[row, 1], ray_origins[row, 2] = ox, oy, oz
-            lifted = lift * side
             directions[row, 0] = dx + lifted * lx
             directions[row, 1] = dy + lifted * ly
             directions[row, 2] = dz + lifted * lz

@@ -207,13 +207,16 @@ def _area_light(
     if light.two_sided:
         np.abs(cos_e, out=cos_e)
     ok = (cos_r > config.cos_min) & (cos_e > 0)
-    # End each segment a few ulps off the light, on the receiver's side: at grazing angles a
-    # segment that ends on the light plane would hit the light it is aimed at.
-    side = np.sign(dot_e) if light.two_sided else np.float32(1)
-    ray = [seg[a] + (tris.lift * side) * light_normals[a] for a in range(3)]
-    tmax = np.where(ok, np.float32(1.0 - SHADOW_SHORTEN), np.float32(-1.0)).reshape(-1)
-    origins = np.repeat(origins, count, axis=0)
-    blocked = _blocked(tracer, ok, origins, np.stack(ray, axis=-1).reshape(-1, 3), tmax)
+    blocked = np.zeros(ok.size, bool)
+    if ok.any():
+        # End each segment a few ulps off the light, on the receiver's side: at grazing angles
+        # a segment that ends on the light plane would hit the light it is aimed at.
+        side = np.sign(dot_e) if light.two_sided else np.float32(1)
+        ray = [seg[a] + (tris.lift * side) * light_normals[a] for a in range(3)]
+        tmax = np.where(ok, np.float32(1.0 - SHADOW_SHORTEN), np.float32(-1.0)).reshape(-1)
+        blocked = tracer.occluded(
+            np.repeat(origins, count, axis=0), np.stack(ray, axis=-1).reshape(-1, 3), tmax, "shadow"
+        )
     weight = cos_r * cos_e * inv_dist * inv_dist
     return _ratio_estimate(positions, normals, light, tris, ok, blocked, weight)
 
@@ -240,15 +243,10 @@ def _parallelogram_light(tracer, positions, normals, light: AreaLight, tris, con
         float(config.cos_min),
         np.float32(1.0 - SHADOW_SHORTEN),
     )
-    blocked = _blocked(tracer, counts, origins, directions, tmax)
+    blocked = np.zeros(counts.size, bool)
+    if counts.any():
+        blocked = tracer.occluded(origins, directions, tmax, "shadow")
     return _ratio_estimate(positions, normals, light, tris, counts, blocked, weight)
-
-
-def _blocked(tracer, counts, origins, directions, tmax) -> np.ndarray:
-    """``(n S,) bool`` the shadow rays that hit something (none cast where no sample counts)."""
-    if not counts.any():
-        return np.zeros(counts.size, bool)
-    return tracer.occluded(origins, directions, tmax, "shadow")
 
 
 def _ratio_estimate(positions, normals, light, tris, counts, blocked, weight):
