@@ -68,7 +68,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         seed=args.seed,
     )
     tracing = TracingConfig(chunk_rays=args.chunk_rays, threads=args.threads)
-    ranked = args.rank_by is not None or args.cell_size is not None
+    ranked = any(v is not None for v in (args.rank_by, args.cell_size, args.cell_texels))
     selection = None
     if args.fraction is not None or ranked:
         # A rule without a fraction keeps every point, and records the rule for the
@@ -77,6 +77,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
             fraction=1.0 if args.fraction is None else args.fraction,
             rank_by=args.rank_by or "luminance",
             cell_size=args.cell_size,
+            cell_texels=args.cell_texels,
         )
     return PreprocessConfig(
         tracing=tracing,
@@ -243,12 +244,20 @@ def build_parser() -> argparse.ArgumentParser:
         "(light and dark texels alike), or its irradiance within each cell of the object "
         "(coverage: every part of a texture keeps samples)",
     )
-    pre.add_argument(
+    cells = pre.add_mutually_exclusive_group()
+    cells.add_argument(
         "--cell-size",
         type=LENGTH,
         default=None,
         help="coverage's cell edge in world units (default: per object, cells that keep about "
         "8 points each)",
+    )
+    cells.add_argument(
+        "--cell-texels",
+        type=LENGTH,
+        default=None,
+        help="coverage's cell edge in texels of each object's finest bitmap (a Mitsuba scene's; "
+        "objects without one take the default cells)",
     )
     shown_bars = pre.add_mutually_exclusive_group()
     shown_bars.add_argument(

@@ -36,6 +36,14 @@ LENGTH = checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0")
 RANK_BY = ("luminance", "irradiance", "coverage")
 COSINE = checked(float, lambda v: -1.0 <= v < 1.0, "a number in [-1, 1)")
 FRACTION = checked(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
+WEIGHT = checked(float, lambda v: math.isfinite(v) and v >= 0, "a number >= 0")
+
+
+def _levels(text: str) -> int | str:
+    return "all" if text == "all" else int(text)
+
+
+TEXTURE_LEVELS = checked(_levels, lambda v: v == "all" or v >= 1, "an integer >= 1 or all")
 
 
 _SIZE_UNITS = {"": 1, "b": 1, "k": 1e3, "kb": 1e3, "kib": 2**10, "m": 1e6, "mb": 1e6,

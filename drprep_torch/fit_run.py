@@ -33,7 +33,16 @@ DIFFERENTIABLE_TWIN = {"path": "prb", "volpath": "prbvolpath"}
 
 def add_fit_arguments(fit: argparse.ArgumentParser) -> None:
     """The options of ``drprep fit``."""
-    from .cli_arguments import COUNT, FRACTION, LENGTH, POSITIVE, RANK_BY, definition
+    from .cli_arguments import (
+        COUNT,
+        FRACTION,
+        LENGTH,
+        POSITIVE,
+        RANK_BY,
+        TEXTURE_LEVELS,
+        WEIGHT,
+        definition,
+    )
     from .training.choices import OBSERVED_TARGETS, PIXEL_FILTERS
 
     fit.add_argument("scene", type=Path, help="the Mitsuba XML scene the points were made from")
@@ -95,6 +104,20 @@ def add_fit_arguments(fit: argparse.ArgumentParser) -> None:
         help="the rate falls geometrically to this over the iterations",
     )
     fit.add_argument(
+        "--texture-levels",
+        type=TEXTURE_LEVELS,
+        default="all",
+        help="each fitted texture is fitted as a pyramid of this many levels, or all of them "
+        "down to one texel (default): the texels no selected ray reads follow those it does "
+        "(1: the texels alone)",
+    )
+    fit.add_argument(
+        "--smoothness",
+        type=WEIGHT,
+        default=0.0,
+        help="weight of each fitted texture's smoothness prior (default 0)",
+    )
+    fit.add_argument(
         "--reselect-every",
         type=COUNT,
         default=0,
@@ -108,6 +131,13 @@ def add_fit_arguments(fit: argparse.ArgumentParser) -> None:
         metavar="NAME=VALUE",
         help="an XML <default> parameter",
     )
+
+
+def _levels(setting: int | str, shape) -> int:
+    """``--texture-levels`` for a texture of ``shape``: the number, or ``all`` of them."""
+    from .training.texture_pyramid import most_levels
+
+    return most_levels(*shape[:2]) if setting == "all" else int(setting)
 
 
 def scene_integrator(mi, state, max_depth: int | None) -> dict:
@@ -176,6 +206,7 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     )  # fmt: skip
     model.check_dataset(dataset)
     hook = ReselectOnPlateau(dataset, model.render) if args.reselect_every else None
+    textures = [k for k in model.keys if len(model.shapes[k]) == 3]
     sweep_stale(args.out)
     rows: list[tuple[int, float, float]] = []
     start = time.perf_counter()
@@ -189,6 +220,8 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
         model.fit(
             dataset, args.iterations, batch_size=args.batch, lr=args.lr, lr_end=args.lr_end,
             callback=step, hook=hook, reselect_every=args.reselect_every,
+            texture_levels={k: _levels(args.texture_levels, model.shapes[k]) for k in textures},
+            smoothness=dict.fromkeys(textures, args.smoothness),
         )  # fmt: skip
     seconds = time.perf_counter() - start
     values = {k: v.numpy().reshape(model.shapes[k]) for k, v in model.named_values().items()}
@@ -201,6 +234,8 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
             "integrator": integrator,
             "observed_targets": args.observed_targets,
             "pixel_filter": args.pixel_filter,
+            "texture_levels": {k: _levels(args.texture_levels, model.shapes[k]) for k in textures},
+            "smoothness": args.smoothness,
             "iterations": len(rows),
             "seconds": seconds,
             "final_loss": rows[-1][1] if rows else None,

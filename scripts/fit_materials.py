@@ -5,11 +5,14 @@
   the true ones over the texels the cameras see (those some observed pixel's ray reads:
   where the summed radiance of every observation's ray has a gradient under the ``direct``
   integrator, Mitsuba's own lookup). The full-image fit runs its iterations; the rays (a 10 %
-  ``coverage`` selection) run as many, with the smoothness prior ``--smoothness`` (default
-  1): a tenth of the observations reads a small share of the seen texels, and the prior
-  fills the others from their neighbours (at 1e-4 the rays stayed at 9.9 dB from 9.7).
-  Reported: the seconds each needs to reach the full-image fit's final PSNR minus 1 dB, and
-  their ratio.
+  ``coverage`` selection) run as many, each texture fitted as a pyramid of
+  ``--texture-levels`` levels (default: down to one texel) with the smoothness prior
+  ``--smoothness`` (default 1): a tenth of the observations reads a small share of the seen
+  texels, and the pyramid's coarse levels carry what they read to the others (as the texels
+  alone, with the prior only, the rays reached the goal 2.4-3.4x sooner; at a prior of 1e-4
+  they stayed at 9.9 dB from 9.7). Reported: the seconds each needs to reach the full-image
+  fit's final PSNR minus 1 dB, and their ratio. The method ``images_spp4_levels`` is the
+  full-image fit with the same pyramid, for comparison; the goal stays the plain fit's.
 - ``roughness`` (``data/glossy_sphere``): the sphere's GGX ``alpha`` and diffuse reflectance
   from alpha 0.3 and reflectance 0.5, through ``prb``, each with its own rate. Reported: the
   seconds each method needs to get both within 5 % of the truth, and their ratio.
@@ -33,6 +36,7 @@ from drprep_torch import DRPointDataset, load_scene, preprocess
 from drprep_torch.mitsuba_loader import import_mitsuba, parse_scene_file, using_variant
 from drprep_torch.training.fitted_scene import write_state
 from drprep_torch.training.mitsuba_rays import MitsubaRays, worst_relative_error
+from drprep_torch.training.texture_pyramid import most_levels
 
 SCENES = {
     "texture": ROOT / "data" / "textured" / "scene.xml",
@@ -115,31 +119,37 @@ def texture_case(args, methods) -> dict:
 
         start = {k: np.full(model.shapes[k], 0.5, np.float32) for k in keys}
         settings = {"iterations": args.iterations, "lr": args.texture_lr, "lr_end": args.lr_end}
+        levels = {
+            k: args.texture_levels or most_levels(*model.shapes[k][:2]) for k in keys
+        }  # fmt: skip
         traces = {}
         for method in methods:
             trace = traces[method] = Trace(psnr, args.budget)
-            kind, _, value = method.partition("_")
+            kind, value, *rest = method.split("_")
             if kind == "images":
                 spp = int(value.removeprefix("spp"))
-                fit_images(model, scene.images, start, trace, spp, **settings)
+                pyramid = levels if rest == ["levels"] else None
+                fit_images(model, scene.images, start, trace, spp, texture_levels=pyramid,
+                           **settings)  # fmt: skip
             else:
                 dataset = DRPointDataset(points, fraction=float(value), rank_by="coverage")
                 smooth = dict.fromkeys(keys, args.smoothness)
                 fit_rays(model, dataset, start, trace, batch_size=args.batch, seed=0,
-                         smoothness=smooth, **settings)  # fmt: skip
-        base = next(t for m, t in traces.items() if m.startswith("images"))
-        goal = base.rows[-1][1] - 1.0
+                         smoothness=smooth, texture_levels=levels, **settings)  # fmt: skip
+        images = next(m for m in traces if m.startswith("images") and "levels" not in m)
+        goal = traces[images].rows[-1][1] - 1.0
         out = {"texels_seen": {k: float(v.float().mean()) for k, v in seen.items()},
                "start_psnr": psnr({k: torch.from_numpy(v) for k, v in start.items()}),
-               "goal_psnr": goal}  # fmt: skip
+               "goal_psnr": goal, "texture_levels": levels}  # fmt: skip
         for method, trace in traces.items():
             out[method] = {
                 "iterations": len(trace.rows),
                 "seconds_per_iteration": trace.rows[-1][0] / len(trace.rows),
                 "final_psnr": trace.rows[-1][1],
+                "best_psnr": max(m for _, m in trace.rows),
                 "seconds_to_goal": trace.first(lambda m: m >= goal),
             }
-        reference = out[next(iter(m for m in traces if m.startswith("images")))]["seconds_to_goal"]
+        reference = out[images]["seconds_to_goal"]
         for method in traces:
             mine = out[method]["seconds_to_goal"]
             out[method]["speedup_to_goal"] = reference / mine if reference and mine else None

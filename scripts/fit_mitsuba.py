@@ -7,6 +7,8 @@
         --images 'data/cornell_box/images/{name}.exr' --batch 16384 --lr-end 0.002 \
         --iterations 300 --methods images_spp4 rays_0.1 --json   # path-traced capture
     python scripts/fit_mitsuba.py --case texture --iterations 150 --json   # bitmaps' texels
+    python scripts/fit_mitsuba.py --case texture --iterations 150 --json \
+        --methods images_spp4 rays_0.1 images_spp4_levels    # and the images as a pyramid
     python scripts/fit_mitsuba.py --case roughness --iterations 250 --json  # GGX alpha
 
 The scene is preprocessed first (default options). The fitted keys are the reflectances of
@@ -50,6 +52,7 @@ from drprep_torch import DRPointDataset, load_scene, preprocess  # noqa: E402
 from drprep_torch.mitsuba_loader import using_variant  # noqa: E402
 from drprep_torch.training.choices import PIXEL_FILTERS  # noqa: E402
 from drprep_torch.training.mitsuba_rays import MitsubaRays, worst_relative_error  # noqa: E402
+from drprep_torch.training.texture_pyramid import TexturePyramid  # noqa: E402
 
 DEFAULT_SCENE = ROOT / "data" / "cornell_box_direct" / "scene.xml"
 DEFAULT_IMAGES = str(ROOT / "data" / "cornell_box_direct" / "images" / "{name}.exr")
@@ -118,8 +121,9 @@ def fit_images(model: MitsubaRays, images, start, on_step, spp: int, **settings)
     """Mitsuba's own loop, in the model's variant (the importer may have left another set):
     ``mi.render`` of every sensor at ``spp``, L2 against ``images``, Adam from ``start`` (by
     key, in the keys' shapes) with ``settings`` (``iterations``, ``lr``, ``bounds``,
-    ``lr_end``, each by key or one for all), calling ``on_step(iteration, values)`` after
-    each timed step until it returns True."""
+    ``lr_end``, each by key or one for all; ``texture_levels`` by texture key, fitted as that
+    pyramid), calling ``on_step(iteration, values)`` after each timed step until it returns
+    True."""
     with using_variant(model.mi, model.variant):
         _fit_images(model, images, start, on_step, spp, **settings)
 
@@ -129,25 +133,40 @@ def _by_key(keys, setting) -> dict:
 
 
 def _fit_images(model, images, start, on_step, spp, iterations, lr=LR, bounds=(0.0, 1.0),
-                lr_end=None) -> None:  # fmt: skip
+                lr_end=None, texture_levels=None) -> None:  # fmt: skip
     mi, dr = model.mi, model.dr
     params, keys = model.params, model.keys
     rates, limits, ends = _by_key(keys, lr), _by_key(keys, bounds), _by_key(keys, lr_end)
     decay = {k: (ends[k] / rates[k]) ** (1 / max(iterations - 1, 1)) if ends[k] else 1.0
              for k in keys}  # fmt: skip
+    levels = {k: n for k, n in (texture_levels or {}).items() if n > 1}
+    plain = [k for k in keys if k not in levels]
     optimizer = mi.ad.Adam(lr=LR)
+    pyramids: dict = {}
     targets = [mi.TensorXf(np.ascontiguousarray(image)) for image in images]
     integrator = model.renderer._integrator
+
+    def tracked(texels) -> object:
+        variable = mi.TensorXf(np.ascontiguousarray(texels, np.float32))
+        dr.enable_grad(variable)
+        return variable
+
     for it in range(-WARM_UP, iterations):
         if it == -WARM_UP or it == 0:  # again once the warm-up steps compiled the kernels
-            for key in keys:
+            for key in plain:
                 if it == 0:
                     optimizer.reset(key)
                 optimizer[key] = type(params[key])(start[key].reshape(model.shapes[key] or 1))
             params.update(optimizer)
+            for key, n in levels.items():
+                texels = torch.from_numpy(start[key].reshape(model.shapes[key]))
+                pyramids[key] = TexturePyramid(texels, n, rates[key], limits[key])
+                params[key] = tracked(start[key].reshape(model.shapes[key]))
+            params.update()
             if it == 0:
                 on_step.begin()
-        optimizer.set_learning_rate({k: rates[k] * decay[k] ** max(it, 0) for k in keys})
+        rate = {k: rates[k] * decay[k] ** max(it, 0) for k in keys}
+        optimizer.set_learning_rate({k: rate[k] for k in plain})
         for c, target in enumerate(targets):
             pass_index = (it + WARM_UP) * len(targets) + c
             image = mi.render(
@@ -160,13 +179,16 @@ def _fit_images(model, images, start, on_step, spp, iterations, lr=LR, bounds=(0
                 integrator=integrator,
             )
             dr.backward(dr.mean(dr.square(image[..., :3] - target), axis=None))
+        for key, pyramid in pyramids.items():
+            gradient = torch.from_numpy(np.array(dr.grad(params[key]), np.float32))
+            params[key] = tracked(pyramid.step(gradient, rate[key]).numpy())
         optimizer.step()
-        for key in keys:
+        for key in plain:
             optimizer[key] = dr.clip(optimizer[key], *limits[key])
         params.update(optimizer)
         if it < 0:
             continue
-        values = {k: torch.from_numpy(np.array(optimizer[k], np.float32).reshape(-1)) for k in keys}
+        values = {k: torch.from_numpy(np.array(params[k], np.float32).reshape(-1)) for k in keys}
         if on_step(it, values):
             break
 
@@ -230,6 +252,11 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument("--texture-lr", type=float, default=0.05, help="texture case's rate")
     parser.add_argument("--smoothness", type=float, default=1.0, help="the rays' texture prior")
+    parser.add_argument(
+        "--texture-levels", type=int, default=None,
+        help="levels of the texture pyramid the rays fit (default: down to one texel; 1: the "
+        "texels alone)",
+    )  # fmt: skip
     args = parser.parse_args()
     if args.case != "reflectance":
         import fit_materials

@@ -121,6 +121,29 @@ TEXTURED_QUAD_SENSOR = """<sensor type="perspective" id="cam{k}">
 def textured_quad(mi, tmp_path_factory):
     """A floor with a 16x16 texture of random texels in [0.1, 0.9] under an area light,
     three 64x64 views rendered by Mitsuba's direct integrator at 16 spp."""
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    truth = rng.uniform(0.1, 0.9, (TEXTURED_QUAD_TEXELS, TEXTURED_QUAD_TEXELS, 3))
+    return _textured_quad(mi, tmp_path_factory.mktemp("textured_quad"), truth.astype("f4"))
+
+
+@pytest.fixture(scope="session")
+def smooth_textured_quad(mi, tmp_path_factory):
+    """The textured quad with a 64x64 texture that varies smoothly (a few waves of one to
+    two periods across it, in [0.1, 0.9]): a texel about a pixel wide, so a small selection
+    reads few of them, and their neighbours say much of the rest."""
+    import numpy as np
+
+    u, v = np.meshgrid(*(2 * np.pi * (np.arange(64) + 0.5) / 64,) * 2, indexing="xy")
+    waves = [np.sin(u + c) * np.cos(2 * v - c) + 0.5 * np.cos(u - v + 2 * c) for c in range(3)]
+    truth = 0.5 + 0.4 * np.stack(waves, -1) / 1.5
+    return _textured_quad(mi, tmp_path_factory.mktemp("smooth_quad"), truth.astype("f4"))
+
+
+def _textured_quad(mi, folder, truth):
+    """Render the textured quad with ``truth: (H, W, 3)`` as its texture, and preprocess it:
+    ``(scene.xml, points, truth)``."""
     import math
 
     import numpy as np
@@ -128,15 +151,10 @@ def textured_quad(mi, tmp_path_factory):
     from drprep_torch import load_scene, preprocess
     from drprep_torch.imageio import write_exr
 
-    folder = tmp_path_factory.mktemp("textured_quad")
     (folder / "floor.obj").write_text(
         "v -1 0 -1\nv 1 0 -1\nv 1 0 1\nv -1 0 1\n"
         "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
         "vn 0 1 0\nf 1/1/1 4/4/1 3/3/1\nf 1/1/1 3/3/1 2/2/1\n"
-    )
-    rng = np.random.default_rng(7)
-    truth = rng.uniform(0.1, 0.9, (TEXTURED_QUAD_TEXELS, TEXTURED_QUAD_TEXELS, 3)).astype(
-        np.float32
     )
     write_exr(folder / "texture.exr", truth)
     positions = [(0.9 * math.sin(a), 0.9 * math.cos(a)) for a in (0.0, 2.1, 4.2)]

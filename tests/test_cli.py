@@ -250,12 +250,34 @@ def test_a_rule_without_a_fraction_keeps_every_point_and_records_the_rule(scene_
     assert bool(points.selected.all()) and points.info.selection["rank_by"] == "irradiance"
 
 
-@pytest.mark.parametrize("option", [["--rank-by", "brightness"], ["--cell-size", "-1"]])
+def test_cells_in_texels_are_recorded_and_plain_objects_keep_the_default_cells(
+    scene_path, tmp_path
+):
+    from drprep_torch.stages.selection import SelectionConfig, select
+
+    out = tmp_path / "out"
+    args = ["preprocess", str(scene_path), "--out", str(out), "--no-progress"]
+    assert main([*args, "--fraction", "0.1", "--rank-by", "coverage", "--cell-texels", "4"]) == 0
+    points = DRPoints.load(out / "points.safetensors")
+    assert points.info.selection["cell_texels"] == 4.0
+    default = select(points, SelectionConfig(fraction=0.1, rank_by="coverage"))
+    assert torch.equal(points.selected, default.selected)  # no bitmap: no texels
+
+
+@pytest.mark.parametrize(
+    "option",
+    [
+        ["--rank-by", "brightness"],
+        ["--cell-size", "-1"],
+        ["--cell-texels", "0"],
+        ["--cell-size", "0.5", "--cell-texels", "4"],
+    ],
+)
 def test_bad_rank_options_exit_2(scene_path, tmp_path, capsys, option):
     out = tmp_path / "out"
     assert main(["preprocess", str(scene_path), "--out", str(out), *option]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and option[0].lstrip("-").split("-")[0] in err[0]
+    assert len(err) == 1 and option[-2].lstrip("-").split("-")[0] in err[0]
     assert not out.exists()
 
 

@@ -87,6 +87,7 @@ def test_fit_writes_a_fitted_texture_beside_the_scene_that_uses_it(mi, textured_
     args += ["--rank-by", "coverage", "--fraction", "0.3", "--iterations", "60", "--lr", "0.05"]
     assert main([*args, "--no-progress"]) == 0
     result = json.loads((out / "fitted.json").read_text())
+    assert result["texture_levels"] == {key: 5}  # all: 16, 8, 4, 2, 1 texels a side
     texture = out / result["values"][key]["file"]
     assert result["values"][key]["shape"] == list(truth.shape)
     fitted = read_exr(texture)
@@ -121,6 +122,16 @@ def test_a_key_the_scene_does_not_have_exits_2_naming_it(direct_box, tmp_path, c
     args = ["fit", str(start), "--points", str(points), "--out", str(out)]
     assert main([*args, "--keys", "floor.bsdf.roughness"]) == 2
     assert "floor.bsdf.roughness" in _one_line(capsys) and not out.exists()
+
+
+@pytest.mark.parametrize("option", [["--texture-levels", "0"], ["--smoothness", "-1"]])
+def test_bad_texture_settings_exit_2(direct_box, tmp_path, capsys, option):
+    start, points, _ = direct_box
+    out = tmp_path / "fitted"
+    args = ["fit", str(start), "--points", str(points), "--out", str(out), *option]
+    assert main(args) == 2
+    assert option[0].lstrip("-") in _one_line(capsys)
+    assert not out.exists()
 
 
 def test_points_of_another_scene_exit_2(mi, direct_box, cornell_points, tmp_path, capsys):

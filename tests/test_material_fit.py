@@ -18,13 +18,13 @@ from .conftest import TEXTURED_QUAD_TEXELS as TEXELS
 KEY = "floor.bsdf.reflectance.data"
 
 
-def _seen_texels(model, points) -> torch.Tensor:
+def _seen_texels(model, points, side: int = TEXELS) -> torch.Tensor:
     """``(H, W) bool`` the texels some observation's ray reads: where the summed radiance of
     every observed pixel's ray has a gradient (Mitsuba's own texture lookup decides)."""
     batch = DRPointDataset(points, fraction=1.0)[torch.arange(points.num_observations)]
     model.values[0].grad = None
     model(batch["origin"], batch["direction"]).sum().backward()
-    return model.values[0].grad.view(TEXELS, TEXELS, 3).abs().sum(-1) > 0
+    return model.values[0].grad.view(side, side, 3).abs().sum(-1) > 0
 
 
 def _psnr(texels: torch.Tensor, truth: np.ndarray, seen: torch.Tensor) -> float:
@@ -47,6 +47,32 @@ def test_a_texture_fitted_from_the_coverage_selection_gains_10_db_on_the_seen_te
     model.fit(ds, 200, batch_size=4096, lr=0.05, lr_end=0.005, smoothness={KEY: 1e-4})
     fitted = _psnr(model.value_of(KEY).detach(), truth, seen)
     assert fitted > start + 10.0, (start, fitted)
+
+
+def test_a_texture_fitted_as_a_pyramid_fills_the_texels_a_small_selection_leaves(
+    smooth_textured_quad,
+):
+    """A tenth of the points reads some of a smooth texture's texels. Fitted as the texels
+    alone, the others stay at their start; as a pyramid, they follow the texels the rays
+    read, and the whole seen texture gains more in the same steps."""
+    from drprep_torch.training.texture_pyramid import most_levels
+
+    xml, points, truth = smooth_textured_quad
+    side = truth.shape[0]
+    model = MitsubaRays(xml, keys=[KEY], spp=4)
+    seen = _seen_texels(model, points, side)
+    ds = DRPointDataset(points, fraction=0.1, rank_by="coverage")
+    start = torch.full((side, side, 3), 0.5)
+    fitted = {}
+    for levels in (1, most_levels(side, side)):
+        model.values[0].data.fill_(0.5)
+        model.fit(ds, 40, batch_size=4096, lr=0.05, texture_levels={KEY: levels})
+        fitted[levels] = model.value_of(KEY).detach().clone()
+    unread = seen & (fitted[1] == 0.5).all(-1)  # no selected ray moved them
+    assert float(unread.float().mean()) > 0.2
+    pyramid = fitted[most_levels(side, side)]
+    assert _psnr(pyramid, truth, unread) > _psnr(start, truth, unread) + 3.0
+    assert _psnr(pyramid, truth, seen) > _psnr(fitted[1], truth, seen) + 2.0
 
 
 def test_a_rays_samples_cover_its_pixel_as_mitsubas_box_filtered_render_does(mi, textured_quad):

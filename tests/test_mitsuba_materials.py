@@ -202,3 +202,18 @@ def test_the_textured_fixture_names_the_textures_it_is_rendered_with(mi):
     assert "textures" not in records["ball"]
     textures = ROOT / "data" / "textured" / "textures"
     assert {textures / "wood.png", textures / "stripes.png"} <= set(scene.files)
+
+
+def test_a_bitmaps_texel_is_recorded_as_its_length_on_the_mesh(mi):
+    """The floor is 3 m square with one copy of its 256-texel bitmap per unit of uv and a
+    ``to_uv`` scale of 1.5; the wall is 3 m by 2 m with one copy, so its texel's length is
+    the square root of its area."""
+    from .conftest import ROOT
+
+    scene = load_scene(ROOT / "configs" / "textured.yaml")
+    records = {o.name: o.material for o in scene.objects}
+    floor = records["floor"]["textures"]["reflectance"]["texel_size"]
+    wall = records["wall"]["textures"]["reflectance"]["texel_size"]
+    assert floor == pytest.approx(3.0 / (1.5 * 256), rel=1e-9)
+    assert wall == pytest.approx((6.0 / 256**2) ** 0.5, rel=1e-9)
+    assert "texel_size" not in records["box"]["textures"]["reflectance"]  # procedural

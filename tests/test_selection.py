@@ -15,6 +15,7 @@ from drprep_torch.stages.selection import (
     selected_counts,
     selection_groups,
     selection_scores,
+    texel_sizes,
     top_fraction_per_object,
 )
 
@@ -176,6 +177,31 @@ def test_coverage_cells_of_a_given_size_are_that_size(textured_points):
         assert float((spread.max(0).values - spread.min(0).values).max()) <= 0.25 + 1e-6
 
 
+def test_coverage_cells_of_a_number_of_texels_are_that_many_of_each_objects_texels(
+    textured_points,
+):
+    """The floor's wood bitmap is 256 texels over its 3 m, tiled 1.5 times; the box's
+    checkerboard has no texels, so the box keeps the default cells."""
+    config = SelectionConfig(fraction=0.1, rank_by="coverage", cell_texels=8)
+    texel = texel_sizes(textured_points.info.materials, textured_points.object_names)
+    groups = selection_groups(textured_points.position, textured_points.object_id, config, texel)
+    floor = textured_points.object_names.index("floor")
+    edge = 8 * 3.0 / (1.5 * 256)
+    on_floor = torch.unique(groups[textured_points.object_id == floor])
+    assert len(on_floor) > 100
+    for cell in on_floor[:200].tolist():
+        spread = textured_points.position[groups == cell]
+        assert float((spread.max(0).values - spread.min(0).values).max()) <= edge + 1e-6
+    box = textured_points.object_id == textured_points.object_names.index("box")
+    default = selection_groups(
+        textured_points.position, textured_points.object_id,
+        SelectionConfig(fraction=0.1, rank_by="coverage"),
+    )  # fmt: skip
+    assert len(torch.unique(groups[box])) == len(torch.unique(default[box]))
+    selected = select(textured_points, config).selected
+    assert torch.equal(torch.unique(groups[selected]), torch.unique(groups))
+
+
 def test_a_coverage_dataset_reselects_within_its_cells(textured_points, rng):
     from drprep_torch import DRPointDataset
 
@@ -188,11 +214,17 @@ def test_a_coverage_dataset_reselects_within_its_cells(textured_points, rng):
 
 
 @pytest.mark.parametrize(
-    ("field", "value"), [("rank_by", "brightness"), ("cell_size", 0.0), ("cell_samples", 0)]
+    ("field", "value"),
+    [("rank_by", "brightness"), ("cell_size", 0.0), ("cell_samples", 0), ("cell_texels", -1)],
 )
 def test_bad_rank_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         SelectionConfig(**{field: value})
+
+
+def test_a_cell_is_a_length_or_a_number_of_texels_not_both():
+    with pytest.raises(ValueError, match="cell_size or cell_texels"):
+        SelectionConfig(rank_by="coverage", cell_size=0.1, cell_texels=4)
 
 
 def test_the_command_line_offers_exactly_the_selection_rules():

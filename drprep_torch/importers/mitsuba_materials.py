@@ -110,6 +110,22 @@ def material_record(mi, bsdf, bitmaps: Mapping[str, list[dict]] | None = None) -
     return record
 
 
+def add_texel_sizes(record: dict, world_area: float, uv_area: float) -> dict:
+    """``record`` with each bitmap texture's ``texel_size``: the world length of a texel's edge
+    on a mesh of ``world_area`` whose texture coordinates cover ``uv_area`` (before the
+    texture's ``to_uv``), ``sqrt(world area / texels covered)``. A mesh without texture
+    coordinates (``uv_area`` 0) gets none."""
+    for texture in record.get("textures", {}).values():
+        if texture["type"] != "bitmap" or uv_area <= 0 or world_area <= 0:
+            continue
+        to_uv = np.array(texture.get("parameters", {}).get("to_uv", np.eye(3)), np.float64)
+        stretch = abs(float(np.linalg.det(to_uv[:2, :2])))
+        texels = uv_area * stretch * float(np.prod(texture["resolution"]))
+        if texels > 0:
+            texture["texel_size"] = float(np.sqrt(world_area / texels))
+    return record
+
+
 def _varies(mi, thing) -> bool:
     """A texture whose value changes over the surface (a uniform colour or spectrum does not;
     a mesh attribute does, though Mitsuba reports it as not spatially varying)."""

@@ -52,7 +52,7 @@ from ..scene import (
     SceneObject,
     mesh_from_arrays,
 )
-from .mitsuba_materials import bitmap_declarations, material_record
+from .mitsuba_materials import add_texel_sizes, bitmap_declarations, material_record
 from .readers import assemble_scene, check_file_name
 
 #: The variant scenes are read in when the caller has no RGB variant set (a mono or spectral
@@ -180,6 +180,7 @@ def _shapes(mi, scene, xml: Path, bitmaps) -> tuple[list[SceneObject], list[Ligh
         emitter = shape.emitter()
         if emitter is None:
             material = material_record(mi, shape.bsdf(), bitmaps)
+            add_texel_sizes(material, float(mesh.face_areas.sum()), _uv_area(shape, faces))
             objects.append(SceneObject(name, mesh, None, material))
             continue
         radiance = _uniform(mi, emitter, "radiance", xml, f"{where} emitter")
@@ -187,6 +188,15 @@ def _shapes(mi, scene, xml: Path, bitmaps) -> tuple[list[SceneObject], list[Ligh
     if not objects:
         raise InputError(xml, "shape", "the scene has no shape that is not a light")
     return objects, lights
+
+
+def _uv_area(shape, faces: np.ndarray) -> float:
+    """Area the mesh's triangles cover in its texture coordinates (0 without them)."""
+    if not shape.has_vertex_texcoords():
+        return 0.0
+    uv = np.array(shape.vertex_texcoords_buffer(), np.float64).reshape(-1, 2)[faces]
+    a, b = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    return float(0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum())
 
 
 def _uniform(mi, emitter, key: str, xml: Path, where: str) -> np.ndarray:

@@ -17,12 +17,16 @@ What ranks a point is the config's ``rank_by`` (:data:`RANK_BY`):
   rank alike: the paper's own criterion, a high level of direct illumination.
 - ``coverage``: the ``irradiance`` score, ranked within each cell of a world-space grid over
   each object instead of within the whole object, so every part of a texture keeps its
-  share of samples (each non-empty cell at least one point).
+  share of samples (each non-empty cell at least one point). A cell's edge is a length
+  (``cell_size``), a number of the object's texels (``cell_texels``: a Mitsuba scene's
+  bitmaps record their texel's length on the mesh, ``texel_size``), or by default what
+  keeps about ``cell_samples`` points a cell.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -50,6 +54,9 @@ class SelectionConfig:
         (module docstring).
     cell_size: ``coverage``'s cell edge in world units; default (None) per object, cells
         that keep about ``cell_samples`` points each (:func:`selection_groups`).
+    cell_texels: ``coverage``'s cell edge in texels of each object's finest bitmap (its
+        material record's ``texel_size``); an object without one takes the default cells.
+        Give this or ``cell_size``, not both.
     cell_samples: points each default cell keeps, about.
     camera_weight: exponent of the camera-coverage factor ``(n_cameras / C)``; 0 ranks by
         luminance alone, 1 (default) scales linearly with how many cameras see the point.
@@ -65,11 +72,17 @@ class SelectionConfig:
     rank_by: str = "luminance"
     cell_size: float | None = None
     cell_samples: int = 8
+    cell_texels: float | None = None
 
     def __post_init__(self) -> None:
         require(self.rank_by in RANK_BY, "rank_by", f"one of {', '.join(RANK_BY)}", self.rank_by)
         cell = self.cell_size
         require(cell is None or (is_real(cell) and cell > 0), "cell_size", "> 0 or None", cell)
+        texels = self.cell_texels
+        ok = texels is None or (is_real(texels) and texels > 0)
+        require(ok, "cell_texels", "> 0 or None", texels)
+        if cell is not None and texels is not None:
+            raise ValueError("give cell_size or cell_texels, not both")
         samples = self.cell_samples
         require(is_count(samples) and samples >= 1, "cell_samples", "an integer >= 1", samples)
         require(
@@ -220,21 +233,38 @@ def irradiance_scores(points: DRPoints, config: SelectionConfig | None = None) -
     )
 
 
+def texel_sizes(materials: Mapping[str, dict] | None, object_names: Sequence[str]) -> list:
+    """Per object (in ``object_names``' order) the world length of its finest bitmap's texel,
+    from its material record's textures (``texel_size``), or None where it has none."""
+    sizes: list[float | None] = []
+    for name in object_names:
+        textures = ((materials or {}).get(name) or {}).get("textures", {})
+        found = [t["texel_size"] for t in textures.values() if t.get("texel_size")]
+        sizes.append(min(found) if found else None)
+    return sizes
+
+
 def selection_groups(
-    position: torch.Tensor, object_id: torch.Tensor, config: SelectionConfig | None = None
+    position: torch.Tensor,
+    object_id: torch.Tensor,
+    config: SelectionConfig | None = None,
+    texel_size: Sequence[float | None] | None = None,
 ) -> torch.Tensor:
     """``(N,) int64`` the group each point is ranked within: its object, or under
     ``coverage`` its object's grid cell, numbered in sorted order of (object, cell) so the
     same points give the same groups on every run.
 
-    The cell edge is ``config.cell_size``, or per object the smallest of its bounding-box
-    diagonal halved again and again whose occupied cells hold on average at least
+    The cell edge is ``config.cell_size``; or ``config.cell_texels`` times the object's
+    ``texel_size`` (by object id, :func:`texel_sizes`) where it has one; or per object the
+    smallest of its bounding-box diagonal halved again and again whose occupied cells hold on
+    average at least
     ``cell_samples / fraction`` points, so each cell keeps about ``cell_samples`` of them. (A
     fixed share of the diagonal gives a small object a few points a cell, and since every
     cell keeps one, far more than the fraction: the textured fixture's box kept 29 % at 10 %.)
 
     Args:
         position: ``(N, 3) float32`` world positions. object_id: ``(N,) int``.
+        texel_size: by object id, its texel's world length or None (for ``cell_texels``).
     """
     config = config or SelectionConfig()
     objects = object_id.long()
@@ -248,8 +278,11 @@ def selection_groups(
         mine = torch.nonzero(objects == k).squeeze(1)
         offset = p[mine] - p[mine].min(dim=0).values
         extent = offset.max(dim=0).values
+        texel = texel_size[k] if texel_size is not None and k < len(texel_size) else None
         if config.cell_size is not None:
             cells = _cell_numbers(offset, extent, config.cell_size)
+        elif config.cell_texels is not None and texel is not None:
+            cells = _cell_numbers(offset, extent, config.cell_texels * texel)
         else:
             size = max(float(extent.norm()), TINY)
             cells = torch.zeros_like(mine)  # one cell: the whole object
@@ -313,7 +346,8 @@ def select(
     ``config`` (:func:`selection_of` reads it back)."""
     config = config or SelectionConfig()
     scores = selection_scores(points, config, observation_values, radiance)
-    groups = selection_groups(points.position, points.object_id, config)
+    texels = texel_sizes(points.info.materials, points.object_names)
+    groups = selection_groups(points.position, points.object_id, config, texels)
     selected = top_fraction_per_object(scores, groups, config.fraction)
     info = points.info.replace(selection=dataclasses.asdict(config))
     return points.replace(score=scores, selected=selected, info=info)

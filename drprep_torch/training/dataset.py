@@ -40,6 +40,7 @@ from ..stages.selection import (
     select,
     selection_groups,
     selection_of,
+    texel_sizes,
     top_fraction_per_object,
 )
 from .sample_table import (
@@ -135,7 +136,8 @@ class DRPointDataset(torch.utils.data.Dataset):
         self._floats = self._table[:, :FLOAT_BYTES].view(torch.float32)
         self._ints = self._table[:, FLOAT_BYTES:].view(torch.int64)
         # What a reselection ranks within: the object, or under coverage its cells.
-        groups = selection_groups(points.position, points.object_id, self.selection)
+        texels = texel_sizes(points.info.materials, points.object_names)
+        groups = selection_groups(points.position, points.object_id, self.selection, texels)
         self._point_group = groups.to(self.device)
         # Per point, gathered by a batch's points: position, normal, irradiance per light.
         self.num_lights = points.irradiance.shape[1]

@@ -3,7 +3,9 @@
 The selected samples are uploaded to drjit once. A step gathers a batch of them, traces the
 primal pass for the residual and then the integrator's adjoint pass with other samples (an
 L2 loss's gradient ``2 (L - t) dL/dp`` from one set of samples for both factors is biased),
-adds the smoothness priors' gradients, and steps Mitsuba's Adam; no torch round trip.
+adds the smoothness priors' gradients, and steps Mitsuba's Adam; no torch round trip. A
+texture fitted as a pyramid (:mod:`.texture_pyramid`) is stepped by its own torch Adam from
+its texels' gradient instead, a few milliseconds a step.
 """
 
 from __future__ import annotations
@@ -21,9 +23,11 @@ from .parameters import (
     per_key,
     texture_smoothness,
     valid_bounds,
+    valid_levels,
     valid_rate,
     valid_weight,
 )
+from .texture_pyramid import TexturePyramid
 
 if TYPE_CHECKING:
     from .mitsuba_rays import MitsubaRays
@@ -41,6 +45,7 @@ class _Plan:
     decay: dict[str, float]  # each step's factor on the rate
     limits: dict[str, tuple[float, float]]
     priors: dict[str, float]  # the smoothness weight of each texture given one
+    levels: dict[str, int]  # the pyramid's levels of each texture fitted as one
     reselect_every: int
 
 
@@ -57,6 +62,7 @@ def fit_on_rays(
     smoothness: Mapping[str, float] | None,
     hook=None,
     reselect_every: int = 0,
+    texture_levels: Mapping[str, int] | None = None,
 ) -> None:
     """The loop of :meth:`MitsubaRays.fit` (its docstring says what each argument is)."""
     require(is_count(iterations) and iterations >= 0, "iterations", "an integer >= 0", iterations)
@@ -74,10 +80,15 @@ def fit_on_rays(
     decay = {k: 1.0 if e is None else (e / rates[k]) ** (1.0 / span) for k, e in ends.items()}
     priors = per_key(smoothness or {}, model.keys, "smoothness", valid_weight, ">= 0", 0.0)
     priors = {k: w for k, w in priors.items() if w > 0}
-    for key in priors:
+    levels = per_key(
+        texture_levels or {}, model.keys, "texture_levels", valid_levels, "an integer >= 1", 1
+    )
+    levels = {k: n for k, n in levels.items() if n > 1}
+    for key in {**priors, **levels}:
         if len(model.shapes[key]) != 3:
+            name = "smoothness" if key in priors else "texture_levels"
             raise ValueError(
-                f"smoothness applies to a texture's texels, an (H, W, C) tensor; {key!r} has "
+                f"{name} applies to a texture's texels, an (H, W, C) tensor; {key!r} has "
                 f"shape {model.shapes[key]}"
             )
     require(callback is None or callable(callback), "callback", "callable or None", callback)
@@ -89,7 +100,7 @@ def fit_on_rays(
     count = len(dataset)
     if count == 0:
         raise ValueError("the Dataset has no selected samples to fit")
-    plan = _Plan(rates, decay, limits, priors, reselect_every)
+    plan = _Plan(rates, decay, limits, priors, levels, reselect_every)
     with using_variant(model.mi, model.variant):
         _loop(model, dataset, iterations, batch_size, plan, callback, seed, hook)
 
@@ -125,12 +136,29 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
     draw = np.random.default_rng(seed)
     optimizer = mi.ad.Adam(lr=DEFAULT_LR)
     model._write(list(model.values), grad=False)
+    pyramids = {
+        key: TexturePyramid(
+            value.detach().view(model.shapes[key]), plan.levels[key], plan.rates[key],
+            plan.limits[key],
+        )
+        for key, value in zip(model.keys, model.values, strict=True)
+        if key in plan.levels
+    }  # fmt: skip
+    texels = {key: _tracked(mi, dr, p.texels().detach().numpy()) for key, p in pyramids.items()}
     for key in model.keys:
-        optimizer[key] = model.params[key]
-    model.params.update(optimizer)
+        if key not in pyramids:
+            optimizer[key] = model.params[key]
+
+    def put_back() -> None:  # the variables the next step differentiates
+        model.params.update(optimizer)
+        for key, variable in texels.items():
+            model.params[key] = variable
+        model.params.update()
+
+    put_back()
     for iteration in range(iterations):
         rates = {k: r * plan.decay[k] ** iteration for k, r in plan.rates.items()}
-        optimizer.set_learning_rate(rates)
+        optimizer.set_learning_rate({k: r for k, r in rates.items() if k not in pyramids})
         size = min(batch_size, count)
         if size == count:
             chosen = np.arange(count, dtype=np.uint32)
@@ -148,22 +176,36 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
         ray = lane_rays(mi, dr, origin, direction, footprint, lanes, model._next_seed)
         model._backpropagate(ray, model._next_seed(), dr.detach(2.0 * w * residual / total))
         for key, strength in plan.priors.items():
-            _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)
+            if key not in pyramids:
+                _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)
+        for key, pyramid in pyramids.items():
+            gradient = torch.from_numpy(np.array(dr.grad(texels[key]), np.float32))
+            stepped = pyramid.step(gradient, rates[key], plan.priors.get(key, 0.0))
+            texels[key] = _tracked(mi, dr, stepped.numpy())
         optimizer.step()
         for key in model.keys:
-            optimizer[key] = dr.clip(optimizer[key], *plan.limits[key])
-        model.params.update(optimizer)
+            if key not in pyramids:
+                optimizer[key] = dr.clip(optimizer[key], *plan.limits[key])
+        put_back()
         for key, value in zip(model.keys, model.values, strict=True):
-            value.data.copy_(torch.from_numpy(np.array(optimizer[key], np.float32).reshape(-1)))
+            now = texels[key] if key in pyramids else optimizer[key]
+            value.data.copy_(torch.from_numpy(np.array(now, np.float32).reshape(-1)))
         if plan.reselect_every and (iteration + 1) % plan.reselect_every == 0:
             reselections = len(hook.history)
             hook.step()  # renders with the current values, which replaces the parameters
-            model.params.update(optimizer)  # so the optimizer's variables go back in
+            put_back()  # so the fit's own variables go back in
             if len(hook.history) > reselections:  # a new selection: train on it
                 origin, direction, target, weight, footprint = _upload(model, dataset)
                 count = len(dataset)
         if callback is not None and callback(iteration, model.named_values()):
             break
+
+
+def _tracked(mi, dr, texels: np.ndarray):
+    """``texels: (H, W, C) float32`` as a ``TensorXf`` whose gradient drjit tracks."""
+    tensor = mi.TensorXf(texels)
+    dr.enable_grad(tensor)
+    return tensor
 
 
 def _add_smoothness_gradient(mi, dr, optimizer, key: str, shape, strength: float) -> None:

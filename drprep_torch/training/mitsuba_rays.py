@@ -309,6 +309,7 @@ class MitsubaRays(torch.nn.Module):
         smoothness: Mapping[str, float] | None = None,
         hook=None,
         reselect_every: int = 0,
+        texture_levels: Mapping[str, int] | None = None,
     ) -> None:
         """Fit :attr:`values` with Mitsuba's Adam on the Dataset's selected rays, in drjit.
 
@@ -338,6 +339,10 @@ class MitsubaRays(torch.nn.Module):
                 Dataset (``render_fn`` this model's :meth:`render`), stepped every
                 ``reselect_every`` iterations: it renders, compares with every target, and
                 on a plateau reselects, after which the fit trains on the new selection.
+            texture_levels: by texture key, the levels of the pyramid it is fitted as
+                (:mod:`~drprep_torch.training.texture_pyramid`; 1, the default, fits the
+                texels themselves): with a small selection, the texels no ray reads follow
+                the ones it does within a few steps.
 
         After each step :attr:`last_loss` is that batch's weighted mean squared error.
         """
@@ -345,7 +350,7 @@ class MitsubaRays(torch.nn.Module):
 
         fit_on_rays(
             self, dataset, iterations, batch_size, lr, bounds, callback, seed, lr_end,
-            smoothness, hook, reselect_every,
+            smoothness, hook, reselect_every, texture_levels,
         )  # fmt: skip
 
 

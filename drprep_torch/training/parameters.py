@@ -14,7 +14,7 @@ from typing import TypeVar
 
 import torch
 
-from ..errors import is_real, shown
+from ..errors import is_count, is_real, shown
 
 T = TypeVar("T")
 
@@ -58,6 +58,10 @@ def valid_bounds(value: object) -> bool:
         and all(is_real(b) for b in value)
         and value[0] < value[1]
     )
+
+
+def valid_levels(value: object) -> bool:
+    return is_count(value) and int(value) >= 1  # type: ignore[call-overload]
 
 
 def valid_weight(value: object) -> bool:
