@@ -150,10 +150,9 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
             optimizer[key] = model.params[key]
 
     def put_back() -> None:  # the variables the next step differentiates
-        model.params.update(optimizer)
         for key, variable in texels.items():
             model.params[key] = variable
-        model.params.update()
+        model.params.update(optimizer)
 
     put_back()
     for iteration in range(iterations):
