@@ -22,6 +22,11 @@ def test_levels_halve_rounding_up_down_to_one_texel():
     assert most_levels(1, 1) == 1
 
 
+def test_levels_past_one_texel_count_as_down_to_one_texel():
+    pyramid = TexturePyramid(torch.rand(8, 8, 3), 10, 0.05, (0.0, 1.0))
+    assert [tuple(level.shape[:2]) for level in pyramid.levels] == level_shapes(8, 8, 4)
+
+
 def test_an_upsampled_constant_level_is_the_same_constant():
     level = torch.full((3, 2, 3), 0.25)
     assert torch.equal(upsampled(level, 9, 5), torch.full((9, 5, 3), 0.25))

@@ -55,8 +55,10 @@ class TexturePyramid:
     Args:
         texels: ``(H, W, C) float32`` the start; it becomes the finest level, the coarser ones
             start at zero, so the sum starts at ``texels``.
-        levels: how many (1: the texels alone, as a plain fit).
-        rate: Adam's learning rate, shared by the levels.
+        levels: how many (1: the texels alone, as a plain fit); at most down to one texel
+            (:func:`most_levels`), more count as that many.
+        rate: Adam's learning rate, shared by the levels, so a texel may move by up to
+            ``levels * rate`` in a step where every level's gradient agrees.
         bounds: ``(low, high)`` the texels are kept inside.
     """
 
@@ -67,7 +69,7 @@ class TexturePyramid:
             raise ValueError(f"a texture's texels are (H, W, C), got shape {tuple(texels.shape)}")
         height, width, channels = texels.shape
         self.size, self.bounds = (height, width), bounds
-        shapes = level_shapes(height, width, levels)
+        shapes = level_shapes(height, width, min(levels, most_levels(height, width)))
         self.levels = [texels.detach().to(torch.float32).clone().requires_grad_(True)]
         self.levels += [torch.zeros(h, w, channels, requires_grad=True) for h, w in shapes[1:]]
         self.optimizer = torch.optim.Adam(self.levels, lr=rate, foreach=True)
