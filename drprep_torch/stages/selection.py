@@ -233,7 +233,9 @@ def irradiance_scores(points: DRPoints, config: SelectionConfig | None = None) -
     )
 
 
-def texel_sizes(materials: Mapping[str, dict] | None, object_names: Sequence[str]) -> list:
+def texel_sizes(
+    materials: Mapping[str, dict] | None, object_names: Sequence[str]
+) -> list[float | None]:
     """Per object (in ``object_names``' order) the world length of its finest bitmap's texel,
     from its material record's textures (``texel_size``), or None where it has none."""
     sizes: list[float | None] = []
