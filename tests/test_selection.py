@@ -185,19 +185,21 @@ def test_coverage_cells_of_a_number_of_texels_are_that_many_of_each_objects_texe
     config = SelectionConfig(fraction=0.1, rank_by="coverage", cell_texels=8)
     texel = texel_sizes(textured_points.info.materials, textured_points.object_names)
     groups = selection_groups(textured_points.position, textured_points.object_id, config, texel)
-    floor = textured_points.object_names.index("floor")
-    edge = 8 * 3.0 / (1.5 * 256)
-    on_floor = torch.unique(groups[textured_points.object_id == floor])
-    assert len(on_floor) > 100
-    for cell in on_floor[:200].tolist():
-        spread = textured_points.position[groups == cell]
-        assert float((spread.max(0).values - spread.min(0).values).max()) <= edge + 1e-6
+    floor = textured_points.object_id == textured_points.object_names.index("floor")
     box = textured_points.object_id == textured_points.object_names.index("box")
-    default = selection_groups(
-        textured_points.position, textured_points.object_id,
-        SelectionConfig(fraction=0.1, rank_by="coverage"),
-    )  # fmt: skip
-    assert len(torch.unique(groups[box])) == len(torch.unique(default[box]))
+
+    def cells(mask, **settings):  # the partition of ``mask``'s points, numbered alike
+        config = SelectionConfig(fraction=0.1, rank_by="coverage", **settings)
+        found = selection_groups(textured_points.position, textured_points.object_id, config)
+        return torch.unique(found[mask], return_inverse=True)[1]
+
+    edge = 8 * 3.0 / (1.5 * 256)
+    _, on_floor = torch.unique(groups[floor], return_inverse=True)
+    assert torch.equal(on_floor, cells(floor, cell_size=edge))
+    assert not torch.equal(on_floor, cells(floor))  # not the default cells
+    assert int(on_floor.max()) + 1 > 100
+    _, on_box = torch.unique(groups[box], return_inverse=True)
+    assert torch.equal(on_box, cells(box))
     selected = select(textured_points, config).selected
     assert torch.equal(torch.unique(groups[selected]), torch.unique(groups))
 
