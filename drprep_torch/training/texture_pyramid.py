@@ -3,8 +3,8 @@
 A selection of a tenth of the rays reads a tenth of a texture's texels; the others are known
 only through their neighbours. Adam moves each fitted value by about its rate a step, so a
 smoothness prior on the texels spreads what the rays see by about one texel a step, and a
-texture 256 texels wide takes hundreds of steps to fill. Fitted as a pyramid instead,
-``texels = sum_l upsample(level_l)``, with level ``l`` of ``ceil(H / 2^l) x ceil(W / 2^l)``,
+texture 256 texels wide takes hundreds of steps to fill. Fitted as a pyramid instead (the
+texels are the sum of levels, level ``l`` of ``ceil(H / 2^l) x ceil(W / 2^l)``, upsampled),
 every ray's gradient reaches the coarse levels, each of whose values covers ``4^l`` texels:
 the texture's mean and its broad variation settle within a few steps, and the finer levels
 add the detail where rays see it. This is the preconditioning of coarse-to-fine texture
@@ -70,8 +70,11 @@ class TexturePyramid:
         height, width, channels = texels.shape
         self.size, self.bounds = (height, width), bounds
         shapes = level_shapes(height, width, min(levels, most_levels(height, width)))
-        self.levels = [texels.detach().to(torch.float32).clone().requires_grad_(True)]
-        self.levels += [torch.zeros(h, w, channels, requires_grad=True) for h, w in shapes[1:]]
+        finest = texels.detach().to(torch.float32).clone()
+        self.levels = [finest.requires_grad_(True)]
+        self.levels += [
+            finest.new_zeros(h, w, channels).requires_grad_(True) for h, w in shapes[1:]
+        ]
         self.optimizer = torch.optim.Adam(self.levels, lr=rate, foreach=True)
 
     def texels(self) -> torch.Tensor:
