@@ -206,7 +206,11 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
     )  # fmt: skip
     model.check_dataset(dataset)
     hook = ReselectOnPlateau(dataset, model.render) if args.reselect_every else None
-    textures = [k for k in model.keys if len(model.shapes[k]) == 3]
+    levels = {
+        k: _levels(args.texture_levels, model.shapes[k])
+        for k in model.keys
+        if len(model.shapes[k]) == 3  # the textures
+    }
     sweep_stale(args.out)
     rows: list[tuple[int, float, float]] = []
     start = time.perf_counter()
@@ -220,8 +224,7 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
         model.fit(
             dataset, args.iterations, batch_size=args.batch, lr=args.lr, lr_end=args.lr_end,
             callback=step, hook=hook, reselect_every=args.reselect_every,
-            texture_levels={k: _levels(args.texture_levels, model.shapes[k]) for k in textures},
-            smoothness=dict.fromkeys(textures, args.smoothness),
+            texture_levels=levels, smoothness=dict.fromkeys(levels, args.smoothness),
         )  # fmt: skip
     seconds = time.perf_counter() - start
     values = {k: v.numpy().reshape(model.shapes[k]) for k, v in model.named_values().items()}
@@ -234,7 +237,7 @@ def run_fit(args: argparse.Namespace, progress: bool | None) -> dict:
             "integrator": integrator,
             "observed_targets": args.observed_targets,
             "pixel_filter": args.pixel_filter,
-            "texture_levels": {k: _levels(args.texture_levels, model.shapes[k]) for k in textures},
+            "texture_levels": levels,
             "smoothness": args.smoothness,
             "iterations": len(rows),
             "seconds": seconds,

@@ -310,6 +310,13 @@ def _cell_numbers(offset: torch.Tensor, extent: torch.Tensor, size: float) -> to
     return (cell[:, 0] * counts[1] + cell[:, 1]) * counts[2] + cell[:, 2]
 
 
+def point_groups(points: DRPoints, config: SelectionConfig | None = None) -> torch.Tensor:
+    """``(N,) int64`` :func:`selection_groups` of ``points``, their texels' lengths read from
+    their material records (what :func:`select` and a Dataset's reselections rank within)."""
+    texels = texel_sizes(points.info.materials, points.object_names)
+    return selection_groups(points.position, points.object_id, config, texels)
+
+
 #: Halvings of an object's diagonal tried for its coverage cells (2^-20 of it at most).
 _MAX_HALVINGS = 20
 
@@ -348,8 +355,7 @@ def select(
     ``config`` (:func:`selection_of` reads it back)."""
     config = config or SelectionConfig()
     scores = selection_scores(points, config, observation_values, radiance)
-    texels = texel_sizes(points.info.materials, points.object_names)
-    groups = selection_groups(points.position, points.object_id, config, texels)
+    groups = point_groups(points, config)
     selected = top_fraction_per_object(scores, groups, config.fraction)
     info = points.info.replace(selection=dataclasses.asdict(config))
     return points.replace(score=scores, selected=selected, info=info)

@@ -36,11 +36,10 @@ from ..points import DRPoints
 from ..stages.selection import (
     SelectionConfig,
     camera_weighted_scores,
+    point_groups,
     radiance_scores,
     select,
-    selection_groups,
     selection_of,
-    texel_sizes,
     top_fraction_per_object,
 )
 from .sample_table import (
@@ -136,8 +135,7 @@ class DRPointDataset(torch.utils.data.Dataset):
         self._floats = self._table[:, :FLOAT_BYTES].view(torch.float32)
         self._ints = self._table[:, FLOAT_BYTES:].view(torch.int64)
         # What a reselection ranks within: the object, or under coverage its cells.
-        texels = texel_sizes(points.info.materials, points.object_names)
-        groups = selection_groups(points.position, points.object_id, self.selection, texels)
+        groups = point_groups(points, self.selection)
         self._point_group = groups.to(self.device)
         # Per point, gathered by a batch's points: position, normal, irradiance per light.
         self.num_lights = points.irradiance.shape[1]

@@ -144,7 +144,8 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
         for key, value in zip(model.keys, model.values, strict=True)
         if key in plan.levels
     }  # fmt: skip
-    texels = {key: _tracked(mi, dr, p.texels().detach().numpy()) for key, p in pyramids.items()}
+    stepped = {key: p.texels().detach() for key, p in pyramids.items()}  # (H, W, C) each
+    texels = {key: _tracked(mi, dr, t.numpy()) for key, t in stepped.items()}
     for key in model.keys:
         if key not in pyramids:
             optimizer[key] = model.params[key]
@@ -179,16 +180,18 @@ def _loop(model, dataset, iterations, batch_size, plan: _Plan, callback, seed, h
                 _add_smoothness_gradient(mi, dr, optimizer, key, model.shapes[key], strength)
         for key, pyramid in pyramids.items():
             gradient = torch.from_numpy(np.array(dr.grad(texels[key]), np.float32))
-            stepped = pyramid.step(gradient, rates[key], plan.priors.get(key, 0.0))
-            texels[key] = _tracked(mi, dr, stepped.numpy())
+            stepped[key] = pyramid.step(gradient, rates[key], plan.priors.get(key, 0.0))
+            texels[key] = _tracked(mi, dr, stepped[key].numpy())
         optimizer.step()
         for key in model.keys:
             if key not in pyramids:
                 optimizer[key] = dr.clip(optimizer[key], *plan.limits[key])
         put_back()
         for key, value in zip(model.keys, model.values, strict=True):
-            now = texels[key] if key in pyramids else optimizer[key]
-            value.data.copy_(torch.from_numpy(np.array(now, np.float32).reshape(-1)))
+            if key in pyramids:
+                value.data.copy_(stepped[key].reshape(-1))
+            else:
+                value.data.copy_(torch.from_numpy(np.array(optimizer[key], np.float32).reshape(-1)))
         if plan.reselect_every and (iteration + 1) % plan.reselect_every == 0:
             reselections = len(hook.history)
             hook.step()  # renders with the current values, which replaces the parameters
