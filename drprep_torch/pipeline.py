@@ -249,7 +249,7 @@ def _preprocess(scene: Scene, config: PreprocessConfig, progress: bool | None) -
             mixed=DetectMixedPixels(config.mixed),
             noise=DetectNoise(config.noise, scene=scene, tables=shared),
             denoise=Denoise(config.denoise, scene=scene, tables=shared, tracing=tracing),
-            view_detail=ViewDetail(config.view_detail, tables=shared),
+            view_detail=ViewDetail(config.view_detail, scene=scene, tables=shared),
             mixed_reconstruction=ReconstructMixed(
                 config.mixed_reconstruction,
                 scene=scene,

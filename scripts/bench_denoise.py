@@ -79,7 +79,7 @@ def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
 
     def ours():
         denoised = Denoise(scene=scene)(detect_noise(detect_mixed(formed), scene.lights))
-        return denoised_images(reconstruct_mixed(view_detail(denoised), scene))
+        return denoised_images(reconstruct_mixed(view_detail(denoised, lights=scene.lights), scene))
 
     def oidn(aux: bool):
         out = []

@@ -220,11 +220,11 @@ def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
 def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
     glossy_scene, glossy_points
 ):
-    """The sphere (rough plastic) is found view-dependent; its mean is within 2 % of the
-    reference on every camera (one value per point was 4-6 % off), its silhouette's mixed
-    pixels within 10 % (they were 10-21 % bright when they took the pixel inside), and its
-    relMSE at most 0.3 of the multi-view fit's (0.27; 0.36 with the fit unsmoothed and the
-    bright silhouettes). The diffuse floor is plain and keeps the fit bit for bit."""
+    """The sphere (rough plastic) is found view-dependent; its mean is within 1 % of the
+    reference on every camera (one value per point was 4-6 % off; 0.85 % at most now), its
+    silhouette's mixed pixels within 10 % (they were 10-21 % bright when they took the pixel
+    inside), and its relMSE at most 0.25 of the multi-view fit's (0.21). The diffuse floor is
+    plain and keeps the fit bit for bit."""
     assert glossy_points.info.surfaces["sphere"].kind == VIEW_DEPENDENT
     assert glossy_points.info.surfaces["floor"].kind == PLAIN
     fit_only = dataclasses.replace(PreprocessConfig().view_detail, significance=1e9)
@@ -233,8 +233,8 @@ def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
     before = _per_camera(glossy_scene, plain, "sphere")
     assert len(ours) == 4
     for got, _, reference in ours:
-        assert abs(got["mean"] / reference["mean"] - 1) < 0.02
-    assert np.mean([g["relmse"] for g, _, _ in ours]) < 0.3 * np.mean(
+        assert abs(got["mean"] / reference["mean"] - 1) < 0.01
+    assert np.mean([g["relmse"] for g, _, _ in ours]) < 0.25 * np.mean(
         [f["relmse"] for f, _, _ in before]
     )
     sphere = glossy_scene.object_names.index("sphere")
@@ -252,6 +252,25 @@ def test_the_glossy_sphere_follows_each_view_and_the_floor_keeps_its_fit(
     torch.testing.assert_close(
         glossy_points.obs_denoised[floor & ~mixed], plain.obs_denoised[floor & ~mixed]
     )
+
+
+def test_the_glossy_sphere_is_at_or_below_open_image_denoise(glossy_scene, glossy_points):
+    """Mean relMSE over the cameras on the sphere's direct-lit pixels, against Open Image
+    Denoise colour-only (HDR) on the same noisy images: 0.0058 against 0.0059 (per-view planes
+    without the lobe and the view factor: 0.0077)."""
+    pyoidn = pytest.importorskip("pyoidn")
+    sphere = glossy_scene.object_names.index("sphere")
+    ours, theirs = [], []
+    for c, (camera, image) in enumerate(
+        zip(glossy_scene.cameras, denoised_images(glossy_points), strict=True)
+    ):
+        view = glossy_points.views[c]
+        mask = view.direct & (view.object_id == sphere)
+        reference = torch.from_numpy(read_exr(camera.reference))[mask]
+        oidn = torch.from_numpy(pyoidn.denoise(glossy_scene.images[c], hdr=True))
+        ours.append(region_statistics(image[mask], reference)["relmse"])
+        theirs.append(region_statistics(oidn[mask], reference)["relmse"])
+    assert np.mean(ours) <= np.mean(theirs), (ours, theirs)
 
 
 @pytest.mark.parametrize("fixture", ["cornell", "still_life"])

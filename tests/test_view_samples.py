@@ -8,6 +8,10 @@ import pytest
 import torch
 
 from drprep_torch.stages.image_filters import (
+    effective_pixels,
+    epanechnikov_window,
+    local_guided_fit,
+    local_guided_fit_torch,
     local_linear_fit,
     local_linear_fit_torch,
     nonlocal_means,
@@ -202,5 +206,44 @@ def test_the_compiled_local_plane_is_the_torch_one(rng, height, width, window, r
     values, _, mask, _ = _random_image(rng, height, width)
     fitted, count = local_linear_fit(values, mask.double(), window, ridge)
     expected, expected_count = local_linear_fit_torch(values, mask.double(), window, ridge)
+    torch.testing.assert_close(fitted, expected, rtol=1e-9, atol=1e-9)
+    assert torch.equal(count, expected_count)
+
+
+def test_a_guided_fit_reproduces_a_lobe_on_a_ramp_that_a_plane_flattens():
+    """A field that is ``a + b guide + plane`` is read back exactly by the guided fit (no
+    ridge), up to the mask's edge; a plane over the same window misses the lobe's peak."""
+    rows, cols = torch.meshgrid(torch.arange(24.0), torch.arange(32.0), indexing="ij")
+    lobe = torch.exp(-((cols - 12) ** 2 + (rows - 11) ** 2) / 8.0).double()
+    field = (0.5 + 0.02 * cols - 0.01 * rows + 3.0 * lobe).double()[None].repeat(3, 1, 1)
+    mask = torch.ones(24, 32, dtype=torch.float64)
+    mask[:, 26:] = 0
+    values = field.clone()
+    values[:, :, 26:] = 1e6
+    fitted, count = local_guided_fit(values, lobe, mask, 13, ridge=0.0)
+    inside = mask.bool()
+    torch.testing.assert_close(fitted[:, inside], field[:, inside], atol=1e-5, rtol=1e-5)
+    assert count[12, 12] == 169 and count[0, 0] == 49
+    plane, _ = local_linear_fit(values, mask, 13, ridge=0.0)
+    assert float(field[0, 11, 12] - plane[0, 11, 12]) > 1.0
+
+
+def test_the_epanechnikov_window_averages_more_pixels_than_a_box_of_its_core():
+    """13 x 13 Epanechnikov weights: zero at the corners, 1 at the centre, and worth about 115
+    equal pixels, more than a 9 x 9 box's 81."""
+    weights = epanechnikov_window(13)
+    assert weights[6, 6] == 1 and weights[0, 0] == 0
+    assert 110 < effective_pixels(weights) < 120
+    assert effective_pixels(torch.ones(9, 9)) == pytest.approx(81)
+
+
+@pytest.mark.parametrize("height, width, ridge, guide_ridge", [(30, 41, 1e-2, 0.1), (7, 5, 0.5, 0)])
+def test_the_compiled_guided_fit_is_the_torch_one(rng, height, width, ridge, guide_ridge):
+    values, _, mask, _ = _random_image(rng, height, width)
+    guide = torch.from_numpy(rng.random((height, width)))
+    fitted, count = local_guided_fit(values, guide, mask.double(), 13, ridge, guide_ridge)
+    expected, expected_count = local_guided_fit_torch(
+        values, guide, mask.double(), 13, ridge, guide_ridge
+    )
     torch.testing.assert_close(fitted, expected, rtol=1e-9, atol=1e-9)
     assert torch.equal(count, expected_count)

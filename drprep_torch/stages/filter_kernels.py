@@ -214,3 +214,100 @@ def local_linear_fit_kernel(values, mask, window, ridge):
                 b0, b1, b2 = rhs[3 * c], rhs[3 * c + 1], rhs[3 * c + 2]
                 fitted[c, y, x] = (c0 * b0 + c1 * b1 + c2 * b2) / det
     return fitted, count
+
+
+@numba.njit(parallel=True, **_NUMBA)
+def local_guided_fit_kernel(values, guide, mask, window, ridge, guide_ridge):
+    """:func:`.image_filters.local_guided_fit_torch` on ``values: (C, H, W)``, ``guide: (H,
+    W)`` and ``mask: (H, W)``, all float64; returns the fitted ``(C, H, W)`` and the counts
+    ``(H, W)``.
+
+    The Epanechnikov disc is not separable, so each pixel sums its window directly (about
+    1 s for an 800^2 image on two cores); the 4x4 normal equations are solved once per pixel
+    for all channels.
+    """
+    channels, height, width = values.shape
+    half = window // 2
+    reach = float(half + 1) ** 2
+    fitted = np.zeros((channels, height, width), np.float64)
+    count = np.zeros((height, width), np.float64)
+    for y in numba.prange(height):
+        gram = np.zeros((4, 4), np.float64)
+        rhs = np.zeros((4, channels), np.float64)
+        for x in range(width):
+            gram[:, :] = 0.0
+            rhs[:, :] = 0.0
+            n = 0.0
+            for k in range(max(y - half, 0), min(y + half + 1, height)):
+                dy = float(k - y)
+                for j in range(max(x - half, 0), min(x + half + 1, width)):
+                    m = mask[k, j]
+                    if m == 0.0:
+                        continue
+                    n += m
+                    dx = float(j - x)
+                    w = m * (1.0 - (dx * dx + dy * dy) / reach)
+                    if w <= 0.0:
+                        continue
+                    g = guide[k, j]
+                    f1, f2, f3 = g, dx, dy
+                    gram[0, 0] += w
+                    gram[0, 1] += w * f1
+                    gram[0, 2] += w * f2
+                    gram[0, 3] += w * f3
+                    gram[1, 1] += w * f1 * f1
+                    gram[1, 2] += w * f1 * f2
+                    gram[1, 3] += w * f1 * f3
+                    gram[2, 2] += w * f2 * f2
+                    gram[2, 3] += w * f2 * f3
+                    gram[3, 3] += w * f3 * f3
+                    for c in range(channels):
+                        v = w * values[c, k, j]
+                        rhs[0, c] += v
+                        rhs[1, c] += v * f1
+                        rhs[2, c] += v * f2
+                        rhs[3, c] += v * f3
+            count[y, x] = n
+            if gram[0, 0] == 0.0:
+                continue
+            total = gram[0, 0]
+            gram[1, 1] += guide_ridge * total
+            gram[2, 2] += ridge * total
+            gram[3, 3] += ridge * total
+            for a in range(4):
+                gram[a, a] += SOLVE_JITTER
+            if _cholesky_solve_4(gram, rhs):
+                for c in range(channels):
+                    fitted[c, y, x] = rhs[0, c] + rhs[1, c] * guide[y, x]
+    return fitted, count
+
+
+@numba.njit(**_NUMBA)
+def _cholesky_solve_4(gram, rhs) -> bool:
+    """Solve ``gram @ x = rhs`` in place of ``rhs`` for a symmetric positive definite
+    ``gram: (4, 4)`` whose upper triangle is filled (numba's own solve needs scipy's LAPACK);
+    False where it is not positive definite."""
+    lower = np.zeros((4, 4), np.float64)
+    for i in range(4):
+        for j in range(i + 1):
+            total = gram[j, i]
+            for k in range(j):
+                total -= lower[i, k] * lower[j, k]
+            if i == j:
+                if total <= 0.0:
+                    return False
+                lower[i, i] = math.sqrt(total)
+            else:
+                lower[i, j] = total / lower[j, j]
+    for c in range(rhs.shape[1]):
+        for i in range(4):
+            total = rhs[i, c]
+            for k in range(i):
+                total -= lower[i, k] * rhs[k, c]
+            rhs[i, c] = total / lower[i, i]
+        for i in range(3, -1, -1):
+            total = rhs[i, c]
+            for k in range(i + 1, 4):
+                total -= lower[k, i] * rhs[k, c]
+            rhs[i, c] = total / lower[i, i]
+    return True

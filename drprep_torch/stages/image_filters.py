@@ -67,6 +67,107 @@ def local_linear_fit_torch(
     return solution[..., 0, 0], n
 
 
+def epanechnikov_window(window: int, dtype=torch.float64, device=None) -> torch.Tensor:
+    """``(window, window)`` weights ``1 - r^2 / (window // 2 + 1)^2``, zero beyond: the kernel
+    of least mean squared error for a local linear fit (a box window of the same reach
+    weighs its far, most biased pixels as much as the near ones)."""
+    half = window // 2
+    d = torch.arange(-half, half + 1, dtype=dtype, device=device)
+    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    return (1.0 - (dx * dx + dy * dy) / (half + 1) ** 2).clamp(min=0)
+
+
+def effective_pixels(weights: torch.Tensor) -> float:
+    """How many equally weighted pixels average the noise down as much as ``weights`` do."""
+    return float(weights.sum() ** 2 / (weights * weights).sum())
+
+
+def local_guided_fit(
+    values: torch.Tensor,
+    guide: torch.Tensor,
+    mask: torch.Tensor,
+    window: int,
+    ridge: float = 1e-2,
+    guide_ridge: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per pixel, the Epanechnikov-weighted least-squares fit of the masked ``values`` of its
+    ``window x window`` neighbourhood by ``a + b guide + plane``, read at the pixel.
+
+    A guide that predicts the shape of what is fitted (a gloss lobe's) lets the window grow:
+    the plane alone cannot follow a lobe's curvature, so it must stay small and keeps more
+    noise.
+
+    Args:
+        values: ``(C, H, W) float64``. guide: ``(H, W) float64`` in the values' units.
+        mask: ``(H, W) float64`` 1 where a value may be read.
+        window: odd size in pixels. ridge: added per unit of weight to the slopes' normal
+            equations, as :func:`local_linear_fit`'s. guide_ridge: the same for the guide's
+            coefficient, in the values' units squared: where the guide barely varies over the
+            window its coefficient is noise, and it is drawn to 0 (the plane alone).
+
+    Returns:
+        ``(C, H, W)`` the fitted values and ``(H, W)`` the number of pixels read.
+    """
+    if values.device.type != "cpu":
+        return local_guided_fit_torch(values, guide, mask, window, ridge, guide_ridge)
+    fitted, count = filter_kernels.local_guided_fit_kernel(
+        _array(values, np.float64),
+        _array(guide, np.float64),
+        _array(mask, np.float64),
+        int(window),
+        float(ridge),
+        float(guide_ridge),
+    )
+    return torch.from_numpy(fitted), torch.from_numpy(count)
+
+
+def local_guided_fit_torch(
+    values: torch.Tensor,
+    guide: torch.Tensor,
+    mask: torch.Tensor,
+    window: int,
+    ridge: float = 1e-2,
+    guide_ridge: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`local_guided_fit` as convolutions and a batched solve (any device)."""
+    half = window // 2
+    kernel = epanechnikov_window(window, values.dtype, values.device)
+    d = torch.arange(-half, half + 1, dtype=values.dtype, device=values.device)
+    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    ones = torch.ones_like(kernel)
+    # Moments of the weighted window: the features are (1, guide, dx, dy) of each neighbour.
+    plain = torch.stack([kernel, kernel * dx, kernel * dy, kernel * dx * dx, kernel * dy * dy,
+                         kernel * dx * dy, ones])[:, None]  # fmt: skip
+    guided = plain[:3]
+    m = F.conv2d(mask[None, None], plain, padding=half)[0]  # (7, H, W)
+    w, wx, wy, wxx, wyy, wxy, count = m
+    g = guide * mask
+    mg = F.conv2d(torch.stack([g, g * guide])[:, None], guided, padding=half)  # (2, 3, H, W)
+    wg, wgx, wgy = mg[0]
+    wgg = mg[1, 0]
+    reg = ridge * w
+    gram = torch.stack(
+        [
+            torch.stack([w, wg, wx, wy], -1),
+            torch.stack([wg, wgg + guide_ridge * w, wgx, wgy], -1),
+            torch.stack([wx, wgx, wxx + reg, wxy], -1),
+            torch.stack([wy, wgy, wxy, wyy + reg], -1),
+        ],
+        -2,
+    )  # (H, W, 4, 4)
+    gram = gram + SOLVE_JITTER * torch.eye(4, dtype=values.dtype, device=values.device)
+    masked = values * mask
+    sums = F.conv2d(
+        torch.cat([masked, masked * guide])[:, None], guided, padding=half
+    )  # (2C, 3, H, W): (y, y dx, y dy) then (y g, ., .)
+    channels = values.shape[0]
+    rhs = torch.stack(
+        [sums[:channels, 0], sums[channels:, 0], sums[:channels, 1], sums[:channels, 2]], -1
+    )  # (C, H, W, 4)
+    solution = torch.linalg.solve(gram[None], rhs[..., None])[..., 0]
+    return solution[..., 0] + solution[..., 1] * guide, count
+
+
 def nonlocal_means(
     log_values: torch.Tensor,
     variance: torch.Tensor,

@@ -247,16 +247,16 @@ def _median_by_group(values: torch.Tensor, group: torch.Tensor, groups: int) -> 
     return out
 
 
-def surface_kinds(stats: dict, significance: float = 5.0, plane_window: int = 9) -> list[str]:
+def surface_kinds(stats: dict, significance: float = 5.0, plane_pixels: float = 81.0) -> list[str]:
     """Each object's kind from :func:`surface_statistics`: textured where the texture's
     energy has a z-score above ``significance`` and exceeds the noise its estimate keeps (one
     pixel's over the views it averages); else view-dependent where the view-dependent energy
-    is significant and exceeds the noise a local plane of ``plane_window`` keeps (about half
-    its pixels' worth); else plain."""
+    is significant and exceeds the noise a local plane keeps that averages ``plane_pixels``
+    pixels (about half their worth, :func:`.image_filters.effective_pixels`); else plain."""
     kinds = []
     for k in range(len(stats["texture"])):
         kept = stats["noise"][k] / (1.0 + 2.0 * stats["taps"][k])
-        plane = stats["noise"][k] / (plane_window**2 / 2)
+        plane = stats["noise"][k] / (plane_pixels / 2)
         if stats["texture_z"][k] > significance and stats["texture"][k] > kept:
             kinds.append(TEXTURED)
         elif stats["view_z"][k] > significance and stats["view"][k] > plane:

@@ -24,7 +24,9 @@ Radiance is unbounded: nothing is clipped, only kept non-negative.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 
@@ -33,6 +35,8 @@ from ..colour import luminance
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
 from ..points_info import TEXTURED, VIEW_DEPENDENT, SurfaceRecord
+from ..scene import Light, Scene
+from .image_filters import effective_pixels, epanechnikov_window
 from .neighbourhoods import SharedTables
 from .surface_kinds import (
     fit_at,
@@ -63,9 +67,15 @@ class ViewDetailConfig:
             most this many times the observation's own.
         robust_scale: taps farther than this many noise deviations from the first average
             are down-weighted (:func:`.view_samples.aligned_estimate`).
-        view_window: the local plane's window on a view-dependent object, pixels.
+        view_window: the window of the local fit on a view-dependent object (a plane and the
+            object's lobe, Epanechnikov weights), pixels.
         fit_window: the window its multi-view fit is first smoothed over (a plane), pixels.
         highlight_window: the window highlight observations are fitted in, among themselves.
+        lobe_bins: bins of the half-vector angle the lobe is fitted in, per light
+            (:func:`.gloss_guide.lobe_guide`).
+        light_samples: points an area light is sampled at for the lobe.
+        guide_ridge: the lobe's coefficient is drawn to 0 with this weight, per unit of
+            window weight, in units of the object's mean radiance squared.
         patch, search: non-local means' patch and search window, pixels.
         similarity: non-local means' ``h`` in units of the noise expected between two patches.
         guided_similarity: the same in the second pass, whose patches are the first pass's
@@ -80,9 +90,12 @@ class ViewDetailConfig:
     max_views: int = 4
     footprint_ratio: float = 1.5
     robust_scale: float = 2.0
-    view_window: int = 9
-    fit_window: int = 5
-    highlight_window: int = 3
+    view_window: int = 13
+    fit_window: int = 9
+    highlight_window: int = 9
+    lobe_bins: int = 40
+    light_samples: int = 16
+    guide_ridge: float = 0.1
     patch: int = 3
     search: int = 7
     similarity: float = 0.35
@@ -95,7 +108,9 @@ class ViewDetailConfig:
         for name in (*reals, "guided_similarity", "own_interval"):
             value = getattr(self, name)
             require(is_real(value) and value > 0, name, "> 0", value)
-        for name in ("gate_samples", "max_views", "noise_bins"):
+        require(is_real(self.guide_ridge) and self.guide_ridge >= 0, "guide_ridge", ">= 0",
+                self.guide_ridge)  # fmt: skip
+        for name in ("gate_samples", "max_views", "noise_bins", "lobe_bins", "light_samples"):
             value = getattr(self, name)
             require(is_count(value) and value >= 1, name, "an integer >= 1", value)
         for name in ("view_window", "fit_window", "highlight_window", "patch", "search"):
@@ -105,7 +120,10 @@ class ViewDetailConfig:
 
 
 def view_detail(
-    points: DRPoints, config: ViewDetailConfig | None = None, tables: SharedTables | None = None
+    points: DRPoints,
+    config: ViewDetailConfig | None = None,
+    tables: SharedTables | None = None,
+    lights: Sequence[Light] = (),
 ) -> DRPoints:
     """Per-observation values on textured and view-dependent objects (module docstring).
 
@@ -113,6 +131,8 @@ def view_detail(
         points: denoised DRPoints (``obs_denoised`` the multi-view fit), flags set.
         config: the tests' thresholds and the filters' windows.
         tables: the neighbourhood tables, shared with the other stages.
+        lights: the scene's lights, in the order of ``points.light_names``: a view-dependent
+            object's lobe is fitted per light (without them its planes go unguided).
 
     Returns:
         A copy of ``points`` with ``obs_denoised`` replaced on the observations of textured
@@ -132,7 +152,8 @@ def view_detail(
         config.footprint_ratio,
         config.noise_bins,
     )
-    kinds = surface_kinds(stats, config.significance, config.view_window)
+    plane_pixels = effective_pixels(epanechnikov_window(config.view_window))
+    kinds = surface_kinds(stats, config.significance, plane_pixels)
     obj = points.object_id.long()
     textured = torch.tensor([k == TEXTURED for k in kinds], dtype=torch.bool, device=obj.device)
     on_textured = textured[obj][points.obs_point]
@@ -140,7 +161,8 @@ def view_detail(
     points = _texel_highlights_cleared(points, neighbour_tables, donors, on_textured, config)
     del on_textured
     out = points.obs_denoised
-    for kind, apply in ((VIEW_DEPENDENT, view_planes), (TEXTURED, textures)):
+    guided = partial(view_planes, lights=tuple(lights))
+    for kind, apply in ((VIEW_DEPENDENT, guided), (TEXTURED, textures)):
         chosen = torch.tensor([k == kind for k in kinds], dtype=torch.bool, device=obj.device)
         if chosen.any():
             targets = torch.nonzero(chosen[obj][points.obs_point]).squeeze(1)
@@ -264,13 +286,18 @@ class ViewDetail:
     """Transform: :func:`view_detail` with a fixed configuration."""
 
     def __init__(
-        self, config: ViewDetailConfig | None = None, *, tables: SharedTables | None = None
+        self,
+        config: ViewDetailConfig | None = None,
+        *,
+        scene: Scene | None = None,
+        tables: SharedTables | None = None,
     ) -> None:
         self.config = config or ViewDetailConfig()
+        self.lights: list[Light] = [] if scene is None else list(scene.lights)
         self.tables = tables
 
     def __call__(self, points: DRPoints) -> DRPoints:
-        return view_detail(points, self.config, self.tables)
+        return view_detail(points, self.config, self.tables, self.lights)
 
     def __repr__(self) -> str:
-        return f"ViewDetail({self.config})"
+        return f"ViewDetail({len(self.lights)} lights, {self.config})"

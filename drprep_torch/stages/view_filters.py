@@ -20,7 +20,8 @@ from ..colour import luminance
 from ..engine import active_engine, joined, map_shared_ranges, sharing, split
 from ..numerics import TINY, TINY_F64
 from ..points import DRPoints
-from .image_filters import local_linear_fit, nonlocal_means
+from .gloss_guide import lobe_guide, view_cosines, view_factor
+from .image_filters import local_guided_fit, local_linear_fit, nonlocal_means
 from .neighbourhoods import NeighbourTables
 from .surface_kinds import fit_at, log_noise_at
 from .view_samples import EstimateInputs, multi_view_estimate, multi_view_estimate_shard
@@ -33,7 +34,8 @@ class PlaneInputs(NamedTuple):
     """What the local planes read, per target observation (``k`` of them)."""
 
     pixel: Any  # (k, 2) float32, continuous pixel coordinates
-    fit: Any  # (k, 3) float32, the multi-view fit
+    fit: Any  # (k, 3) float32, the multi-view fit, scaled by the view factor
+    guide: Any  # (k,) float64, the lobe (:func:`.gloss_guide.lobe_guide`)
     has_fit: Any  # (k,) bool
     usable: Any  # (k,) bool, neither mixed nor noisy
     unmixed: Any  # (k,) bool
@@ -65,22 +67,41 @@ class TextureInputs(NamedTuple):
     floor: Any  # (objects,) float64, :func:`shading_floor`
 
 
-def view_planes(points, tables, donors, targets, stats, config, out) -> None:
-    """Each camera's own residual from the fit, fitted by local planes, on the targets (the
-    observations of view-dependent objects). The residual is absolute, per channel: gloss
-    adds radiance, and a channel the fit puts near zero has no ratio to speak of."""
+def view_planes(points, tables, donors, targets, stats, config, out, lights=()) -> None:
+    """Each camera's own residual from the fit, fitted by local planes guided by the object's
+    lobe, on the targets (the observations of view-dependent objects). The fit is first
+    scaled by the object's view factor (:mod:`.gloss_guide`). The residual is absolute, per
+    channel: gloss adds radiance, and a channel the fit puts near zero has no ratio to speak
+    of."""
     fit, has_fit = fit_at(points, donors, targets)
+    usable = (~points.obs_mixed & ~points.obs_noisy)[targets] & has_fit
+    highlight = points.obs_highlight[targets] > 0
+    obj = points.object_id[points.obs_point[targets]]
+    fit = fit.double()
+    guide = torch.zeros(len(targets), dtype=torch.float64, device=fit.device)
+    for k in torch.unique(obj).tolist():
+        mine = torch.nonzero(obj == k).squeeze(1)
+        observed = points.obs_radiance[targets[mine]]
+        cosine = view_cosines(points, targets[mine])
+        f0, f1, f2 = view_factor(fit[mine], observed, cosine, (usable & ~highlight)[mine]).tolist()
+        fit[mine] *= (f0 + f1 * cosine + f2 * cosine * cosine)[:, None]
+        residual = luminance(observed.double() - fit[mine])
+        guide[mine] = lobe_guide(
+            points, targets[mine], residual, usable[mine], list(lights), config.lobe_bins,
+            config.light_samples,
+        )  # fmt: skip
     camera = points.obs_camera[targets].long()
     order = torch.sort(camera, stable=True).indices
     counts = torch.bincount(camera, minlength=points.num_cameras)
     inputs = PlaneInputs(
         pixel=points.obs_pixel[targets],
-        fit=fit,
+        fit=fit.float(),
+        guide=guide,
         has_fit=has_fit,
-        usable=(~points.obs_mixed & ~points.obs_noisy)[targets] & has_fit,
+        usable=usable,
         unmixed=~points.obs_mixed[targets],
-        highlight=points.obs_highlight[targets] > 0,
-        residual=points.obs_radiance[targets].double() - fit.double(),
+        highlight=highlight,
+        residual=points.obs_radiance[targets].double() - fit,
         obj=points.object_id[points.obs_point[targets]],
         by_camera=order,
         camera_start=torch.cat([counts.new_zeros(1), torch.cumsum(counts, 0)]),
@@ -118,11 +139,16 @@ def plane_cameras(block: tuple[int, int], inputs: PlaneInputs, config) -> list[t
             smoothed = (count[row, col] >= 3) & inputs.unmixed[mine]
             base = torch.where(smoothed[:, None], smooth[:, row, col].T, fit)
             image[:, row, col] = (inputs.residual[mine] + fit - base).T
+            guide = torch.zeros(h, w, dtype=torch.float64, device=device)
+            guide[row, col] = inputs.guide[mine]
+            # Where the lobe barely varies over a window, its coefficient is noise: it is
+            # drawn to 0 with a weight in the object's own radiance scale in this camera.
+            guide_ridge = config.guide_ridge * float(luminance(fit).mean()) ** 2
             for group, window in ((~inputs.highlight, config.view_window),
                                   (inputs.highlight, config.highlight_window)):  # fmt: skip
                 mask = torch.zeros(h, w, dtype=torch.float64, device=device)
                 mask[row, col] = (inputs.usable & group)[mine].double()
-                plane, count = local_linear_fit(image, mask, window)
+                plane, count = local_guided_fit(image, guide, mask, window, 1e-2, guide_ridge)
                 take = (group & inputs.has_fit)[mine] & (count[row, col] >= 3)
                 corrected = base + plane[:, row, col].T
                 out.append((mine[take], corrected[take].clamp(min=0).float()))
