@@ -4,9 +4,10 @@ The multi-view fit (:mod:`.denoising`) gives a point one value, right for a plai
 surface: the walls of a plain scene keep it bit for bit. Which objects are textured or
 view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). Then:
 
-- on a view-dependent object each camera's residual is fitted by a local plane in that
-  camera's image (:func:`.image_filters.local_linear_fit`), so every view keeps its own gloss;
-  its highlight observations are fitted among themselves in a 3x3 window;
+- on a view-dependent object each camera's residual (from the fit scaled by the object's view
+  factor) is fitted by a local plane and the object's lobe in that camera's image
+  (:mod:`.gloss_guide`, :func:`.image_filters.local_guided_fit`), so every view keeps its own
+  gloss; its highlight observations are fitted among themselves in a smaller window;
 - on a textured object each observation gets the non-local mean of its aligned multi-view
   estimate (own pixel and the other views' taps at its spot), demodulated by the direct
   irradiance and averaged in the log domain (:func:`.image_filters.nonlocal_means`, twice:

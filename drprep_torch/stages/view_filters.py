@@ -1,5 +1,6 @@
-"""The per-view stage's filters, camera by camera: local planes on view-dependent objects and
-non-local means of the demodulated multi-view estimates on textured ones.
+"""The per-view stage's filters, camera by camera: local planes guided by the object's lobe on
+view-dependent objects and non-local means of the demodulated multi-view estimates on
+textured ones.
 
 Each camera's filter reads only values that no camera's filter writes (the multi-view fit, the
 aligned estimates made beforehand), and writes only its own observations, so the cameras are
