@@ -6,8 +6,8 @@ cannot follow what changes faster than a plane across it. Two things about gloss
 same in every view, though, and each is fitted here by linear least squares over all the
 object's usable observations:
 
-- the view factor, the observed radiance over the point's multi-view fit, linear in the view
-  cosine ``n . v``. A glossy coat passes less light out at grazing angles (its Fresnel
+- the view factor, the observed radiance over the point's multi-view fit, quadratic in the
+  view cosine ``n . v``. A glossy coat passes less light out at grazing angles (its Fresnel
   transmittance), so on the glossy fixture an observation at cosine 0.25 is 0.88 of its
   point's fit and one at 0.85 is 1.0. Inside the object the planes follow that; at the
   silhouette they could only extrapolate, and its pixels came out 10-20 % bright;
@@ -45,19 +45,26 @@ LOBE_REACH = math.pi / 4
 
 def view_cosines(points: DRPoints, observations: torch.Tensor) -> torch.Tensor:
     """``(k,) float64`` the cosine between each observation's point normal and its view."""
+    _, normal, view = _view_geometry(points, observations)
+    return (normal * view).sum(dim=1).clamp(0, 1)
+
+
+def _view_geometry(points: DRPoints, observations: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Each observation's point position, unit normal and unit direction toward its camera,
+    ``(k, 3) float64`` each."""
     point = points.obs_point[observations].long()
     position = points.position[point].double()
     centre = points.camera_to_world[points.obs_camera[observations].long(), :3, 3].double()
-    view = normalize(centre - position, dim=1)
-    return (normalize(points.normal[point].double(), dim=1) * view).sum(dim=1).clamp(0, 1)
+    normal = normalize(points.normal[point].double(), dim=1)
+    return position, normal, normalize(centre - position, dim=1)
 
 
 def view_factor(
     fit: torch.Tensor, observed: torch.Tensor, cosine: torch.Tensor, usable: torch.Tensor
 ) -> torch.Tensor:
-    """``(2,) float64`` the factor ``f0 + f1 cos`` that best scales the multi-view fit to the
-    observations (luminance, least squares over the ``usable`` ones); ``(1, 0)`` where fewer
-    than 2 are usable or they do not determine it.
+    """``(3,) float64`` the factor ``f0 + f1 cos + f2 cos^2`` that best scales the multi-view
+    fit to the observations (luminance, least squares over the ``usable`` ones); ``(1, 0, 0)``
+    where fewer than 3 are usable or they do not determine it.
 
     Args:
         fit, observed: ``(k, 3)`` the multi-view fit and the observed radiance.
@@ -111,6 +118,8 @@ def lobe_guide(
     ridge = 1e-6 * gram.diagonal().mean().clamp(min=1e-300)
     eye = torch.eye(size, dtype=torch.float64, device=gram.device)
     coefficients = torch.linalg.solve(gram + ridge * eye, moment)
+    # The basis is made again rather than kept: kept, it would be bins x lights values per
+    # observation for the whole object at once.
     for span in spans:
         guide[span] = _lobe_basis(points, observations[span], targets, bins) @ coefficients
     return guide
@@ -132,11 +141,8 @@ def _light_targets(light: Light, samples: int) -> tuple[str, torch.Tensor]:
 def _lobe_basis(points, observations, targets, bins) -> torch.Tensor:
     """``(k, bins x lights) float64``: per light, the observation's direct irradiance
     (luminance) spread over the bins of its half-vector angle, one share per light sample."""
+    position, normal, view = _view_geometry(points, observations)
     point = points.obs_point[observations].long()
-    position = points.position[point].double()
-    normal = normalize(points.normal[point].double(), dim=1)
-    centre = points.camera_to_world[points.obs_camera[observations].long(), :3, 3].double()
-    view = normalize(centre - position, dim=1)
     irradiance = luminance(points.irradiance[point].double())  # (k, lights)
     rows = torch.arange(len(observations), device=observations.device)
     basis = torch.zeros(len(observations), bins * len(targets), dtype=torch.float64,

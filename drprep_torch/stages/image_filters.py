@@ -47,8 +47,7 @@ def local_linear_fit_torch(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`local_linear_fit` as convolutions and a batched solve (any device)."""
     half = window // 2
-    d = torch.arange(-half, half + 1, dtype=values.dtype, device=values.device)
-    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    dx, dy = _window_offsets(window, values.dtype, values.device)
     kernels = torch.stack([torch.ones_like(dx), dx, dy, dx * dx, dy * dy, dx * dy])[:, None]
     m = F.conv2d(mask[None, None], kernels, padding=half)[0]  # (6, H, W)
     n, sx, sy, sxx, syy, sxy = m
@@ -71,10 +70,16 @@ def epanechnikov_window(window: int, dtype=torch.float64, device=None) -> torch.
     """``(window, window)`` weights ``1 - r^2 / (window // 2 + 1)^2``, zero beyond: the kernel
     of least mean squared error for a local linear fit (a box window of the same reach
     weighs its far, most biased pixels as much as the near ones)."""
+    dx, dy = _window_offsets(window, dtype, device)
+    return (1.0 - (dx * dx + dy * dy) / (window // 2 + 1) ** 2).clamp(min=0)
+
+
+def _window_offsets(window: int, dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(window, window)`` each: the column and row offset of every pixel from the centre."""
     half = window // 2
     d = torch.arange(-half, half + 1, dtype=dtype, device=device)
     dy, dx = torch.meshgrid(d, d, indexing="ij")
-    return (1.0 - (dx * dx + dy * dy) / (half + 1) ** 2).clamp(min=0)
+    return dx, dy
 
 
 def effective_pixels(weights: torch.Tensor) -> float:
@@ -132,8 +137,7 @@ def local_guided_fit_torch(
     """:func:`local_guided_fit` as convolutions and a batched solve (any device)."""
     half = window // 2
     kernel = epanechnikov_window(window, values.dtype, values.device)
-    d = torch.arange(-half, half + 1, dtype=values.dtype, device=values.device)
-    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    dx, dy = _window_offsets(window, values.dtype, values.device)
     ones = torch.ones_like(kernel)
     # Moments of the weighted window: the features are (1, guide, dx, dy) of each neighbour.
     plain = torch.stack([kernel, kernel * dx, kernel * dy, kernel * dx * dx, kernel * dy * dy,
