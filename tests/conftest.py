@@ -1,4 +1,4 @@
-"""Shared fixtures: the shipped Cornell box, still life, textured scene and glossy sphere, a
+"""Shared fixtures: the shipped Cornell box, still life, textured scenes and glossy sphere, a
 seeded RNG and Mitsuba (llvm variant)."""
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ CORNELL_BOX = ROOT / "configs" / "cornell_box.yaml"
 STILL_LIFE = ROOT / "configs" / "still_life.yaml"
 TEXTURED = ROOT / "configs" / "textured.yaml"
 GLOSSY_SPHERE = ROOT / "configs" / "glossy_sphere.yaml"
+TILES = ROOT / "configs" / "tiles.yaml"
 
 
 @pytest.fixture
@@ -51,6 +52,13 @@ def textured_scene() -> drprep_torch.Scene:
 @pytest.fixture(scope="session")
 def textured_points(textured_scene) -> drprep_torch.DRPoints:
     return drprep_torch.preprocess(textured_scene, progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiles() -> tuple[drprep_torch.Scene, drprep_torch.DRPoints]:
+    """``data/tiles``, made after the per-view stage's first thresholds were set."""
+    scene = drprep_torch.load_scene(TILES)
+    return scene, drprep_torch.preprocess(scene, progress=False)
 
 
 @pytest.fixture(scope="session")

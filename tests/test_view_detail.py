@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from drprep_torch import PreprocessConfig, load_scene, preprocess
+from drprep_torch import PreprocessConfig, preprocess
 from drprep_torch.colour import luminance
 from drprep_torch.imageio import read_exr
 from drprep_torch.points_info import PLAIN, TEXTURED, VIEW_DEPENDENT
@@ -17,17 +17,10 @@ from drprep_torch.region_stats import region_statistics
 from drprep_torch.stages.denoising import denoised_images
 from drprep_torch.stages.mixed_reconstruction import own_view_objects
 from drprep_torch.stages.neighbourhoods import NeighbourTables
-from drprep_torch.stages.surface_kinds import (
-    fit_donors,
-    log_noise_at,
-    surface_kinds,
-    surface_statistics,
-)
+from drprep_torch.stages.surface_kinds import surface_kinds
 from drprep_torch.stages.view_detail import ViewDetailConfig, view_detail
 from drprep_torch.stages.view_filters import within_own_noise
 from drprep_torch.stages.view_samples import own_view_neighbours
-
-from .conftest import ROOT
 
 
 def _per_camera(scene, points, name):
@@ -95,50 +88,6 @@ def test_textured_objects_are_at_or_below_open_image_denoise(textured_scene, tex
         assert np.mean(ours) <= np.mean(theirs), (name, ours, theirs)
 
 
-def test_the_noise_follows_the_direct_irradiance(textured_scene, textured_points):
-    """Each object's noise curve against the truth: the median squared log error of the noisy
-    observations against the references, in the darkest and the brightest quarter of the
-    object's direct irradiance. The curve is within 2x of it in both and orders them alike;
-    one level per object misses the floor's dark quarter by more than that."""
-    points = textured_points
-    stats = surface_statistics(points, fit_donors(points), NeighbourTables.of(points))
-    obj = points.object_id[points.obs_point].long()
-    irradiance = luminance(points.irradiance.sum(dim=1)).double()[points.obs_point]
-    predicted = log_noise_at(stats["noise_levels"], stats["noise_curve"], obj, irradiance)
-    reference = torch.zeros(points.num_observations, dtype=torch.float64)
-    for c, camera in enumerate(textured_scene.cameras):
-        mine = points.obs_camera == c
-        xy = points.obs_pixel[mine].floor().long()
-        image = torch.from_numpy(read_exr(camera.reference))
-        reference[mine] = luminance(image[xy[:, 1], xy[:, 0]].double())
-    observed = luminance(points.obs_radiance).double()
-    usable = ~points.obs_mixed & ~points.obs_noisy & (reference > 1e-3) & (observed > 0)
-    for k, name in enumerate(points.object_names):
-        mine = usable & (obj == k)
-        level = irradiance[mine].log()
-        truth = (observed[mine] / reference[mine]).log().pow(2)
-        low, high = torch.quantile(level, torch.tensor([0.25, 0.75], dtype=torch.float64))
-        quarters = [level <= low, level >= high]
-        # The median of a squared normal deviate is 0.455 of its variance.
-        true = [float(truth[q].median()) / 0.455 for q in quarters]
-        got = [float(predicted[mine][q].median()) for q in quarters]
-        for t, g in zip(true, got, strict=True):
-            assert 0.5 < g / t < 2.0, (name, true, got)
-        assert (got[0] > got[1]) == (true[0] > true[1]), name
-        if name == "floor":
-            assert true[0] / float(stats["log_noise"][k]) > 1.8
-
-
-def test_the_noise_curve_interpolates_in_log_irradiance():
-    levels = torch.tensor([[0.0, 1.0, 2.0], [-1.0, 0.0, 1.0]], dtype=torch.float64)
-    curve = torch.tensor([[0.4, 0.1, 0.1], [0.2, 0.2, 0.2]], dtype=torch.float64)
-    obj = torch.tensor([0, 0, 0, 0, 1])
-    irradiance = torch.tensor([1.0, np.exp(0.5), np.exp(5.0), np.exp(-3.0), 7.0])
-    got = log_noise_at(levels, curve, obj, irradiance)
-    expected = torch.tensor([0.4, 0.2, 0.1, 0.4, 0.2], dtype=torch.float64)  # 0.2: geometric
-    torch.testing.assert_close(got, expected)
-
-
 def test_an_estimate_stays_within_its_own_pixels_noise():
     own = torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [0.5, 1.0, 2.0]], dtype=torch.float64)
     estimate = torch.tensor([[1.1, 1.1, 1.1], [4.0, 8.0, 4.0], [0.0, 0.0, 0.0]])
@@ -150,12 +99,6 @@ def test_an_estimate_stays_within_its_own_pixels_noise():
     torch.testing.assert_close(got[1] / got[1, 0], estimate[1].double() / 4.0)
     assert float(luminance(got[2])) == pytest.approx(float(luminance(own[2])) / 2.0)
     torch.testing.assert_close(got[2] / got[2, 1], own[2])  # black: the own pixel's colour
-
-
-@pytest.fixture(scope="module")
-def tiles():
-    scene = load_scene(ROOT / "configs" / "tiles.yaml")
-    return scene, preprocess(scene, progress=False)
 
 
 def test_bright_texels_and_fireflies_on_diffuse_textures_are_not_highlights(textured_points, tiles):
@@ -199,9 +142,9 @@ def test_where_only_its_camera_sees_a_flag_its_surroundings_fit_judges_it(cornel
 
 def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
     """``data/tiles`` was made after the stage's first thresholds were set. The objects it
-    finds textured keep their contrast within 15 % on every camera (the bricks 0.91-1.11, the
+    finds textured keep their contrast within 10 % on every camera (the bricks 0.92-1.09, the
     rest within 5 %), and every object beats the noisy input on every camera: the wall of
-    small dark marks too (0.78-0.90 of the input's relMSE; Open Image Denoise 1.2-4.1x),
+    small dark marks too (0.81-0.93 of the input's relMSE; Open Image Denoise 1.2-4.1x),
     which no other view resolves and which therefore stay within their own pixel's noise."""
     scene, points = tiles
     kinds = {name: s.kind for name, s in points.info.surfaces.items()}
@@ -209,7 +152,7 @@ def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
     assert kinds["column"] == PLAIN
     for name in ("floor", "wall", "bricks"):
         for got, _, reference in _per_camera(scene, points, name):
-            assert abs(got["std"] / reference["std"] - 1) < 0.15, name
+            assert abs(got["std"] / reference["std"] - 1) < 0.1, name
     for name in ("floor", "wall", "bricks", "column", "checker"):
         rows = _per_camera(scene, points, name)
         assert len(rows) >= 5

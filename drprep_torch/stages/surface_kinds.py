@@ -25,6 +25,7 @@ from ..colour import luminance
 from ..numerics import TINY
 from ..points import DRPoints
 from ..points_info import PLAIN, TEXTURED, VIEW_DEPENDENT
+from .noise_curve import fit_noise_curve, median_by_group
 from .view_samples import TAP_WEIGHT, other_view_taps, own_view_neighbours, tap_means
 
 
@@ -105,6 +106,8 @@ def surface_statistics(
     max_views: int = 4,
     footprint_ratio: float = 1.5,
     noise_bins: int = 8,
+    share: torch.Tensor | None = None,
+    share_bins: int = 4,
 ) -> dict:
     """Per object, what its residuals say about it.
 
@@ -112,9 +115,10 @@ def surface_statistics(
     the texture's energy relative to the fit), ``view`` (mean of ``r r_around - r r_other``),
     ``noise`` (mean of ``r^2 - r r_around``, one pixel's relative noise variance), their
     z-scores ``texture_z`` and ``view_z``, ``taps`` (mean tap weight of an observation),
-    ``samples``, ``log_noise`` (one pixel's noise variance in the log domain) and that
-    variance by direct irradiance, ``noise_levels`` and ``noise_curve`` (``(objects,
-    noise_bins)``, :func:`log_noise_at`).
+    ``samples``, ``log_noise`` (one pixel's noise variance in the log domain), and under
+    ``noise_curve`` that variance by direct irradiance and by ``share: (N,)``, each point's
+    share of it from sampled lights (:class:`.noise_curve.NoiseCurve`, ``noise_bins`` by
+    ``share_bins``; one share bin's worth where ``share`` is None).
     """
     usable = ~points.obs_mixed & ~points.obs_noisy & (points.obs_highlight == 0)
     sample = _gate_sample(points, usable, samples_per_object)
@@ -151,100 +155,28 @@ def surface_statistics(
     # views' taps (the texture mostly cancels there, fireflies do not weigh).
     ratio = luminance(points.obs_radiance[sample[keep]]).double().clamp(min=TINY)
     log_diff = torch.log(ratio / other_y[keep].clamp(min=TINY))
-    centre = _median_by_group(log_diff, obj, n_obj)[obj]
-    spread = _median_by_group((log_diff - centre).abs(), obj, n_obj)
+    centre = median_by_group(log_diff, obj, n_obj)[obj]
+    spread = median_by_group((log_diff - centre).abs(), obj, n_obj)
     # A pixel's variance from that of its difference with the tap mean (which has 1/taps of
     # one pixel's, TAP_WEIGHT per unit of tap weight).
     per_pixel = 1.0 / (1.0 + 1.0 / (TAP_WEIGHT * taps_mean.clamp(min=1e-3)))
     log_noise = ((spread / 0.6745) ** 2 * per_pixel).clamp(min=1e-8)
-    levels, curve = _noise_by_irradiance(
-        points, sample, keep, (log_diff - centre).abs(), log_noise, per_pixel, noise_bins
+    sample_point = points.obs_point[sample]
+    irradiance = luminance(points.irradiance.sum(dim=1)).double().clamp(min=TINY)
+    curve = fit_noise_curve(
+        points.object_id[sample_point].long(),
+        torch.log(irradiance[sample_point]),
+        torch.zeros_like(irradiance[sample_point]) if share is None else share[sample_point],
+        keep,
+        (log_diff - centre).abs(),
+        log_noise,
+        per_pixel,
+        noise_bins,
+        share_bins,
     )
     return dict(texture=texture, texture_z=texture_z, view=view, view_z=view_z,
-                noise=noise.clamp(min=1e-8), log_noise=log_noise, noise_levels=levels,
-                noise_curve=curve, taps=taps_mean, samples=samples)  # fmt: skip
-
-
-#: Observations a bin of the noise curve needs; a sparser bin takes its nearest neighbour's.
-MIN_BIN_SAMPLES = 30
-
-
-def _noise_by_irradiance(points, sample, keep, deviation, log_noise, per_pixel, bins):
-    """Per object, one pixel's log-domain noise variance as a function of the direct
-    irradiance: ``(objects, bins)`` bin centres in log irradiance and the variance there.
-
-    Path-traced noise is not one level per object: where the direct light is weak the
-    indirect light, the noisier part, dominates (on the textured fixture's box a face at a
-    sixth of the irradiance has 4x the relative variance). The bins are quantiles of all
-    the sampled observations' irradiance, and each bin's variance is measured on those of
-    them that another view sees (``keep``, ``deviation = |log(own / taps) - centre|``), so a
-    face that only one camera sees well still has its own bin."""
-    objects = len(points.object_names)
-    irradiance = luminance(points.irradiance.sum(dim=1)).double().clamp(min=TINY)
-    level = torch.log(irradiance[points.obs_point[sample]])
-    obj = points.object_id[points.obs_point[sample]].long()
-    seen_level, seen_obj = level[keep], obj[keep]
-    device = level.device
-    centres = torch.zeros(objects, bins, dtype=torch.float64, device=device)
-    curve = log_noise[:, None].repeat(1, bins)
-    quantiles = torch.arange(2 * bins + 1, dtype=torch.float64, device=device) / (2 * bins)
-    for k in range(objects):
-        mine = level[obj == k]
-        if len(mine) == 0:
-            continue
-        q = torch.quantile(mine, quantiles)
-        edges, centres[k] = q[0::2].contiguous(), q[1::2]
-        seen = seen_obj == k
-        which = torch.bucketize(seen_level[seen], edges[1:-1])
-        count = torch.bincount(which, minlength=bins)
-        valid = count >= MIN_BIN_SAMPLES
-        if not valid.any():
-            continue
-        spread = _median_by_group(deviation[seen], which, bins)
-        measured = ((spread / 0.6745) ** 2 * per_pixel[k]).clamp(min=1e-8)
-        good = torch.nonzero(valid).squeeze(1)
-        nearest = good[(torch.arange(bins, device=device)[:, None] - good).abs().argmin(dim=1)]
-        curve[k] = measured[nearest]
-    return centres, curve
-
-
-def log_noise_at(
-    levels: torch.Tensor, curve: torch.Tensor, obj: torch.Tensor, irradiance: torch.Tensor
-) -> torch.Tensor:
-    """``(k,) float64`` one pixel's log-domain noise variance at observations of objects
-    ``obj: (k,)`` under direct irradiance ``irradiance: (k,)`` (luminance), interpolated
-    linearly in log irradiance and log variance between the curve's bins
-    (:func:`surface_statistics`' ``noise_levels`` and ``noise_curve``), constant beyond them."""
-    x = torch.log(irradiance.double().clamp(min=TINY))
-    out = torch.empty(len(obj), dtype=torch.float64, device=x.device)
-    bins = levels.shape[1]
-    log_curve = torch.log(curve)
-    for k in torch.unique(obj).tolist():
-        mine = obj == k
-        centre, value, xk = levels[k], log_curve[k], x[mine]
-        if bins == 1:
-            out[mine] = curve[k, 0]
-            continue
-        upper = torch.searchsorted(centre, xk).clamp(1, bins - 1)
-        lower = upper - 1
-        span = (centre[upper] - centre[lower]).clamp(min=TINY)
-        t = ((xk - centre[lower]) / span).clamp(0.0, 1.0)
-        out[mine] = torch.exp(value[lower] + t * (value[upper] - value[lower]))
-    return out
-
-
-def _median_by_group(values: torch.Tensor, group: torch.Tensor, groups: int) -> torch.Tensor:
-    """``(groups,)`` the median of ``values`` in each group (0 for an empty one)."""
-    by_value = torch.sort(values, stable=True).indices
-    order = by_value[torch.sort(group[by_value], stable=True).indices]
-    counts = torch.bincount(group, minlength=groups)
-    start = torch.cumsum(counts, 0) - counts
-    middle = start + (counts - 1).clamp(min=0) // 2
-    sorted_values = values[order]
-    out = torch.zeros(groups, dtype=values.dtype, device=values.device)
-    has = counts > 0
-    out[has] = sorted_values[middle[has]]
-    return out
+                noise=noise.clamp(min=1e-8), log_noise=log_noise, noise_curve=curve,
+                taps=taps_mean, samples=samples)  # fmt: skip
 
 
 def surface_kinds(stats: dict, significance: float = 5.0, plane_pixels: float = 81.0) -> list[str]:

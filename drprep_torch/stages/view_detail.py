@@ -14,8 +14,8 @@ view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). T
   the second pass compares the first's patches), then rescaled per object, camera and
   channel to the mean of the observed radiance (the log average of noisy values is low by
   about half their variance) and kept within its own pixel's noise. Both the taps' test and
-  the patches' judge noise by the object's noise curve over the direct irradiance
-  (:func:`.surface_kinds.log_noise_at`).
+  the patches' judge noise by the object's noise curve over the direct irradiance and the
+  share of it from area lights (:mod:`.noise_curve`).
 
 Before either, the other views' taps judge the highlight flags again (a bright texel, or a
 firefly whose surroundings the other views see as bright, is no highlight).
@@ -36,9 +36,10 @@ from ..colour import luminance
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
 from ..points_info import TEXTURED, VIEW_DEPENDENT, SurfaceRecord
-from ..scene import Light, Scene
+from ..scene import AreaLight, Light, Scene
 from .image_filters import effective_pixels, epanechnikov_window
 from .neighbourhoods import SharedTables
+from .noise_curve import sampled_share
 from .surface_kinds import (
     fit_at,
     fit_donors,
@@ -84,6 +85,8 @@ class ViewDetailConfig:
         own_interval: a textured observation's value stays within this many noise deviations
             of its own pixel (log luminance).
         noise_bins: bins of direct irradiance the noise is measured in, per object.
+        share_bins: bins of the share of that irradiance from area lights (sampled, where a
+            point or directional light's is exact) it is measured in, per object.
     """
 
     significance: float = 5.0
@@ -103,6 +106,7 @@ class ViewDetailConfig:
     guided_similarity: float = 1.0
     own_interval: float = 2.0
     noise_bins: int = 8
+    share_bins: int = 4
 
     def __post_init__(self) -> None:
         reals = ("significance", "footprint_ratio", "robust_scale", "similarity")
@@ -111,7 +115,8 @@ class ViewDetailConfig:
             require(is_real(value) and value > 0, name, "> 0", value)
         require(is_real(self.guide_ridge) and self.guide_ridge >= 0, "guide_ridge", ">= 0",
                 self.guide_ridge)  # fmt: skip
-        for name in ("gate_samples", "max_views", "noise_bins", "lobe_bins", "light_samples"):
+        counts = ("gate_samples", "max_views", "noise_bins", "share_bins", "lobe_bins")
+        for name in (*counts, "light_samples"):
             value = getattr(self, name)
             require(is_count(value) and value >= 1, name, "an integer >= 1", value)
         for name in ("view_window", "fit_window", "highlight_window", "patch", "search"):
@@ -133,7 +138,9 @@ def view_detail(
         config: the tests' thresholds and the filters' windows.
         tables: the neighbourhood tables, shared with the other stages.
         lights: the scene's lights, in the order of ``points.light_names``: a view-dependent
-            object's lobe is fitted per light (without them its planes go unguided).
+            object's lobe is fitted per light (without them its planes go unguided), and the
+            noise is measured by which lights give a point its light (without them, by the
+            irradiance alone).
 
     Returns:
         A copy of ``points`` with ``obs_denoised`` replaced on the observations of textured
@@ -144,6 +151,7 @@ def view_detail(
     config = config or ViewDetailConfig()
     neighbour_tables = (tables or SharedTables())(points)
     donors = fit_donors(points)
+    share = _area_share(points, lights)
     stats = surface_statistics(
         points,
         donors,
@@ -152,6 +160,8 @@ def view_detail(
         config.max_views,
         config.footprint_ratio,
         config.noise_bins,
+        share,
+        config.share_bins,
     )
     plane_pixels = effective_pixels(epanechnikov_window(config.view_window))
     kinds = surface_kinds(stats, config.significance, plane_pixels)
@@ -163,7 +173,7 @@ def view_detail(
     del on_textured
     out = points.obs_denoised
     guided = partial(view_planes, lights=tuple(lights))
-    for kind, apply in ((VIEW_DEPENDENT, guided), (TEXTURED, textures)):
+    for kind, apply in ((VIEW_DEPENDENT, guided), (TEXTURED, partial(textures, share=share))):
         chosen = torch.tensor([k == kind for k in kinds], dtype=torch.bool, device=obj.device)
         if chosen.any():
             targets = torch.nonzero(chosen[obj][points.obs_point]).squeeze(1)
@@ -182,6 +192,19 @@ def view_detail(
     }
     info = points.info.replace(surfaces=surfaces)
     return points.replace(obs_denoised=out, obs_highlight=points.obs_highlight, info=info)
+
+
+def _area_share(points: DRPoints, lights: Sequence[Light]) -> torch.Tensor | None:
+    """``(N,) float64`` each point's share of its direct irradiance from area lights, or None
+    without lights."""
+    if not lights:
+        return None
+    if len(lights) != points.irradiance.shape[1]:
+        raise ValueError(
+            f"{len(lights)} lights given for points lit by {points.irradiance.shape[1]}"
+        )
+    sampled = torch.tensor([isinstance(light, AreaLight) for light in lights])
+    return sampled_share(points.irradiance, sampled)
 
 
 #: A highlight on a textured object must be this many times brighter than what the other

@@ -24,7 +24,8 @@ from ..points import DRPoints
 from .gloss_guide import lobe_guide, view_cosines, view_factor
 from .image_filters import local_guided_fit, local_linear_fit, nonlocal_means
 from .neighbourhoods import NeighbourTables
-from .surface_kinds import fit_at, log_noise_at
+from .noise_curve import NoiseCurve, log_noise_at
+from .surface_kinds import fit_at
 from .view_samples import EstimateInputs, multi_view_estimate, multi_view_estimate_shard
 
 #: Observations handled at once where a whole-capture sum builds temporaries.
@@ -63,8 +64,10 @@ class TextureInputs(NamedTuple):
     obs_radiance: Any  # (M, 3) float32
     object_id: Any  # (N,) int32
     irradiance: Any  # (N,) float64, the luminance of the direct irradiance
-    noise_levels: Any  # (objects, bins) float64, :func:`.surface_kinds.log_noise_at`
-    noise_curve: Any  # (objects, bins) float64
+    share: Any  # (N,) float64, its share from area lights
+    noise_levels: Any  # (objects, bins) float64, :class:`.noise_curve.NoiseCurve`
+    noise_shares: Any  # (objects, share_bins) float64
+    noise_curve: Any  # (objects, share_bins, bins) float64
     floor: Any  # (objects,) float64, :func:`shading_floor`
 
 
@@ -156,7 +159,7 @@ def plane_cameras(block: tuple[int, int], inputs: PlaneInputs, config) -> list[t
     return out
 
 
-def textures(points, tables: NeighbourTables, donors, targets, stats, config, out) -> None:
+def textures(points, tables: NeighbourTables, donors, targets, stats, config, out, share=None):
     """Non-local means of the aligned multi-view estimates, demodulated by the direct
     irradiance, on the targets (the observations of textured objects) but highlights
     (:func:`texture_cameras`).
@@ -165,15 +168,20 @@ def textures(points, tables: NeighbourTables, donors, targets, stats, config, ou
     another: they read the same few pixels of the same other cameras, which a camera-by-camera
     order fetches from memory once per observation (about twice as slow at 32 cameras). They
     wait in ``out``, and the filter then runs camera by camera, so what it builds is one
-    camera's and the memory does not grow with the number of cameras."""
+    camera's and the memory does not grow with the number of cameras.
+
+    ``share: (N,)`` each point's share of its direct irradiance from area lights, which the
+    noise curve reads (:mod:`.noise_curve`); None, 0 everywhere."""
     device = points.device
     targets = targets[points.obs_highlight[targets] == 0]
     irradiance_of_point = luminance(points.irradiance.sum(dim=1)).double()
     floor = shading_floor(points, targets, irradiance_of_point)  # reads the fit: first
     tap_total = torch.zeros(points.num_observations, dtype=torch.float32, device=device)
-    levels = stats["noise_levels"].to(device, torch.float64)
-    curve = stats["noise_curve"].to(device, torch.float64)
-    noise = (levels, curve, irradiance_of_point)
+    curve = NoiseCurve(*(t.to(device, torch.float64) for t in stats["noise_curve"]))
+    if share is None:
+        share = torch.zeros_like(irradiance_of_point)
+    share = share.to(device, torch.float64)
+    noise = (curve, irradiance_of_point, share)
     _aligned_estimates(points, tables, targets, noise, config, out, tap_total)
     on_target = torch.zeros(points.num_observations, dtype=torch.bool, device=device)
     on_target[targets] = True
@@ -190,8 +198,10 @@ def textures(points, tables: NeighbourTables, donors, targets, stats, config, ou
         obs_radiance=points.obs_radiance,
         object_id=points.object_id,
         irradiance=irradiance_of_point,
-        noise_levels=levels,
-        noise_curve=curve,
+        share=share,
+        noise_levels=curve.levels,
+        noise_shares=curve.shares,
+        noise_curve=curve.values,
         floor=floor,
     )
     for mine, values in _per_camera(texture_cameras, inputs, points, config, "view-textures"):
@@ -201,9 +211,9 @@ def textures(points, tables: NeighbourTables, donors, targets, stats, config, ou
 def _aligned_estimates(points, tables, targets, noise, config, out, tap_total) -> None:
     """``out`` and ``tap_total`` on the targets: their aligned multi-view estimates, a chunk of
     targets at a time, in shards of the chunk on the engine's workers (on the CPU).
-    ``noise``: the noise curve's levels and values and each point's irradiance luminance."""
+    ``noise``: the noise curve and each point's irradiance luminance and area-light share."""
     settings = (config.max_views, config.footprint_ratio, config.robust_scale)
-    levels, curve, irradiance = noise
+    curve, irradiance, share = noise
 
     def noise_of(chosen: torch.Tensor) -> torch.Tensor:
         # In chunks: the interpolation's temporaries are a dozen values per observation.
@@ -211,7 +221,7 @@ def _aligned_estimates(points, tables, targets, noise, config, out, tap_total) -
         for start in range(0, len(chosen), CHUNK):
             point = points.obs_point[chosen[start : start + CHUNK]]
             obj = points.object_id[point].long()
-            out[start : start + CHUNK] = log_noise_at(levels, curve, obj, irradiance[point])
+            out[start : start + CHUNK] = log_noise_at(curve, obj, irradiance[point], share[point])
         return out
 
     if points.device.type != "cpu":
@@ -249,8 +259,8 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
       no other view resolves and no patch repeats would otherwise take its surroundings).
     The pixels that are not mixed are filtered among themselves, then the mixed ones: a
     silhouette's pixel is alike only to others along its edge. Each pixel's noise is its
-    object's at its direct irradiance (:func:`.surface_kinds.log_noise_at`), over the taps
-    it averages.
+    object's at its direct irradiance and area-light share (:func:`.noise_curve.log_noise_at`),
+    over the taps it averages.
 
     Returns:
         ``(observations, values)`` pairs, the values ``(n, 3) float32``.
@@ -259,6 +269,7 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
     out = []
     margin = config.search // 2 + config.patch // 2
     objects = len(inputs.noise_levels)
+    curve = NoiseCurve(inputs.noise_levels, inputs.noise_shares, inputs.noise_curve)
     for c in range(*block):
         index = _held_by(inputs.obs_map, inputs.cam_offset, c)
         mine = index[inputs.on_target[index]]
@@ -268,7 +279,7 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
         point = inputs.obs_point[mine]
         obj = inputs.object_id[point].long()
         irradiance = inputs.irradiance[point]
-        own_noise = log_noise_at(inputs.noise_levels, inputs.noise_curve, obj, irradiance)
+        own_noise = log_noise_at(curve, obj, irradiance, inputs.share[point])
         aligned = inputs.aligned[mine].double()
         shading = aligned / irradiance.clamp(min=TINY)[:, None]
         log_shading = torch.log(shading.clamp(min=0) + inputs.floor[obj][:, None])
