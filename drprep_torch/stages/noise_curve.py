@@ -10,13 +10,13 @@ it, and both are known without noise:
   light's is sampled. At one irradiance a point lit mostly by the area light is noisier
   than one lit mostly by the point light: on ``data/tiles``' floor the true variance goes
   from 0.006 where the area light gives half the direct light to 0.07-0.11 where it gives
-  more than 0.8, and a curve in the irradiance alone told some cameras' pixels a third of
-  their noise.
+  more than 0.8, and a curve in the irradiance alone told the quarter of its pixels lit
+  most by the area light 0.37 of their noise.
 
-So the curve is a table per object over quantile bins of the log irradiance and of the
-sampled lights' share of it, each bin's variance measured robustly from the own pixels
-against the other views' taps, and read by interpolating linearly in log irradiance, share
-and log variance.
+So per object the curve is a variance over quantile bins of the log irradiance times a
+factor over quantile bins of the area lights' share, both measured robustly from the own
+pixels against the other views' taps (:func:`fit_noise_curve`), kept as a table of the two
+and read by interpolating linearly in log irradiance, share and log variance.
 """
 
 from __future__ import annotations

@@ -159,7 +159,9 @@ def plane_cameras(block: tuple[int, int], inputs: PlaneInputs, config) -> list[t
     return out
 
 
-def textures(points, tables: NeighbourTables, donors, targets, stats, config, out, share=None):
+def textures(
+    points, tables: NeighbourTables, donors, targets, stats, config, out, share=None
+) -> None:
     """Non-local means of the aligned multi-view estimates, demodulated by the direct
     irradiance, on the targets (the observations of textured objects) but highlights
     (:func:`texture_cameras`).
