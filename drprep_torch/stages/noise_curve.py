@@ -144,7 +144,9 @@ def _quantile_bins(values: torch.Tensor, bins: int) -> tuple[torch.Tensor, torch
     return q[0::2].contiguous(), q[1::2].contiguous()
 
 
-def _binned_variance(deviation: torch.Tensor, which: torch.Tensor, bins: int):
+def _binned_variance(
+    deviation: torch.Tensor, which: torch.Tensor, bins: int
+) -> torch.Tensor | None:
     """``(bins,)`` the variance of a normal deviate whose absolute values in each bin have the
     median of ``deviation`` there (a bin with fewer than ``MIN_BIN_SAMPLES`` takes its
     nearest measured neighbour's), or None where no bin is measured."""
@@ -184,7 +186,9 @@ def _along(table: torch.Tensor, row, lower, upper, t) -> torch.Tensor:
     return table[row, lower] + t * (table[row, upper] - table[row, lower])
 
 
-def _bracket(centres: torch.Tensor, x: torch.Tensor):
+def _bracket(
+    centres: torch.Tensor, x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The bins ``(lower, upper)`` around each of ``x`` and its place between them in
     [0, 1] (clamped beyond the outer centres; both 0 for a single bin)."""
     if len(centres) == 1:
