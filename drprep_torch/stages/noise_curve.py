@@ -129,9 +129,10 @@ def fit_noise_curve(
         relative = spread / expected
         cell = torch.bucketize(seen_share[here], share_edges[1:-1])
         by_share = _binned_variance(relative, cell, share_bins)
-        overall = _binned_variance(relative, torch.zeros_like(cell), 1)
         factor = torch.ones(share_bins, dtype=torch.float64, device=device)
-        if by_share is not None and overall is not None:
+        if by_share is not None:
+            # torch's median is the lower middle one, as median_by_group's
+            overall = (relative.median() / 0.6745) ** 2
             factor = by_share / overall.clamp(min=TINY)
         values[k] = (factor[:, None] * by_level[None, :] * per_pixel[k]).clamp(min=1e-8)
     return NoiseCurve(levels, shares, values)
