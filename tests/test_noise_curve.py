@@ -15,6 +15,7 @@ from drprep_torch.stages.noise_curve import (
     NoiseCurve,
     fit_noise_curve,
     log_noise_at,
+    point_noise,
     sampled_share,
 )
 from drprep_torch.stages.surface_kinds import fit_donors, surface_statistics
@@ -45,6 +46,31 @@ def test_the_curve_interpolates_in_log_irradiance_and_in_the_share():
     # geometric means between bins: 0.2 between 0.4 and 0.1; at share 0.4, between 0.2 and 0.8
     expected = torch.tensor([0.4, 0.2, 0.4, 0.4, 0.4, 0.2], dtype=torch.float64)
     torch.testing.assert_close(got, expected)
+
+
+def test_every_point_reads_the_curve_once_in_chunks(rng):
+    """Per point, over more points than one chunk holds, with its object's own curve."""
+    curve = NoiseCurve(
+        levels=torch.tensor([[0.0, 2.0], [-1.0, 1.0]], dtype=torch.float64),
+        shares=torch.tensor([[0.0, 1.0], [0.3, 0.7]], dtype=torch.float64),
+        values=torch.tensor(
+            [[[0.1, 0.05], [0.4, 0.2]], [[0.3, 0.3], [0.03, 0.01]]], dtype=torch.float64
+        ),
+    )
+    n = (1 << 20) + 7
+    object_id = torch.from_numpy(rng.integers(0, 2, n)).int()
+    irradiance = torch.from_numpy(rng.uniform(0.1, 10.0, n))
+    share = torch.from_numpy(rng.uniform(0.0, 1.0, n))
+    # At bins' centres, in the first chunk and past it: the table's own values.
+    object_id[0], irradiance[0], share[0] = 0, 1.0, 0.0
+    object_id[-1], irradiance[-1], share[-1] = 1, float(np.e), 0.7
+    got = point_noise(curve, object_id, irradiance, share)
+    torch.testing.assert_close(got[[0, -1]], torch.tensor([0.1, 0.01], dtype=torch.float64))
+    for k in (0, 1):
+        mine = object_id == k
+        expected = log_noise_at(curve, object_id[mine].long(), irradiance[mine], share[mine])
+        torch.testing.assert_close(got[mine], expected, rtol=0, atol=0)
+    assert got.dtype == torch.float64 and bool((got > 0).all())
 
 
 def test_a_known_noise_comes_back_by_irradiance_and_share(rng):

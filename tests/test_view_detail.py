@@ -18,8 +18,8 @@ from drprep_torch.stages.denoising import denoised_images
 from drprep_torch.stages.mixed_reconstruction import own_view_objects
 from drprep_torch.stages.neighbourhoods import NeighbourTables
 from drprep_torch.stages.surface_kinds import surface_kinds
+from drprep_torch.stages.texture_filter import within_own_noise
 from drprep_torch.stages.view_detail import ViewDetailConfig, view_detail
-from drprep_torch.stages.view_filters import within_own_noise
 from drprep_torch.stages.view_samples import own_view_neighbours
 
 

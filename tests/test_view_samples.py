@@ -7,6 +7,7 @@ import numba
 import pytest
 import torch
 
+from drprep_torch.colour import luminance
 from drprep_torch.stages.image_filters import (
     effective_pixels,
     epanechnikov_window,
@@ -26,6 +27,8 @@ from drprep_torch.stages.view_samples import (
     other_view_pairs,
     other_view_taps,
     pixel_spots,
+    tap_luminance,
+    tap_means,
 )
 
 
@@ -160,6 +163,20 @@ def test_the_compiled_multi_view_estimate_is_the_torch_one(textured_points):
     assert (expected_total > 0).float().mean() > 0.5
     torch.testing.assert_close(estimate, expected, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(total, expected_total, rtol=1e-12, atol=1e-12)
+
+
+def test_the_compiled_taps_luminance_is_the_listed_taps_mean(textured_points):
+    points = textured_points
+    tables = NeighbourTables.of(points)
+    observations = torch.arange(1, points.num_observations, 3)
+    mean, weight = tap_luminance(points, tables, observations, 3, 1.2)
+    taps = other_view_taps(points, tables, observations, 3, 1.2)
+    expected, expected_weight = tap_means(taps, luminance(points.obs_radiance), len(observations))
+    assert (expected_weight > 0.5).float().mean() > 0.5
+    torch.testing.assert_close(weight, expected_weight, rtol=1e-9, atol=1e-9)
+    # The listed form takes the luminance in float32, the compiled one in float64.
+    torch.testing.assert_close(mean, expected, rtol=1e-6, atol=1e-9)
+    assert bool((mean[expected_weight == 0] == 0).all())
 
 
 def _random_image(rng, height, width):

@@ -20,6 +20,7 @@ def uncompiled_kernels() -> list[str]:
         formation_kernels,
         neighbour_kernels,
         pixel_kernels,
+        texture_kernels,
         view_sample_kernels,
     )
 
@@ -30,6 +31,7 @@ def uncompiled_kernels() -> list[str]:
         pixel_kernels,
         view_sample_kernels,
         filter_kernels,
+        texture_kernels,
     )
     missing = []
     for module in modules:

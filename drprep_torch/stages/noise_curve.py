@@ -28,6 +28,9 @@ import torch
 from ..colour import luminance
 from ..numerics import TINY
 
+#: Points whose noise is interpolated at once.
+_CHUNK = 1 << 20
+
 #: Observations a bin of the curve needs; a sparser bin takes its nearest neighbour's.
 MIN_BIN_SAMPLES = 30
 
@@ -179,6 +182,20 @@ def log_noise_at(
         low = _along(log_values[k], row_lower, lower, upper, t)
         high = _along(log_values[k], row_upper, lower, upper, t)
         out[mine] = torch.exp(low + u * (high - low))
+    return out
+
+
+def point_noise(
+    curve: NoiseCurve, object_id: torch.Tensor, irradiance: torch.Tensor, share: torch.Tensor
+) -> torch.Tensor:
+    """``(N,) float64`` one pixel's log-domain noise variance at each point
+    (:func:`log_noise_at` of its object at its direct irradiance ``(N,)`` and
+    area-light share ``(N,)``). It depends on the point alone, so every observation of it
+    reads one value; in chunks, as the interpolation's temporaries are a dozen per point."""
+    out = torch.empty(len(object_id), dtype=torch.float64, device=irradiance.device)
+    for start in range(0, len(object_id), _CHUNK):
+        span = slice(start, start + _CHUNK)
+        out[span] = log_noise_at(curve, object_id[span].long(), irradiance[span], share[span])
     return out
 
 

@@ -46,12 +46,9 @@ from .surface_kinds import (
     surface_kinds,
     surface_statistics,
 )
-from .view_filters import textures, view_planes
-from .view_samples import (
-    other_view_taps,
-    own_view_neighbours,
-    tap_means,
-)
+from .texture_filter import textures
+from .view_filters import view_planes
+from .view_samples import own_view_neighbours, tap_luminance
 
 
 @dataclass(frozen=True)
@@ -81,7 +78,7 @@ class ViewDetailConfig:
         patch, search: non-local means' patch and search window, pixels.
         similarity: non-local means' ``h`` in units of the noise expected between two patches.
         guided_similarity: the same in the second pass, whose patches are the first pass's
-            (:func:`.view_filters.texture_cameras`).
+            (:func:`.texture_filter.texture_cameras`).
         own_interval: a textured observation's value stays within this many noise deviations
             of its own pixel (log luminance).
         noise_bins: bins of direct irradiance the noise is measured in, per object.
@@ -237,8 +234,9 @@ def _texel_highlights_cleared(points, tables, donors, on_textured, config) -> DR
     if len(flagged) == 0:
         return points
     y = luminance(points.obs_radiance)
-    taps = other_view_taps(points, tables, flagged, config.max_views, config.footprint_ratio)
-    others, weight = tap_means(taps, y, len(flagged))
+    others, weight = tap_luminance(
+        points, tables, flagged, config.max_views, config.footprint_ratio
+    )
     own = y[flagged].double()
     texel = on_textured[flagged] & (weight >= 0.5) & (own < TEXEL_HIGHLIGHT_RATIO * others)
     around, around_seen = _surroundings_seen(points, tables, flagged, y, config)
@@ -273,12 +271,14 @@ def _surroundings_seen(points, tables, observations, y, config):
     have taps count): ``(k, 2) float64``, and how many pixels counted, ``(k,)``."""
     sums = torch.zeros(len(observations), 2, dtype=torch.float64, device=y.device)
     count = torch.zeros(len(observations), dtype=torch.int64, device=y.device)
-    # Eight neighbours of up to four views' four taps each: chunks bound the tap lists.
+    # Eight neighbours of up to four views' four taps each: where the taps are listed (off
+    # the CPU), chunks bound the lists.
     for start in range(0, len(observations), _CHUNK_SURROUNDED):
         span = observations[start : start + _CHUNK_SURROUNDED]
         owner, neighbour = own_view_neighbours(tables, span, tables.obs_usable)
-        taps = other_view_taps(points, tables, neighbour, config.max_views, config.footprint_ratio)
-        seen_y, weight = tap_means(taps, y, len(neighbour))
+        seen_y, weight = tap_luminance(
+            points, tables, neighbour, config.max_views, config.footprint_ratio
+        )
         seen = weight >= 0.5
         pair = torch.stack([y[neighbour].double(), seen_y], 1)
         sums.index_add_(0, start + owner[seen], pair[seen])

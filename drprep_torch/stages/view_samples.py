@@ -17,6 +17,7 @@ in plain torch, on any device.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -199,6 +200,33 @@ def tap_means(taps: Taps, values: torch.Tensor, count: int) -> tuple[torch.Tenso
     )
     safe = total.clamp(min=TINY).view(-1, *([1] * (values.dim() - 1)))
     return torch.where(total.view_as(safe) > 0, summed / safe, 0.0), total
+
+
+def tap_luminance(
+    points: DRPoints,
+    tables: NeighbourTables,
+    observations: torch.Tensor,
+    max_views: int = 4,
+    footprint_ratio: float = 1.5,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`tap_means` of the luminance over the :func:`other_view_taps` of ``observations:
+    (k,) int64``: their weighted mean and total bilinear weight, ``(k,) float64`` each (0
+    where no tap).
+
+    On the CPU no tap is listed: it is the compiled aligned estimate with the robust test
+    off, every tap at its bilinear weight (:func:`multi_view_estimate`), less the own pixel.
+    """
+    if points.device.type != "cpu":
+        taps = other_view_taps(points, tables, observations, max_views, footprint_ratio)
+        return tap_means(taps, luminance(points.obs_radiance), len(observations))
+    unit = torch.ones(len(observations), dtype=torch.float64)
+    estimate, total = multi_view_estimate(
+        points, tables, observations, unit, max_views, footprint_ratio, robust_scale=math.inf
+    )
+    own = luminance(points.obs_radiance[observations].double())
+    summed = luminance(estimate) * (1.0 + total) - own
+    mean = torch.where(total > 0, summed / total.clamp(min=TINY), 0.0)
+    return mean, total / TAP_WEIGHT
 
 
 def aligned_estimate(
