@@ -64,6 +64,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         penumbra_samples=args.penumbra_samples,
         penumbra_outline_samples=args.penumbra_outline_samples,
         partial_samples=args.partial_samples,
+        faint_samples=args.faint_samples,
         cos_min=args.cos_min,
         seed=args.seed,
     )
@@ -185,6 +186,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=defaults.partial_samples,
         help="area samples again for partly shadowed points, a perfect square or 0 "
         "(default %(default)s)",
+    )
+    pre.add_argument(
+        "--faint-samples",
+        type=SQUARE_OR_ZERO,
+        default=defaults.faint_samples,
+        help="area samples again for partly shadowed points that see under half a light, "
+        "a perfect square or 0 (default %(default)s)",
     )
     pre.add_argument(
         "--cos-min",

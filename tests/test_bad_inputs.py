@@ -486,6 +486,7 @@ CLI_CASES = {
     "--light-samples text": (_OK, ["--light-samples", "many"], ["--light-samples", "'many'"]),
     "--penumbra-samples 3": (_OK, ["--penumbra-samples", "3"], ["--penumbra-samples", "square"]),
     "--partial-samples 8": (_OK, ["--partial-samples", "8"], ["--partial-samples", "square"]),
+    "--faint-samples 8": (_OK, ["--faint-samples", "8"], ["--faint-samples", "square"]),
     "--penumbra-outline-samples -1": (
         _OK,
         ["--penumbra-outline-samples", "-1"],
@@ -714,6 +715,11 @@ API_CASES = {
         lambda ds: LightSamplingConfig(partial_samples=8),
         ValueError,
         "partial_samples",
+    ),
+    "faint visibility 0": (
+        lambda ds: LightSamplingConfig(faint_visibility=0.0),
+        ValueError,
+        "faint_visibility must be in (0, 1]",
     ),
     "noise fence NaN": (lambda ds: NoiseConfig(fence=math.nan), ValueError, "fence must be > 0"),
     "neighbourhood window -1": (lambda ds: NeighbourhoodConfig(window=-1), ValueError, "window"),

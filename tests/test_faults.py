@@ -436,7 +436,8 @@ FIXTURES = {
 #: What makes a run quick without changing what it reads and writes: the images, the
 #: references and the masks (no denoising; one light sample).
 QUICK = ["--no-denoise", "--light-samples", "1", "--penumbra-samples", "0"]
-QUICK += ["--partial-samples", "0", "--penumbra-outline-samples", "0", "--no-progress"]
+QUICK += ["--partial-samples", "0", "--faint-samples", "0", "--penumbra-outline-samples", "0"]
+QUICK += ["--no-progress"]
 
 
 @pytest.mark.slow

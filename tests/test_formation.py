@@ -132,25 +132,36 @@ def test_partly_shadowed_points_see_the_share_of_the_light_mitsuba_sees(
 ):
     """In a penumbra the visible share of the light, counted by Mitsuba's ray tests with 1024
     samples a pixel, against each pixel's own point: the finer second pass (64 samples) about
-    halves the error of the first pass's 16 (0.034 against 0.066 on camera 0)."""
+    halves the error of the first pass's 16 (0.034 against 0.066 on camera 0), and the faint
+    pass (256 samples where a point sees under half the light) cuts the error relative to
+    the share where the point sees 5-40 % of it (0.10 against 0.20; Mitsuba's own is about
+    0.04-0.14 there)."""
     mscene = _mitsuba_scene(mi, cornell_scene)
     shadows = _mitsuba_scene(mi, cornell_scene, with_lights=False)
     camera = cornell_scene.cameras[0]
     _, fraction = _mitsuba_direct_mask(mi, mscene, shadows, camera, cornell_scene.lights[0])
-    coarse_config = FormationConfig(lighting=LightSamplingConfig(partial_samples=0))
-    coarse = form_points(cornell_scene, coarse_config, progress=False)
-    errors = {}
-    for name, points in (("fine", cornell_points), ("coarse", coarse)):
+    formed = {"fine": cornell_points}
+    for name, partial, faint in (("coarse", 0, 0), ("no faint pass", 64, 0)):
+        config = FormationConfig(LightSamplingConfig(partial_samples=partial, faint_samples=faint))
+        formed[name] = form_points(cornell_scene, config, progress=False)
+    errors, relative = {}, {}
+    for name, points in formed.items():
         owner = points.views[0].point.numpy()
         own = ~_held_through_other_camera(points, points.views[0], camera) & (owner >= 0)
         penumbra = own & (fraction > 0.05) & (fraction < 0.95)
         ours = points.light_visibility.numpy()[owner[penumbra], 0]
         errors[name] = np.abs(ours - fraction[penumbra])
-    assert len(errors["fine"]) > 1000
+        faint = own & (fraction > 0.05) & (fraction < 0.4)
+        ours = points.light_visibility.numpy()[owner[faint], 0]
+        relative[name] = np.abs(ours / fraction[faint] - 1)
+    assert len(errors["fine"]) > 1000 and len(relative["fine"]) > 200
     # Mitsuba's own 1024 random samples are off by ~0.012 on average.
     assert errors["fine"].mean() < 0.045, errors["fine"].mean()
-    assert errors["fine"].mean() < 0.6 * errors["coarse"].mean(), {
+    assert errors["no faint pass"].mean() < 0.6 * errors["coarse"].mean(), {
         k: v.mean() for k, v in errors.items()
+    }
+    assert relative["fine"].mean() < 0.65 * relative["no faint pass"].mean(), {
+        k: v.mean() for k, v in relative.items()
     }
 
 

@@ -158,6 +158,8 @@ def form_points(
                 "penumbra_samples": config.lighting.penumbra_samples,
                 "penumbra_outline_samples": config.lighting.penumbra_outline_samples,
                 "partial_samples": config.lighting.partial_samples,
+                "faint_samples": config.lighting.faint_samples,
+                "faint_visibility": config.lighting.faint_visibility,
                 "cos_min": config.lighting.cos_min,
                 "seed": config.lighting.seed,
             },
@@ -240,18 +242,25 @@ def _spawn_points(rays, scene, k, buffers, collected, config, timings) -> None:
             stream=len(scene.cameras) + k,
             outline_samples=lighting.penumbra_outline_samples,
         )
-    partial = np.flatnonzero(((visibility > 0) & (visibility < 1)).any(axis=1))
-    if lighting.partial_samples and partial.size:
-        finer = dataclasses.replace(lighting, area_samples=lighting.partial_samples)
-        vis, irr = rays.direct_illumination(
-            position[partial],
-            normal[partial],
-            finer,
-            stream=2 * len(scene.cameras) + k,
-        )
-        # A point lit through a sliver that the finer grid misses keeps what found it.
-        seen = (vis > 0).any(axis=1)
-        visibility[partial[seen]], irradiance[partial[seen]] = vis[seen], irr[seen]
+    cameras = len(scene.cameras)
+    # Partly shadowed points again on a finer grid, and the faintly lit among them on a finer
+    # one still: the same error in the visible share is a larger part of a smaller irradiance.
+    for samples, below, pass_index in (
+        (lighting.partial_samples, 1.0, 2),
+        (lighting.faint_samples, lighting.faint_visibility, 3),
+    ):
+        chosen = np.flatnonzero(((visibility > 0) & (visibility < below)).any(axis=1))
+        if samples and chosen.size:
+            stream = pass_index * cameras + k
+            _resample(
+                rays,
+                lighting,
+                samples,
+                (position, normal),
+                chosen,
+                (visibility, irradiance),
+                stream,
+            )
     timings["direct_light"] += time.perf_counter() - start
     lit = (visibility > 0).any(axis=1)
     pix = candidates[lit]
@@ -294,6 +303,17 @@ def _spawn_points(rays, scene, k, buffers, collected, config, timings) -> None:
     for obs in claim_pixels(rays, scene, others, buffers, new):
         collected.add(collected.obs, **obs)
     timings["visibility"] += time.perf_counter() - start
+
+
+def _resample(rays, lighting, samples, surface, chosen, estimate, stream) -> None:
+    """The ``estimate = (visibility, irradiance)`` of the points ``chosen: (k,) int64`` made
+    again with ``samples`` area samples, in place, at ``surface = (position, normal)``; a point
+    lit through a sliver that the new grid misses keeps what found it."""
+    (position, normal), (visibility, irradiance) = surface, estimate
+    finer = dataclasses.replace(lighting, area_samples=samples)
+    vis, irr = rays.direct_illumination(position[chosen], normal[chosen], finer, stream=stream)
+    seen = (vis > 0).any(axis=1)
+    visibility[chosen[seen]], irradiance[chosen[seen]] = vis[seen], irr[seen]
 
 
 def _assemble(scene: Scene, buffers: list[PixelBuffers], collected: _Collected) -> DRPoints:

@@ -52,6 +52,11 @@ class LightSamplingConfig:
             shadowed by an area light (a perfect square; 0 keeps their estimate), taken where
             they find light. Their irradiance is the denoiser's regressor, and 64 samples take
             its error in a penumbra from ~6 % to ~2 %.
+        faint_samples: area samples for the points that the partial pass finds seeing less
+            than ``faint_visibility`` of a light (a perfect square; 0 keeps their estimate).
+            An error of 2 % of the light is a third of the irradiance where a point sees 6 %
+            of it, and a neighbourhood's line fit reads the point there.
+        faint_visibility: the share of a light below which a partly shadowed point is faint.
         cos_min: the paper's grazing cut-off: a light direction counts only where
             ``cos(normal, light) > cos_min`` (0.01 in the paper).
         seed: seed of the jitter, so two runs give the same bits.
@@ -61,15 +66,24 @@ class LightSamplingConfig:
     penumbra_samples: int = 16
     penumbra_outline_samples: int = 32
     partial_samples: int = 64
+    faint_samples: int = 256
+    faint_visibility: float = 0.5
     cos_min: float = 0.01
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name, least in (("area_samples", 1), ("penumbra_samples", 0), ("partial_samples", 0)):
+        for name, least in (
+            ("area_samples", 1),
+            ("penumbra_samples", 0),
+            ("partial_samples", 0),
+            ("faint_samples", 0),
+        ):
             value = getattr(self, name)
             square = is_count(value) and value >= least and math.isqrt(value) ** 2 == value
             require(square, name, f"a perfect square >= {least}", value)
         outline = self.penumbra_outline_samples
         require(is_count(outline) and outline >= 0, "penumbra_outline_samples", ">= 0", outline)
+        faint = self.faint_visibility
+        require(0.0 < faint <= 1.0, "faint_visibility", "in (0, 1]", faint)
         require(-1.0 <= self.cos_min < 1.0, "cos_min", "in [-1, 1)", self.cos_min)
         require(is_count(self.seed) and self.seed >= 0, "seed", "an integer >= 0", self.seed)

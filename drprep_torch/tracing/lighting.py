@@ -12,12 +12,14 @@ light, so the irradiance is the closed-form unoccluded irradiance
 the shadows (the "analytic direct illumination with stochastic shadows" ratio estimator of
 Heitz et al., 2018).
 
-Point formation samples two kinds of points again. Unlit points next to lit ones get extra
+Point formation samples three kinds of points again. Unlit points next to lit ones get extra
 samples along the light's outline (``outline_samples``), where a sliver of visible light always
 lies; for those points the weighted fraction mixes area and outline samples, a slight bias
 accepted on the edge of a shadow. Partly shadowed points get a finer grid
 (``partial_samples``): 16 samples give their irradiance in steps of 1/16, noise that the
 denoiser, which fits radiance against irradiance, would otherwise carry into every penumbra.
+Those that see under half a light get a finer one still (``faint_samples``): there the same
+error in the visible share is a larger part of the irradiance.
 
 A sample counts only where it passes the paper's rules: the cosine between the receiver's normal
 (turned toward its camera) and the light direction exceeds ``cos_min`` (grazing light excluded,
