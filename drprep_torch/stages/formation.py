@@ -251,16 +251,14 @@ def _spawn_points(rays, scene, k, buffers, collected, config, timings) -> None:
     ):
         chosen = np.flatnonzero(((visibility > 0) & (visibility < below)).any(axis=1))
         if samples and chosen.size:
+            finer = dataclasses.replace(lighting, area_samples=samples)
             stream = pass_index * cameras + k
-            _resample(
-                rays,
-                lighting,
-                samples,
-                (position, normal),
-                chosen,
-                (visibility, irradiance),
-                stream,
+            vis, irr = rays.direct_illumination(
+                position[chosen], normal[chosen], finer, stream=stream
             )
+            # A point lit through a sliver that the finer grid misses keeps what found it.
+            seen = (vis > 0).any(axis=1)
+            visibility[chosen[seen]], irradiance[chosen[seen]] = vis[seen], irr[seen]
     timings["direct_light"] += time.perf_counter() - start
     lit = (visibility > 0).any(axis=1)
     pix = candidates[lit]
@@ -303,17 +301,6 @@ def _spawn_points(rays, scene, k, buffers, collected, config, timings) -> None:
     for obs in claim_pixels(rays, scene, others, buffers, new):
         collected.add(collected.obs, **obs)
     timings["visibility"] += time.perf_counter() - start
-
-
-def _resample(rays, lighting, samples, surface, chosen, estimate, stream) -> None:
-    """The ``estimate = (visibility, irradiance)`` of the points ``chosen: (k,) int64`` made
-    again with ``samples`` area samples, in place, at ``surface = (position, normal)``; a point
-    lit through a sliver that the new grid misses keeps what found it."""
-    (position, normal), (visibility, irradiance) = surface, estimate
-    finer = dataclasses.replace(lighting, area_samples=samples)
-    vis, irr = rays.direct_illumination(position[chosen], normal[chosen], finer, stream=stream)
-    seen = (vis > 0).any(axis=1)
-    visibility[chosen[seen]], irradiance[chosen[seen]] = vis[seen], irr[seen]
 
 
 def _assemble(scene: Scene, buffers: list[PixelBuffers], collected: _Collected) -> DRPoints:
