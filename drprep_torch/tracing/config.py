@@ -52,7 +52,7 @@ class LightSamplingConfig:
             shadowed by an area light (a perfect square; 0 keeps their estimate), taken where
             they find light. Their irradiance is the denoiser's regressor, and 64 samples take
             its error in a penumbra from ~6 % to ~2 %.
-        faint_samples: area samples for the points that the partial pass finds seeing less
+        faint_samples: area samples for the points that the passes above find seeing less
             than ``faint_visibility`` of a light (a perfect square; 0 keeps their estimate).
             An error of 2 % of the light is a third of the irradiance where a point sees 6 %
             of it, and a neighbourhood's line fit reads the point there.
