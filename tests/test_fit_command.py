@@ -40,18 +40,19 @@ def _grey(text: str) -> str:
     return re.sub(r'(<rgb name="reflectance" value=")[^"]*(")', r"\g<1>0.5, 0.5, 0.5\g<2>", text)
 
 
-def _render_error(mi, xml, folder: str) -> float:
+def _render_errors(mi, xml) -> dict[str, float]:
     """Mean squared difference of the scene's renders (256 spp) from the box's ``images``
-    (8 spp, whose own noise is most of it) or its ``reference`` renders (1024 spp)."""
+    (8 spp, whose own noise is most of it) and from its ``reference`` renders (1024 spp)."""
     from drprep_torch.mitsuba_loader import load_mitsuba_file
 
     scene = load_mitsuba_file(mi, xml)  # its sensors named as the images are
-    errors = []
+    errors: dict[str, list[float]] = {"images": [], "reference": []}
     for k, sensor in enumerate(scene.sensors()):
         render = np.array(mi.render(scene, sensor=sensor, spp=256, seed=k))[..., :3]
-        image = read_exr(DIRECT / folder / f"{sensor.id()}.exr")
-        errors.append(float(np.mean((render - image) ** 2)))
-    return float(np.mean(errors))
+        for folder, found in errors.items():
+            image = read_exr(DIRECT / folder / f"{sensor.id()}.exr")
+            found.append(float(np.mean((render - image) ** 2)))
+    return {folder: float(np.mean(found)) for folder, found in errors.items()}
 
 
 def test_fit_writes_a_scene_that_renders_closer_to_the_images_than_its_start(
@@ -71,10 +72,9 @@ def test_fit_writes_a_scene_that_renders_closer_to_the_images_than_its_start(
     assert len(rows) == 150 and float(rows[-1]["loss"]) < float(rows[0]["loss"])
     red = np.array(result["values"]["red_wall.bsdf.reflectance.value"])
     np.testing.assert_allclose(red, [0.570068, 0.0430135, 0.0443706], rtol=0.05, atol=0.005)
+    fitted_error, start_error = _render_errors(mi, out / "scene.xml"), _render_errors(mi, start)
     for folder, factor in (("images", 1.0), ("reference", 0.25)):
-        fitted_error = _render_error(mi, out / "scene.xml", folder)
-        start_error = _render_error(mi, start, folder)
-        assert fitted_error < factor * start_error, (folder, fitted_error, start_error)
+        assert fitted_error[folder] < factor * start_error[folder], (fitted_error, start_error)
 
 
 def test_fit_writes_a_fitted_texture_beside_the_scene_that_uses_it(mi, textured_quad, tmp_path):

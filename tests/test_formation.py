@@ -43,40 +43,66 @@ def _mitsuba_direct_mask(mi, mscene, shadows, camera, light, samples=1024, batch
     """Per-pixel direct light by Mitsuba's ray_intersect (on ``mscene``) and ray_test (on
     ``shadows``, the scene without the light: a planar light cannot shadow itself, and leaving
     it out spares grazing shadow rays a false hit on their own target), ``samples`` uniform
-    light points per pixel. Returns (lit, visible fraction), both (H, W)."""
+    light points per pixel, the same points for every pixel. Returns (lit, visible fraction),
+    both (H, W).
+
+    A pixel stops being sampled once it is settled: off every object; behind the light's
+    plane or turned from it at each of its corners (no point of a face can then be lit); or
+    lit by every one of the first quarter of the samples, where it reads 1 (a share under
+    0.95 gives that with probability 0.95^256 < 1e-5). ``lit`` is therefore exactly the full
+    count's, and ``fraction`` is too below 0.95."""
     origins, directions = camera.rays(camera.pixel_centers())
     si = mscene.ray_intersect(_rays(mi, origins, directions))
     on_object = np.array(si.is_valid()) & ~np.array(si.shape.is_emitter())
     n = np.array(si.n).reshape(3, -1).T
     n *= -np.sign(np.sum(n * directions, axis=1))[:, None]
-    p = np.array(si.p).reshape(3, -1).T
     # Mitsuba's own offset: spawn rays from the interaction, repeated for a batch of samples.
     offset = np.array(si.spawn_ray(mi.Vector3f(*n.T.astype(np.float32))).o).reshape(3, -1).T
-    rng = np.random.default_rng(seed)
     tri, areas = light.mesh.triangles, light.mesh.face_areas
-    seen = np.zeros(len(p))
-    for _ in range(samples // batch):
+    corner = tri[None] - offset[:, None, None]  # (P, F, 3, 3)
+    faces = np.einsum("pfvc,pc->pfv", corner, n) > 0
+    emits = -np.einsum("pfvc,fc->pfv", corner, light.mesh.face_normals) > 0
+    reachable = (faces.any(axis=2) & emits.any(axis=2)).any(axis=1)
+    active = np.flatnonzero(on_object & reachable)
+    seen = np.zeros(len(offset))
+    tried = np.zeros(len(offset))
+    rng = np.random.default_rng(seed)
+    for k in range(samples // batch):
         face = rng.choice(len(tri), size=batch, p=areas / areas.sum())
         a, b = rng.random((2, batch))
         flip = a + b > 1
         a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
         v0, v1, v2 = tri[face, 0], tri[face, 1], tri[face, 2]
         target = v0 + a[:, None] * (v1 - v0) + b[:, None] * (v2 - v0)  # (batch, 3)
-        seg = target[None] - offset[:, None]  # (P, batch, 3)
+        o = offset[active]
+        seg = target[None] - o[:, None]  # (A, batch, 3)
         d = seg / np.linalg.norm(seg, axis=-1, keepdims=True)
-        emits = -np.einsum("pbc,bc->pb", d, light.mesh.face_normals[face]) > 0
-        faces_light = np.einsum("pbc,pc->pb", d, n) > 0.01
-        o = np.repeat(offset, batch, axis=0)
+        emitted = -np.einsum("pbc,bc->pb", d, light.mesh.face_normals[face]) > 0
+        faces_light = np.einsum("pbc,pc->pb", d, n[active]) > 0.01
         ray = mi.Ray3f(
-            mi.Point3f(*o.T.astype(np.float32)),
+            mi.Point3f(*np.repeat(o, batch, axis=0).T.astype(np.float32)),
             mi.Vector3f(*seg.reshape(-1, 3).T.astype(np.float32)),
         )
-        ray.maxt = mi.Float(np.full(len(o), 1.0 - 1e-4, np.float32))
-        blocked = np.array(shadows.ray_test(ray)).reshape(len(p), batch)
-        seen += (on_object[:, None] & ~blocked & faces_light & emits).sum(axis=1)
+        ray.maxt = mi.Float(np.full(len(o) * batch, 1.0 - 1e-4, np.float32))
+        blocked = np.array(shadows.ray_test(ray)).reshape(len(o), batch)
+        seen[active] += (~blocked & faces_light & emitted).sum(axis=1)
+        tried[active] += batch
+        if (k + 1) * batch == samples // 4:
+            active = active[seen[active] < tried[active]]
     shape = (camera.height, camera.width)
-    fraction = seen / samples
-    return (fraction > 0).reshape(shape), fraction.reshape(shape)
+    fraction = seen / np.maximum(tried, 1)
+    return (seen > 0).reshape(shape), fraction.reshape(shape)
+
+
+@pytest.fixture(scope="module")
+def mitsuba_light_fractions(mi, cornell_scene):
+    """Each Cornell box camera's (lit, visible fraction) by :func:`_mitsuba_direct_mask`."""
+    mscene = _mitsuba_scene(mi, cornell_scene)
+    shadows = _mitsuba_scene(mi, cornell_scene, with_lights=False)
+    light = cornell_scene.lights[0]
+    return [
+        _mitsuba_direct_mask(mi, mscene, shadows, camera, light) for camera in cornell_scene.cameras
+    ]
 
 
 def _held_through_other_camera(points, view, camera):
@@ -93,12 +119,11 @@ def _held_through_other_camera(points, view, camera):
 
 
 @pytest.mark.mitsuba
-def test_direct_mask_agrees_with_mitsuba_ray_queries(mi, cornell_scene, cornell_points):
-    mscene = _mitsuba_scene(mi, cornell_scene)
-    shadows = _mitsuba_scene(mi, cornell_scene, with_lights=False)
-    light = cornell_scene.lights[0]
-    for camera, view in zip(cornell_scene.cameras, cornell_points.views, strict=True):
-        theirs, fraction = _mitsuba_direct_mask(mi, mscene, shadows, camera, light)
+def test_direct_mask_agrees_with_mitsuba_ray_queries(
+    cornell_scene, cornell_points, mitsuba_light_fractions
+):
+    views = zip(cornell_scene.cameras, cornell_points.views, mitsuba_light_fractions, strict=True)
+    for camera, view, (theirs, fraction) in views:
         ours = view.direct.numpy()
         differ = ours != theirs
         agreement = 1.0 - differ.mean()
@@ -128,7 +153,7 @@ def test_direct_mask_agrees_with_mitsuba_ray_queries(mi, cornell_scene, cornell_
 @pytest.mark.mitsuba
 @pytest.mark.slow
 def test_partly_shadowed_points_see_the_share_of_the_light_mitsuba_sees(
-    mi, cornell_scene, cornell_points
+    cornell_scene, cornell_points, mitsuba_light_fractions
 ):
     """In a penumbra the visible share of the light, counted by Mitsuba's ray tests with 1024
     samples a pixel, against each pixel's own point: the finer second pass (64 samples) about
@@ -136,10 +161,8 @@ def test_partly_shadowed_points_see_the_share_of_the_light_mitsuba_sees(
     pass (256 samples where a point sees under half the light) cuts the error relative to
     the share where the point sees 5-40 % of it (0.10 against 0.20; Mitsuba's own is about
     0.04-0.14 there)."""
-    mscene = _mitsuba_scene(mi, cornell_scene)
-    shadows = _mitsuba_scene(mi, cornell_scene, with_lights=False)
     camera = cornell_scene.cameras[0]
-    _, fraction = _mitsuba_direct_mask(mi, mscene, shadows, camera, cornell_scene.lights[0])
+    _, fraction = mitsuba_light_fractions[0]
     formed = {"fine": cornell_points}
     for name, partial, faint in (("coarse", 0, 0), ("no faint pass", 64, 0)):
         config = FormationConfig(LightSamplingConfig(partial_samples=partial, faint_samples=faint))

@@ -158,7 +158,7 @@ def test_a_roughness_and_a_reflectance_are_fitted_with_their_own_rates_and_bound
     model.values[1].data.fill_(0.5)
     model.fit(
         ds,
-        250,
+        150,
         batch_size=4096,
         lr={ALPHA: 0.01, DIFFUSE: 0.02},
         bounds={ALPHA: (0.01, 1.0)},
