@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -286,3 +288,65 @@ def test_the_compiled_row_copy_is_numpys_fancy_assignment(rng):
     expected[target_rows] = source[source_rows]
     copy_rows_kernel(target, target_rows, source, source_rows)
     np.testing.assert_array_equal(target, expected)
+
+
+def _window_values(normals: np.ndarray, hit_normal: np.ndarray, config) -> float:
+    """The value a sub-sample at the centre pixel's right edge takes from a 3x3 window of one
+    object whose centre pixel is mixed (value 1) and whose others are not (value 2)."""
+    from drprep_torch.stages.mixed_reconstruction import turn_weights
+    from drprep_torch.stages.pixel_kernels import (
+        AreaLightValues,
+        OwnView,
+        SubSampleHits,
+        window_values_kernel,
+    )
+
+    image = np.full((3, 3, 3), 2.0, np.float32)
+    image[1, 1] = 1.0
+    mixed = np.zeros((3, 3), bool)
+    mixed[1, 1] = True
+    view = OwnView(
+        object_id=np.zeros((3, 3), np.int32),
+        valid=np.ones((3, 3), bool),
+        normal=np.ascontiguousarray(normals, np.float32),
+        image=image,
+        mixed=mixed,
+    )
+    hits = SubSampleHits(
+        position=np.zeros((1, 3)),
+        object_id=np.zeros(1, np.int32),
+        light_id=np.full(1, -1, np.int32),
+        normal=hit_normal[None].astype(np.float32),
+        direction=np.array([[0.0, 0.0, -1.0]]),
+        row=np.zeros(1, np.int64),
+    )
+    lights = AreaLightValues(np.zeros((0, 3)), np.zeros(0, bool))
+    values = window_values_kernel(
+        np.array([[1, 1]]), np.array([[0.9, 0.5]]), hits, np.zeros((1, 3), np.float32), view,
+        lights, math.cos(math.radians(30.0)), float(config.mixed_penalty),
+        turn_weights(config, np.zeros(1, bool)),
+    )  # fmt: skip
+    return float(values[0, 0])
+
+
+def _turned(degrees: float) -> np.ndarray:
+    angle = math.radians(degrees)
+    return np.array([math.sin(angle), 0.0, math.cos(angle)])
+
+
+def test_a_silhouettes_sub_sample_takes_the_window_point_that_faces_as_it_does():
+    """On a curved object the normal turns towards the silhouette: the mixed pixel's own point
+    (turned 60 degrees) faces as the sub-sample (62) does, the unmixed pixels further in (40)
+    do not, and facing the lights and the camera otherwise they are brighter there. On a flat
+    face every candidate faces alike and an unmixed neighbour lends its value. A view-dependent
+    object's radiance turns with the view too: its orientation is not weighed."""
+    from drprep_torch.stages.mixed_reconstruction import MixedReconstructionConfig, turn_weights
+
+    curved = np.broadcast_to(_turned(40.0), (3, 3, 3)).copy()
+    curved[1, 1] = _turned(60.0)
+    flat = np.broadcast_to(_turned(60.0), (3, 3, 3)).copy()
+    config, unweighed = MixedReconstructionConfig(), MixedReconstructionConfig(turn_angle=None)
+    assert _window_values(curved, _turned(62.0), config) == 1.0
+    assert _window_values(curved, _turned(62.0), unweighed) == 2.0
+    assert _window_values(flat, _turned(60.0), config) == 2.0
+    assert turn_weights(config, np.array([False, True]))[1] == 0.0  # a view-dependent object

@@ -145,14 +145,18 @@ def other_camera_values_kernel(
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def window_values_kernel(pixel, sub, hits, observed, view, lights, same_face_cos, mixed_penalty):
+def window_values_kernel(
+    pixel, sub, hits, observed, view, lights, same_face_cos, mixed_penalty, turn_weight
+):
     """The value each sub-sample of a mixed pixel takes from its own camera's 3x3 window.
 
     Sub-sample ``s`` of pixel ``i`` (ray ``i * S + s``) takes the window pixel nearest to it
     that sees the same object and face (normals within ``same_face_cos``) with a valid
     radiance, a mixed one only where no unmixed one does (``mixed_penalty`` pixels of distance
-    added). Failing that: the pixel's observed radiance on an object, the light's radiance on
-    an area light seen from its emitting side, zero on nothing.
+    added), and one whose normal turns from the sub-sample's least (``turn_weight: (objects,)
+    float64`` pixels per unit of ``1 - |cos|``, by the sub-sample's object). Failing that: the
+    pixel's observed radiance on an object, the light's radiance on an area light seen from its
+    emitting side, zero on nothing.
 
     Args:
         pixel: ``(n, 2) int64`` the mixed pixels' columns and rows. sub: ``(S, 2) float64``
@@ -185,7 +189,7 @@ def window_values_kernel(pixel, sub, hits, observed, view, lights, same_face_cos
                         if abs(cos) <= same_face_cos:
                             continue
                         ex, ey = sub[s, 0] - 0.5 - dx, sub[s, 1] - 0.5 - dy
-                        score = math.sqrt(ex * ex + ey * ey)
+                        score = math.sqrt(ex * ex + ey * ey) + turn_weight[obj] * (1.0 - abs(cos))
                         if view.mixed[row, col]:
                             score += mixed_penalty
                         if score < best:
