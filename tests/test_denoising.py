@@ -350,3 +350,46 @@ def test_a_silhouettes_sub_sample_takes_the_window_point_that_faces_as_it_does()
     assert _window_values(curved, _turned(62.0), unweighed) == 2.0
     assert _window_values(flat, _turned(60.0), config) == 2.0
     assert turn_weights(config, np.array([False, True]))[1] == 0.0  # a view-dependent object
+
+
+@pytest.mark.slow
+def test_the_still_lifes_curved_silhouettes_come_closer_to_the_reference_by_orientation(
+    still_life_scene,
+):
+    """The ball and the pillar, blended with and without the orientation rule from the same
+    denoised points: over the cameras their relMSE against the reference is at least 5 % lower
+    with it (measured: the ball 0.00185 -> 0.00156, the pillar 0.00380 -> 0.00338) and on no
+    camera 5 % higher (the ball's camera 2: 2 % higher); the block, all flat faces, is
+    unchanged."""
+    from drprep_torch import PreprocessConfig, preprocess
+    from drprep_torch.stages.denoising import Denoise
+    from drprep_torch.stages.mixed_reconstruction import (
+        MixedReconstructionConfig,
+        reconstruct_mixed,
+    )
+    from drprep_torch.stages.noise import detect_noise
+    from drprep_torch.stages.view_detail import view_detail
+
+    scene = still_life_scene
+    formed = preprocess(scene, PreprocessConfig(multi_view=False), progress=False)
+    denoised = Denoise(scene=scene)(detect_noise(detect_mixed(formed), scene.lights))
+    denoised = view_detail(denoised, lights=scene.lights)
+    configs = {
+        "with": MixedReconstructionConfig(),
+        "without": MixedReconstructionConfig(turn_angle=None),
+    }
+    images = {k: denoised_images(reconstruct_mixed(denoised, scene, c)) for k, c in configs.items()}
+    references = [torch.from_numpy(read_exr(camera.reference)) for camera in scene.cameras]
+    for name in ("ball", "pillar", "block"):
+        o = scene.object_names.index(name)
+        errors = {k: [] for k in configs}
+        for c, view in enumerate(formed.views):
+            mask = view.direct & (view.object_id == o)
+            for k in configs:
+                got = region_statistics(images[k][c][mask], references[c][mask])["relmse"]
+                errors[k].append(got)
+        if name == "block":
+            assert errors["with"] == errors["without"]
+            continue
+        assert all(a < 1.05 * b for a, b in zip(errors["with"], errors["without"], strict=True))
+        assert sum(errors["with"]) < 0.95 * sum(errors["without"]), errors
