@@ -361,24 +361,26 @@ def test_the_still_lifes_curved_silhouettes_come_closer_to_the_reference_by_orie
     with it (measured: the ball 0.00185 -> 0.00156, the pillar 0.00380 -> 0.00338) and on no
     camera 5 % higher (the ball's camera 2: 2 % higher); the block, all flat faces, is
     unchanged."""
-    from drprep_torch import PreprocessConfig, preprocess
-    from drprep_torch.stages.denoising import Denoise
-    from drprep_torch.stages.mixed_reconstruction import (
-        MixedReconstructionConfig,
-        reconstruct_mixed,
-    )
-    from drprep_torch.stages.noise import detect_noise
-    from drprep_torch.stages.view_detail import view_detail
+    import drprep_torch
 
     scene = still_life_scene
-    formed = preprocess(scene, PreprocessConfig(multi_view=False), progress=False)
-    denoised = Denoise(scene=scene)(detect_noise(detect_mixed(formed), scene.lights))
-    denoised = view_detail(denoised, lights=scene.lights)
+    formed = drprep_torch.FormPoints(progress=False)(scene)
+    denoised = formed
+    for stage in (
+        drprep_torch.DetectMixedPixels(),
+        drprep_torch.DetectNoise(scene=scene),
+        drprep_torch.Denoise(scene=scene),
+        drprep_torch.ViewDetail(scene=scene),
+    ):
+        denoised = stage(denoised)
     configs = {
-        "with": MixedReconstructionConfig(),
-        "without": MixedReconstructionConfig(turn_angle=None),
+        "with": drprep_torch.MixedReconstructionConfig(),
+        "without": drprep_torch.MixedReconstructionConfig(turn_angle=None),
     }
-    images = {k: denoised_images(reconstruct_mixed(denoised, scene, c)) for k, c in configs.items()}
+    images = {
+        k: denoised_images(drprep_torch.ReconstructMixed(c, scene=scene)(denoised))
+        for k, c in configs.items()
+    }
     references = [torch.from_numpy(read_exr(camera.reference)) for camera in scene.cameras]
     for name in ("ball", "pillar", "block"):
         o = scene.object_names.index(name)
