@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..errors import is_count, require
+from ..errors import is_count, is_real, require
 
 #: Rays per Embree call: bounds the memory of every query at any image size.
 DEFAULT_CHUNK_RAYS = 1 << 18
@@ -84,6 +84,6 @@ class LightSamplingConfig:
         outline = self.penumbra_outline_samples
         require(is_count(outline) and outline >= 0, "penumbra_outline_samples", ">= 0", outline)
         faint = self.faint_visibility
-        require(0.0 < faint <= 1.0, "faint_visibility", "in (0, 1]", faint)
+        require(is_real(faint) and 0.0 < faint <= 1.0, "faint_visibility", "in (0, 1]", faint)
         require(-1.0 <= self.cos_min < 1.0, "cos_min", "in [-1, 1)", self.cos_min)
         require(is_count(self.seed) and self.seed >= 0, "seed", "an integer >= 0", self.seed)
