@@ -17,6 +17,7 @@ STILL_LIFE = ROOT / "configs" / "still_life.yaml"
 TEXTURED = ROOT / "configs" / "textured.yaml"
 GLOSSY_SPHERE = ROOT / "configs" / "glossy_sphere.yaml"
 TILES = ROOT / "configs" / "tiles.yaml"
+MITSUBA_CBOX = ROOT / "data" / "mitsuba_cbox"
 
 
 @pytest.fixture
@@ -69,6 +70,22 @@ def glossy_scene() -> drprep_torch.Scene:
 @pytest.fixture(scope="session")
 def glossy_points(glossy_scene) -> drprep_torch.DRPoints:
     return drprep_torch.preprocess(glossy_scene, progress=False)
+
+
+@pytest.fixture(scope="session")
+def mitsuba_cbox_scene(mi) -> drprep_torch.Scene:
+    """Mitsuba's Cornell box as its authors write it (``data/mitsuba_cbox``), at 96^2."""
+    return drprep_torch.load_scene(
+        MITSUBA_CBOX / "cbox.xml",
+        images=str(MITSUBA_CBOX / "images" / "{name}.exr"),
+        references=str(MITSUBA_CBOX / "reference" / "{name}.exr"),
+        defines={"res": 96},
+    )
+
+
+@pytest.fixture(scope="session")
+def mitsuba_cbox_points(mitsuba_cbox_scene) -> drprep_torch.DRPoints:
+    return drprep_torch.preprocess(mitsuba_cbox_scene, progress=False)
 
 
 @pytest.fixture(scope="session")

@@ -227,7 +227,7 @@ def test_still_life_denoised_floor_and_wall_keep_the_reference_mean_and_colour(
     _assert_like_the_reference(rows, mean_within=0.005, relmse_below=10)
 
 
-@pytest.mark.parametrize("fixture", ["cornell", "still_life"])
+@pytest.mark.parametrize("fixture", ["cornell", "still_life", "mitsuba_cbox"])
 def test_no_object_is_worse_than_its_noisy_input_on_any_camera(request, fixture):
     scene = request.getfixturevalue(f"{fixture}_scene")
     points = request.getfixturevalue(f"{fixture}_points")
@@ -290,9 +290,15 @@ def test_the_compiled_row_copy_is_numpys_fancy_assignment(rng):
     np.testing.assert_array_equal(target, expected)
 
 
-def _window_values(normals: np.ndarray, hit_normal: np.ndarray, config) -> float:
-    """The value a sub-sample at the centre pixel's right edge takes from a 3x3 window of one
-    object whose centre pixel is mixed (value 1) and whose others are not (value 2)."""
+def _window_values(
+    normals: np.ndarray,
+    hit_normal: np.ndarray,
+    config,
+    image: np.ndarray | None = None,
+    mixed: np.ndarray | None = None,
+) -> float:
+    """The value a sub-sample near the centre pixel's right edge takes from a 3x3 window of one
+    object: by default the centre pixel is mixed (value 1) and the others are not (value 2)."""
     from drprep_torch.stages.mixed_reconstruction import turn_weights
     from drprep_torch.stages.pixel_kernels import (
         AreaLightValues,
@@ -301,15 +307,17 @@ def _window_values(normals: np.ndarray, hit_normal: np.ndarray, config) -> float
         window_values_kernel,
     )
 
-    image = np.full((3, 3, 3), 2.0, np.float32)
-    image[1, 1] = 1.0
-    mixed = np.zeros((3, 3), bool)
-    mixed[1, 1] = True
+    if image is None:
+        image = np.full((3, 3), 2.0)
+        image[1, 1] = 1.0
+    if mixed is None:
+        mixed = np.zeros((3, 3), bool)
+        mixed[1, 1] = True
     view = OwnView(
         object_id=np.zeros((3, 3), np.int32),
         valid=np.ones((3, 3), bool),
         normal=np.ascontiguousarray(normals, np.float32),
-        image=image,
+        image=np.repeat(image[..., None], 3, axis=2).astype(np.float32),
         mixed=mixed,
     )
     hits = SubSampleHits(
@@ -334,36 +342,53 @@ def _turned(degrees: float) -> np.ndarray:
     return np.array([math.sin(angle), 0.0, math.cos(angle)])
 
 
+def test_a_sub_sample_on_its_pixels_face_takes_the_pixels_own_point_mixed_or_not():
+    """A mixed pixel's own value is its point's, the pure surface, and the nearest: a sub-sample
+    on the face the pixel shows takes it before any neighbour, mixed or not. On a face the
+    pixel does not show (a crease, 90 degrees), the nearest unmixed neighbour on that face
+    lends its value, and a mixed one only where no unmixed one sees the face."""
+    from drprep_torch.stages.mixed_reconstruction import MixedReconstructionConfig
+
+    config = MixedReconstructionConfig()
+    flat = np.broadcast_to(_turned(60.0), (3, 3, 3)).copy()
+    everywhere = np.ones((3, 3), bool)
+    assert _window_values(flat, _turned(60.0), config) == 1.0
+    assert _window_values(flat, _turned(60.0), config, mixed=everywhere) == 1.0
+    creased = flat.copy()
+    creased[:, 2] = _turned(-30.0)  # the right column: the other face
+    image = np.array([[2.0, 2.0, 4.0], [2.0, 1.0, 3.0], [2.0, 2.0, 4.0]])
+    assert _window_values(creased, _turned(-30.0), config, image) == 3.0
+    right_mixed = np.zeros((3, 3), bool)
+    right_mixed[1, 1:] = True
+    assert _window_values(creased, _turned(-30.0), config, image, right_mixed) == 4.0
+
+
 def test_a_silhouettes_sub_sample_takes_the_window_point_that_faces_as_it_does():
-    """On a curved object the normal turns towards the silhouette: the mixed pixel's own point
-    (turned 60 degrees) faces as the sub-sample (62) does, the unmixed pixels further in (40)
-    do not, and facing the lights and the camera otherwise they are brighter there. On a flat
-    face every candidate faces alike and an unmixed neighbour lends its value. A view-dependent
-    object's radiance turns with the view too: its orientation is not weighed."""
+    """On a curved object the normal turns towards the silhouette: a sub-sample (turned 62
+    degrees) of a pixel whose point is further in (40) faces as the neighbours nearer the
+    silhouette (60) do, mixed or not, and takes their value; without the orientation rule the
+    pixel's own point, the nearest, lends. A view-dependent object's radiance turns with the
+    view too: its orientation is not weighed."""
     from drprep_torch.stages.mixed_reconstruction import MixedReconstructionConfig, turn_weights
 
-    curved = np.broadcast_to(_turned(40.0), (3, 3, 3)).copy()
-    curved[1, 1] = _turned(60.0)
-    flat = np.broadcast_to(_turned(60.0), (3, 3, 3)).copy()
+    curved = np.broadcast_to(_turned(60.0), (3, 3, 3)).copy()
+    curved[1, 1] = _turned(40.0)
     config, unweighed = MixedReconstructionConfig(), MixedReconstructionConfig(turn_angle=None)
-    assert _window_values(curved, _turned(62.0), config) == 1.0
-    assert _window_values(curved, _turned(62.0), unweighed) == 2.0
-    assert _window_values(flat, _turned(60.0), config) == 2.0
+    assert _window_values(curved, _turned(62.0), config) == 2.0
+    assert _window_values(curved, _turned(62.0), config, mixed=np.ones((3, 3), bool)) == 2.0
+    assert _window_values(curved, _turned(62.0), unweighed) == 1.0
     assert turn_weights(config, np.array([False, True]))[1] == 0.0  # a view-dependent object
 
 
 @pytest.mark.slow
-def test_the_still_lifes_curved_silhouettes_come_closer_to_the_reference_by_orientation(
-    still_life_scene,
-):
-    """The ball and the pillar, blended with and without the orientation rule from the same
-    denoised points: over the cameras their relMSE against the reference is at least 5 % lower
-    with it (measured: the ball 0.00185 -> 0.00156, the pillar 0.00380 -> 0.00338) and on no
-    camera 5 % higher (the ball's camera 2: 2 % higher); the block, all flat faces, is
-    unchanged."""
+def test_a_curved_objects_silhouettes_come_closer_to_the_reference_by_orientation(tiles):
+    """The tiles' column, blended with and without the orientation rule from the same denoised
+    points: over the cameras its relMSE against the reference is at least 5 % lower with it
+    (measured: 0.00383 -> 0.00350, camera 3 0.0078 -> 0.0058) and on no camera 5 % higher.
+    The textured objects' mixed pixels are not blended, so they are the same either way."""
     import drprep_torch
 
-    scene = still_life_scene
+    scene = tiles[0]
     formed = drprep_torch.FormPoints(progress=False)(scene)
     denoised = formed
     for stage in (
@@ -382,7 +407,7 @@ def test_the_still_lifes_curved_silhouettes_come_closer_to_the_reference_by_orie
         for k, c in configs.items()
     }
     references = [torch.from_numpy(read_exr(camera.reference)) for camera in scene.cameras]
-    for name in ("ball", "pillar", "block"):
+    for name in scene.object_names:
         o = scene.object_names.index(name)
         errors = {k: [] for k in configs}
         for c, view in enumerate(formed.views):
@@ -390,8 +415,8 @@ def test_the_still_lifes_curved_silhouettes_come_closer_to_the_reference_by_orie
             for k in configs:
                 got = region_statistics(images[k][c][mask], references[c][mask])["relmse"]
                 errors[k].append(got)
-        if name == "block":
-            assert errors["with"] == errors["without"]
+        if name != "column":
+            assert errors["with"] == errors["without"], name
             continue
         assert all(a < 1.05 * b for a, b in zip(errors["with"], errors["without"], strict=True))
         assert sum(errors["with"]) < 0.95 * sum(errors["without"]), errors

@@ -5,8 +5,9 @@ find which surfaces those are, and where. Each sub-sample takes the denoised pix
 cameras that see its surface spot (weighted by their view cosine): at grazing angles a pixel's
 footprint stretches along the view, where its own camera cannot resolve it. Where no other
 camera sees the spot, the nearest pixel of the 3x3 window that holds a point of the same object
-lends its value (an unmixed one first, and on a curved object one that faces as the sub-sample
-does); a sub-sample on a light takes the light's radiance, on nothing zero, and on a surface
+lends its value (the pixel itself, whose point's value is the pure surface, or an unmixed
+neighbour before a mixed one, and on a curved object one that faces as the sub-sample does); a
+sub-sample on a light takes the light's radiance, on nothing zero, and on a surface
 nobody denoised (an unlit one) the pixel's observed radiance.
 The mean over the sub-samples is the mixed observation's value.
 """
@@ -54,15 +55,16 @@ class MixedReconstructionConfig:
         max_other_cameras: other cameras asked for a sub-sample's value: every camera up to
             this many, else the ones that see the observation's point with the smallest
             footprint.
-        mixed_penalty: pixels of distance added to a mixed window pixel, so it lends its value
-            only where no unmixed one sees the sub-sample's object.
+        mixed_penalty: pixels of distance added to a mixed neighbour in the window, so it
+            lends its value only where no unmixed one sees the sub-sample's object (the mixed
+            pixel itself pays none: its point's value is the pure surface, and the nearest).
         turn_angle: radians. A window pixel whose normal is turned this far from the
             sub-sample's costs as much as being mixed (the cost grows as ``1 - |cos|``): on
             a curved object a silhouette's sub-samples then take the point that faces as they
-            do, often the mixed pixel's own, rather than an unmixed one further in that faces
-            the lights and the camera otherwise. On a flat face every candidate is turned
-            alike, and the distance and the mixed penalty decide. Not on view-dependent
-            objects (:func:`turn_weights`). None: not weighed.
+            do, the pixel's own or a neighbour's nearer the silhouette, rather than one
+            further in that faces the lights and the camera otherwise. On a flat face every
+            candidate is turned alike, and the distance and the mixed penalty decide. Not on
+            view-dependent objects (:func:`turn_weights`). None: not weighed.
     """
 
     samples: int = SUBPIXEL_SAMPLES

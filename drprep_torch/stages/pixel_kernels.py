@@ -152,11 +152,12 @@ def window_values_kernel(
 
     Sub-sample ``s`` of pixel ``i`` (ray ``i * S + s``) takes the window pixel nearest to it
     that sees the same object and face (normals within ``same_face_cos``) with a valid
-    radiance, a mixed one only where no unmixed one does (``mixed_penalty`` pixels of distance
-    added), and one whose normal turns from the sub-sample's least (``turn_weight: (objects,)
-    float64`` pixels per unit of ``1 - |cos|``, by the sub-sample's object). Failing that: the
-    pixel's observed radiance on an object, the light's radiance on an area light seen from its
-    emitting side, zero on nothing.
+    radiance, a mixed neighbour only where no unmixed one does (``mixed_penalty`` pixels of
+    distance added; the pixel itself holds its point's denoised value, the pure surface, and
+    pays none), and one whose normal turns from the sub-sample's least (``turn_weight:
+    (objects,) float64`` pixels per unit of ``1 - |cos|``, by the sub-sample's object).
+    Failing that: the pixel's observed radiance on an object, the light's radiance on an area
+    light seen from its emitting side, zero on nothing.
 
     Args:
         pixel: ``(n, 2) int64`` the mixed pixels' columns and rows. sub: ``(S, 2) float64``
@@ -190,7 +191,8 @@ def window_values_kernel(
                             continue
                         ex, ey = sub[s, 0] - 0.5 - dx, sub[s, 1] - 0.5 - dy
                         score = math.sqrt(ex * ex + ey * ey) + turn_weight[obj] * (1.0 - abs(cos))
-                        if view.mixed[row, col]:
+                        own = row == pixel[i, 1] and col == pixel[i, 0]
+                        if view.mixed[row, col] and not own:
                             score += mixed_penalty
                         if score < best:
                             best, best_row, best_col = score, row, col
