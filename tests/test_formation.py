@@ -14,6 +14,7 @@ from drprep_torch.tracing.config import TracingConfig
 from drprep_torch.tracing.lighting import direct_illumination
 from drprep_torch.tracing.raytracing import RayTracer
 
+from .conftest import MITSUBA_CBOX
 from .scenes import floor_under_point_light, look_at, quad, write_scene
 
 
@@ -186,6 +187,48 @@ def test_partly_shadowed_points_see_the_share_of_the_light_mitsuba_sees(
     assert relative["fine"].mean() < 0.65 * relative["no faint pass"].mean(), {
         k: v.mean() for k, v in relative.items()
     }
+
+
+@pytest.mark.mitsuba
+def test_a_point_lit_through_a_sliver_does_not_overstate_its_share_of_the_light(
+    mi, mitsuba_cbox_scene, mitsuba_cbox_points
+):
+    """On Mitsuba's Cornell box, the points that see under a tenth of the light, against the
+    light's cosine-weighted share that Mitsuba's ray tests find from each point (4096 samples
+    of the luminaire): a point that only the outline samples found lit keeps the share that
+    the finer grid's misses allow, so no point overstates its share by 0.04 and under 5 % of
+    them by 0.02 (measured: 0.035 and 7 of 233; keeping the outline's share, 0.061 and 39)."""
+    points = mitsuba_cbox_points
+    theirs_scene = mi.load_file(str(MITSUBA_CBOX / "cbox.xml"), res=96)
+    luminaire = next(shape for shape in theirs_scene.shapes() if shape.is_emitter())
+    area = float(np.array(luminaire.surface_area()).ravel()[0])
+    visibility = points.light_visibility.numpy()[:, 0]
+    faint = np.flatnonzero((visibility > 0) & (visibility < 0.1))
+    assert len(faint) > 100
+    samples = 4096
+    position = np.repeat(points.position.numpy()[faint].astype(np.float64), samples, axis=0)
+    normal = np.repeat(points.normal.numpy()[faint].astype(np.float64), samples, axis=0)
+    u = np.random.default_rng(0).random((len(position), 2)).astype(np.float32)
+    sampled = luminaire.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
+    on_light, light_normal = np.array(sampled.p).T, np.array(sampled.n).T
+    origins = position + 1e-2 * normal  # millimetres
+    segment = on_light - origins
+    distance = np.linalg.norm(segment, axis=1)
+    direction = segment / distance[:, None]
+    rays = _rays(mi, origins, direction)
+    rays.maxt = mi.Float((distance * (1 - 1e-4)).astype(np.float32))
+    blocked = np.array(theirs_scene.ray_test(rays))
+    cosines = np.clip((direction * normal).sum(1), 0, None) * np.abs(
+        (direction * light_normal).sum(1)
+    )
+    weight = (cosines / distance**2).reshape(-1, samples)
+    unshadowed = weight.mean(axis=1)
+    theirs = (weight * ~blocked.reshape(-1, samples)).mean(axis=1)
+    green = float(mitsuba_cbox_scene.lights[0].radiance[1])
+    ours = points.irradiance.numpy()[faint, 0, 1].astype(np.float64) / (green * area)
+    excess = (ours - theirs) / unshadowed
+    print(f"{len(faint)} faint points; share overstated by at most {excess.max():.4f}")
+    assert excess.max() < 0.04 and (excess > 0.02).mean() < 0.05, np.sort(excess)[-10:]
 
 
 @pytest.mark.mitsuba

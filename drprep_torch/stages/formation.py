@@ -256,9 +256,16 @@ def _spawn_points(rays, scene, k, buffers, collected, config, timings) -> None:
             vis, irr = rays.direct_illumination(
                 position[chosen], normal[chosen], finer, stream=stream
             )
-            # A point lit through a sliver that the finer grid misses keeps what found it.
             seen = (vis > 0).any(axis=1)
             visibility[chosen[seen]], irradiance[chosen[seen]] = vis[seen], irr[seen]
+            # A point lit through a sliver that the finer grid misses stays lit, at the share
+            # that no hit in that many samples allows: what found it was a coarser grid or the
+            # light's outline, which a sliver alone touches, and its share overstated the light.
+            sliver = chosen[~seen]
+            share = visibility[sliver]
+            scale = np.minimum(1.0, 1.0 / ((samples + 2) * np.maximum(share, 1e-30)))
+            visibility[sliver] = share * scale
+            irradiance[sliver] *= scale[..., None].astype(np.float32)
     timings["direct_light"] += time.perf_counter() - start
     lit = (visibility > 0).any(axis=1)
     pix = candidates[lit]

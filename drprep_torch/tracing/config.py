@@ -55,7 +55,8 @@ class LightSamplingConfig:
         faint_samples: area samples for the points that the passes above find seeing less
             than ``faint_visibility`` of a light (a perfect square; 0 keeps their estimate).
             An error of 2 % of the light is a third of the irradiance where a point sees 6 %
-            of it, and a neighbourhood's line fit reads the point there.
+            of it, and a neighbourhood's line fit reads the point there. A point that a finer
+            pass finds unlit stays lit, at no more than ``1 / (samples + 2)`` of the light.
         faint_visibility: the share of a light below which a partly shadowed point is faint.
         cos_min: the paper's grazing cut-off: a light direction counts only where
             ``cos(normal, light) > cos_min`` (0.01 in the paper).

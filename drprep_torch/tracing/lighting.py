@@ -19,7 +19,9 @@ accepted on the edge of a shadow. Partly shadowed points get a finer grid
 (``partial_samples``): 16 samples give their irradiance in steps of 1/16, noise that the
 denoiser, which fits radiance against irradiance, would otherwise carry into every penumbra.
 Those that see under half a light get a finer one still (``faint_samples``): there the same
-error in the visible share is a larger part of the irradiance.
+error in the visible share is a larger part of the irradiance. A point that a finer grid finds
+unlit was lit through a sliver, and the outline's share overstates it: it keeps no more than
+``1 / (samples + 2)`` of the light.
 
 A sample counts only where it passes the paper's rules: the cosine between the receiver's normal
 (turned toward its camera) and the light direction exceeds ``cos_min`` (grazing light excluded,
