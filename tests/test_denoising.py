@@ -235,7 +235,7 @@ def test_no_object_is_worse_than_its_noisy_input_on_any_camera(request, fixture)
         assert got["relmse"] < noisy["relmse"], f"{camera}/{name}"
 
 
-@pytest.mark.parametrize("fixture", ["cornell", "still_life"])
+@pytest.mark.parametrize("fixture", ["cornell", "still_life", "mitsuba_cbox"])
 def test_denoised_direct_pixels_are_closer_to_the_reference_than_open_image_denoise(
     request, fixture
 ):
