@@ -725,10 +725,15 @@ API_CASES = {
     "noise fence NaN": (lambda ds: NoiseConfig(fence=math.nan), ValueError, "fence must be > 0"),
     "neighbourhood window -1": (lambda ds: NeighbourhoodConfig(window=-1), ValueError, "window"),
     "crease angle 0": (lambda ds: MixedPixelConfig(crease_angle=0), ValueError, "crease_angle"),
-    "turn angle 2": (
-        lambda ds: MixedReconstructionConfig(turn_angle=2.0),
+    "mixed penalty -1": (
+        lambda ds: MixedReconstructionConfig(mixed_penalty=-1.0),
         ValueError,
-        "turn_angle must be in (0, pi / 2] radians or None",
+        "mixed_penalty must be >= 0",
+    ),
+    "other cameras 0": (
+        lambda ds: MixedReconstructionConfig(max_other_cameras=0),
+        ValueError,
+        "max_other_cameras must be an integer >= 1",
     ),
     "light samples 15": (lambda ds: LightSamplingConfig(area_samples=15), ValueError, "square"),
     "light seed -1": (lambda ds: LightSamplingConfig(seed=-1), ValueError, "seed must be"),

@@ -254,6 +254,30 @@ def test_denoised_direct_pixels_are_closer_to_the_reference_than_open_image_deno
     assert np.median(ours) < np.median(theirs), (ours, theirs)
 
 
+@pytest.mark.parametrize("fixture", ["cornell", "still_life"])
+def test_every_object_is_closer_to_the_reference_than_open_image_denoise_on_every_camera(
+    request, fixture
+):
+    """Per object and camera (at least 100 direct-lit pixels), against Open Image Denoise on
+    the same noisy image (HDR, colour only). The closest: the still life's pillar on camera 0,
+    0.987 of it, whose silhouette's sub-samples take the cameras' points nearest them."""
+    pyoidn = pytest.importorskip("pyoidn")
+    scene = request.getfixturevalue(f"{fixture}_scene")
+    points = request.getfixturevalue(f"{fixture}_points")
+    ours = _regions(scene, points, scene.object_names)
+    for c, camera in enumerate(scene.cameras):
+        reference = torch.from_numpy(read_exr(camera.reference))
+        oidn = torch.from_numpy(pyoidn.denoise(scene.images[c], hdr=True))
+        view = points.views[c]
+        for name in scene.object_names:
+            if (camera.name, name) not in ours:
+                continue
+            mask = view.direct & (view.object_id == scene.object_names.index(name))
+            theirs = region_statistics(oidn[mask], reference[mask])["relmse"]
+            got = ours[camera.name, name][0]["relmse"]
+            assert got < theirs, f"{camera.name}/{name}: {got:.5f} against {theirs:.5f}"
+
+
 def test_a_channel_that_falls_toward_the_point_is_never_fitted_below_zero(cornell_points):
     """Each channel follows its own line. A dim channel that rises only where the light is
     strong (a hinge in the irradiance) has a least-squares line below zero at the hinge's
@@ -299,7 +323,6 @@ def _window_values(
 ) -> float:
     """The value a sub-sample near the centre pixel's right edge takes from a 3x3 window of one
     object: by default the centre pixel is mixed (value 1) and the others are not (value 2)."""
-    from drprep_torch.stages.mixed_reconstruction import turn_weights
     from drprep_torch.stages.pixel_kernels import (
         AreaLightValues,
         OwnView,
@@ -332,7 +355,6 @@ def _window_values(
     values = window_values_kernel(
         np.array([[1, 1]]), np.array([[0.9, 0.5]]), hits, np.zeros((1, 3), np.float32), view,
         lights, math.cos(math.radians(30.0)), float(config.mixed_penalty),
-        turn_weights(config, np.zeros(1, bool)),
     )  # fmt: skip
     return float(values[0, 0])
 
@@ -361,62 +383,3 @@ def test_a_sub_sample_on_its_pixels_face_takes_the_pixels_own_point_mixed_or_not
     right_mixed = np.zeros((3, 3), bool)
     right_mixed[1, 1:] = True
     assert _window_values(creased, _turned(-30.0), config, image, right_mixed) == 4.0
-
-
-def test_a_silhouettes_sub_sample_takes_the_window_point_that_faces_as_it_does():
-    """On a curved object the normal turns towards the silhouette: a sub-sample (turned 62
-    degrees) of a pixel whose point is further in (40) faces as the neighbours nearer the
-    silhouette (60) do, mixed or not, and takes their value; without the orientation rule the
-    pixel's own point, the nearest, lends. A view-dependent object's radiance turns with the
-    view too: its orientation is not weighed."""
-    from drprep_torch.stages.mixed_reconstruction import MixedReconstructionConfig, turn_weights
-
-    curved = np.broadcast_to(_turned(60.0), (3, 3, 3)).copy()
-    curved[1, 1] = _turned(40.0)
-    config, unweighed = MixedReconstructionConfig(), MixedReconstructionConfig(turn_angle=None)
-    assert _window_values(curved, _turned(62.0), config) == 2.0
-    assert _window_values(curved, _turned(62.0), config, mixed=np.ones((3, 3), bool)) == 2.0
-    assert _window_values(curved, _turned(62.0), unweighed) == 1.0
-    assert turn_weights(config, np.array([False, True]))[1] == 0.0  # a view-dependent object
-
-
-@pytest.mark.slow
-def test_a_curved_objects_silhouettes_come_closer_to_the_reference_by_orientation(tiles):
-    """The tiles' column, blended with and without the orientation rule from the same denoised
-    points: over the cameras its relMSE against the reference is at least 5 % lower with it
-    (measured: 0.00383 -> 0.00350, camera 3 0.0078 -> 0.0058) and on no camera 5 % higher.
-    The textured objects' mixed pixels are not blended, so they are the same either way."""
-    import drprep_torch
-
-    scene = tiles[0]
-    formed = drprep_torch.FormPoints(progress=False)(scene)
-    denoised = formed
-    for stage in (
-        drprep_torch.DetectMixedPixels(),
-        drprep_torch.DetectNoise(scene=scene),
-        drprep_torch.Denoise(scene=scene),
-        drprep_torch.ViewDetail(scene=scene),
-    ):
-        denoised = stage(denoised)
-    configs = {
-        "with": drprep_torch.MixedReconstructionConfig(),
-        "without": drprep_torch.MixedReconstructionConfig(turn_angle=None),
-    }
-    images = {
-        k: denoised_images(drprep_torch.ReconstructMixed(c, scene=scene)(denoised))
-        for k, c in configs.items()
-    }
-    references = [torch.from_numpy(read_exr(camera.reference)) for camera in scene.cameras]
-    for name in scene.object_names:
-        o = scene.object_names.index(name)
-        errors = {k: [] for k in configs}
-        for c, view in enumerate(formed.views):
-            mask = view.direct & (view.object_id == o)
-            for k in configs:
-                got = region_statistics(images[k][c][mask], references[c][mask])["relmse"]
-                errors[k].append(got)
-        if name != "column":
-            assert errors["with"] == errors["without"], name
-            continue
-        assert all(a < 1.05 * b for a, b in zip(errors["with"], errors["without"], strict=True))
-        assert sum(errors["with"]) < 0.95 * sum(errors["without"]), errors

@@ -1,20 +1,19 @@
 """Denoised values for mixed observations, as a box-filtered pixel sees its surfaces.
 
 A mixed pixel's clean value is a blend of the surfaces its footprint covers. Sub-pixel rays
-find which surfaces those are, and where. Each sub-sample takes the denoised pixel of the other
-cameras that see its surface spot (weighted by their view cosine): at grazing angles a pixel's
-footprint stretches along the view, where its own camera cannot resolve it. Where no other
-camera sees the spot, the nearest pixel of the 3x3 window that holds a point of the same object
-lends its value (the pixel itself, whose point's value is the pure surface, or an unmixed
-neighbour before a mixed one, and on a curved object one that faces as the sub-sample does); a
-sub-sample on a light takes the light's radiance, on nothing zero, and on a surface
-nobody denoised (an unlit one) the pixel's observed radiance.
-The mean over the sub-samples is the mixed observation's value.
+find which surfaces those are, and where. Each sub-sample takes the denoised pixels of the
+cameras that see its surface spot, its own camera's included, weighted by their view cosine and
+by how near their point lies to the spot: at grazing angles a pixel's footprint stretches along
+the view, where its own camera cannot resolve it, and the own pixel's point is the nearest to
+the spots inside it. Where no camera sees the spot, the nearest pixel of the 3x3 window that
+holds a point of the same object lends its value (the pixel itself, whose point's value is the
+pure surface, or an unmixed neighbour before a mixed one); a sub-sample on a light takes the
+light's radiance, on nothing zero, and on a surface nobody denoised (an unlit one) the pixel's
+observed radiance. The mean over the sub-samples is the mixed observation's value.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -39,9 +38,9 @@ from .pixel_kernels import (
     HeldObservations,
     OwnView,
     SubSampleHits,
+    camera_values_kernel,
     copy_rows_kernel,
     mixed_pixel_mask_kernel,
-    other_camera_values_kernel,
     window_values_kernel,
 )
 
@@ -52,25 +51,17 @@ class MixedReconstructionConfig:
 
     Attributes:
         samples: sub-pixel rays per mixed pixel (:func:`drprep_torch.cameras.subpixel_pattern`).
-        max_other_cameras: other cameras asked for a sub-sample's value: every camera up to
-            this many, else the ones that see the observation's point with the smallest
-            footprint.
+        max_other_cameras: cameras asked for a sub-sample's value besides its own: every
+            camera up to this many, else the ones that see the observation's point with the
+            smallest footprint.
         mixed_penalty: pixels of distance added to a mixed neighbour in the window, so it
             lends its value only where no unmixed one sees the sub-sample's object (the mixed
             pixel itself pays none: its point's value is the pure surface, and the nearest).
-        turn_angle: radians. A window pixel whose normal is turned this far from the
-            sub-sample's costs as much as being mixed (the cost grows as ``1 - |cos|``): on
-            a curved object a silhouette's sub-samples then take the point that faces as they
-            do, the pixel's own or a neighbour's nearer the silhouette, rather than one
-            further in that faces the lights and the camera otherwise. On a flat face every
-            candidate is turned alike, and the distance and the mixed penalty decide. Not on
-            view-dependent objects (:func:`turn_weights`). None: not weighed.
     """
 
     samples: int = SUBPIXEL_SAMPLES
     max_other_cameras: int = 8
     mixed_penalty: float = 10.0
-    turn_angle: float | None = math.radians(5.0)
 
     def __post_init__(self) -> None:
         require(is_count(self.samples) and self.samples >= 1, "samples", ">= 1", self.samples)
@@ -78,21 +69,6 @@ class MixedReconstructionConfig:
         require(is_count(most) and most >= 1, "max_other_cameras", "an integer >= 1", most)
         penalty = self.mixed_penalty
         require(is_real(penalty) and penalty >= 0, "mixed_penalty", ">= 0", penalty)
-        turn = self.turn_angle
-        fine = turn is None or (is_real(turn) and 0 < turn <= math.pi / 2)
-        require(fine, "turn_angle", "in (0, pi / 2] radians or None", turn)
-
-
-def turn_weights(config: MixedReconstructionConfig, own_view: np.ndarray) -> np.ndarray:
-    """``(objects,) float64`` pixels of distance per unit of ``1 - |cos|`` between a window
-    pixel's normal and a sub-sample's on each object (:attr:`MixedReconstructionConfig.
-    turn_angle`); 0 on the view-dependent objects (``own_view: (objects,) bool``), whose mixed
-    pixels lend their own value as readily as unmixed ones and whose radiance turns with the
-    view as well as the normal."""
-    if config.turn_angle is None:
-        return np.zeros(len(own_view))
-    weight = config.mixed_penalty / (1.0 - math.cos(config.turn_angle))
-    return np.where(own_view, 0.0, weight)
 
 
 def _surface_kinds(points: DRPoints) -> list[str]:
@@ -285,12 +261,12 @@ def blend_camera(
         _light_values(scene),
         mixed.cos_crease,
         float(config.mixed_penalty),
-        turn_weights(config, inputs.own_view),
     )
-    # Where another camera sees a sub-sample's surface spot, its denoised pixel there is the
-    # better value: at grazing angles this camera's window cannot resolve the footprint's
-    # length along the view.
-    total, weight = other_camera_values_kernel(
+    # Where the cameras see a sub-sample's surface spot, their denoised pixels there, nearest
+    # first, are the better value: at grazing angles this camera's window cannot resolve the
+    # footprint's length along the view, and beside a shadow's edge a pixel further off is lit
+    # otherwise.
+    total, weight = camera_values_kernel(
         sub_hits,
         _asked(inputs, mine, config.max_other_cameras),
         c,

@@ -72,17 +72,20 @@ def copy_rows_kernel(target, target_rows, source, source_rows):
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def other_camera_values_kernel(
-    hits, candidates, own_camera, cameras, held, same_face_cos, max_stretch
-):
-    """Per sub-sample, the view-cosine-weighted sum of the values of the observations that
-    other cameras hold where they see the sample's spot.
+def camera_values_kernel(hits, candidates, own_camera, cameras, held, same_face_cos, max_stretch):
+    """Per sub-sample, the weighted sum of the values of the observations that the cameras hold
+    where they see the sample's spot, the sub-sample's own camera first, and the sum of the
+    weights.
 
-    A candidate camera (``candidates[hits.row[r]]``, -1 padded, ``own_camera`` skipped)
-    counts when the spot projects inside its image onto a pixel that holds an observation of
-    a point on the same object and face (normals within ``same_face_cos``), within two of that
-    camera's pixel footprints of the spot (stretched by the view's obliquity, at most
-    ``max_stretch`` times), seen from the front.
+    A camera (``own_camera``, then ``candidates[hits.row[r]]``, -1 padded, ``own_camera``
+    not twice) counts when the spot projects inside its image onto a pixel that holds an
+    observation of a point on the same object and face (normals within ``same_face_cos``),
+    within two of that camera's pixel footprints ``f`` of the spot (stretched by the view's
+    obliquity, at most ``max_stretch`` times), seen from the front. Its weight is its view
+    cosine times ``1 - (d / 2 f)^2`` for the point's distance ``d`` from the spot: the
+    nearer a point, the nearer its light is to the spot's (beside a shadow's edge a footprint
+    is light of another level), and the own camera's point, the pixel's own, is nearest to
+    the spots inside its pixel.
 
     Args:
         hits: :class:`SubSampleHits`. candidates: ``(n, K) int32``. cameras:
@@ -101,11 +104,11 @@ def other_camera_values_kernel(
         sx, sy, sz = hits.position[r, 0], hits.position[r, 1], hits.position[r, 2]
         hx, hy, hz = hits.normal[r, 0], hits.normal[r, 1], hits.normal[r, 2]
         row = hits.row[r]
-        for j in range(candidates.shape[1]):
-            k = candidates[row, j]
+        for j in range(-1, candidates.shape[1]):
+            k = own_camera if j < 0 else candidates[row, j]
             if k < 0:
                 break
-            if k == own_camera:
+            if j >= 0 and k == own_camera:
                 continue
             right, down, depth = camera_coordinates(to_world, k, sx, sy, sz)
             if depth <= 0.0:
@@ -135,29 +138,28 @@ def other_camera_values_kernel(
             dx = held.position[p, 0] - sx
             dy = held.position[p, 1] - sy
             dz = held.position[p, 2] - sz
-            if math.sqrt(dx * dx + dy * dy + dz * dz) >= 2.0 * footprint:
+            near = math.sqrt(dx * dx + dy * dy + dz * dz) / (2.0 * footprint)
+            if near >= 1.0:
                 continue
-            total[r, 0] += cos * held.obs_value[q, 0]
-            total[r, 1] += cos * held.obs_value[q, 1]
-            total[r, 2] += cos * held.obs_value[q, 2]
-            weight[r] += cos
+            w = cos * (1.0 - near * near)
+            total[r, 0] += w * held.obs_value[q, 0]
+            total[r, 1] += w * held.obs_value[q, 1]
+            total[r, 2] += w * held.obs_value[q, 2]
+            weight[r] += w
     return total, weight
 
 
 @numba.njit(parallel=True, **_NUMBA)
-def window_values_kernel(
-    pixel, sub, hits, observed, view, lights, same_face_cos, mixed_penalty, turn_weight
-):
+def window_values_kernel(pixel, sub, hits, observed, view, lights, same_face_cos, mixed_penalty):
     """The value each sub-sample of a mixed pixel takes from its own camera's 3x3 window.
 
     Sub-sample ``s`` of pixel ``i`` (ray ``i * S + s``) takes the window pixel nearest to it
     that sees the same object and face (normals within ``same_face_cos``) with a valid
     radiance, a mixed neighbour only where no unmixed one does (``mixed_penalty`` pixels of
     distance added; the pixel itself holds its point's denoised value, the pure surface, and
-    pays none), and one whose normal turns from the sub-sample's least (``turn_weight:
-    (objects,) float64`` pixels per unit of ``1 - |cos|``, by the sub-sample's object).
-    Failing that: the pixel's observed radiance on an object, the light's radiance on an area
-    light seen from its emitting side, zero on nothing.
+    pays none). Failing that: the pixel's observed radiance on an object, the light's radiance
+    on an area light seen from its emitting side, zero on nothing. It is the fallback of
+    :func:`camera_values_kernel`, for the spots that no camera's point lies near.
 
     Args:
         pixel: ``(n, 2) int64`` the mixed pixels' columns and rows. sub: ``(S, 2) float64``
@@ -190,7 +192,7 @@ def window_values_kernel(
                         if abs(cos) <= same_face_cos:
                             continue
                         ex, ey = sub[s, 0] - 0.5 - dx, sub[s, 1] - 0.5 - dy
-                        score = math.sqrt(ex * ex + ey * ey) + turn_weight[obj] * (1.0 - abs(cos))
+                        score = math.sqrt(ex * ex + ey * ey)
                         own = row == pixel[i, 1] and col == pixel[i, 0]
                         if view.mixed[row, col] and not own:
                             score += mixed_penalty
