@@ -383,3 +383,55 @@ def test_a_sub_sample_on_its_pixels_face_takes_the_pixels_own_point_mixed_or_not
     right_mixed = np.zeros((3, 3), bool)
     right_mixed[1, 1:] = True
     assert _window_values(creased, _turned(-30.0), config, image, right_mixed) == 4.0
+
+
+def test_a_sub_sample_takes_its_own_cameras_point_weighed_by_its_distance(cornell_points):
+    """At a pixel's own point its own camera counts, with its view cosine, alone when no other
+    camera is asked; a spot farther from the point counts less, and two of its camera's
+    footprints away nothing."""
+    from drprep_torch.projection import MAX_FOOTPRINT_STRETCH, pixel_footprint
+    from drprep_torch.stages.mixed_reconstruction import BlendTables
+    from drprep_torch.stages.neighbourhoods import SharedTables
+    from drprep_torch.stages.pixel_kernels import SubSampleHits, camera_values_kernel
+
+    points = cornell_points
+    inputs = BlendTables.of(points, SharedTables()(points), points.obs_mixed)
+    held = inputs.held
+    camera = 0
+    mine = np.flatnonzero((points.obs_camera.numpy() == camera) & ~points.obs_mixed.numpy())
+    q = int(mine[len(mine) // 2])
+    p = int(held.obs_point[q])
+    position = held.position[p].astype(np.float64)
+    origin = points.camera_to_world[camera, :3, 3].double().numpy()
+
+    def values(spot: np.ndarray, others: list[int]) -> tuple[np.ndarray, float]:
+        hits = SubSampleHits(
+            position=spot[None],
+            object_id=np.array([held.object_id[p]], np.int32),
+            light_id=np.full(1, -1, np.int32),
+            normal=held.normal[p][None].astype(np.float32),
+            direction=(spot - origin)[None] / np.linalg.norm(spot - origin),
+            row=np.zeros(1, np.int64),
+        )
+        candidates = np.array([others or [-1]], np.int32)
+        cos = math.cos(math.radians(30.0))
+        total, weight = camera_values_kernel(
+            hits, candidates, camera, inputs.cameras, held, cos, MAX_FOOTPRINT_STRETCH
+        )
+        return total[0], float(weight[0])
+
+    total, weight = values(position, [])
+    to_camera = (origin - position) / np.linalg.norm(origin - position)
+    assert weight == pytest.approx(float(held.normal[p] @ to_camera), rel=1e-5)
+    np.testing.assert_allclose(total / weight, held.obs_value[q], rtol=1e-6)
+    # Along the camera's ray past the point, the spot lands in the same pixel ever farther
+    # from its point: the weight falls as 1 - (d / 2f)^2 and is gone at two footprints.
+    footprint = pixel_footprint(
+        inputs.cameras.to_world, camera, float(inputs.cameras.intrinsics[camera, 0]),
+        *position, *held.normal[p].astype(np.float64), MAX_FOOTPRINT_STRETCH,
+    )  # fmt: skip
+    ray = -to_camera
+    weights = [values(position + t * footprint * ray, [])[1] for t in (0.0, 0.5, 1.0, 2.5)]
+    assert weights[1] == pytest.approx(weights[0] * (1 - 0.25**2), rel=0.02), weights
+    assert weights[2] == pytest.approx(weights[0] * (1 - 0.5**2), rel=0.04), weights
+    assert weights[3] == 0.0, weights
