@@ -151,3 +151,26 @@ def test_hard_shadow_edges_of_a_mitsuba_render_are_denoised_to_its_reference(
         assert ours["relmse"] < before["relmse"] / 5, (ours["relmse"], before["relmse"])
         bias = luminance(denoised[edge]).mean() / luminance(reference[edge]).mean() - 1
         assert abs(bias) < 0.02
+
+
+def test_mixed_pixels_that_a_hard_shadow_crosses_are_denoised_to_the_reference(
+    still_life_scene, still_life_points
+):
+    """The still life's mixed pixels on a point light's shadow edge (150-253 a camera), after
+    the blend: a tenth of the noisy input's relMSE or less and the mean within 1.5 % on every
+    camera (measured: 0.05-0.08 of it, within 0.9 %). Read at its point's light, a mixed floor
+    pixel beside the ball gave its lit point's value to sub-samples in the shadow: half the
+    noisy input's relMSE on camera 1."""
+    scene, points = still_life_scene, still_life_points
+    for c, camera in enumerate(scene.cameras):
+        reference = torch.from_numpy(read_exr(camera.reference))
+        noisy = torch.from_numpy(scene.images[c])
+        edge = shadow_edge_mask(points, c, hard_lights(scene))
+        edge &= points.paint(c, points.obs_mixed)
+        denoised = points.paint(c, points.obs_denoised, noisy.clone())
+        ours = region_statistics(denoised[edge], reference[edge])
+        before = region_statistics(noisy[edge], reference[edge])
+        assert edge.sum() > 100
+        assert ours["relmse"] < before["relmse"] / 10, (c, ours["relmse"], before["relmse"])
+        bias = luminance(denoised[edge]).mean() / luminance(reference[edge]).mean() - 1
+        assert abs(bias) < 0.015, (c, float(bias))

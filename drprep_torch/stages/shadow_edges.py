@@ -71,8 +71,10 @@ def pixel_irradiance(
 
     1 except on a hard shadow's edge (:func:`shadow_edge_mask`), where ``samples`` sub-pixel
     rays that land on the point's object average the hard lights' irradiance over the pixel
-    (the area lights' part is the point's: smooth across a pixel). Mixed observations, whose
-    pixel the mixed-pixel stage blends from its surfaces, keep 1.
+    (the area lights' part is the point's: smooth across a pixel). A mixed observation's
+    rays on its point's object count the same way: the mixed-pixel blend gives its value to
+    the sub-samples on the point's face (nearest first) and blends the other surfaces in, so
+    that value must be the object's part of the pixel, not its point's.
     """
     lights = hard_lights(scene)
     if not lights:
@@ -91,7 +93,7 @@ def pixel_irradiance(
         for c, camera in enumerate(scene.cameras):
             edge = shadow_edge_mask(points, c, lights).reshape(-1)
             index, pixel = points.pixels_of(c)
-            mine = index[edge[pixel] & ~points.obs_mixed[index]].numpy()
+            mine = index[edge[pixel]].numpy()
             if mine.size == 0:
                 continue
             xy = points.obs_pixel[mine].floor().numpy().astype(np.float64)
