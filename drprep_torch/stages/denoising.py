@@ -114,7 +114,8 @@ def denoise(
     Returns:
         A copy of ``points`` with ``obs_denoised: (M, 3) float32``, no channel below 0. A
         highlight observation keeps its observed radiance, and so does one whose point has no
-        neighbour of positive weight. A mixed observation gets its point's value, the pure surface;
+        neighbour of positive weight. A mixed observation gets its point's value, the pure surface
+        (on a hard shadow's edge, read at the light of its pixel's part on that surface);
         :func:`drprep_torch.stages.mixed_reconstruction.reconstruct_mixed` then blends it with the
         other surfaces its pixel covers, as a clean render of that pixel does.
     """

@@ -26,6 +26,7 @@ import torch
 from .. import spill
 from ..cameras import Camera
 from ..engine import active_engine
+from ..numerics import TINY
 from ..points import CameraView, DRPoints
 from ..points_info import PointsInfo
 from ..progress import progress_bar
@@ -263,7 +264,7 @@ def _spawn_points(rays, scene, k, buffers, collected, config, timings) -> None:
             # light's outline, which a sliver alone touches, and its share overstated the light.
             sliver = chosen[~seen]
             share = visibility[sliver]
-            scale = np.minimum(1.0, 1.0 / ((samples + 2) * np.maximum(share, 1e-30)))
+            scale = np.minimum(1.0, 1.0 / ((samples + 2) * np.maximum(share, TINY)))
             visibility[sliver] = share * scale
             irradiance[sliver] *= scale[..., None].astype(np.float32)
     timings["direct_light"] += time.perf_counter() - start
