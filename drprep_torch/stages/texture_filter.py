@@ -18,7 +18,7 @@ import torch
 from ..colour import luminance
 from ..engine import joined, map_shared_ranges, sharing
 from ..numerics import TINY, TINY_F64
-from . import texture_kernels
+from . import oidn_prior, texture_kernels
 from .image_filters import nonlocal_means
 from .neighbourhoods import NeighbourTables
 from .noise_curve import NoiseCurve, point_noise
@@ -136,7 +136,11 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
       pixels and their differences are noisier than their weights say);
     - the result is rescaled per object and channel to the observed mean, and kept within
       ``config.own_interval`` noise deviations of the observation's own pixel (a mark that
-      no other view resolves and no patch repeats would otherwise take its surroundings).
+      no other view resolves and no patch repeats would otherwise take its surroundings);
+    - it is blended with Open Image Denoise's value on the same aligned estimates, kept
+      within ``config.oidn_interval`` noise deviations, by the weight non-local means found
+      (``config.oidn_weight`` against it; :mod:`.oidn_prior`): where a pixel has no like in
+      its window, the learned prior completes the edge it straddles.
     The pixels that are not mixed are filtered among themselves, then the mixed ones: a
     silhouette's pixel is alike only to others along its edge. Each pixel's noise is its
     object's at its direct irradiance and area-light share (:func:`.noise_curve.log_noise_at`),
@@ -155,8 +159,41 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
             continue
         values, var, groups, mask, row, col = camera_images(inputs, c, mine, margin)
         mean, weight = _two_passes(values, var, mask, groups, config)
-        out.append((mine, camera_values(inputs, mine, row, col, mean, weight, config.own_interval)))
+        filtered = camera_values(inputs, mine, row, col, mean, weight, config.own_interval)
+        if config.oidn_weight > 0:
+            filtered = _with_image_prior(inputs, c, mine, filtered, weight[row, col], config)
+        out.append((mine, filtered))
     return out
+
+
+def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, config):
+    """Non-local means' ``filtered: (k, 3)`` blended with Open Image Denoise's value on the
+    aligned estimates, kept within ``config.oidn_interval`` noise deviations of the own pixel
+    (:mod:`.oidn_prior`).
+    ``weight: (k,)`` non-local means' total weight at each target."""
+    width, height = inputs.image_sizes[c].tolist()
+    start, stop = int(inputs.cam_offset[c]), int(inputs.cam_offset[c + 1])
+    prior = oidn_prior.camera_prior(
+        inputs.obs_map[start:stop], width, height, inputs.obs_radiance, mine,
+        inputs.obs_pixel[mine], inputs.aligned[mine],
+    )  # fmt: skip
+    point = inputs.obs_point[mine]
+    obj = inputs.object_id[point].long()
+    observed = inputs.obs_radiance[mine].double()
+    # As non-local means' values are, per group and channel the observed mean is kept: Open
+    # Image Denoise darkens a silhouette towards the darker side of its edge.
+    group = obj + len(inputs.floor) * inputs.obs_mixed[mine].long()
+    sums = torch.zeros(2 * len(inputs.floor), 3, dtype=torch.float64, device=mine.device)
+    want, got = sums.index_add(0, group, observed), sums.index_add(0, group, prior)
+    scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
+    kept = within_own_noise(
+        prior * scale[group],
+        observed,
+        inputs.floor[obj] * inputs.irradiance[point],
+        config.oidn_interval * inputs.noise[point].sqrt(),
+    )
+    mixed = oidn_prior.blended(filtered.double(), kept, weight, config.oidn_weight)
+    return mixed.clamp(min=0).float()
 
 
 def camera_images(inputs: TextureInputs, c: int, mine: torch.Tensor, margin: int) -> tuple:

@@ -13,9 +13,10 @@ view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). T
   irradiance and averaged in the log domain (:func:`.image_filters.nonlocal_means`, twice:
   the second pass compares the first's patches), then rescaled per object, camera and
   channel to the mean of the observed radiance (the log average of noisy values is low by
-  about half their variance) and kept within its own pixel's noise. Both the taps' test and
-  the patches' judge noise by the object's noise curve over the direct irradiance and the
-  share of it from area lights (:mod:`.noise_curve`).
+  about half their variance), blended with Open Image Denoise's value on the same estimates
+  where it found few likes (:mod:`.oidn_prior`), and kept within its own pixel's noise.
+  Both the taps' test and the patches' judge noise by the object's noise curve over the
+  direct irradiance and the share of it from area lights (:mod:`.noise_curve`).
 
 Before either, the other views' taps judge the highlight flags again (a bright texel, or a
 firefly whose surroundings the other views see as bright, is no highlight).
@@ -81,6 +82,15 @@ class ViewDetailConfig:
             (:func:`.texture_filter.texture_cameras`).
         own_interval: a textured observation's value stays within this many noise deviations
             of its own pixel (log luminance).
+        oidn_weight: Open Image Denoise's value on the aligned estimates is blended with
+            non-local means' with this weight, in units of non-local means' (a pixel's own
+            weight is 1), so it decides where a pixel found few likes
+            (:mod:`.oidn_prior`); 0 leaves non-local means alone.
+        oidn_interval: Open Image Denoise's value stays within this many noise deviations
+            of the own pixel (log luminance), narrower than ``own_interval``: the prior
+            paints over marks that no other view resolves (on the tiles' wall of marks 2
+            let one camera of a fresh draw above its noisy input, 1.09x; 1.5 kept it at
+            0.97x and the tiled floor's grout lines most of the gain).
         noise_bins: bins of direct irradiance the noise is measured in, per object.
         share_bins: bins of the share of that irradiance from area lights (sampled, where a
             point or directional light's is exact) it is measured in, per object.
@@ -102,16 +112,19 @@ class ViewDetailConfig:
     similarity: float = 0.35
     guided_similarity: float = 1.0
     own_interval: float = 2.0
+    oidn_weight: float = 8.0
+    oidn_interval: float = 1.5
     noise_bins: int = 8
     share_bins: int = 4
 
     def __post_init__(self) -> None:
         reals = ("significance", "footprint_ratio", "robust_scale", "similarity")
-        for name in (*reals, "guided_similarity", "own_interval"):
+        for name in (*reals, "guided_similarity", "own_interval", "oidn_interval"):
             value = getattr(self, name)
             require(is_real(value) and value > 0, name, "> 0", value)
-        require(is_real(self.guide_ridge) and self.guide_ridge >= 0, "guide_ridge", ">= 0",
-                self.guide_ridge)  # fmt: skip
+        for name in ("guide_ridge", "oidn_weight"):
+            value = getattr(self, name)
+            require(is_real(value) and value >= 0, name, ">= 0", value)
         counts = ("gate_samples", "max_views", "noise_bins", "share_bins", "lobe_bins")
         for name in (*counts, "light_samples"):
             value = getattr(self, name)

@@ -1,0 +1,90 @@
+"""Open Image Denoise on a camera's aligned multi-view estimates: the image prior that
+non-local means lacks where a pixel has no like in its window.
+
+Non-local means averages a pixel with those whose patches look alike, and a pixel that no
+patch of its window resembles keeps its own value. On a texture at a few samples a pixel
+those are mostly pixels that straddle a sharp edge (a grout line, a mortar joint, a
+silhouette): their few samples of the pixel's coverage put them far off their reference,
+further than the lighting's noise that the patches are judged by, so nothing matches them
+(on the tiles' floor 3 % of the pixels, with a third of its squared error). Open Image
+Denoise, trained on rendered images, knows what an edge looks like and completes it from
+the pixels along it.
+
+It is given, at each target, the mean of the own pixel and its aligned estimate (the own
+pixel averaged with the other views' taps at its spot): less noisy than the image, and
+sharper than the estimate alone, whose taps are read bilinearly and often from coarser
+views, a blur that Open Image Denoise takes for noise and smooths further (the tiles'
+bricks kept 0.85 of their reference's contrast on one camera from the estimates, 0.90 from
+the mean). Around the targets it reads the camera's other observations' radiance, so the
+surroundings are the scene's.
+
+Its value is then treated as non-local means' is (:func:`.texture_filter.texture_cameras`):
+rescaled per object and channel to the observed mean, kept within the own pixel's noise (a
+mark that no other view resolves would otherwise be painted over), and blended with
+non-local means' by the evidence that found: a pixel whose window held ``w`` (its own weight
+1) takes ``(w * nlm + k * oidn) / (w + k)``. A flat texel that found many likes keeps the
+average of its likes; a pixel that found none takes Open Image Denoise's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+#: Pixels of context around a camera's targets that Open Image Denoise reads: its receptive
+#: field is wide, and an image cut at the targets' edge would read as an edge.
+CONTEXT = 32
+
+
+def camera_prior(
+    held: torch.Tensor,
+    width: int,
+    height: int,
+    radiance: torch.Tensor,
+    mine: torch.Tensor,
+    pixel: torch.Tensor,
+    aligned: torch.Tensor,
+) -> torch.Tensor:
+    """Open Image Denoise's value ``(k, 3) float64`` at a camera's targets.
+
+    Args:
+        held: ``(height * width,)`` the observation each pixel of the camera holds, -1 none.
+        radiance: ``(M, 3)`` every observation's radiance (the image it is cut from).
+        mine: ``(k,) int64`` the camera's targets; ``pixel: (k, 2)`` their continuous
+            pixel positions; ``aligned: (k, 3)`` their aligned multi-view estimates. A
+            target's pixel is given the mean of its own radiance and its estimate.
+    """
+    device = mine.device
+    xy = pixel.floor().long()
+    col, row = xy[:, 0], xy[:, 1]
+    top, left = max(int(row.min()) - CONTEXT, 0), max(int(col.min()) - CONTEXT, 0)
+    bottom = min(int(row.max()) + CONTEXT + 1, height)
+    right = min(int(col.max()) + CONTEXT + 1, width)
+    cut = held.reshape(height, width)[top:bottom, left:right].long()
+    image = torch.zeros(*cut.shape, 3, dtype=torch.float32, device=device)
+    some = cut >= 0
+    image[some] = radiance[cut[some]].float()
+    image[row - top, col - left] = (0.5 * (radiance[mine].double() + aligned.double())).float()
+    # Open Image Denoise takes non-negative finite colour; the stages keep radiance so.
+    image = torch.nan_to_num(image, nan=0.0, posinf=0.0).clamp(min=0)
+    denoised = _denoise(np.ascontiguousarray(image.cpu().numpy()))
+    out = torch.from_numpy(denoised).to(device)
+    return out[row - top, col - left].double()
+
+
+def blended(
+    nlm: torch.Tensor, prior: torch.Tensor, weight: torch.Tensor, prior_weight: float
+) -> torch.Tensor:
+    """``(weight * nlm + prior_weight * prior) / (weight + prior_weight)`` per target.
+
+    ``nlm, prior: (k, 3)``; ``weight: (k,)`` non-local means' total weight at each target
+    (its own 1 included; 0 where it did not filter)."""
+    w = weight.to(nlm.dtype)[:, None]
+    return (w * nlm + prior_weight * prior.to(nlm.dtype)) / (w + prior_weight)
+
+
+def _denoise(image: np.ndarray) -> np.ndarray:
+    """``(h, w, 3) float32`` HDR radiance through Open Image Denoise's RT filter, colour only."""
+    import pyoidn
+
+    return pyoidn.denoise(image, hdr=True)

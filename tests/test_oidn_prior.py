@@ -1,0 +1,64 @@
+"""Open Image Denoise's prior on a camera's aligned estimates: read from and written back to
+the right pixels, and blended with non-local means by the weight it found."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from drprep_torch.stages.oidn_prior import blended, camera_prior
+
+
+def _step_camera(rng, width=96, height=64):
+    """A camera whose every pixel holds an observation: radiance 1 left of column 40 and
+    0.2 right of it, with 20 % noise; the targets are a random quarter of the pixels."""
+    cols = np.tile(np.arange(width), height)
+    truth = np.where(cols < 40, 1.0, 0.2)[:, None].repeat(3, axis=1)
+    radiance = torch.from_numpy(truth * rng.uniform(0.8, 1.2, truth.shape))
+    held = torch.arange(width * height, dtype=torch.int32)
+    mine = torch.from_numpy(np.flatnonzero(rng.random(width * height) < 0.25))
+    pixel = torch.stack([mine % width, mine // width], dim=1).double() + 0.5
+    return held, radiance, mine, pixel, torch.from_numpy(truth)
+
+
+def test_the_prior_reads_and_writes_each_target_at_its_own_pixel(rng):
+    """A step edge: every target comes back on its own side of it, close to the truth there
+    (a row and column swapped or shifted would put targets on the wrong side)."""
+    width, height = 96, 64
+    held, radiance, mine, pixel, truth = _step_camera(rng, width, height)
+    aligned = truth[mine].clone()  # at the truth: its mean with the own pixel halves the noise
+    got = camera_prior(held, width, height, radiance, mine, pixel, aligned)
+    assert got.shape == (len(mine), 3) and got.dtype == torch.float64
+    col = mine % width
+    far = (col < 36) | (col > 43)  # a few pixels from the edge, which is softened
+    relative = (got[far] - truth[mine][far]).abs() / truth[mine][far]
+    assert float(relative.mean()) < 0.05
+    noisy = (radiance[mine][far] - truth[mine][far]).abs() / truth[mine][far]
+    assert float(relative.mean()) < 0.5 * float(noisy.mean())
+
+
+def test_the_prior_sees_only_the_targets_bounding_box_widened_by_its_context(rng):
+    """Targets in one corner of a large camera: the answer is the one a camera cut to them
+    gives, as the image outside the box and its context is never read."""
+    width, height = 300, 200
+    held = torch.arange(width * height, dtype=torch.int32)
+    radiance = torch.from_numpy(rng.uniform(0.5, 1.5, (width * height, 3)))
+    rows, cols = np.meshgrid(np.arange(10, 30), np.arange(20, 50), indexing="ij")
+    mine = torch.from_numpy((rows * width + cols).ravel())
+    pixel = torch.stack([mine % width, mine // width], dim=1).double() + 0.5
+    aligned = radiance[mine] * 0.9
+    got = camera_prior(held, width, height, radiance, mine, pixel, aligned)
+    radiance_far = radiance.clone().reshape(height, width, 3)
+    radiance_far[100:, 150:] = 50.0  # far outside the box and its 32 pixels of context
+    again = camera_prior(held, width, height, radiance_far.reshape(-1, 3), mine, pixel, aligned)
+    torch.testing.assert_close(got, again)
+
+
+def test_a_pixel_with_no_likes_takes_the_prior_and_one_with_many_keeps_its_average():
+    nlm = torch.tensor([[1.0, 1.0, 1.0], [1.0, 2.0, 3.0], [4.0, 4.0, 4.0]], dtype=torch.float64)
+    prior = torch.tensor([[3.0, 3.0, 3.0], [3.0, 2.0, 1.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    weight = torch.tensor([0.0, 8.0, 72.0], dtype=torch.float64)
+    got = blended(nlm, prior, weight, 8.0)
+    torch.testing.assert_close(got[0], prior[0])  # not filtered: the prior alone
+    torch.testing.assert_close(got[1], torch.tensor([2.0, 2.0, 2.0], dtype=torch.float64))
+    torch.testing.assert_close(got[2], 0.9 * nlm[2])
