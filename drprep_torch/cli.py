@@ -58,6 +58,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
     from .pipeline import PreprocessConfig
     from .stages.formation import FormationConfig
     from .stages.selection import SelectionConfig
+    from .stages.view_detail import OIDN_PRIOR_WEIGHT, ViewDetailConfig
 
     lighting = LightSamplingConfig(
         area_samples=args.light_samples,
@@ -84,6 +85,7 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         tracing=tracing,
         formation=FormationConfig(lighting=lighting),
         multi_view=not args.no_denoise,
+        view_detail=ViewDetailConfig(oidn_weight=OIDN_PRIOR_WEIGHT if args.oidn_prior else 0.0),
         selection=selection,
         memory_limit=args.memory_limit,
         workers=args.workers,
@@ -232,6 +234,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-denoise",
         action="store_true",
         help="stop after point formation (no noise, highlight or denoising stages)",
+    )
+    pre.add_argument(
+        "--oidn-prior",
+        action="store_true",
+        help="on textured objects, blend Intel Open Image Denoise's value on the multi-view "
+        "estimates where non-local means found few likes (sharper grout lines and "
+        "silhouettes; about 0.8 s more a 800x800 camera on two cores)",
     )
     pre.add_argument(
         "--keep-views",

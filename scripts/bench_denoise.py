@@ -1,6 +1,7 @@
 """Benchmark the multi-view denoiser against Intel Open Image Denoise and a bilateral filter.
 
-    python scripts/bench_denoise.py [CONFIG ...]   (default: the four fixtures)
+    python scripts/bench_denoise.py [CONFIG ...]   (default: the five fixtures)
+    python scripts/bench_denoise.py --oidn-prior   (with Open Image Denoise's texture prior)
 
 On the same noisy fixture images it runs: this package's stages (mixed pixels, noise and
 highlights, multi-view denoising, per-view detail, the blend of mixed pixels), OIDN (pyoidn,
@@ -53,12 +54,20 @@ def main() -> None:
     parser.add_argument("configs", nargs="*", default=[str(ROOT / "configs" / n) for n in SCENES])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--min-pixels", type=int, default=200)
+    parser.add_argument(
+        "--oidn-prior",
+        action="store_true",
+        help="this package's stages with Open Image Denoise's prior on textured objects",
+    )
     args = parser.parse_args()
-    scenes = {Path(c).stem: bench_scene(c, args.repeat, args.min_pixels) for c in args.configs}
+    scenes = {
+        Path(c).stem: bench_scene(c, args.repeat, args.min_pixels, args.oidn_prior)
+        for c in args.configs
+    }
     print(json.dumps({"scenes": scenes}, indent=2))
 
 
-def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
+def bench_scene(config: str, repeat: int, min_pixels: int, oidn_prior: bool = False) -> dict:
     import kornia
     import pyoidn
 
@@ -69,7 +78,7 @@ def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
     from drprep_torch.stages.mixed_pixels import detect_mixed
     from drprep_torch.stages.mixed_reconstruction import reconstruct_mixed
     from drprep_torch.stages.noise import detect_noise
-    from drprep_torch.stages.view_detail import view_detail
+    from drprep_torch.stages.view_detail import OIDN_PRIOR_WEIGHT, ViewDetailConfig, view_detail
 
     scene = load_scene(config)
     formed = preprocess(scene, PreprocessConfig(multi_view=False), progress=False)
@@ -79,7 +88,9 @@ def bench_scene(config: str, repeat: int, min_pixels: int) -> dict:
 
     def ours():
         denoised = Denoise(scene=scene)(detect_noise(detect_mixed(formed), scene.lights))
-        return denoised_images(reconstruct_mixed(view_detail(denoised, lights=scene.lights), scene))
+        detail = ViewDetailConfig(oidn_weight=OIDN_PRIOR_WEIGHT if oidn_prior else 0.0)
+        per_view = view_detail(denoised, detail, lights=scene.lights)
+        return denoised_images(reconstruct_mixed(per_view, scene))
 
     def oidn(aux: bool):
         out = []

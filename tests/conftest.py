@@ -62,6 +62,26 @@ def tiles() -> tuple[drprep_torch.Scene, drprep_torch.DRPoints]:
     return scene, drprep_torch.preprocess(scene, progress=False)
 
 
+def _with_oidn_prior(scene: drprep_torch.Scene) -> drprep_torch.DRPoints:
+    """Preprocessed with Open Image Denoise's prior on textured objects, as
+    ``drprep preprocess --oidn-prior`` does."""
+    from drprep_torch.stages.view_detail import OIDN_PRIOR_WEIGHT
+
+    detail = drprep_torch.ViewDetailConfig(oidn_weight=OIDN_PRIOR_WEIGHT)
+    config = drprep_torch.PreprocessConfig(view_detail=detail)
+    return drprep_torch.preprocess(scene, config, progress=False)
+
+
+@pytest.fixture(scope="session")
+def textured_points_with_oidn_prior(textured_scene) -> drprep_torch.DRPoints:
+    return _with_oidn_prior(textured_scene)
+
+
+@pytest.fixture(scope="session")
+def tiles_with_oidn_prior(tiles) -> tuple[drprep_torch.Scene, drprep_torch.DRPoints]:
+    return tiles[0], _with_oidn_prior(tiles[0])
+
+
 @pytest.fixture(scope="session")
 def glossy_scene() -> drprep_torch.Scene:
     return drprep_torch.load_scene(GLOSSY_SPHERE)

@@ -402,3 +402,15 @@ def test_no_output_is_negative_or_not_finite(fixture, tmp_path, monkeypatch):
     for image in images:
         pixels = read_exr(image, "denoised")
         assert np.isfinite(pixels).all() and pixels.min() >= 0.0, image.name
+
+
+def test_oidn_prior_asks_the_texture_filter_for_open_image_denoise_s_prior():
+    from drprep_torch.cli import _preprocess_config, build_parser
+    from drprep_torch.stages.view_detail import OIDN_PRIOR_WEIGHT
+
+    parser = build_parser()
+    argv = ["preprocess", "scene.yaml", "--out", "out"]
+    plain = _preprocess_config(parser.parse_args(argv))
+    asked = _preprocess_config(parser.parse_args([*argv, "--oidn-prior"]))
+    assert plain.view_detail.oidn_weight == 0.0
+    assert asked.view_detail.oidn_weight == OIDN_PRIOR_WEIGHT > 0

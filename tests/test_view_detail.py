@@ -87,26 +87,51 @@ def _open_image_denoise_relmse(scene, points, name):
     return out
 
 
+def test_textured_objects_are_at_or_below_open_image_denoise(textured_scene, textured_points):
+    """Mean relMSE over the cameras, on the same direct-lit pixels as Open Image Denoise
+    colour-only (HDR) on the noisy images: floor 0.026 against 0.030, wall 0.014 against
+    0.015, box 0.028 against 0.032."""
+    pyoidn = pytest.importorskip("pyoidn")
+    denoised = denoised_images(textured_points)
+    for name in ("floor", "wall", "box"):
+        ours, theirs = [], []
+        for c, camera in enumerate(textured_scene.cameras):
+            view = textured_points.views[c]
+            mask = view.direct & (view.object_id == textured_scene.object_names.index(name))
+            reference = torch.from_numpy(read_exr(camera.reference))[mask]
+            oidn = torch.from_numpy(pyoidn.denoise(textured_scene.images[c], hdr=True))
+            ours.append(region_statistics(denoised[c][mask], reference)["relmse"])
+            theirs.append(region_statistics(oidn[mask], reference)["relmse"])
+        assert np.mean(ours) <= np.mean(theirs), (name, ours, theirs)
+
+
 @pytest.mark.parametrize("name", ["floor", "wall", "box"])
-def test_textured_objects_are_at_or_below_open_image_denoise_on_every_camera(
-    textured_scene, textured_points, name
+def test_with_the_oidn_prior_textured_objects_are_below_open_image_denoise_on_every_camera(
+    textured_scene, textured_points_with_oidn_prior, name
 ):
-    """On the same direct-lit pixels as Open Image Denoise colour-only on the noisy images,
-    camera by camera: the floor 0.58-0.90 of its relMSE, the wall 0.70-0.83, the box
-    0.58-0.89 (non-local means alone left the box 1.14x it on one camera, the floor 1.02x)."""
-    ours = [got["relmse"] for got, _, _ in _per_camera(textured_scene, textured_points, name)]
-    theirs = _open_image_denoise_relmse(textured_scene, textured_points, name)
+    """With Open Image Denoise's prior blended in, on the same direct-lit pixels as Open Image
+    Denoise colour-only on the noisy images, camera by camera: the floor 0.58-0.90 of its
+    relMSE, the wall 0.70-0.83, the box 0.58-0.89 (non-local means alone leaves the box
+    1.14x it on one camera, the floor 1.02x)."""
+    points = textured_points_with_oidn_prior
+    ours = [got["relmse"] for got, _, _ in _per_camera(textured_scene, points, name)]
+    theirs = _open_image_denoise_relmse(textured_scene, points, name)
     assert len(ours) == len(theirs) == 5
     for c, (mine, other) in enumerate(zip(ours, theirs, strict=True)):
         assert mine <= other, (name, c, mine, other)
 
 
-def test_the_tiles_textures_are_below_open_image_denoise(tiles):
-    """``data/tiles``: the bricks below Open Image Denoise colour-only on every camera
-    (0.75-0.93 of its relMSE); the tiled floor, whose 1-pixel grout lines no other view
-    resolves, below it over the cameras (0.99 of it) and at most 1.11x it on any (non-local
-    means alone: 1.27 over the cameras, 1.06-1.57 on each)."""
-    scene, points = tiles
+def test_with_the_oidn_prior_the_tiles_textures_are_below_open_image_denoise(
+    tiles_with_oidn_prior,
+):
+    """``data/tiles`` with Open Image Denoise's prior blended in: the bricks below Open Image
+    Denoise colour-only on every camera (0.75-0.93 of its relMSE); the tiled floor, whose
+    1-pixel grout lines no other view resolves, below it over the cameras (0.99 of it) and at
+    most 1.11x it on any (non-local means alone: 1.27 over the cameras, 1.06-1.57 on each);
+    their contrast within 10 % and the wall of marks below its noisy input on every camera
+    (0.75-0.88 of it)."""
+    scene, points = tiles_with_oidn_prior
+    assert points.info.config["oidn_weight"] == 8.0  # and the report says so
     bricks = [got["relmse"] for got, _, _ in _per_camera(scene, points, "bricks")]
     theirs = _open_image_denoise_relmse(scene, points, "bricks")
     for mine, other in zip(bricks, theirs, strict=True):
@@ -116,6 +141,10 @@ def test_the_tiles_textures_are_below_open_image_denoise(tiles):
     assert np.mean(floor) <= np.mean(theirs)
     for mine, other in zip(floor, theirs, strict=True):
         assert mine <= 1.15 * other
+    for name in ("floor", "wall", "bricks"):
+        for got, noisy, reference in _per_camera(scene, points, name):
+            assert abs(got["std"] / reference["std"] - 1) < 0.1, name
+            assert got["relmse"] < noisy["relmse"], name
 
 
 def test_an_estimate_stays_within_its_own_pixels_noise():
@@ -172,9 +201,9 @@ def test_where_only_its_camera_sees_a_flag_its_surroundings_fit_judges_it(cornel
 
 def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
     """``data/tiles`` was made after the stage's first thresholds were set. The objects it
-    finds textured keep their contrast within 10 % on every camera (the bricks 0.92-1.02, the
-    rest within 3 %), and every object beats the noisy input on every camera: the wall of
-    small dark marks too (0.75-0.88 of the input's relMSE; Open Image Denoise 1.2-4.1x),
+    finds textured keep their contrast within 10 % on every camera (the bricks 0.92-1.09, the
+    rest within 5 %), and every object beats the noisy input on every camera: the wall of
+    small dark marks too (0.81-0.93 of the input's relMSE; Open Image Denoise 1.2-4.1x),
     which no other view resolves and which therefore stay within their own pixel's noise."""
     scene, points = tiles
     kinds = {name: s.kind for name, s in points.info.surfaces.items()}

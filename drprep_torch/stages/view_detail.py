@@ -13,8 +13,9 @@ view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). T
   irradiance and averaged in the log domain (:func:`.image_filters.nonlocal_means`, twice:
   the second pass compares the first's patches), then rescaled per object, camera and
   channel to the mean of the observed radiance (the log average of noisy values is low by
-  about half their variance), blended with Open Image Denoise's value on the same estimates
-  where it found few likes (:mod:`.oidn_prior`), and kept within its own pixel's noise.
+  about half their variance) and kept within its own pixel's noise; where asked, it is
+  blended with Open Image Denoise's value on the same estimates where it found few likes
+  (:mod:`.oidn_prior`).
   Both the taps' test and the patches' judge noise by the object's noise curve over the
   direct irradiance and the share of it from area lights (:mod:`.noise_curve`).
 
@@ -51,6 +52,10 @@ from .texture_filter import textures
 from .view_filters import view_planes
 from .view_samples import own_view_neighbours, tap_luminance
 
+#: The weight of Open Image Denoise's value against non-local means' where the prior is asked
+#: for (chosen among 2-16 on the textured fixtures; :mod:`.oidn_prior`).
+OIDN_PRIOR_WEIGHT = 8.0
+
 
 @dataclass(frozen=True)
 class ViewDetailConfig:
@@ -84,8 +89,11 @@ class ViewDetailConfig:
             of its own pixel (log luminance).
         oidn_weight: Open Image Denoise's value on the aligned estimates is blended with
             non-local means' with this weight, in units of non-local means' (a pixel's own
-            weight is 1), so it decides where a pixel found few likes
-            (:mod:`.oidn_prior`); 0 leaves non-local means alone.
+            weight is 1), so it decides where a pixel found few likes (:mod:`.oidn_prior`).
+            0, the default, leaves non-local means alone: the prior costs about 0.8 s an
+            800^2 camera on two cores, as much as the rest of the texture filter, which on a
+            textured capture of 32 cameras is 37 -> 50 raw passes. :data:`OIDN_PRIOR_WEIGHT`
+            is the weight it was measured at (``drprep preprocess --oidn-prior``).
         oidn_interval: Open Image Denoise's value stays within this many noise deviations
             of the own pixel (log luminance), narrower than ``own_interval``: the prior
             paints over marks that no other view resolves (on the tiles' wall of marks 2
@@ -112,7 +120,7 @@ class ViewDetailConfig:
     similarity: float = 0.35
     guided_similarity: float = 1.0
     own_interval: float = 2.0
-    oidn_weight: float = 8.0
+    oidn_weight: float = 0.0
     oidn_interval: float = 1.5
     noise_bins: int = 8
     share_bins: int = 4
@@ -200,7 +208,9 @@ def view_detail(
         )
         for k, name in enumerate(points.object_names)
     }
-    info = points.info.replace(surfaces=surfaces)
+    # The report says whether the textured targets had Open Image Denoise's prior.
+    settings = {**points.info.config, "oidn_weight": config.oidn_weight}
+    info = points.info.replace(surfaces=surfaces, config=settings)
     return points.replace(obs_denoised=out, obs_highlight=points.obs_highlight, info=info)
 
 
