@@ -322,3 +322,18 @@ def test_only_view_dependent_objects_keep_their_mixed_pixels_to_their_own_camera
 def test_the_configuration_refuses_what_the_filters_cannot_use(field, value):
     with pytest.raises(ValueError, match=field):
         ViewDetailConfig(**{field: value})
+
+
+def test_the_oidn_prior_without_pyoidn_is_refused_when_configured(monkeypatch):
+    """Said before any image is read, in one line naming the setting and the extra."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "pyoidn" else real(name, *a)
+    )
+    with pytest.raises(
+        ValueError, match=r"oidn_weight must be 0 without pyoidn \(the 'oidn' extra\)"
+    ):
+        ViewDetailConfig(oidn_weight=8.0)
+    ViewDetailConfig()  # the default needs no pyoidn

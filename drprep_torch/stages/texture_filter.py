@@ -137,10 +137,11 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
     - the result is rescaled per object and channel to the observed mean, and kept within
       ``config.own_interval`` noise deviations of the observation's own pixel (a mark that
       no other view resolves and no patch repeats would otherwise take its surroundings);
-    - it is blended with Open Image Denoise's value on the same aligned estimates, kept
-      within ``config.oidn_interval`` noise deviations, by the weight non-local means found
-      (``config.oidn_weight`` against it; :mod:`.oidn_prior`): where a pixel has no like in
-      its window, the learned prior completes the edge it straddles.
+    - where ``config.oidn_weight`` is not 0, it is blended with Open Image Denoise's value on
+      the same aligned estimates, kept within ``config.oidn_interval`` noise deviations, by
+      the weight non-local means found against ``config.oidn_weight`` (:mod:`.oidn_prior`):
+      where a pixel has no like in its window, the learned prior completes the edge it
+      straddles.
     The pixels that are not mixed are filtered among themselves, then the mixed ones: a
     silhouette's pixel is alike only to others along its edge. Each pixel's noise is its
     object's at its direct irradiance and area-light share (:func:`.noise_curve.log_noise_at`),

@@ -27,6 +27,7 @@ Radiance is unbounded: nothing is clipped, only kept non-negative.
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -133,6 +134,9 @@ class ViewDetailConfig:
         for name in ("guide_ridge", "oidn_weight"):
             value = getattr(self, name)
             require(is_real(value) and value >= 0, name, ">= 0", value)
+        if self.oidn_weight > 0:  # before any image is read, not at the first textured camera
+            found = importlib.util.find_spec("pyoidn") is not None
+            require(found, "oidn_weight", "0 without pyoidn (the 'oidn' extra)", self.oidn_weight)
         counts = ("gate_samples", "max_views", "noise_bins", "share_bins", "lobe_bins")
         for name in (*counts, "light_samples"):
             value = getattr(self, name)
