@@ -65,7 +65,8 @@ def camera_prior(
     some = cut >= 0
     image[some] = radiance[cut[some]].float()
     image[row - top, col - left] = (0.5 * (radiance[mine].double() + aligned.double())).float()
-    # Open Image Denoise takes non-negative finite colour; the stages keep radiance so.
+    # Open Image Denoise takes only non-negative finite colour. The stages before keep
+    # radiance so; this guard keeps a stray value from failing the whole camera.
     image = torch.nan_to_num(image, nan=0.0, posinf=0.0).clamp(min=0)
     denoised = _denoise(np.ascontiguousarray(image.cpu().numpy()))
     out = torch.from_numpy(denoised).to(device)
