@@ -31,6 +31,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .view_filters import box
+
 #: Pixels of context around a camera's targets that Open Image Denoise reads: its receptive
 #: field is wide, and an image cut at the targets' edge would read as an edge.
 CONTEXT = 32
@@ -55,11 +57,7 @@ def camera_prior(
             target's pixel is given the mean of its own radiance and its estimate.
     """
     device = mine.device
-    xy = pixel.floor().long()
-    col, row = xy[:, 0], xy[:, 1]
-    top, left = max(int(row.min()) - CONTEXT, 0), max(int(col.min()) - CONTEXT, 0)
-    bottom = min(int(row.max()) + CONTEXT + 1, height)
-    right = min(int(col.max()) + CONTEXT + 1, width)
+    row, col, (top, left, bottom, right) = box(width, height, pixel, CONTEXT)
     cut = held.reshape(height, width)[top:bottom, left:right].long()
     image = torch.zeros(*cut.shape, 3, dtype=torch.float32, device=device)
     some = cut >= 0

@@ -184,17 +184,14 @@ def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, con
     # As non-local means' values are, per group and channel the observed mean is kept: Open
     # Image Denoise darkens a silhouette towards the darker side of its edge.
     group = obj + len(inputs.floor) * inputs.obs_mixed[mine].long()
-    sums = torch.zeros(2 * len(inputs.floor), 3, dtype=torch.float64, device=mine.device)
-    want, got = sums.index_add(0, group, observed), sums.index_add(0, group, prior)
-    scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
     kept = within_own_noise(
-        prior * scale[group],
+        with_observed_mean(prior, observed, group, 2 * len(inputs.floor)),
         observed,
         inputs.floor[obj] * inputs.irradiance[point],
         config.oidn_interval * inputs.noise[point].sqrt(),
     )
-    mixed = oidn_prior.blended(filtered.double(), kept, weight, config.oidn_weight)
-    return mixed.clamp(min=0).float()
+    blend = oidn_prior.blended(filtered.double(), kept, weight, config.oidn_weight)
+    return blend.clamp(min=0).float()
 
 
 def camera_images(inputs: TextureInputs, c: int, mine: torch.Tensor, margin: int) -> tuple:
@@ -263,12 +260,8 @@ def camera_values_torch(inputs, mine, row, col, mean, weight, own_interval) -> t
     # factor for all three shifted the colour), the observed mean is kept: the log average
     # and the robust taps both lose fireflies' energy, the observations do not.
     observed = inputs.obs_radiance[mine[filtered]].double()
-    sums = torch.zeros(2 * objects, 3, dtype=torch.float64, device=mine.device)
-    want = sums.index_add(0, g, observed)
-    got = sums.index_add(0, g, estimate)
-    scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
     aligned[filtered] = within_own_noise(
-        estimate * scale[g],
+        with_observed_mean(estimate, observed, g, 2 * objects),
         observed,
         inputs.floor[obj[filtered]] * irradiance[filtered],
         own_interval * inputs.noise[point[filtered]].sqrt(),
@@ -294,6 +287,18 @@ def _two_passes(values, variance, mask, objects, config) -> tuple[torch.Tensor, 
     return nonlocal_means(
         values, pilot_var, mask, objects, *window, config.guided_similarity, pilot
     )
+
+
+def with_observed_mean(
+    estimate: torch.Tensor, observed: torch.Tensor, group: torch.Tensor, groups: int
+) -> torch.Tensor:
+    """``estimate: (k, 3) float64`` scaled per group and channel so that its sum over each of
+    ``groups`` groups (``group: (k,)``) is the ``observed: (k, 3)`` radiance's; a group or
+    channel the estimate has nothing of is left as it is."""
+    sums = torch.zeros(groups, 3, dtype=torch.float64, device=estimate.device)
+    want, got = sums.index_add(0, group, observed), sums.index_add(0, group, estimate)
+    scale = torch.where(got > 0, want / got.clamp(min=TINY_F64), 1.0)
+    return estimate * scale[group]
 
 
 def within_own_noise(

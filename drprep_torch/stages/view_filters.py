@@ -136,12 +136,20 @@ def crop(image_sizes: torch.Tensor, camera: int, pixel: torch.Tensor, margin: in
     bounding box (widened by ``margin``) they lie in, and that box's size:
     ``(row, col, height, width)``."""
     width, height = image_sizes[camera].tolist()
+    row, col, (top, left, bottom, right) = box(width, height, pixel, margin)
+    return row - top, col - left, bottom - top, right - left
+
+
+def box(width: int, height: int, pixel: torch.Tensor, margin: int):
+    """The pixels ``row, col: (k,)`` that continuous ``pixel: (k, 2)`` fall in, and their
+    bounding box widened by ``margin`` within a ``width x height`` image:
+    ``(row, col, (top, left, bottom, right))``, bottom and right exclusive."""
     xy = pixel.floor().long()
     col, row = xy[:, 0], xy[:, 1]
     top, left = max(int(row.min()) - margin, 0), max(int(col.min()) - margin, 0)
     bottom = min(int(row.max()) + margin + 1, height)
     right = min(int(col.max()) + margin + 1, width)
-    return row - top, col - left, bottom - top, right - left
+    return row, col, (top, left, bottom, right)
 
 
 def held_by(obs_map: torch.Tensor, cam_offset: torch.Tensor, c: int) -> torch.Tensor:
