@@ -6,6 +6,7 @@
     python scripts/bench_scale.py --textured      # the walls, floor and ceiling checkered
     python scripts/bench_scale.py --cameras 200 --size 1024 --memory-limit 8GB --repeat 1
     python scripts/bench_scale.py --cameras 32 100 --workers 1 2   # alone, and a 2-worker cluster
+    python scripts/bench_scale.py --textured --cameras 32 --oidn-prior  # without and with it
 
 The box is rendered with Mitsuba 3 (4 spp path tracing, box filter) from cameras on a cap in
 front of its open side, at most 30 degrees off the axis and 3.9 units from the centre; camera
@@ -30,6 +31,9 @@ the tree's summed resident set (``peak_tree_rss_gb``) and proportional set
 (``peak_tree_pss_gb``, each shared page split among the processes that map it; every
 250 ms) are reported beside it. ``--package-root`` runs the
 preprocessing of another checkout on the same images (a before/after in one run).
+``--oidn-prior`` measures each N twice, as it is by default and then with
+``drprep preprocess --oidn-prior`` (Open Image Denoise's prior for textured targets),
+against the same raw pass: what the prior costs, in one run.
 """
 
 from __future__ import annotations
@@ -244,9 +248,10 @@ def run_preprocess(
     package_root: Path,
     memory_limit: str | None = None,
     workers: int | None = None,
+    options: tuple[str, ...] = (),
 ) -> dict:
-    """``drprep preprocess`` in a fresh process: wall seconds, peak RSS (of the process, and
-    of its whole tree, sampled), the report."""
+    """``drprep preprocess`` (and its ``options``) in a fresh process: wall seconds, peak RSS
+    (of the process, and of its whole tree, sampled), the report."""
     # Import drprep_torch from package_root even where another checkout is installed
     # (an editable install's finder would otherwise win over sys.path).
     launcher = (
@@ -259,6 +264,7 @@ def run_preprocess(
     start = time.perf_counter()
     limit = ["--memory-limit", memory_limit] if memory_limit else []
     limit += ["--workers", str(workers)] if workers and workers > 1 else []
+    limit += list(options)
     process = subprocess.Popen(
         [*command, "--out", str(out), "--no-progress", *limit],
         env=env,
@@ -293,12 +299,19 @@ def measure(
     raw: float,
     memory_limit=None,
     workers: int = 1,
+    oidn_prior: bool = False,
 ) -> dict:
+    options = ("--oidn-prior",) if oidn_prior else ()
     with tempfile.TemporaryDirectory(dir=config.parent) as tmp:
         out = Path(tmp) / "out"
-        result = run_preprocess(config, out, package_root, memory_limit, workers)
+        result = run_preprocess(config, out, package_root, memory_limit, workers, options)
         if "failed" in result:
-            return {"cameras": cameras, **result, "raw_primary_pass_seconds": raw}
+            return {
+                "cameras": cameras,
+                "oidn_prior": oidn_prior,
+                **result,
+                "raw_primary_pass_seconds": raw,
+            }
         report = result.pop("report")
         points_file = next(out.glob("points.*"))
         disk = points_file.stat().st_size
@@ -309,6 +322,8 @@ def measure(
     return {
         "cameras": cameras,
         "workers": workers,
+        "oidn_prior": oidn_prior,
+        "oidn_weight": report["config"].get("oidn_weight", 0.0),  # what the run used
         "points": report["counts"]["points"],
         "observations": observations,
         "stage_seconds": seconds,
@@ -350,6 +365,11 @@ def main() -> None:
         default=[1],
         help="drprep preprocess --workers: each N is measured (1: this process alone)",
     )
+    parser.add_argument(
+        "--oidn-prior",
+        action="store_true",
+        help="each N also with drprep preprocess --oidn-prior (needs the 'oidn' extra)",
+    )
     args = parser.parse_args()
     counts = args.cameras or ([8, 16, 32, 100] if args.big else [8, 16, 32])
     render_scene(args.cache, max(counts), args.size, args.spp, args.textured)
@@ -361,11 +381,15 @@ def main() -> None:
         raw = raw_primary_pass(config, args.repeat)
         root = args.package_root.resolve()
         for workers in args.workers:
-            results.append(measure(config, n, args.size, root, raw, args.memory_limit, workers))
-            print(json.dumps(results[-1]), file=sys.stderr)
+            for prior in (False, True) if args.oidn_prior else (False,):
+                results.append(
+                    measure(config, n, args.size, root, raw, args.memory_limit, workers, prior)
+                )
+                print(json.dumps(results[-1]), file=sys.stderr)
     checks = {}
     for r in results:
         key = f"{r['cameras']}" if r.get("workers", 1) == 1 else f"{r['cameras']}x{r['workers']}"
+        key += "_oidn_prior" if r["oidn_prior"] else ""
         if "failed" in r:
             checks[f"{key}_runs"] = False
             continue
@@ -386,6 +410,7 @@ def main() -> None:
         "spp": args.spp,
         "package_root": str(args.package_root),
         "textured": args.textured,
+        "oidn_prior": args.oidn_prior,
         "targets": TARGETS,
         "results": results,
         "meets_targets": checks,
