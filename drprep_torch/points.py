@@ -16,10 +16,11 @@ from typing import Any
 
 import torch
 
+from .camera_order import by_camera
 from .errors import usable_device
 from .points_file import load_points, save_points
 from .points_info import PointsInfo
-from .spill import empty_tensor, spill_tensor
+from .spill import spill_tensor
 
 #: obs_highlight codes.
 HIGHLIGHT_NONE, HIGHLIGHT_PHONG, HIGHLIGHT_MIRROR = 0, 1, 2
@@ -97,30 +98,6 @@ _CACHED_FROM = {
     "obs_point": ("obs_offsets",),
     "_by_camera": ("obs_camera", "obs_pixel", "image_sizes", "camera_names"),
 }
-
-
-#: Observations sorted at once by :func:`_stable_order` (its temporaries are a few times this).
-_ORDER_CHUNK = 1 << 22
-
-
-def _stable_order(keys: torch.Tensor, starts: list[int]) -> torch.Tensor:
-    """``(M,) int64`` what ``torch.sort(keys, stable=True).indices`` gives, for small integer
-    keys whose runs start at ``starts`` in that order (``starts[k]``: how many keys are below
-    ``k``), sorted a chunk at a time into the output: a whole sort's temporaries would be
-    several times the capture's observations."""
-    order = empty_tensor((len(keys),), torch.int64, keys.device)
-    fill = torch.tensor(starts[:-1], dtype=torch.int64, device=keys.device)
-    for first in range(0, len(keys), _ORDER_CHUNK):
-        chunk = keys[first : first + _ORDER_CHUNK].long()
-        sorted_keys, index = torch.sort(chunk, stable=True)
-        counts = torch.bincount(chunk, minlength=len(fill))
-        within = (
-            torch.arange(len(chunk), device=keys.device)
-            - (torch.cumsum(counts, 0) - counts)[sorted_keys]
-        )
-        order[fill[sorted_keys] + within] = index + first
-        fill += counts
-    return order
 
 
 @dataclass
@@ -235,16 +212,11 @@ class DRPoints:
     @functools.cached_property
     def _by_camera(self) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
         """Observations sorted by camera (stable), the flat pixel ``row * W + column`` of each
-        in that order, and where each camera's run starts: one sort, so that asking for every
-        camera's observations costs O(M), not O(C M)."""
-        counts = torch.bincount(self.obs_camera.long(), minlength=len(self.camera_names))
-        starts = [0, *torch.cumsum(counts, 0).tolist()]
-        order = _stable_order(self.obs_camera, starts)
-        pixel = empty_tensor((len(order),), torch.int32, order.device)
-        for c, width in enumerate(self.image_sizes[:, 0].tolist()):  # camera by camera: small
-            xy = self.obs_pixel[order[starts[c] : starts[c + 1]]].floor_()  # temporaries
-            pixel[starts[c] : starts[c + 1]] = (xy[:, 1].long() * width + xy[:, 0].long()).int()
-        return order, pixel, starts
+        in that order, and where each camera's run starts (:func:`.camera_order.by_camera`):
+        ordered once, so that asking for every camera's observations costs O(M), not O(C M)."""
+        return by_camera(
+            self.obs_camera, self.obs_pixel, self.image_sizes[:, 0], len(self.camera_names)
+        )
 
     def pixels_of(self, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The observations of one camera and the flat pixel (``row * W + column``) that

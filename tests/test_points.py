@@ -366,15 +366,15 @@ def test_info_reads_back_what_it_writes_and_names_a_bad_entry():
         PointsInfo.from_json(bad_kind, "points.safetensors")
 
 
-def test_each_cameras_observations_come_in_the_order_a_stable_sort_gives(
-    cornell_points, monkeypatch
-):
-    monkeypatch.setattr("drprep_torch.points._ORDER_CHUNK", 4099)  # many chunks, odd edges
+def test_each_cameras_observations_come_in_the_order_a_stable_sort_gives(cornell_points):
     points = cornell_points.replace(obs_camera=cornell_points.obs_camera.clone())
     order = torch.sort(points.obs_camera, stable=True).indices
     start = 0
     for c in range(points.num_cameras):
-        index, _ = points.pixels_of(c)
+        index, pixel = points.pixels_of(c)
         assert torch.equal(index, order[start : start + len(index)])
+        xy = points.obs_pixel[index].floor().long()
+        width = int(points.image_sizes[c, 0])
+        assert torch.equal(pixel, xy[:, 1] * width + xy[:, 0])
         start += len(index)
     assert start == points.num_observations
