@@ -3,8 +3,8 @@
 Observations are stored by point (CSR), and what is done camera by camera (painting and
 writing a camera's images, its regions' statistics) needs them by camera. A camera is a
 small integer, so on the CPU one stable counting pass orders them and computes each one's
-flat pixel at once (at 100 cameras x 800^2, 34 M observations, it replaces a chunked sort
-and a gather per camera that took about 7 s). On other devices a chunked stable sort does.
+flat pixel at once: for 34 M observations (100 cameras x 800^2) about a second, where the
+chunked sort and a gather per camera take several. On other devices the chunked sort does.
 """
 
 from __future__ import annotations
