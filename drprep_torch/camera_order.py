@@ -34,12 +34,17 @@ def by_camera(
         obs_pixel: ``(M, 2) float32`` its continuous pixel ``(x, y)``, inside its image.
         widths: ``(C,)`` each camera's image width in pixels.
 
+    Raises:
+        ValueError: a camera index is ``cameras`` or more.
+
     Returns:
         ``order: (M,) int64`` the observations by camera, ``pixel: (M,) int32`` the flat
         pixel ``row * W + column`` of each in that order, and ``starts`` (``C + 1`` ints):
         camera ``c``'s run is ``order[starts[c]:starts[c + 1]]``.
     """
     counts = torch.bincount(obs_camera.long(), minlength=cameras)
+    if len(counts) > cameras:  # the compiled pass would write past its runs
+        raise ValueError(f"obs_camera holds camera {len(counts) - 1}; there are {cameras}")
     starts = [0, *torch.cumsum(counts, 0).tolist()]
     if obs_camera.device.type != "cpu":
         return (*by_camera_torch(obs_camera, obs_pixel, widths, starts), starts)

@@ -1,6 +1,7 @@
 """The observations by camera: the order a stable sort by camera gives, and each one's flat
 pixel, on the CPU's counting pass and on the chunked sort that other devices use."""
 
+import pytest
 import torch
 
 from drprep_torch import camera_order
@@ -41,3 +42,10 @@ def test_the_chunked_sort_gives_the_same_order_and_pixels_across_chunk_edges(mon
     want_order, want_pixel = _expected(camera, xy, width)
     assert torch.equal(order, want_order)
     assert torch.equal(pixel, want_pixel)
+
+
+def test_a_camera_index_past_the_cameras_is_refused_before_anything_is_written():
+    camera, xy, width = _observations(1000, 5, [64, 17, 33, 120, 9])
+    camera[17] = 5
+    with pytest.raises(ValueError, match="obs_camera holds camera 5; there are 5"):
+        camera_order.by_camera(camera, xy, width, 5)
