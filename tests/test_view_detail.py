@@ -71,19 +71,20 @@ def test_textured_objects_keep_their_contrast_and_beat_the_noisy_input(
     )
 
 
-def _open_image_denoise_relmse(scene, points, name):
-    """Open Image Denoise colour-only (HDR) on the noisy images: relMSE of one object's
-    direct-lit pixels in every camera that sees at least 200 of them, as :func:`_per_camera`."""
+def _open_image_denoise_relmse(scene, points, names):
+    """Open Image Denoise colour-only (HDR) on the noisy images, once a camera: per object of
+    ``names``, the relMSE of its direct-lit pixels in every camera that sees at least 200 of
+    them, as :func:`_per_camera`."""
     pyoidn = pytest.importorskip("pyoidn")
-    out = []
+    out: dict[str, list[float]] = {name: [] for name in names}
     for c, camera in enumerate(scene.cameras):
         view = points.views[c]
-        mask = view.direct & (view.object_id == scene.object_names.index(name))
-        if mask.sum() < 200:
-            continue
-        reference = torch.from_numpy(read_exr(camera.reference))[mask]
+        reference = torch.from_numpy(read_exr(camera.reference))
         oidn = torch.from_numpy(pyoidn.denoise(scene.images[c], hdr=True))
-        out.append(region_statistics(oidn[mask], reference)["relmse"])
+        for name in names:
+            mask = view.direct & (view.object_id == scene.object_names.index(name))
+            if mask.sum() >= 200:
+                out[name].append(region_statistics(oidn[mask], reference[mask])["relmse"])
     return out
 
 
@@ -91,18 +92,12 @@ def test_textured_objects_are_at_or_below_open_image_denoise(textured_scene, tex
     """Mean relMSE over the cameras, on the same direct-lit pixels as Open Image Denoise
     colour-only (HDR) on the noisy images: floor 0.026 against 0.030, wall 0.014 against
     0.015, box 0.028 against 0.032."""
-    pyoidn = pytest.importorskip("pyoidn")
-    denoised = denoised_images(textured_points)
-    for name in ("floor", "wall", "box"):
-        ours, theirs = [], []
-        for c, camera in enumerate(textured_scene.cameras):
-            view = textured_points.views[c]
-            mask = view.direct & (view.object_id == textured_scene.object_names.index(name))
-            reference = torch.from_numpy(read_exr(camera.reference))[mask]
-            oidn = torch.from_numpy(pyoidn.denoise(textured_scene.images[c], hdr=True))
-            ours.append(region_statistics(denoised[c][mask], reference)["relmse"])
-            theirs.append(region_statistics(oidn[mask], reference)["relmse"])
-        assert np.mean(ours) <= np.mean(theirs), (name, ours, theirs)
+    names = ("floor", "wall", "box")
+    theirs = _open_image_denoise_relmse(textured_scene, textured_points, names)
+    for name in names:
+        ours = [got["relmse"] for got, _, _ in _per_camera(textured_scene, textured_points, name)]
+        assert len(ours) == len(theirs[name]) == 5  # every camera, as each sees the object
+        assert np.mean(ours) <= np.mean(theirs[name]), (name, ours, theirs[name])
 
 
 @pytest.mark.parametrize("name", ["floor", "wall", "box"])
@@ -115,7 +110,7 @@ def test_with_the_oidn_prior_textured_objects_are_below_open_image_denoise_on_ev
     1.14x it on one camera, the floor 1.02x)."""
     points = textured_points_with_oidn_prior
     ours = [got["relmse"] for got, _, _ in _per_camera(textured_scene, points, name)]
-    theirs = _open_image_denoise_relmse(textured_scene, points, name)
+    theirs = _open_image_denoise_relmse(textured_scene, points, [name])[name]
     assert len(ours) == len(theirs) == 5
     for c, (mine, other) in enumerate(zip(ours, theirs, strict=True)):
         assert mine <= other, (name, c, mine, other)
@@ -132,14 +127,13 @@ def test_with_the_oidn_prior_the_tiles_textures_are_below_open_image_denoise(
     (0.75-0.88 of it)."""
     scene, points = tiles_with_oidn_prior
     assert points.info.config["oidn_weight"] == 8.0  # and the report says so
+    theirs = _open_image_denoise_relmse(scene, points, ("bricks", "floor"))
     bricks = [got["relmse"] for got, _, _ in _per_camera(scene, points, "bricks")]
-    theirs = _open_image_denoise_relmse(scene, points, "bricks")
-    for mine, other in zip(bricks, theirs, strict=True):
+    for mine, other in zip(bricks, theirs["bricks"], strict=True):
         assert mine <= other
     floor = [got["relmse"] for got, _, _ in _per_camera(scene, points, "floor")]
-    theirs = _open_image_denoise_relmse(scene, points, "floor")
-    assert np.mean(floor) <= np.mean(theirs)
-    for mine, other in zip(floor, theirs, strict=True):
+    assert np.mean(floor) <= np.mean(theirs["floor"])
+    for mine, other in zip(floor, theirs["floor"], strict=True):
         assert mine <= 1.15 * other
     for name in ("floor", "wall", "bricks"):
         for got, noisy, reference in _per_camera(scene, points, name):
