@@ -161,7 +161,7 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
         values, var, groups, mask, row, col = camera_images(inputs, c, mine, margin)
         mean, weight = _two_passes(values, var, mask, groups, config)
         filtered = camera_values(inputs, mine, row, col, mean, weight, config.own_interval)
-        if config.oidn_weight > 0:  # off by default: it costs what non-local means does
+        if config.oidn_weight > 0:  # off by default: it costs about twice non-local means
             filtered = _with_image_prior(inputs, c, mine, filtered, weight[row, col], config)
         out.append((mine, filtered))
     return out

@@ -92,9 +92,11 @@ class ViewDetailConfig:
             non-local means' with this weight, in units of non-local means' (a pixel's own
             weight is 1), so it decides where a pixel found few likes (:mod:`.oidn_prior`).
             0, the default, leaves non-local means alone: the prior costs about 0.8 s an
-            800^2 camera on two cores, as much as the rest of the texture filter, which on a
-            textured capture of 32 cameras is 37 -> 50 raw passes. :data:`OIDN_PRIOR_WEIGHT`
-            is the weight it was measured at (``drprep preprocess --oidn-prior``).
+            800^2 camera on two cores, mostly Open Image Denoise's own, more than the rest of
+            the texture filter; on the scale benchmark's textured capture 21.6 -> 34.5 raw
+            passes at 32 cameras and 27.5 -> 37.5 at 100 (``bench_scale.py --oidn-prior``).
+            :data:`OIDN_PRIOR_WEIGHT` is the weight it was measured at
+            (``drprep preprocess --oidn-prior``).
         oidn_interval: Open Image Denoise's value stays within this many noise deviations
             of the own pixel (log luminance), narrower than ``own_interval``: the prior
             paints over marks that no other view resolves (on the tiles' wall of marks 2
