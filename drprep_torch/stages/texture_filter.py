@@ -183,7 +183,7 @@ def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, con
     observed = inputs.obs_radiance[mine].double()
     # As non-local means' values are, per group and channel the observed mean is kept: Open
     # Image Denoise darkens a silhouette towards the darker side of its edge.
-    group = obj + len(inputs.floor) * inputs.obs_mixed[mine].long()
+    group = target_groups(inputs, mine, obj)
     kept = within_own_noise(
         with_observed_mean(prior, observed, group, 2 * len(inputs.floor)),
         observed,
@@ -211,7 +211,6 @@ def camera_images(inputs: TextureInputs, c: int, mine: torch.Tensor, margin: int
 def camera_images_torch(inputs: TextureInputs, c: int, mine: torch.Tensor, margin: int) -> tuple:
     """:func:`camera_images` in torch (any device)."""
     device = mine.device
-    objects = len(inputs.floor)
     point = inputs.obs_point[mine]
     obj = inputs.object_id[point].long()
     shading = inputs.aligned[mine].double() / inputs.irradiance[point].clamp(min=TINY)[:, None]
@@ -224,7 +223,7 @@ def camera_images_torch(inputs: TextureInputs, c: int, mine: torch.Tensor, margi
     # A silhouette's mixed pixel is alike only to others along its edge: they are a group of
     # their own, so one filter serves both.
     groups = torch.full((h, w), -1, dtype=torch.int64, device=device)
-    groups[row, col] = obj + objects * inputs.obs_mixed[mine].long()
+    groups[row, col] = target_groups(inputs, mine, obj)
     mask = torch.zeros(h, w, dtype=torch.bool, device=device)
     mask[row, col] = True
     return values, var, groups, mask, row, col
@@ -251,7 +250,7 @@ def camera_values_torch(inputs, mine, row, col, mean, weight, own_interval) -> t
     irradiance = inputs.irradiance[point]
     aligned = inputs.aligned[mine].double()
     filtered = weight[row, col] > 0
-    g = (obj + objects * inputs.obs_mixed[mine].long())[filtered]
+    g = target_groups(inputs, mine, obj)[filtered]
     level = (
         torch.exp(mean[:, row[filtered], col[filtered]].T) - inputs.floor[obj[filtered]][:, None]
     )
@@ -287,6 +286,14 @@ def _two_passes(values, variance, mask, objects, config) -> tuple[torch.Tensor, 
     return nonlocal_means(
         values, pilot_var, mask, objects, *window, config.guided_similarity, pilot
     )
+
+
+def target_groups(inputs: TextureInputs, mine: torch.Tensor, obj: torch.Tensor) -> torch.Tensor:
+    """``(k,) int64`` the group each target ``mine: (k,)`` of objects ``obj: (k,)`` is filtered
+    and rescaled in: its object, or for a silhouette's mixed pixel that object past the
+    objects' count (of ``2 * objects`` groups), as :func:`.texture_kernels.texture_images_kernel`
+    numbers them."""
+    return obj + len(inputs.floor) * inputs.obs_mixed[mine].long()
 
 
 def with_observed_mean(
