@@ -13,6 +13,7 @@ process's stdout and stderr, beside the :class:`InputError` raised here.
 
 from __future__ import annotations
 
+import errno
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -242,7 +243,26 @@ def write_exr(
     channels = {c: np.ascontiguousarray(rgb[..., i].astype(dtype)) for i, c in enumerate("RGB")}
     header = {"compression": EXR_COMPRESSION[compression], "type": OpenEXR.scanlineimage}
     with atomic_file(path) as tmp:
-        OpenEXR.File(header, channels).write(str(tmp))
+        try:
+            OpenEXR.File(header, channels).write(str(tmp))
+        except RuntimeError as exc:
+            fault = _system_error(exc)
+            if fault is None:
+                raise
+            raise fault from exc
+
+
+def _system_error(exc: RuntimeError) -> OSError | None:
+    """The ``OSError`` behind an OpenEXR write that failed in the system (a full disk, a
+    file-size limit), or None. Its bindings raise a ``RuntimeError`` whose text ends with the
+    system's message, so a full disk would otherwise look like a bug, not a fault of the
+    machine; the longest message that matches wins."""
+    text = str(exc)
+    found = [(len(m), code, m) for code in errno.errorcode if (m := os.strerror(code)) in text]
+    if not found:
+        return None
+    _, code, message = max(found)
+    return OSError(code, message)
 
 
 def write_mask_png(path: str | Path, mask: np.ndarray) -> None:

@@ -1,9 +1,11 @@
 """Shared fixtures: the shipped Cornell box, still life, textured scenes and glossy sphere, a
-seeded RNG and Mitsuba (llvm variant)."""
+seeded RNG, Mitsuba (llvm variant) and a small tmpfs to fill."""
 
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +25,22 @@ MITSUBA_CBOX = ROOT / "data" / "mitsuba_cbox"
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def tmpfs(tmp_path, request):
+    """A tmpfs of ``request.param`` (512k if not parametrised) mounted at ``tmp_path /
+    "volume"`` (as root, where mounting is allowed)."""
+    volume = tmp_path / "volume"
+    volume.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a file system needs root")
+    size = getattr(request, "param", "512k")
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(volume)])
+    if mounted.returncode:
+        pytest.skip("this machine does not allow mounting a tmpfs")
+    yield volume
+    subprocess.run(["umount", str(volume)], check=True)
 
 
 @pytest.fixture(scope="session")

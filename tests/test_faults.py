@@ -223,20 +223,10 @@ def test_a_write_past_the_file_size_limit_exits_1_and_keeps_the_previous_output(
     assert tree_digest(cbox.parent) == before
 
 
-@pytest.fixture
-def tmpfs(tmp_path):
-    """A 512 kB tmpfs mounted at ``tmp_path / "volume"`` (as root, where mounting is allowed)."""
-    volume = tmp_path / "volume"
-    volume.mkdir()
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a file system needs root")
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(volume)])
-    if mounted.returncode:
-        pytest.skip("this machine does not allow mounting a tmpfs")
-    yield volume
-    subprocess.run(["umount", str(volume)], check=True)
-
-
+# The output's files are written on several threads, so which one meets the full disk varies
+# from run to run; the sizes make it the denoised images (OpenEXR's writer) on the smaller
+# volume and mostly the points file on the larger.
+@pytest.mark.parametrize("tmpfs", ["128k", "512k"], indirect=True)
 def test_a_full_disk_and_a_real_mount_point_are_one_line_each(mi, cbox, tmpfs):
     arguments = ["preprocess", "cbox.xml", *CBOX_ARGS, "--no-progress", "--out"]
     result = _run_cli([*arguments, str(tmpfs)])
@@ -244,8 +234,10 @@ def test_a_full_disk_and_a_real_mount_point_are_one_line_each(mi, cbox, tmpfs):
     (line,) = _error_lines(result)
     assert "is a mount point" in line and str(tmpfs / "drprep") in line, line
     result = _run_cli([*arguments, str(tmpfs / "drprep")])
-    assert result.returncode == 1
-    (line,) = _error_lines(result)
+    assert result.returncode == 1, result.stderr
+    lines = _error_lines(result)
+    assert len(lines) == 1, result.stderr
+    (line,) = lines
     assert f"writing {tmpfs / 'drprep'}: No space left on device: free space there" in line, line
     assert list(tmpfs.iterdir()) == []  # the temporary is gone
 

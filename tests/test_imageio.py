@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import OpenEXR
 import pytest
@@ -52,3 +55,28 @@ def test_mask_png_is_white_where_true(tmp_path):
     write_mask_png(tmp_path / "m.png", mask)
     image = np.array(Image.open(tmp_path / "m.png"))
     np.testing.assert_array_equal(image, [[255, 0], [0, 255]])
+
+
+def test_a_write_the_system_refuses_is_an_os_error_and_keeps_the_previous_file(tmp_path):
+    # A file-size limit (ulimit -f) makes the system refuse OpenEXR's writes as a full disk
+    # would, without mounting one; the limit is set in a fresh process.
+    path = tmp_path / "image.exr"
+    path.write_bytes(b"the previous image")
+    code = (
+        "import errno, resource, sys\n"
+        "import numpy as np\n"
+        "from drprep_torch.imageio import write_exr\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 16, 1 << 16))\n"
+        "noise = np.random.default_rng(0).random((256, 256, 3), dtype=np.float32)\n"
+        "try:\n"
+        "    write_exr(sys.argv[1], noise)\n"
+        "except OSError as exc:\n"
+        "    print(errno.errorcode[exc.errno], exc.strerror, sep=': ')\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "EFBIG: File too large", result.stdout
+    assert path.read_bytes() == b"the previous image"
+    assert [p.name for p in tmp_path.iterdir()] == ["image.exr"]
