@@ -124,8 +124,12 @@ class SpillStore:
         fd, name = tempfile.mkstemp(prefix="spill-", suffix=".bin", dir=self.folder)
         try:
             os.unlink(name)
-            os.ftruncate(fd, nbytes)
+            # Reserved now: on a disk that fills later, the first write into a page the file
+            # cannot hold would kill the process with SIGBUS rather than raise.
+            os.posix_fallocate(fd, 0, nbytes)
             mapping = mmap.mmap(fd, nbytes, flags=mmap.MAP_SHARED)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(self.folder)) from None
         finally:
             os.close(fd)
         array = self._register(mapping, np.ndarray(shape, dtype, buffer=mapping))

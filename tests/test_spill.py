@@ -47,6 +47,18 @@ def test_a_spilled_array_lives_in_an_unlinked_file_and_keeps_its_data_through_a_
     assert store.spilled_bytes == 2 * values.nbytes
 
 
+@pytest.mark.parametrize("tmpfs", ["1m"], indirect=True)
+def test_an_array_the_spill_disk_cannot_hold_is_an_os_error_naming_its_folder(tmpfs):
+    store = SpillStore(tmpfs, limit=1 << 40, min_bytes=1, engaged=True)
+    held = store.empty(MB // 4, np.uint8)
+    held[:] = 1  # its pages are there to be written
+    with pytest.raises(OSError, match="No space left on device") as raised:
+        store.empty(4 * MB, np.uint8)
+    assert raised.value.filename == str(tmpfs)
+    assert list(tmpfs.iterdir()) == [] and held.sum() == MB // 4
+    del held  # its mapping keeps the volume busy
+
+
 def test_small_arrays_and_an_unengaged_store_stay_in_ordinary_memory(tmp_path):
     store = SpillStore(tmp_path, limit=1 << 40)
     assert not store.holds(store.empty((1024, 1024), np.float32))
