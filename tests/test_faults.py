@@ -510,9 +510,9 @@ TRAINING_ROWS = {
     "render_spp 0": (_model(render_spp=0), "render_spp must be an integer >= 1, got 0"),
     "a mono variant": (_model(variant="llvm_ad_mono"), "variant must be"),
     "no keys": (_model(keys=[]), "keys must be a non-empty list"),
-    "a key that is not differentiable": (
+    "a key that is not differentiable": (  # Dr.Jit names the type after the variant first set
         _model(keys=["sensor0.film.size"]),
-        "'sensor0.film.size' (ScalarVector2u) cannot be fitted",
+        r"'sensor0\.film\.size' \((Scalar)?Vector2u\) cannot be fitted",
     ),
 }
 FIT_ROWS = {
@@ -528,7 +528,7 @@ def test_mitsuba_rays_refuses_bad_settings_before_any_pass(mi, case):
     build, expected = TRAINING_ROWS[case]
     with pytest.raises(ValueError) as info:
         build()
-    assert expected in str(info.value) and "\n" not in str(info.value)
+    assert re.search(expected, str(info.value)) and "\n" not in str(info.value), info.value
 
 
 @pytest.mark.parametrize("case", list(FIT_ROWS))
