@@ -116,6 +116,19 @@ def test_the_targets_and_the_pixel_filter_are_chosen_and_recorded(direct_box, tm
     assert (result["observed_targets"], result["pixel_filter"]) == ("all", "point")
 
 
+@pytest.mark.parametrize("tmpfs", ["4k"], indirect=True)  # a page: the output's marker
+def test_a_full_disk_after_the_fit_exits_1_in_one_line_and_leaves_nothing(
+    direct_box, tmpfs, capsys
+):
+    start, points, _ = direct_box
+    out = tmpfs / "fitted"
+    args = ["fit", str(start), "--points", str(points), "--out", str(out), "--iterations", "2"]
+    assert main([*args, "--no-progress"]) == 1
+    line = _one_line(capsys)
+    assert f"writing {out}: No space left on device: free space there" in line, line
+    assert list(tmpfs.iterdir()) == []
+
+
 def test_a_key_the_scene_does_not_have_exits_2_naming_it(direct_box, tmp_path, capsys):
     start, points, _ = direct_box
     out = tmp_path / "out"

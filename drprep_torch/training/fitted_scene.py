@@ -99,24 +99,25 @@ def write_state(mi, state, path: Path) -> None:
     file: every file it names absolute (a fitted texture's, already relative to ``path``'s
     folder, stays), and its objects' ids kept."""
     _absolute_files(mi, state)
-    mi.parser.write_file(state, str(path))
-    _restore_ids(state, path)
+    # Mitsuba's own file writer reports a full disk as a RuntimeError without the system's
+    # error; Python's write raises the OSError the command line reports in one line.
+    root = ElementTree.fromstring(mi.parser.write_string(state))
+    _restore_ids(state, root)
+    ElementTree.ElementTree(root).write(path, encoding="utf-8")
 
 
-def _restore_ids(state, path: Path) -> None:
-    """Give the written file's objects the ids the scene gave them: Mitsuba's writer keeps
+def _restore_ids(state, root: ElementTree.Element) -> None:
+    """Give the written scene's objects the ids the scene gave them: Mitsuba's writer keeps
     only those a ``<ref>`` needs, and the shapes' and sensors' names are the fit's keys and the
-    points' cameras. The writer writes the parsed nodes in their order, so the file's
-    object elements (all but ``<ref>``, ``<default>`` and values) pair with them one to one."""
-    tree = ElementTree.parse(path)
-    objects = [e for e in tree.getroot().iter() if "type" in e.attrib or e.tag == "scene"]
+    points' cameras. The writer writes the parsed nodes in their order, so the XML's object
+    elements (all but ``<ref>``, ``<default>`` and values) pair with them one to one."""
+    objects = [e for e in root.iter() if "type" in e.attrib or e.tag == "scene"]
     if len(objects) != len(state.nodes):
-        raise RuntimeError(f"{path}: {len(objects)} objects written for {len(state.nodes)} parsed")
+        raise RuntimeError(f"{len(objects)} objects written for {len(state.nodes)} parsed")
     for element, node in zip(objects, state.nodes, strict=True):
         name = node.props.id()
         if name and "id" not in element.attrib:
             element.set("id", name)
-    tree.write(path, encoding="utf-8")
 
 
 def _roots(mi, state) -> dict[str, int]:
