@@ -4,6 +4,7 @@ the right pixels, and blended with non-local means by the weight it found."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from drprep_torch.stages.oidn_prior import blended, camera_prior
@@ -52,6 +53,19 @@ def test_the_prior_sees_only_the_targets_bounding_box_widened_by_its_context(rng
     radiance_far[100:, 150:] = 50.0  # far outside the box and its 32 pixels of context
     again = camera_prior(held, width, height, radiance_far.reshape(-1, 3), mine, pixel, aligned)
     torch.testing.assert_close(got, again)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_on_a_cuda_device_the_prior_runs_there_and_agrees_with_the_cpu(rng):
+    width, height = 96, 64
+    held, radiance, mine, pixel, truth = _step_camera(rng, width, height)
+    aligned = truth[mine].clone()
+    on_cpu = camera_prior(held, width, height, radiance, mine, pixel, aligned)
+    cuda = [t.cuda() for t in (held, radiance, mine, pixel, aligned)]
+    on_cuda = camera_prior(cuda[0], width, height, *cuda[1:])
+    assert on_cuda.device.type == "cuda"
+    # One network, two devices' kernels: the same values to well within the noise removed.
+    torch.testing.assert_close(on_cuda.cpu(), on_cpu, rtol=2e-2, atol=2e-3)
 
 
 def test_a_pixel_with_no_likes_takes_the_prior_and_one_with_many_keeps_its_average():

@@ -28,7 +28,6 @@ average of its likes; a pixel that found none takes Open Image Denoise's.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from .view_filters import box
@@ -66,9 +65,7 @@ def camera_prior(
     # Open Image Denoise takes only non-negative finite colour. The stages before keep
     # radiance so; this guard keeps a stray value from failing the whole camera.
     image = torch.nan_to_num(image, nan=0.0, posinf=0.0).clamp(min=0)
-    denoised = _denoise(np.ascontiguousarray(image.cpu().numpy()))
-    out = torch.from_numpy(denoised).to(device)
-    return out[row - top, col - left].double()
+    return _denoise(image)[row - top, col - left].double()
 
 
 def blended(
@@ -82,8 +79,12 @@ def blended(
     return (w * nlm + prior_weight * prior.to(nlm.dtype)) / (w + prior_weight)
 
 
-def _denoise(image: np.ndarray) -> np.ndarray:
-    """``(h, w, 3) float32`` HDR radiance through Open Image Denoise's RT filter, colour only."""
+def _denoise(image: torch.Tensor) -> torch.Tensor:
+    """``(h, w, 3) float32`` HDR radiance through Open Image Denoise's RT filter, colour only,
+    on the image's device: its CUDA device (on the current stream) for a CUDA tensor, its CPU
+    device for the rest."""
     import pyoidn
 
-    return pyoidn.denoise(image, hdr=True)
+    if image.device.type in ("cpu", "cuda"):
+        return pyoidn.denoise(image.contiguous(), hdr=True)
+    return pyoidn.denoise(image.cpu().contiguous(), hdr=True).to(image.device)
