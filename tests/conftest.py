@@ -40,7 +40,8 @@ def tmpfs(tmp_path, request):
     if mounted.returncode:
         pytest.skip("this machine does not allow mounting a tmpfs")
     yield volume
-    subprocess.run(["umount", str(volume)], check=True)
+    # Lazily: a failed test may still hold a file or a mapping there.
+    subprocess.run(["umount", "--lazy", str(volume)], check=True)
 
 
 @pytest.fixture(scope="session")

@@ -56,7 +56,6 @@ def test_an_array_the_spill_disk_cannot_hold_is_an_os_error_naming_its_folder(tm
         store.empty(4 * MB, np.uint8)
     assert raised.value.filename == str(tmpfs)
     assert list(tmpfs.iterdir()) == [] and held.sum() == MB // 4
-    del held  # its mapping keeps the volume busy
 
 
 def test_small_arrays_and_an_unengaged_store_stay_in_ordinary_memory(tmp_path):
