@@ -33,7 +33,10 @@ the tree's summed resident set (``peak_tree_rss_gb``) and proportional set
 preprocessing of another checkout on the same images (a before/after in one run).
 ``--oidn-prior`` measures each N twice, as it is by default and then with
 ``drprep preprocess --oidn-prior`` (Open Image Denoise's prior for textured targets),
-against the same raw pass: what the prior costs, in one run.
+against the same raw pass: what the prior costs, in one run. ``--runs K`` runs each
+measurement K times, each against a raw pass measured just before it, and reports the run
+of median ``end_to_end_passes`` with every run's passes and peaks beside it (on a shared
+machine one run of the same code may take 20 % more or less than the next).
 """
 
 from __future__ import annotations
@@ -344,6 +347,19 @@ def measure(
     }
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run of median ``end_to_end_passes`` (the lower of the middle two), with every
+    run's passes and peak resident memory beside it (the memory checks take the highest);
+    a failed run if any failed; one run as it is."""
+    if len(runs) == 1 or any("failed" in r for r in runs):
+        return next((r for r in runs if "failed" in r), runs[0])
+    ordered = sorted(runs, key=lambda r: r["end_to_end_passes"])
+    median = dict(ordered[(len(ordered) - 1) // 2])
+    median["runs_end_to_end_passes"] = [r["end_to_end_passes"] for r in runs]
+    median["runs_peak_rss_gb"] = [r["peak_rss_gb"] for r in runs]
+    return median
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cameras", type=int, nargs="*", default=None)
@@ -351,6 +367,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=800)
     parser.add_argument("--spp", type=int, default=4)
     parser.add_argument("--repeat", type=int, default=3, help="raw passes (median)")
+    parser.add_argument("--runs", type=int, default=1, help="runs of each measurement (median)")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache/drprep_torch/scale")
     parser.add_argument("--package-root", type=Path, default=ROOT)
     parser.add_argument("--render-only", action="store_true")
@@ -378,14 +395,18 @@ def main() -> None:
     results = []
     for n in counts:
         config = render_scene(args.cache, n, args.size, args.spp, args.textured)
-        raw = raw_primary_pass(config, args.repeat)
+        shared = raw_primary_pass(config, args.repeat) if args.runs <= 1 else None
         root = args.package_root.resolve()
         for workers in args.workers:
             for prior in (False, True) if args.oidn_prior else (False,):
-                results.append(
-                    measure(config, n, args.size, root, raw, args.memory_limit, workers, prior)
-                )
-                print(json.dumps(results[-1]), file=sys.stderr)
+                runs = []
+                for _ in range(max(args.runs, 1)):
+                    raw = shared if shared is not None else raw_primary_pass(config, args.repeat)
+                    runs.append(
+                        measure(config, n, args.size, root, raw, args.memory_limit, workers, prior)
+                    )
+                    print(json.dumps(runs[-1]), file=sys.stderr)
+                results.append(median_run(runs))
     checks = {}
     for r in results:
         key = f"{r['cameras']}" if r.get("workers", 1) == 1 else f"{r['cameras']}x{r['workers']}"
@@ -397,12 +418,13 @@ def main() -> None:
         if args.size > 800:  # a capture that spills may take a few passes more
             passes = TARGETS["spilled_passes"]
         checks[f"{key}_passes"] = r["end_to_end_passes"] <= passes
+        peak = max(r.get("runs_peak_rss_gb", [r["peak_rss_gb"]]))
         if args.memory_limit:
             limit = memory_size(args.memory_limit) / 2**30
-            checks[f"{key}_within_limit"] = r["peak_rss_gb"] <= limit
+            checks[f"{key}_within_limit"] = peak <= limit
         elif r["cameras"] in TARGETS["peak_rss_gb"]:
             limit = TARGETS["peak_rss_gb"][r["cameras"]]
-            checks[f"{key}_peak_rss"] = r["peak_rss_gb"] <= limit
+            checks[f"{key}_peak_rss"] = peak <= limit
         checks[f"{key}_disk"] = r["disk_bytes_per_observation"] <= TARGETS["disk_bytes_per_obs"]
     report = {
         "cpu_count": os.cpu_count(),
