@@ -7,6 +7,7 @@
     python scripts/bench_scale.py --cameras 200 --size 1024 --memory-limit 8GB --repeat 1
     python scripts/bench_scale.py --cameras 32 100 --workers 1 2   # alone, and a 2-worker cluster
     python scripts/bench_scale.py --textured --cameras 32 --oidn-prior  # without and with it
+    python scripts/bench_scale.py --textured --cameras 32 100 --runs 3  # the median of three
 
 The box is rendered with Mitsuba 3 (4 spp path tracing, box filter) from cameras on a cap in
 front of its open side, at most 30 degrees off the axis and 3.9 units from the centre; camera
