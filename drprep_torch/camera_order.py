@@ -10,15 +10,13 @@ chunked sort and a gather per camera take several. On other devices the chunked 
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numba
 import numpy as np
 import torch
 
+from .compiled import NUMBA_OPTIONS
 from .spill import empty_tensor
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 #: Observations sorted at once by :func:`stable_order` (its temporaries are a few times this).
 _ORDER_CHUNK = 1 << 22
@@ -94,7 +92,7 @@ def stable_order(keys: torch.Tensor, starts: list[int]) -> torch.Tensor:
     return order
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def _counting_order_kernel(obs_camera, obs_pixel, widths, starts, order, pixel):
     """:func:`by_camera` into ``order: (M,) int64`` and ``pixel: (M,) int32``: each
     observation, in index order, takes the next place of its camera's run. One thread, so

@@ -16,11 +16,13 @@ The tests hold the two forms equal.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 import torch
+
+from .compiled import NUMBA_OPTIONS
 
 #: Oblique views widen a pixel's footprint by 1 / cos(view angle), capped at this factor.
 MAX_FOOTPRINT_STRETCH = 4.0
@@ -28,8 +30,6 @@ MAX_FOOTPRINT_STRETCH = 4.0
 #: Depth below which a projected point is taken at this depth (behind the camera, the
 #: projection is meaningless; this only keeps the division finite).
 MIN_DEPTH = 1e-12
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 
 class CameraArrays(NamedTuple):
@@ -92,7 +92,7 @@ def pixel_footprints(
 # kernel calls them per observation, and indexing in place is cheaper than a view per call.
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def camera_coordinates(to_world, c, x, y, z):
     """The world point ``(x, y, z)`` in the axes of camera ``c`` of ``to_world: (C, 4, 4)``:
     ``(right, down, depth)``."""
@@ -103,7 +103,7 @@ def camera_coordinates(to_world, c, x, y, z):
     return right, down, depth
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def pixel_coordinates(intrinsics, c, right, down, depth):
     """Continuous pixel ``(x, y)`` of camera ``c``'s coordinates, ``intrinsics: (C, 4)``
     ``fx, fy, cx, cy``; ``depth`` must be positive."""
@@ -113,7 +113,7 @@ def pixel_coordinates(intrinsics, c, right, down, depth):
     )
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def pixel_footprint(to_world, c, focal, px, py, pz, nx, ny, nz, max_stretch):
     """:func:`pixel_footprints` of one point ``p`` with normal ``n`` in camera ``c`` of
     ``to_world: (C, 4, 4)``, of focal length ``focal``."""

@@ -111,6 +111,7 @@ def test_an_empty_numba_cache_lists_every_kernel(tmp_path):
     assert "neighbour_kernels.irradiance_fit_kernel" in names
     assert "formation_kernels.free_pixels_kernel" in names
     assert "camera_order._counting_order_kernel" in names  # the write stage's
+    assert "compiled.exp_in_place" in names  # only ever called from other kernels
     # Each kernel once, under the module that defines it (not where it is imported).
     assert "projection.pixel_footprint" in names
     assert [n for n in names if n.endswith(".pixel_footprint")] == ["projection.pixel_footprint"]

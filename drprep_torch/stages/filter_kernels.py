@@ -4,21 +4,20 @@ does not depend on the number of threads.
 
 The torch forms in :mod:`.image_filters` build a full-image temporary per search offset
 (non-local means) or per moment (the local plane). Here non-local means keeps a band's worth
-per offset and weighs each pair once (4-6x faster than the torch form on two cores at
-800^2), and the plane sums its window separably (about 10x).
+per offset and weighs each pair once, in loops that LLVM vectorises (about 17x faster than
+the torch form on two cores at 800^2), and the plane sums its window separably (about 10x).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from ..compiled import NUMBA_OPTIONS, exp_in_place
 from ..numerics import SOLVE_JITTER
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 #: Rows a thread filters at once: a band reads ``patch // 2`` rows above and below it.
 _BAND = 16
@@ -47,7 +46,7 @@ class NonLocalWindow(NamedTuple):
     similarity: float  # a pair weighs exp(-excess distance / (similarity^2 expected noise))
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def nonlocal_means_kernel(image, window):
     """:func:`.image_filters.nonlocal_means_torch` on a :class:`MaskedImage` with a
     :class:`NonLocalWindow`.
@@ -66,10 +65,12 @@ def nonlocal_means_kernel(image, window):
     inverse_h2 = 1.0 / (window.similarity * window.similarity)
     total = np.zeros((channels, height, width), np.float64)
     weights = np.zeros((height, width), np.float64)
+    held = np.zeros((height, width), np.float64)  # the mask as a factor
     for y in range(height):  # the pixel itself: distance 0, weight 1
         for x in range(width):
             if mask[y, x]:
                 weights[y, x] = 1.0
+                held[y, x] = 1.0
                 for c in range(channels):
                     total[c, y, x] = values[c, y, x]
     band_rows = max(_BAND, pad)
@@ -78,81 +79,114 @@ def nonlocal_means_kernel(image, window):
         for pair in numba.prange((bands - parity + 1) // 2):
             top = (2 * pair + parity) * band_rows
             bottom = min(top + band_rows, height)
-            _nonlocal_means_band(image, half, pad, inverse_h2, top, bottom, total, weights)
+            _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total, weights)
     return total, weights
 
 
-@numba.njit(**_NUMBA)
-def _nonlocal_means_band(image, half, pad, inverse_h2, top, bottom, total, weights):
+@numba.njit(**NUMBA_OPTIONS)
+def _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total, weights):
     """The pairs of :func:`nonlocal_means_kernel` whose first pixel lies in rows
-    ``top:bottom``, each offset ``(dy, dx)`` of the search window's lower half."""
-    values, guide, variance = image.values, image.guide, image.variance
-    mask, objects = image.mask, image.objects
+    ``top:bottom``, each offset ``(dy, dx)`` of the search window's lower half.
+
+    Every loop runs over a row's columns ``j`` of two aligned slices, one per pixel of the
+    pair, with no branch but selects, so LLVM vectorises it (the exponential too:
+    :func:`~drprep_torch.compiled.exp_in_place`); a pair that the masks or the objects part
+    is weighed 0 rather than skipped. On two cores at 800^2 that is 3.4x faster than a scalar
+    loop that skips such pairs, and 1.7x where the mask holds a random third of the pixels
+    (a camera's targets fill most of their bounding box)."""
+    values, guide, variance, objects = image.values, image.guide, image.variance, image.objects
     channels, height, width = values.shape
     rows = bottom - top + 2 * half
-    squared = np.zeros((rows, width), np.float64)  # per offset, rows top - half ...
-    both = np.zeros((rows, width), np.float64)
-    row_squared = np.zeros((rows, width), np.float64)  # summed across the patch's columns
+    # Per offset, rows top - half ... bottom + half: each pixel's squared difference and
+    # whether the pair counts, padded by ``half`` zero columns each side, then summed
+    # across the patch's columns.
+    squared = np.zeros((rows, width + 2 * half), np.float64)
+    both = np.zeros((rows, width + 2 * half), np.float64)
+    row_squared = np.zeros((rows, width), np.float64)
     row_both = np.zeros((rows, width), np.float64)
+    patch_squared = np.zeros(width, np.float64)
+    patch_both = np.zeros(width, np.float64)
+    pair_weight = np.zeros(width, np.float64)
+    exponent_bits = np.zeros(width, np.int64)
     for dy in range(0, pad + 1):
         for dx in range(-pad, pad + 1):
             if dy == 0 and dx <= 0:
                 continue
-            x_start, x_stop = max(-dx, 0), min(width - dx, width)
+            # The pairs of a row: columns x0 + j and x0 + dx + j, j < n.
+            x0 = max(-dx, 0)
+            n = min(width - dx, width) - x0
+            x1 = x0 + dx
             for i in range(rows):
                 y = top - half + i
+                yy = y + dy
                 squared[i, :] = 0.0
                 both[i, :] = 0.0
-                yy = y + dy
                 if y < 0 or y >= height or yy >= height:
                     row_squared[i, :] = 0.0
                     row_both[i, :] = 0.0
                     continue
-                for x in range(x_start, x_stop):
-                    xx = x + dx
-                    if mask[y, x] and mask[yy, xx] and objects[yy, xx] == objects[y, x]:
-                        s = 0.0
-                        for c in range(channels):
-                            d = guide[c, y, x] - guide[c, yy, xx]
-                            s += d * d
-                        squared[i, x] = s / channels
-                        both[i, x] = 1.0
-                # The patch's columns as a running sum.
-                s, b = 0.0, 0.0
-                for x in range(min(half, width)):
-                    s += squared[i, x]
-                    b += both[i, x]
-                for x in range(width):
-                    if x + half < width:
-                        s += squared[i, x + half]
-                        b += both[i, x + half]
-                    if x - half - 1 >= 0:
-                        s -= squared[i, x - half - 1]
-                        b -= both[i, x - half - 1]
-                    row_squared[i, x] = s
-                    row_both[i, x] = b
-            for y in range(top, bottom):
-                centre = y - top + half
+                sq = squared[i, half + x0 : half + x0 + n]
+                bo = both[i, half + x0 : half + x0 + n]
+                held_a, held_b = held[y, x0 : x0 + n], held[yy, x1 : x1 + n]
+                object_a, object_b = objects[y, x0 : x0 + n], objects[yy, x1 : x1 + n]
+                for j in range(n):
+                    bo[j] = held_a[j] * held_b[j] if object_a[j] == object_b[j] else 0.0
+                for c in range(channels):
+                    guide_a, guide_b = guide[c, y, x0 : x0 + n], guide[c, yy, x1 : x1 + n]
+                    for j in range(n):
+                        d = guide_a[j] - guide_b[j]
+                        sq[j] += d * d
+                for j in range(n):
+                    sq[j] = sq[j] / channels * bo[j]
+                _window_sum(squared[i], 2 * half + 1, row_squared[i])
+                _window_sum(both[i], 2 * half + 1, row_both[i])
+            for y in range(top, min(bottom, height - dy)):
+                first = y - top  # the patch's rows: first ... first + 2 * half
+                patch_squared[:] = row_squared[first]
+                patch_both[:] = row_both[first]
+                for i in range(first + 1, first + 2 * half + 1):
+                    rs, rb = row_squared[i], row_both[i]
+                    for x in range(width):
+                        patch_squared[x] += rs[x]
+                        patch_both[x] += rb[x]
                 yy = y + dy
-                for x in range(width):
-                    if both[centre, x] == 0.0:
-                        continue
-                    s, b = 0.0, 0.0
-                    for i in range(centre - half, centre + half + 1):
-                        s += row_squared[i, x]
-                        b += row_both[i, x]
-                    xx = x + dx
-                    expected = max(variance[y, x] + variance[yy, xx], VARIANCE_FLOOR)
-                    excess = s / b - expected
-                    w = math.exp(-excess * inverse_h2 / expected) if excess > 0.0 else 1.0
-                    for c in range(channels):
-                        total[c, y, x] += w * values[c, yy, xx]
-                        total[c, yy, xx] += w * values[c, y, x]
-                    weights[y, x] += w
-                    weights[yy, xx] += w
+                counts = both[first + half, half + x0 : half + x0 + n]
+                s, b = patch_squared[x0 : x0 + n], patch_both[x0 : x0 + n]
+                variance_a, variance_b = variance[y, x0 : x0 + n], variance[yy, x1 : x1 + n]
+                w = pair_weight[:n]
+                for j in range(n):
+                    expected = max(variance_a[j] + variance_b[j], VARIANCE_FLOOR)
+                    excess = s[j] / max(b[j], 1.0) - expected
+                    w[j] = -excess * inverse_h2 / expected if excess > 0.0 else 0.0
+                exp_in_place(w, exponent_bits)
+                for j in range(n):
+                    w[j] = w[j] if counts[j] != 0.0 else 0.0
+                for c in range(channels):
+                    total_a, values_b = total[c, y, x0 : x0 + n], values[c, yy, x1 : x1 + n]
+                    for j in range(n):
+                        total_a[j] += w[j] * values_b[j]
+                    total_b, values_a = total[c, yy, x1 : x1 + n], values[c, y, x0 : x0 + n]
+                    for j in range(n):
+                        total_b[j] += w[j] * values_a[j]
+                weights_a, weights_b = weights[y, x0 : x0 + n], weights[yy, x1 : x1 + n]
+                for j in range(n):
+                    weights_a[j] += w[j]
+                for j in range(n):
+                    weights_b[j] += w[j]
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
+def _window_sum(row, size, out):
+    """``out[x] = row[x] + ... + row[x + size - 1]`` for every ``x`` of ``out``, one
+    vectorised pass per term (a running sum is a chain LLVM cannot vectorise)."""
+    out[:] = row[: len(out)]
+    for k in range(1, size):
+        shifted = row[k : k + len(out)]
+        for x in range(len(out)):
+            out[x] += shifted[x]
+
+
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def local_linear_fit_kernel(values, mask, window, ridge):
     """:func:`.image_filters.local_linear_fit_torch` on ``values: (C, H, W) float64`` and
     ``mask: (H, W) float64``; returns the fitted ``(C, H, W)`` and the counts ``(H, W)``.
@@ -216,7 +250,7 @@ def local_linear_fit_kernel(values, mask, window, ridge):
     return fitted, count
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def local_guided_fit_kernel(values, guide, mask, window, ridge, guide_ridge):
     """:func:`.image_filters.local_guided_fit_torch` on ``values: (C, H, W)``, ``guide: (H,
     W)`` and ``mask: (H, W)``, all float64; returns the fitted ``(C, H, W)`` and the counts
@@ -282,7 +316,7 @@ def local_guided_fit_kernel(values, guide, mask, window, ridge, guide_ridge):
     return fitted, count
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def _cholesky_solve_4(gram, rhs) -> bool:
     """Solve ``gram @ x = rhs`` in place of ``rhs`` for a symmetric positive definite
     ``gram: (4, 4)`` whose upper triangle is filled (numba's own solve needs scipy's LAPACK);

@@ -8,14 +8,13 @@ of threads.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from ..compiled import NUMBA_OPTIONS
 from ..projection import camera_coordinates, pixel_coordinates
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 
 class NewPoints(NamedTuple):
@@ -50,7 +49,7 @@ class CameraGeometry(NamedTuple):
     height: int
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def free_pixels_kernel(new, camera, buffers):
     """Where each new point would land in one camera: ``xy (n, 2) float64`` and the flat pixel
     ``q (n,) int64``, -1 unless the point is in front of the camera and inside its image, its
@@ -96,7 +95,7 @@ def free_pixels_kernel(new, camera, buffers):
     return xy, q
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def order_by_point_kernel(point, camera, n_points):
     """The observations grouped by point, each point's in camera order: what a stable argsort
     of ``point * C + camera`` gives (a point has at most one observation per camera), in O(M).

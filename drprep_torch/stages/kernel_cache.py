@@ -14,7 +14,7 @@ import numba
 def uncompiled_kernels() -> list[str]:
     """Names of the kernels that have no fresh entry in numba's cache (empty when every
     kernel is cached, or when this numba keeps its cache where it cannot be read)."""
-    from .. import camera_order, projection
+    from .. import camera_order, compiled, projection
     from . import (
         filter_kernels,
         formation_kernels,
@@ -25,6 +25,7 @@ def uncompiled_kernels() -> list[str]:
     )
 
     modules = (
+        compiled,
         projection,
         camera_order,
         formation_kernels,

@@ -27,15 +27,14 @@ structs: reading a field costs what reading an argument does).
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from ..compiled import NUMBA_OPTIONS, exp_in_place
 from ..numerics import TINY
 from ..projection import pixel_footprint
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 
 class NeighbourArrays(NamedTuple):
@@ -87,7 +86,7 @@ class FitScales(NamedTuple):
     ridge: float
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def _gather(n, t, bounds, out_obs, out_dist):
     """Fill ``out_*`` with point ``n``'s neighbours; returns how many (<= len(out_obs))."""
     count = 0
@@ -128,7 +127,7 @@ def _gather(n, t, bounds, out_obs, out_dist):
     return count
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def _quantile(values, lo, n, q):
     """Linear-interpolation quantile ``q`` of ``values[lo:lo + n]`` (sorted); NaN if empty."""
     if n <= 0:
@@ -140,7 +139,7 @@ def _quantile(values, lo, n, q):
     return values[below] + frac * (values[above] - values[below])
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def luminance_summary_kernel(t, bounds, luminance, fence, first, stop):
     """Per point of ``t.order[first:stop]``, the robust summary of its neighbours'
     luminance: median, mean and IQR of the values inside the IQR fences ``[Q1 - fence IQR,
@@ -191,7 +190,7 @@ def luminance_summary_shard(shard, t, luminance, bounds, fence):
     return luminance_summary_kernel(t, bounds, luminance, fence, *shard)
 
 
-@numba.njit(**_NUMBA)
+@numba.njit(**NUMBA_OPTIONS)
 def _within(slope, most):
     """The factor that brings a slope into ``[0, most]``: 1 inside, else the bound over it."""
     if slope <= 0.0 or most <= 0.0:
@@ -199,7 +198,7 @@ def _within(slope, most):
     return min(1.0, most / slope)
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
     """Per point of ``t.order[first:stop]``, the weighted least-squares line through its neighbours'
     radiance against their irradiance relative to the point's, ``L = a + b x`` with
@@ -232,21 +231,20 @@ def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
         n = t.order[first + row]
         nb = np.empty(slots, np.int64)
         dist = np.empty(slots, np.float32)
+        bits = np.empty(slots, np.int64)
         count = _gather(n, t, bounds, nb, dist)
         nx, ny, nz = normal[n, 0], normal[n, 1], normal[n, 2]
         own = irradiance[n]
         sw = sx = sxx = sy = sxy = 0.0
         # Scalars rather than (3,) arrays: numba keeps them in registers (a fifth of the time).
         sr0 = sr1 = sr2 = sxr0 = sxr1 = sxr2 = 0.0
+        # The weights' exponents first, then their exponentials in one vectorised call.
+        weight = np.empty(count, np.float64)
         for i in range(count):
             q = nb[i]
-            factor = v.obs_factor[q]
-            if factor == 0.0:
-                continue
             p = t.obs_point[q]
             cos_normal = normal[p, 0] * nx + normal[p, 1] * ny + normal[p, 2] * nz
             pixel = v.obs_irradiance[q]  # its pixel's irradiance over its point's
-            x = irradiance[p] * pixel / own
             change = log_irradiance[p] - log_irradiance[n]
             if pixel != 1.0:
                 change += math.log(max(pixel, TINY))
@@ -254,8 +252,16 @@ def irradiance_fit_kernel(t, bounds, v, scales, first, stop):
             # Neighbours on one flat face share its normal to the bit, and acos(1) is 0.
             if cos_normal < 1.0:
                 exponent += math.acos(max(cos_normal, -1.0)) * scales.inv_normal_angle
-            exponent += abs(change) * scales.inv_irradiance
-            w = math.exp(-exponent) * factor
+            weight[i] = -(exponent + abs(change) * scales.inv_irradiance)
+        exp_in_place(weight, bits)
+        for i in range(count):
+            q = nb[i]
+            factor = v.obs_factor[q]
+            if factor == 0.0:
+                continue
+            p = t.obs_point[q]
+            x = irradiance[p] * v.obs_irradiance[q] / own
+            w = weight[i] * factor
             sw += w
             sx += w * x
             sxx += w * x * x
@@ -292,7 +298,7 @@ def irradiance_fit_shard(shard, t, v, bounds, scales):
     return irradiance_fit_kernel(t, bounds, v, scales, *shard)
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def visit_order_kernel(offsets, obs_camera, position, normal, cameras, max_stretch):
     """Each point's observations best view first, and each point's mean pixel footprint.
 
@@ -340,7 +346,7 @@ def visit_order_kernel(offsets, obs_camera, position, normal, cameras, max_stret
     return visit, mean
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def flat_pixels_kernel(obs_camera, obs_pixel, cam_offset, cam_width):
     """``(M,) int64`` each observation's pixel as an index into all cameras' pixels, camera
     after camera in raster order (no temporaries of the observations' size)."""

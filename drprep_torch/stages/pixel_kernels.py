@@ -8,14 +8,13 @@ writes only its own outputs.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from ..compiled import NUMBA_OPTIONS
 from ..projection import camera_coordinates, pixel_coordinates, pixel_footprint
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 
 class SubSampleHits(NamedTuple):
@@ -60,7 +59,7 @@ class AreaLightValues(NamedTuple):
     two_sided: np.ndarray  # (L,) bool
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def copy_rows_kernel(target, target_rows, source, source_rows):
     """``target[target_rows] = source[source_rows]`` for ``(n, K)`` arrays and distinct
     ``target_rows``: numpy's fancy assignment of whole rows, several times faster (a camera's
@@ -71,7 +70,7 @@ def copy_rows_kernel(target, target_rows, source, source_rows):
             target[t, k] = source[s, k]
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def camera_values_kernel(hits, candidates, own_camera, cameras, held, same_face_cos, max_stretch):
     """Per sub-sample, the weighted sum of the values of the observations that the cameras hold
     where they see the sample's spot, the sub-sample's own camera first, and the sum of the
@@ -149,7 +148,7 @@ def camera_values_kernel(hits, candidates, own_camera, cameras, held, same_face_
     return total, weight
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def window_values_kernel(pixel, sub, hits, observed, view, lights, same_face_cos, mixed_penalty):
     """The value each sub-sample of a mixed pixel takes from its own camera's 3x3 window.
 
@@ -215,7 +214,7 @@ def window_values_kernel(pixel, sub, hits, observed, view, lights, same_face_cos
     return out
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def mixed_pixel_mask_kernel(object_id, normal, cos_crease):
     """``(H, W) bool``: a pixel that hits an object and one of whose 8 neighbours (the image
     edge repeated) hits another object, or turns its normal by more than the crease angle."""

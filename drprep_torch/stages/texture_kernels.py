@@ -11,15 +11,14 @@ mostly the reads themselves, a camera's targets being spread over the whole capt
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
 from ..colour import LUMINANCE_WEIGHTS
+from ..compiled import NUMBA_OPTIONS
 from ..numerics import TINY, TINY_F64
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 _WR, _WG, _WB = (float(w) for w in LUMINANCE_WEIGHTS)
 
@@ -40,7 +39,7 @@ class TargetTables(NamedTuple):
     floor: np.ndarray  # (objects,) float64, the shading floor
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def texture_images_kernel(mine, t, margin, width, height):
     """The log shading images of one camera's targets ``mine: (k,) int64``, within their
     bounding box widened by ``margin`` and kept inside the ``width x height`` image.
@@ -82,7 +81,7 @@ def texture_images_kernel(mine, t, margin, width, height):
     return values, variance, groups, mask, row, col
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def texture_values_kernel(mine, row, col, mean, weight, t, own_interval):
     """One camera's filtered values at its targets ``mine: (k,) int64``, from non-local
     means' ``mean: (3, h, w)`` and ``weight: (h, w)`` at their ``row, col: (k,)``.

@@ -11,15 +11,14 @@ around it in place, so the memory is the output's.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from ..compiled import NUMBA_OPTIONS
 from ..numerics import PARALLEL, TINY, TINY_F64
 from ..projection import MIN_DEPTH, camera_coordinates, pixel_coordinates, pixel_footprint
-
-_NUMBA: dict[str, Any] = {"nogil": True, "cache": True, "fastmath": False}
 
 #: numba's ``float()`` keeps a float32 a float32; every product here is taken in float64.
 _f64 = np.float64
@@ -36,7 +35,7 @@ class EstimateSettings(NamedTuple):
     max_stretch: float  # of a footprint on an oblique view
 
 
-@numba.njit(parallel=True, **_NUMBA)
+@numba.njit(parallel=True, **NUMBA_OPTIONS)
 def multi_view_estimate_kernel(
     observations, relative_var, t, obs_pixel, normal, cameras, radiance, settings
 ):
