@@ -30,7 +30,8 @@ the bytes it spilled. With workers that sum overstates the peak: it adds peaks t
 different times and counts the pages of a file that several workers map once in each, so
 the tree's summed resident set (``peak_tree_rss_gb``) and proportional set
 (``peak_tree_pss_gb``, each shared page split among the processes that map it; every
-250 ms) are reported beside it. ``--package-root`` runs the
+250 ms, and only with workers: reading it slows the run, :class:`TreePeak`) are reported
+beside it. ``--package-root`` runs the
 preprocessing of another checkout on the same images (a before/after in one run).
 ``--oidn-prior`` measures each N twice, as it is by default and then with
 ``drprep preprocess --oidn-prior`` (Open Image Denoise's prior for textured targets),
@@ -214,19 +215,23 @@ def tree_resident_bytes(pid: int, field: str = "VmRSS") -> int:
 class TreePeak:
     """Samples a process tree every ``interval`` seconds: the peak of its summed resident set
     (``peak``) and of its processes' own high-water marks (``high_water``, which also holds
-    what happened between two samples, but adds peaks that came at different times); and
-    every fifth sample, the peak of its proportional set (``pss``: reading it walks every
-    mapping, too slow for each sample).
+    what happened between two samples, but adds peaks that came at different times); and,
+    where ``proportional``, every fifth sample the peak of its proportional set (``pss``, 0
+    otherwise). Reading that walks every mapping of every process under the kernel's lock on
+    its memory map, which the sampled run's page faults then wait for: sampled every 250 ms
+    it slowed the textured 32-camera run by 6-20 % (six pairs, each run beside one that was
+    not sampled; the other samples alone: within 5 % either way), so it is read only for a
+    cluster, whose workers map one file each.
 
     The child's ``ru_maxrss`` would not do: a forked child starts with its parent's
     high-water mark and keeps it through ``exec``, so it holds this benchmark's own peak (the
     raw pass's rays, 7.6 GB at 200 cameras of 1024²)."""
 
-    def __init__(self, pid: int, interval: float = 0.05) -> None:
+    def __init__(self, pid: int, interval: float = 0.05, proportional: bool = True) -> None:
         import threading
 
         self.peak = self.high_water = self.pss = 0
-        self._pid, self._interval = pid, interval
+        self._pid, self._interval, self._proportional = pid, interval, proportional
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -236,7 +241,7 @@ class TreePeak:
         while not self._done.wait(self._interval):
             self.peak = max(self.peak, tree_resident_bytes(self._pid))
             self.high_water = max(self.high_water, tree_resident_bytes(self._pid, "VmHWM"))
-            if sample % 5 == 0:
+            if self._proportional and sample % 5 == 0:
                 self.pss = max(self.pss, tree_resident_bytes(self._pid, "Pss"))
             sample += 1
 
@@ -276,7 +281,7 @@ def run_preprocess(
         stderr=subprocess.PIPE,
         text=True,
     )
-    tree = TreePeak(process.pid)
+    tree = TreePeak(process.pid, proportional=bool(workers and workers > 1))
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
     high_water, tree_peak, tree_pss = tree.stop()
@@ -289,7 +294,7 @@ def run_preprocess(
         "wall_seconds": wall,
         "peak_rss_gb": high_water / 2**30,
         "peak_tree_rss_gb": tree_peak / 2**30,
-        "peak_tree_pss_gb": tree_pss / 2**30,
+        "peak_tree_pss_gb": tree_pss / 2**30 if workers and workers > 1 else None,
         "ru_maxrss_gb": usage.ru_maxrss / 2**20,
         "report": report,
     }
