@@ -191,7 +191,8 @@ def _random_image(rng, height, width):
 
 @pytest.mark.parametrize("guided", [False, True])
 @pytest.mark.parametrize(
-    "height, width, patch, search", [(41, 37, 3, 7), (23, 50, 5, 9), (5, 6, 3, 11), (1, 9, 1, 3)]
+    "height, width, patch, search",
+    [(41, 37, 3, 7), (23, 50, 5, 9), (5, 6, 3, 11), (1, 9, 1, 3), (9, 2, 3, 11)],
 )
 def test_the_compiled_non_local_means_is_the_torch_one(rng, height, width, patch, search, guided):
     values, variance, mask, objects = _random_image(rng, height, width)

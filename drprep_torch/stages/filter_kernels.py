@@ -116,6 +116,8 @@ def _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total,
             x0 = max(-dx, 0)
             n = min(width - dx, width) - x0
             x1 = x0 + dx
+            if n <= 0:  # the offset is wider than the image
+                continue
             for i in range(rows):
                 y = top - half + i
                 yy = y + dy
