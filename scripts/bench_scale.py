@@ -270,9 +270,10 @@ def run_preprocess(
     )
     env = dict(os.environ)
     command = [sys.executable, "-c", launcher, "preprocess", str(config)]
+    cluster = workers is not None and workers > 1
     start = time.perf_counter()
     limit = ["--memory-limit", memory_limit] if memory_limit else []
-    limit += ["--workers", str(workers)] if workers and workers > 1 else []
+    limit += ["--workers", str(workers)] if cluster else []
     limit += list(options)
     process = subprocess.Popen(
         [*command, "--out", str(out), "--no-progress", *limit],
@@ -281,7 +282,7 @@ def run_preprocess(
         stderr=subprocess.PIPE,
         text=True,
     )
-    tree = TreePeak(process.pid, proportional=bool(workers and workers > 1))
+    tree = TreePeak(process.pid, proportional=cluster)
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
     high_water, tree_peak, tree_pss = tree.stop()
@@ -294,7 +295,7 @@ def run_preprocess(
         "wall_seconds": wall,
         "peak_rss_gb": high_water / 2**30,
         "peak_tree_rss_gb": tree_peak / 2**30,
-        "peak_tree_pss_gb": tree_pss / 2**30 if workers and workers > 1 else None,
+        "peak_tree_pss_gb": tree_pss / 2**30 if cluster else None,
         "ru_maxrss_gb": usage.ru_maxrss / 2**20,
         "report": report,
     }
