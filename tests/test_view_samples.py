@@ -4,6 +4,7 @@ filters of the per-view stage, on the Cornell box and on images with known answe
 from __future__ import annotations
 
 import numba
+import numpy as np
 import pytest
 import torch
 
@@ -151,6 +152,36 @@ def test_a_guided_pass_averages_what_its_less_noisy_guide_finds_alike(rng):
     assert weight[4:-4, 4:-4].mean() > 15
 
 
+def test_a_reprojected_guided_pass_averages_more_of_each_tile_and_keeps_its_lines(rng):
+    """Slanted grout lines one pixel wide between tiles, each pixel the mean of its coverage
+    (as a box filter renders them), under noise of 0.15 in the log. Reprojected, a pixel is
+    averaged wherever a patch that holds it finds its like, not only where its own does: the
+    tiles' pixels come closer to the truth, and those the lines cross no farther."""
+    size, supersample = 48, 8
+    rows, cols = (np.mgrid[0 : size * supersample, 0 : size * supersample] + 0.5) / supersample
+    u = cols * np.cos(0.3) + rows * np.sin(0.3)
+    v = -cols * np.sin(0.3) + rows * np.cos(0.3)
+    reflectance = np.where(((u % 12) < 1.0) | ((v % 12) < 1.0), 0.15, 0.8)
+    pixels = reflectance.reshape(size, supersample, size, supersample).mean(axis=(1, 3))
+    truth = torch.from_numpy(np.log(pixels))
+    crossed = torch.from_numpy((pixels > 0.16) & (pixels < 0.79))
+    mask = torch.ones(size, size, dtype=torch.bool)
+    objects = torch.zeros(size, size, dtype=torch.int64)
+    variance = torch.full((size, size), 0.15**2, dtype=torch.float64)
+    errors = {False: [], True: []}
+    for _ in range(3):
+        values = (truth + torch.from_numpy(rng.normal(0, 0.15, (size, size))))[None].repeat(3, 1, 1)
+        pilot, first = nonlocal_means(values, variance, mask, objects)
+        guided = (values, variance / first.clamp(min=1.0), mask, objects, 3, 7, 1.0, pilot)
+        for reproject in (False, True):
+            mean, _ = nonlocal_means(*guided, reproject)
+            errors[reproject].append((mean[0] - truth).pow(2))
+    plain, reprojected = (torch.stack(errors[r]) for r in (False, True))
+    assert reprojected[:, ~crossed].mean() < 0.85 * plain[:, ~crossed].mean()
+    assert reprojected[:, crossed].mean() < 1.05 * plain[:, crossed].mean()
+    assert reprojected.mean() < 0.92 * plain.mean()
+
+
 def test_the_compiled_multi_view_estimate_is_the_torch_one(textured_points):
     points = textured_points
     tables = NeighbourTables.of(points)
@@ -189,30 +220,33 @@ def _random_image(rng, height, width):
     return values, variance, mask, objects
 
 
-@pytest.mark.parametrize("guided", [False, True])
+@pytest.mark.parametrize("guided, reproject", [(False, False), (True, False), (True, True)])
 @pytest.mark.parametrize(
     "height, width, patch, search",
-    [(41, 37, 3, 7), (23, 50, 5, 9), (5, 6, 3, 11), (1, 9, 1, 3), (9, 2, 3, 11)],
+    [(41, 37, 3, 7), (23, 50, 5, 9), (5, 6, 3, 11), (1, 9, 1, 3), (9, 2, 3, 11), (40, 9, 3, 5)],
 )
-def test_the_compiled_non_local_means_is_the_torch_one(rng, height, width, patch, search, guided):
+def test_the_compiled_non_local_means_is_the_torch_one(
+    rng, height, width, patch, search, guided, reproject
+):
     values, variance, mask, objects = _random_image(rng, height, width)
     guide = values + torch.from_numpy(rng.normal(0, 0.3, values.shape)) if guided else None
-    mean, weight = nonlocal_means(values, variance, mask, objects, patch, search, 0.5, guide)
-    expected, expected_weight = nonlocal_means_torch(
-        values, variance, mask, objects, patch, search, 0.5, guide
-    )
+    window = (patch, search, 0.5, guide, reproject)
+    mean, weight = nonlocal_means(values, variance, mask, objects, *window)
+    expected, expected_weight = nonlocal_means_torch(values, variance, mask, objects, *window)
     torch.testing.assert_close(mean, expected, rtol=1e-10, atol=1e-10)
     torch.testing.assert_close(weight, expected_weight, rtol=1e-10, atol=1e-10)
 
 
-def test_the_compiled_non_local_means_does_not_depend_on_the_thread_count(rng):
+@pytest.mark.parametrize("reproject", [False, True])
+def test_the_compiled_non_local_means_does_not_depend_on_the_thread_count(rng, reproject):
     values, variance, mask, objects = _random_image(rng, 70, 40)
     threads = numba.get_num_threads()
     results = []
     for count in sorted({1, threads}):
         numba.set_num_threads(count)
         try:
-            results.append(nonlocal_means(values, variance, mask, objects))
+            window = (3, 7, 0.35, None, reproject)
+            results.append(nonlocal_means(values, variance, mask, objects, *window))
         finally:
             numba.set_num_threads(threads)
     for mean, weight in results[1:]:

@@ -47,7 +47,7 @@ class NonLocalWindow(NamedTuple):
 
 
 @numba.njit(parallel=True, **NUMBA_OPTIONS)
-def nonlocal_means_kernel(image, window):
+def nonlocal_means_kernel(image, window, reproject):
     """:func:`.image_filters.nonlocal_means_torch` on a :class:`MaskedImage` with a
     :class:`NonLocalWindow`.
 
@@ -56,8 +56,9 @@ def nonlocal_means_kernel(image, window):
     credited to both. A band then also writes up to ``search // 2`` rows below it: the even
     bands run in parallel, then the odd ones, so no two threads write one row.
 
-    Returns ``total: (C, H, W) float64`` (the weighted sum, not yet divided) and
-    ``weights: (H, W) float64``.
+    Returns ``total: (C, H, W) float64`` (the weighted sum, not yet divided), ``weights:
+    (H, W) float64`` (the pairs' own) and ``norm: (H, W) float64``, what ``total`` is divided
+    by: ``weights``, or with ``reproject`` the sum of the reprojected weights.
     """
     values, mask = image.values, image.mask
     channels, height, width = values.shape
@@ -65,26 +66,43 @@ def nonlocal_means_kernel(image, window):
     inverse_h2 = 1.0 / (window.similarity * window.similarity)
     total = np.zeros((channels, height, width), np.float64)
     weights = np.zeros((height, width), np.float64)
+    reach = half if reproject else 0  # a 1-pixel patch reprojects to itself
+    norm = np.zeros((height, width), np.float64) if reach > 0 else weights
     held = np.zeros((height, width), np.float64)  # the mask as a factor
     for y in range(height):  # the pixel itself: distance 0, weight 1
         for x in range(width):
             if mask[y, x]:
                 weights[y, x] = 1.0
                 held[y, x] = 1.0
-                for c in range(channels):
-                    total[c, y, x] = values[c, y, x]
+    if reach > 0:  # every held pixel of its patch votes for the pixel itself
+        for y in range(height):
+            for x in range(width):
+                if mask[y, x]:
+                    votes = 0.0
+                    for k in range(max(y - half, 0), min(y + half + 1, height)):
+                        for j in range(max(x - half, 0), min(x + half + 1, width)):
+                            votes += held[k, j]
+                    norm[y, x] = votes
+    for c in range(channels):
+        for y in range(height):
+            for x in range(width):
+                total[c, y, x] = norm[y, x] * values[c, y, x]
     band_rows = max(_BAND, pad)
     bands = (height + band_rows - 1) // band_rows
     for parity in range(2):
         for pair in numba.prange((bands - parity + 1) // 2):
             top = (2 * pair + parity) * band_rows
             bottom = min(top + band_rows, height)
-            _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total, weights)
-    return total, weights
+            _nonlocal_means_band(
+                image, held, half, pad, reach, inverse_h2, top, bottom, total, weights, norm
+            )
+    return total, weights, norm
 
 
 @numba.njit(**NUMBA_OPTIONS)
-def _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total, weights):
+def _nonlocal_means_band(
+    image, held, half, pad, reach, inverse_h2, top, bottom, total, weights, norm
+):
     """The pairs of :func:`nonlocal_means_kernel` whose first pixel lies in rows
     ``top:bottom``, each offset ``(dy, dx)`` of the search window's lower half.
 
@@ -93,20 +111,29 @@ def _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total,
     :func:`~drprep_torch.compiled.exp_in_place`); a pair that the masks or the objects part
     is weighed 0 rather than skipped. On two cores at 800^2 that is 3.4x faster than a scalar
     loop that skips such pairs, and 1.7x where the mask holds a random third of the pixels
-    (a camera's targets fill most of their bounding box)."""
+    (a camera's targets fill most of their bounding box).
+
+    With ``reach = patch // 2`` (reprojection) the pairs' weights are found ``reach`` rows
+    beyond the band too, and a pair of the band is averaged by the box sum of its
+    neighbours' weights over the patch; with ``reach = 0`` by its own."""
     values, guide, variance, objects = image.values, image.guide, image.variance, image.objects
     channels, height, width = values.shape
-    rows = bottom - top + 2 * half
-    # Per offset, rows top - half ... bottom + half: each pixel's squared difference and
-    # whether the pair counts, padded by ``half`` zero columns each side, then summed
-    # across the patch's columns.
+    rows = bottom - top + 2 * (half + reach)
+    pair_rows = bottom - top + 2 * reach
+    # Per offset, rows top - half - reach ... bottom + half + reach: each pixel's squared
+    # difference and whether the pair counts, padded by ``half`` zero columns each side, then
+    # summed across the patch's columns.
     squared = np.zeros((rows, width + 2 * half), np.float64)
     both = np.zeros((rows, width + 2 * half), np.float64)
     row_squared = np.zeros((rows, width), np.float64)
     row_both = np.zeros((rows, width), np.float64)
     patch_squared = np.zeros(width, np.float64)
     patch_both = np.zeros(width, np.float64)
-    pair_weight = np.zeros(width, np.float64)
+    # The pairs' weights, rows top - reach ... bottom + reach, padded as ``squared``; with
+    # reprojection also summed across the patch's columns, then its rows.
+    pair_weight = np.zeros((pair_rows, width + 2 * half), np.float64)
+    row_weight = np.zeros((pair_rows, width), np.float64)
+    voted = np.zeros(width, np.float64)
     exponent_bits = np.zeros(width, np.int64)
     for dy in range(0, pad + 1):
         for dx in range(-pad, pad + 1):
@@ -119,7 +146,7 @@ def _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total,
             if n <= 0:  # the offset is wider than the image
                 continue
             for i in range(rows):
-                y = top - half + i
+                y = top - half - reach + i
                 yy = y + dy
                 squared[i, :] = 0.0
                 both[i, :] = 0.0
@@ -142,20 +169,24 @@ def _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total,
                     sq[j] = sq[j] / channels * bo[j]
                 _window_sum(squared[i], 2 * half + 1, row_squared[i])
                 _window_sum(both[i], 2 * half + 1, row_both[i])
-            for y in range(top, min(bottom, height - dy)):
-                first = y - top  # the patch's rows: first ... first + 2 * half
-                patch_squared[:] = row_squared[first]
-                patch_both[:] = row_both[first]
-                for i in range(first + 1, first + 2 * half + 1):
+            for k in range(pair_rows):
+                y = top - reach + k  # the patch's rows: k ... k + 2 * half
+                pair_weight[k, :] = 0.0
+                if y < 0 or y >= height - dy:
+                    row_weight[k, :] = 0.0
+                    continue
+                patch_squared[:] = row_squared[k]
+                patch_both[:] = row_both[k]
+                for i in range(k + 1, k + 2 * half + 1):
                     rs, rb = row_squared[i], row_both[i]
                     for x in range(width):
                         patch_squared[x] += rs[x]
                         patch_both[x] += rb[x]
                 yy = y + dy
-                counts = both[first + half, half + x0 : half + x0 + n]
+                counts = both[k + half, half + x0 : half + x0 + n]
                 s, b = patch_squared[x0 : x0 + n], patch_both[x0 : x0 + n]
                 variance_a, variance_b = variance[y, x0 : x0 + n], variance[yy, x1 : x1 + n]
-                w = pair_weight[:n]
+                w = pair_weight[k, half + x0 : half + x0 + n]
                 for j in range(n):
                     expected = max(variance_a[j] + variance_b[j], VARIANCE_FLOOR)
                     excess = s[j] / max(b[j], 1.0) - expected
@@ -163,18 +194,43 @@ def _nonlocal_means_band(image, held, half, pad, inverse_h2, top, bottom, total,
                 exp_in_place(w, exponent_bits)
                 for j in range(n):
                     w[j] = w[j] if counts[j] != 0.0 else 0.0
+                if reach > 0:
+                    _window_sum(pair_weight[k], 2 * half + 1, row_weight[k])
+            for y in range(top, min(bottom, height - dy)):
+                k = y - top + reach
+                yy = y + dy
+                w = pair_weight[k, half + x0 : half + x0 + n]
+                if reach > 0:
+                    v = voted[:n]
+                    v[:] = row_weight[k - reach, x0 : x0 + n]
+                    for i in range(k - reach + 1, k + reach):
+                        rw = row_weight[i, x0 : x0 + n]
+                        for j in range(n):
+                            v[j] += rw[j]
+                    rw = row_weight[k + reach, x0 : x0 + n]
+                    counts = both[k + half, half + x0 : half + x0 + n]
+                    for j in range(n):
+                        v[j] = (v[j] + rw[j]) * counts[j]
+                else:
+                    v = w
                 for c in range(channels):
                     total_a, values_b = total[c, y, x0 : x0 + n], values[c, yy, x1 : x1 + n]
                     for j in range(n):
-                        total_a[j] += w[j] * values_b[j]
+                        total_a[j] += v[j] * values_b[j]
                     total_b, values_a = total[c, yy, x1 : x1 + n], values[c, y, x0 : x0 + n]
                     for j in range(n):
-                        total_b[j] += w[j] * values_a[j]
+                        total_b[j] += v[j] * values_a[j]
                 weights_a, weights_b = weights[y, x0 : x0 + n], weights[yy, x1 : x1 + n]
                 for j in range(n):
                     weights_a[j] += w[j]
                 for j in range(n):
                     weights_b[j] += w[j]
+                if reach > 0:
+                    norm_a, norm_b = norm[y, x0 : x0 + n], norm[yy, x1 : x1 + n]
+                    for j in range(n):
+                        norm_a[j] += v[j]
+                    for j in range(n):
+                        norm_b[j] += v[j]
 
 
 @numba.njit(**NUMBA_OPTIONS)

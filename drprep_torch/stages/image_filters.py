@@ -181,6 +181,7 @@ def nonlocal_means(
     search: int = 7,
     similarity: float = 0.35,
     guide: torch.Tensor | None = None,
+    reproject: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Non-local means on log values: each pixel averages the pixels of its search window
     whose ``patch x patch`` surroundings look alike, so a texel is averaged with texels of
@@ -198,16 +199,21 @@ def nonlocal_means(
             guide's pixel where there is one).
         mask: ``(H, W) bool`` pixels that are read and written. objects: ``(H, W) int64``.
         guide: ``(C, H, W) float64`` whose patches weigh the pairs; ``log_values`` if None.
+        reproject: average each pixel by the weights of every patch that holds it, not
+            only its own: a pair of pixels weighs the sum of the weights of the pairs of
+            patches that align them (the weights' box sum over the patch). A flat texel
+            joins more of its like, and a pixel whose own patch is like no other, beside an
+            edge, is still averaged where a neighbouring patch finds its like.
 
     Returns:
         ``(C, H, W)`` the weighted mean of the log values and ``(H, W)`` the sum of the
-        weights (0 outside the mask).
+        pairs' own weights (0 outside the mask), reprojected or not.
     """
     if guide is not None and guide.shape != log_values.shape:
         raise ValueError(f"guide shape {tuple(guide.shape)} != {tuple(log_values.shape)}")
     if log_values.device.type != "cpu":
         return nonlocal_means_torch(
-            log_values, variance, mask, objects, patch, search, similarity, guide
+            log_values, variance, mask, objects, patch, search, similarity, guide, reproject
         )
     values = _array(log_values, np.float64)
     image = filter_kernels.MaskedImage(
@@ -218,9 +224,9 @@ def nonlocal_means(
         objects=_array(objects, np.int64),
     )
     window = filter_kernels.NonLocalWindow(int(patch), int(search), float(similarity))
-    total, weights = filter_kernels.nonlocal_means_kernel(image, window)
-    total, weights = torch.from_numpy(total), torch.from_numpy(weights)
-    return total / weights.clamp(min=TINY), weights
+    total, weights, norm = filter_kernels.nonlocal_means_kernel(image, window, bool(reproject))
+    total, weights, norm = (torch.from_numpy(a) for a in (total, weights, norm))
+    return total / norm.clamp(min=TINY), weights
 
 
 def nonlocal_means_torch(
@@ -232,6 +238,7 @@ def nonlocal_means_torch(
     search: int = 7,
     similarity: float = 0.35,
     guide: torch.Tensor | None = None,
+    reproject: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`nonlocal_means` as one shifted image and box filter per search offset (any
     device)."""
@@ -251,6 +258,7 @@ def nonlocal_means_torch(
     own_object = objects.to(log_values.dtype)
     total = torch.zeros(channels, height, width, dtype=log_values.dtype, device=mask.device)
     weights = torch.zeros(height, width, dtype=log_values.dtype, device=mask.device)
+    norm = torch.zeros_like(weights) if reproject else weights
     for dy in range(-pad, pad + 1):
         rows = slice(pad + dy, pad + dy + height)
         for dx in range(-pad, pad + 1):
@@ -265,9 +273,12 @@ def nonlocal_means_torch(
             expected = (variance + variance_p[rows, cols]).clamp(min=filter_kernels.VARIANCE_FLOOR)
             w = torch.exp(-(distance - expected).clamp(min=0) / (similarity**2 * expected))
             w = w * both
-            total += w * other
             weights += w
-    return total / weights.clamp(min=TINY), weights
+            if reproject:  # the box sum over the patch, with zeros past the image
+                w = F.avg_pool2d(w[None, None], patch, 1, half, divisor_override=1)[0, 0] * both
+                norm += w
+            total += w * other
+    return total / norm.clamp(min=TINY), weights
 
 
 def _array(t: torch.Tensor, dtype) -> np.ndarray:

@@ -133,7 +133,8 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
     - a second pass averages the same values but compares the first pass's patches, whose
       noise is lower, so a flat texel finds many more of its like while an edge still parts
       them (``config.guided_similarity``: wide, as neighbouring estimates share other views'
-      pixels and their differences are noisier than their weights say);
+      pixels and their differences are noisier than their weights say), each pixel
+      averaged by every patch that holds it (reprojected);
     - the result is rescaled per object and channel to the observed mean, and kept within
       ``config.own_interval`` noise deviations of the observation's own pixel (a mark that
       no other view resolves and no patch repeats would otherwise take its surroundings);
@@ -279,12 +280,14 @@ def _tables(inputs: TextureInputs) -> texture_kernels.TargetTables:
 
 def _two_passes(values, variance, mask, objects, config) -> tuple[torch.Tensor, torch.Tensor]:
     """Non-local means on ``values``, then again with the first result as the guide (its
-    noise: the variance over the first pass's weight)."""
+    noise: the variance over the first pass's weight), reprojected: each pixel averaged by
+    every patch that holds it (the first pass, the guide, is not: it kept the small marks
+    better)."""
     window = (config.patch, config.search)
     pilot, first = nonlocal_means(values, variance, mask, objects, *window, config.similarity)
     pilot_var = variance / first.clamp(min=1.0)
     return nonlocal_means(
-        values, pilot_var, mask, objects, *window, config.guided_similarity, pilot
+        values, pilot_var, mask, objects, *window, config.guided_similarity, pilot, True
     )
 
 

@@ -11,11 +11,11 @@ view-dependent is read from the residuals of that fit (:mod:`.surface_kinds`). T
 - on a textured object each observation gets the non-local mean of its aligned multi-view
   estimate (own pixel and the other views' taps at its spot), demodulated by the direct
   irradiance and averaged in the log domain (:func:`.image_filters.nonlocal_means`, twice:
-  the second pass compares the first's patches), then rescaled per object, camera and
-  channel to the mean of the observed radiance (the log average of noisy values is low by
-  about half their variance) and kept within its own pixel's noise; where asked, it is
-  blended with Open Image Denoise's value on the same estimates where it found few likes
-  (:mod:`.oidn_prior`).
+  the second pass compares the first's patches and is reprojected), then rescaled per
+  object, camera and channel to the mean of the observed radiance (the log average of noisy
+  values is low by about half their variance) and kept within its own pixel's noise; where
+  asked, it is blended with Open Image Denoise's value on the same estimates where it found
+  few likes (:mod:`.oidn_prior`).
   Both the taps' test and the patches' judge noise by the object's noise curve over the
   direct irradiance and the share of it from area lights (:mod:`.noise_curve`).
 
