@@ -90,8 +90,8 @@ def _open_image_denoise_relmse(scene, points, names):
 
 def test_textured_objects_are_at_or_below_open_image_denoise(textured_scene, textured_points):
     """Mean relMSE over the cameras, on the same direct-lit pixels as Open Image Denoise
-    colour-only (HDR) on the noisy images: floor 0.026 against 0.030, wall 0.014 against
-    0.015, box 0.028 against 0.032."""
+    colour-only (HDR) on the noisy images: floor 0.023 against 0.030, wall 0.012 against
+    0.015, box 0.027 against 0.032."""
     names = ("floor", "wall", "box")
     theirs = _open_image_denoise_relmse(textured_scene, textured_points, names)
     for name in names:
@@ -105,9 +105,9 @@ def test_with_the_oidn_prior_textured_objects_are_below_open_image_denoise_on_ev
     textured_scene, textured_points_with_oidn_prior, name
 ):
     """With Open Image Denoise's prior blended in, on the same direct-lit pixels as Open Image
-    Denoise colour-only on the noisy images, camera by camera: the floor 0.58-0.90 of its
-    relMSE, the wall 0.70-0.83, the box 0.58-0.89 (non-local means alone leaves the box
-    1.14x it on one camera, the floor 1.02x)."""
+    Denoise colour-only on the noisy images, camera by camera: the floor 0.60-0.88 of its
+    relMSE, the wall 0.68-0.84, the box 0.62-0.88 (non-local means alone leaves the box
+    1.09x it on one camera)."""
     points = textured_points_with_oidn_prior
     ours = [got["relmse"] for got, _, _ in _per_camera(textured_scene, points, name)]
     theirs = _open_image_denoise_relmse(textured_scene, points, [name])[name]
@@ -120,11 +120,11 @@ def test_with_the_oidn_prior_the_tiles_textures_are_below_open_image_denoise(
     tiles_with_oidn_prior,
 ):
     """``data/tiles`` with Open Image Denoise's prior blended in: the bricks below Open Image
-    Denoise colour-only on every camera (0.75-0.93 of its relMSE); the tiled floor, whose
-    1-pixel grout lines no other view resolves, below it over the cameras (0.99 of it) and at
-    most 1.11x it on any (non-local means alone: 1.27 over the cameras, 1.06-1.57 on each);
+    Denoise colour-only on every camera (0.75-0.94 of its relMSE); the tiled floor, whose
+    1-pixel grout lines no other view resolves, below it over the cameras (0.98 of it) and at
+    most 1.13x it on any (non-local means alone: 1.23 over the cameras, 1.02-1.57 on each);
     their contrast within 10 % and the wall of marks below its noisy input on every camera
-    (0.75-0.88 of it)."""
+    (0.72-0.88 of it)."""
     scene, points = tiles_with_oidn_prior
     assert points.info.config["oidn_weight"] == 8.0  # and the report says so
     theirs = _open_image_denoise_relmse(scene, points, ("bricks", "floor"))
@@ -139,6 +139,26 @@ def test_with_the_oidn_prior_the_tiles_textures_are_below_open_image_denoise(
         for got, noisy, reference in _per_camera(scene, points, name):
             assert abs(got["std"] / reference["std"] - 1) < 0.1, name
             assert got["relmse"] < noisy["relmse"], name
+
+
+def test_the_aligned_estimates_ask_no_coarser_view_while_the_surface_test_does(
+    textured_scene, textured_points
+):
+    """The aligned estimates asking views up to 1.5x coarser, as the surface test and the
+    noise curve do: the same kinds and scores, the plain ball the same but where its
+    silhouette blends in its neighbours, and the wood floor and the wall of stripes farther
+    from their references over the cameras (0.025 and 0.013 against 0.023 and 0.012): a
+    coarser view's tap is the texture averaged wider."""
+    coarse = ViewDetailConfig(estimate_footprint_ratio=ViewDetailConfig().footprint_ratio)
+    points = preprocess(textured_scene, PreprocessConfig(view_detail=coarse), progress=False)
+    assert points.info.surfaces == textured_points.info.surfaces
+    ball = points.object_id[points.obs_point] == textured_scene.object_names.index("ball")
+    ball &= ~points.obs_mixed
+    assert torch.equal(points.obs_denoised[ball], textured_points.obs_denoised[ball])
+    for name in ("floor", "wall"):
+        fine = [got["relmse"] for got, _, _ in _per_camera(textured_scene, textured_points, name)]
+        blurred = [got["relmse"] for got, _, _ in _per_camera(textured_scene, points, name)]
+        assert np.mean(fine) < 0.97 * np.mean(blurred), name
 
 
 def test_an_estimate_stays_within_its_own_pixels_noise():
@@ -195,9 +215,9 @@ def test_where_only_its_camera_sees_a_flag_its_surroundings_fit_judges_it(cornel
 
 def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
     """``data/tiles`` was made after the stage's first thresholds were set. The objects it
-    finds textured keep their contrast within 10 % on every camera (the bricks 0.92-1.09, the
+    finds textured keep their contrast within 10 % on every camera (the bricks 0.99-1.09, the
     rest within 5 %), and every object beats the noisy input on every camera: the wall of
-    small dark marks too (0.81-0.93 of the input's relMSE; Open Image Denoise 1.2-4.1x),
+    small dark marks too (0.77-0.91 of the input's relMSE; Open Image Denoise 1.2-4.1x),
     which no other view resolves and which therefore stay within their own pixel's noise."""
     scene, points = tiles
     kinds = {name: s.kind for name, s in points.info.surfaces.items()}
@@ -308,6 +328,7 @@ def test_only_view_dependent_objects_keep_their_mixed_pixels_to_their_own_camera
         ("search", 0),
         ("significance", 0.0),
         ("max_views", 0),
+        ("estimate_footprint_ratio", 0.0),
         ("similarity", -1),
         ("oidn_weight", -1.0),
         ("oidn_interval", 0.0),

@@ -99,7 +99,7 @@ def _aligned_estimates(points, tables, targets, noise, config, out, tap_total) -
     """``out`` and ``tap_total`` on the targets: their aligned multi-view estimates, a chunk of
     targets at a time, in shards of the chunk on the engine's workers (on the CPU).
     ``noise: (N,) float64`` each point's :func:`point_noise`."""
-    settings = (config.max_views, config.footprint_ratio, config.robust_scale)
+    settings = (config.max_views, config.estimate_footprint_ratio, config.robust_scale)
 
     def noise_of(chosen: torch.Tensor) -> torch.Tensor:
         return noise[points.obs_point[chosen]]

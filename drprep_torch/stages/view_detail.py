@@ -70,7 +70,13 @@ class ViewDetailConfig:
             any capture size; the fixtures' textured objects score z > 50 on as many.
         max_views: other cameras asked for taps at an observation's spot (the finest first).
         footprint_ratio: a camera is asked only where its pixel footprint at the point is at
-            most this many times the observation's own.
+            most this many times the observation's own: by the surface test, the noise
+            curve and the highlight flags' second judgement, which want many taps.
+        estimate_footprint_ratio: the same for a textured observation's aligned estimate,
+            whose taps should be no blurrier than its own pixel: a coarser view's bilinear
+            tap is the texture averaged wider, which on marks narrower than two pixels costs
+            more than its noise saves (at 1.5, one camera of a fresh draw's wall of marks
+            was above its noisy input; at 1.0, 0.91 of it at most).
         robust_scale: taps farther than this many noise deviations from the first average
             are down-weighted (:func:`.view_samples.aligned_estimate`).
         view_window: the window of the local fit on a view-dependent object (a plane and the
@@ -111,6 +117,7 @@ class ViewDetailConfig:
     gate_samples: int = 20_000
     max_views: int = 4
     footprint_ratio: float = 1.5
+    estimate_footprint_ratio: float = 1.0
     robust_scale: float = 2.0
     view_window: int = 13
     fit_window: int = 9
@@ -129,8 +136,8 @@ class ViewDetailConfig:
     share_bins: int = 4
 
     def __post_init__(self) -> None:
-        reals = ("significance", "footprint_ratio", "robust_scale", "similarity")
-        for name in (*reals, "guided_similarity", "own_interval", "oidn_interval"):
+        reals = ("significance", "footprint_ratio", "estimate_footprint_ratio", "robust_scale")
+        for name in (*reals, "similarity", "guided_similarity", "own_interval", "oidn_interval"):
             value = getattr(self, name)
             require(is_real(value) and value > 0, name, "> 0", value)
         for name in ("guide_ridge", "oidn_weight"):
