@@ -286,9 +286,8 @@ def _two_passes(values, variance, mask, objects, config) -> tuple[torch.Tensor, 
     window = (config.patch, config.search)
     pilot, first = nonlocal_means(values, variance, mask, objects, *window, config.similarity)
     pilot_var = variance / first.clamp(min=1.0)
-    return nonlocal_means(
-        values, pilot_var, mask, objects, *window, config.guided_similarity, pilot, True
-    )
+    guided = (config.guided_similarity, pilot)
+    return nonlocal_means(values, pilot_var, mask, objects, *window, *guided, reproject=True)
 
 
 def target_groups(inputs: TextureInputs, mine: torch.Tensor, obj: torch.Tensor) -> torch.Tensor:
