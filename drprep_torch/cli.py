@@ -240,7 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="on textured objects, blend Intel Open Image Denoise's value on the multi-view "
         "estimates where non-local means found few likes (sharper grout lines and "
-        "silhouettes; about 0.8 s more a 800x800 camera on two cores)",
+        "silhouettes, and finer textures filtered per view; about 0.8 s more a 800x800 "
+        "camera on two cores)",
     )
     pre.add_argument(
         "--keep-views",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from drprep_torch.stages.oidn_prior import blended, camera_prior
+from drprep_torch.stages.oidn_prior import blended, camera_prior, intervals
 
 
 def _step_camera(rng, width=96, height=64):
@@ -76,3 +76,23 @@ def test_a_pixel_with_no_likes_takes_the_prior_and_one_with_many_keeps_its_avera
     torch.testing.assert_close(got[0], prior[0])  # not filtered: the prior alone
     torch.testing.assert_close(got[1], torch.tensor([2.0, 2.0, 2.0], dtype=torch.float64))
     torch.testing.assert_close(got[2], 0.9 * nlm[2])
+
+
+def test_a_group_whose_far_pixels_move_both_ways_gets_the_wide_interval(rng):
+    """Four groups of 4000 targets, departures in noise deviations: noise removed (both
+    ways) is trusted to the wide interval; dark marks erased (one way up) or bright ones (one
+    way down), and a group with no far departure, keep the narrow one."""
+    n = 4000
+    both = torch.from_numpy(rng.normal(0.2, 1.5, n))  # a little up: the log's skew
+    up = torch.from_numpy(
+        np.where(rng.random(n) < 0.1, rng.uniform(3, 6, n), rng.normal(0, 0.5, n))
+    )
+    down = -up
+    calm = torch.from_numpy(rng.uniform(-1.0, 1.0, n))
+    departure = torch.cat([both, up, down, calm])
+    group = torch.arange(4).repeat_interleave(n)
+    got = intervals(departure, group, 5, interval=1.5, wide=4.0, sidedness=2.7)
+    assert got.shape == (4 * n,) and got.dtype == torch.float64
+    assert got[group == 0].eq(4.0).all()
+    for g in (1, 2, 3):
+        assert got[group == g].eq(1.5).all(), g

@@ -105,8 +105,8 @@ def test_with_the_oidn_prior_textured_objects_are_below_open_image_denoise_on_ev
     textured_scene, textured_points_with_oidn_prior, name
 ):
     """With Open Image Denoise's prior blended in, on the same direct-lit pixels as Open Image
-    Denoise colour-only on the noisy images, camera by camera: the floor 0.60-0.88 of its
-    relMSE, the wall 0.68-0.84, the box 0.62-0.88 (non-local means alone leaves the box
+    Denoise colour-only on the noisy images, camera by camera: the floor 0.57-0.87 of its
+    relMSE, the wall 0.64-0.82, the box 0.60-0.87 (non-local means alone leaves the box
     1.09x it on one camera)."""
     points = textured_points_with_oidn_prior
     ours = [got["relmse"] for got, _, _ in _per_camera(textured_scene, points, name)]
@@ -119,23 +119,25 @@ def test_with_the_oidn_prior_textured_objects_are_below_open_image_denoise_on_ev
 def test_with_the_oidn_prior_the_tiles_textures_are_below_open_image_denoise(
     tiles_with_oidn_prior,
 ):
-    """``data/tiles`` with Open Image Denoise's prior blended in: the bricks below Open Image
-    Denoise colour-only on every camera (0.75-0.94 of its relMSE); the tiled floor, whose
-    1-pixel grout lines no other view resolves, below it over the cameras (0.98 of it) and at
-    most 1.13x it on any (non-local means alone: 1.23 over the cameras, 1.02-1.57 on each);
-    their contrast within 10 % and the wall of marks below its noisy input on every camera
-    (0.72-0.88 of it)."""
+    """``data/tiles`` with Open Image Denoise's prior blended in, on the same direct-lit pixels
+    as Open Image Denoise colour-only, camera by camera: the tiled floor, whose 1-pixel grout
+    lines no other view resolves, 0.77-0.97 of its relMSE (non-local means alone 1.02-1.57);
+    the bricks 0.72-0.90; the fine checkerboard, textured with the prior (plain without it),
+    0.66-0.92 (its fit alone 0.89-1.04). Their contrast within 10 % and the wall of marks,
+    where the prior is kept to the narrow interval, below its noisy input on every camera
+    (0.72-0.89 of it)."""
     scene, points = tiles_with_oidn_prior
     assert points.info.config["oidn_weight"] == 8.0  # and the report says so
-    theirs = _open_image_denoise_relmse(scene, points, ("bricks", "floor"))
-    bricks = [got["relmse"] for got, _, _ in _per_camera(scene, points, "bricks")]
-    for mine, other in zip(bricks, theirs["bricks"], strict=True):
-        assert mine <= other
-    floor = [got["relmse"] for got, _, _ in _per_camera(scene, points, "floor")]
-    assert np.mean(floor) <= np.mean(theirs["floor"])
-    for mine, other in zip(floor, theirs["floor"], strict=True):
-        assert mine <= 1.15 * other
-    for name in ("floor", "wall", "bricks"):
+    assert points.info.surfaces["checker"].kind == TEXTURED
+    assert points.info.surfaces["column"].kind == PLAIN
+    names = ("floor", "bricks", "checker")
+    theirs = _open_image_denoise_relmse(scene, points, names)
+    for name in names:
+        ours = [got["relmse"] for got, _, _ in _per_camera(scene, points, name)]
+        assert len(ours) == len(theirs[name]) == 6
+        for c, (mine, other) in enumerate(zip(ours, theirs[name], strict=True)):
+            assert mine <= other, (name, c, mine, other)
+    for name in ("floor", "wall", "bricks", "checker"):
         for got, noisy, reference in _per_camera(scene, points, name):
             assert abs(got["std"] / reference["std"] - 1) < 0.1, name
             assert got["relmse"] < noisy["relmse"], name
@@ -312,6 +314,11 @@ def test_kinds_need_both_significance_and_an_effect_larger_than_the_noise_kept()
     # Texture first: a textured surface's residuals are coherent in space too.
     both = stats(texture=0.05, texture_z=50.0, view=0.01, view_z=12.0)
     assert surface_kinds(both) == [TEXTURED]
+    # A filter that removes half the estimate's noise lowers the bar by half, not the z-score.
+    fine = stats(texture=0.015, texture_z=50.0)
+    assert surface_kinds(fine) == [PLAIN]
+    assert surface_kinds(fine, effect=0.5) == [TEXTURED]
+    assert surface_kinds(stats(texture=0.015, texture_z=3.0), effect=0.5) == [PLAIN]
 
 
 def test_only_view_dependent_objects_keep_their_mixed_pixels_to_their_own_camera(
@@ -332,6 +339,9 @@ def test_only_view_dependent_objects_keep_their_mixed_pixels_to_their_own_camera
         ("similarity", -1),
         ("oidn_weight", -1.0),
         ("oidn_interval", 0.0),
+        ("oidn_wide_interval", -1.0),
+        ("oidn_sidedness", 0.0),
+        ("oidn_texture_effect", 0.0),
     ],
 )
 def test_the_configuration_refuses_what_the_filters_cannot_use(field, value):

@@ -19,11 +19,17 @@ the mean). Around the targets it reads the camera's other observations' radiance
 surroundings are the scene's.
 
 Its value is then treated as non-local means' is (:func:`.texture_filter.texture_cameras`):
-rescaled per object and channel to the observed mean, kept within the own pixel's noise (a
-mark that no other view resolves would otherwise be painted over), and blended with
-non-local means' by the evidence that found: a pixel whose window held ``w`` (its own weight
-1) takes ``(w * nlm + k * oidn) / (w + k)``. A flat texel that found many likes keeps the
-average of its likes; a pixel that found none takes Open Image Denoise's.
+rescaled per object and channel to the observed mean, kept within the own pixel's noise, and
+blended with non-local means' by the evidence that found: a pixel whose window held ``w``
+(its own weight 1) takes ``(w * nlm + k * oidn) / (w + k)``. A flat texel that found many
+likes keeps the average of its likes; a pixel that found none takes Open Image Denoise's.
+
+How far it may depart from the own pixel is decided per object in each camera
+(:func:`intervals`). Open Image Denoise paints over marks that no other view resolves, and
+there its departures all go one way (dark marks brightened), so the object keeps a narrow
+interval; where they go both ways it is removing noise, much of it noise the curve
+under-reads (a grout line's pixel, whose few samples straddle the line), and a narrow
+interval would hand that noise back.
 """
 
 from __future__ import annotations
@@ -66,6 +72,38 @@ def camera_prior(
     # radiance so; this guard keeps a stray value from failing the whole camera.
     image = torch.nan_to_num(image, nan=0.0, posinf=0.0).clamp(min=0)
     return _denoise(image)[row - top, col - left].double()
+
+
+def intervals(
+    departure: torch.Tensor,
+    group: torch.Tensor,
+    groups: int,
+    interval: float,
+    wide: float,
+    sidedness: float,
+) -> torch.Tensor:
+    """``(k,) float64`` how many noise deviations each target's prior may depart from its
+    own pixel: ``wide`` in a group whose far departures go both ways, ``interval`` in one
+    whose far departures go one way.
+
+    A prior that removes noise moves a pixel up as readily as down; one that erases a kind of
+    feature (small dark marks that no patch repeats, which Open Image Denoise takes for noise)
+    moves the pixels it erases all one way. So per group, over its targets that depart by more
+    than ``interval``, the mean signed departure is taken: at ``sidedness`` or more in either
+    direction the group keeps ``interval``, below it the prior is trusted to ``wide``. A group
+    with no far departure keeps ``interval`` (it changes nothing there).
+
+    Args:
+        departure: ``(k,)`` the prior's log luminance less the own pixel's, in the own
+            pixel's noise deviations. group: ``(k,) int64`` in ``[0, groups)``.
+    """
+    far = (departure.abs() > interval).double()
+    zeros = torch.zeros(groups, dtype=torch.float64, device=departure.device)
+    count = zeros.index_add(0, group, far)
+    mean = zeros.index_add(0, group, far * departure.double()) / count.clamp(min=1)
+    two_sided = (count > 0) & (mean.abs() < sidedness)
+    chosen = torch.full_like(mean, interval).masked_fill_(two_sided, wide)
+    return chosen[group]
 
 
 def blended(

@@ -179,15 +179,19 @@ def surface_statistics(
                 taps=taps_mean, samples=samples)  # fmt: skip
 
 
-def surface_kinds(stats: dict, significance: float = 5.0, plane_pixels: float = 81.0) -> list[str]:
+def surface_kinds(
+    stats: dict, significance: float = 5.0, plane_pixels: float = 81.0, effect: float = 1.0
+) -> list[str]:
     """Each object's kind from :func:`surface_statistics`: textured where the texture's
-    energy has a z-score above ``significance`` and exceeds the noise its estimate keeps (one
-    pixel's over the views it averages); else view-dependent where the view-dependent energy
-    is significant and exceeds the noise a local plane keeps that averages ``plane_pixels``
-    pixels (about half their worth, :func:`.image_filters.effective_pixels`); else plain."""
+    energy has a z-score above ``significance`` and exceeds ``effect`` times the noise its
+    aligned estimate keeps (one pixel's over the views it averages; less than 1 where the
+    filter after it removes much of that); else view-dependent where the view-dependent
+    energy is significant and exceeds the noise a local plane keeps that averages
+    ``plane_pixels`` pixels (about half their worth, :func:`.image_filters.effective_pixels`);
+    else plain."""
     kinds = []
     for k in range(len(stats["texture"])):
-        kept = stats["noise"][k] / (1.0 + 2.0 * stats["taps"][k])
+        kept = effect * stats["noise"][k] / (1.0 + 2.0 * stats["taps"][k])
         plane = stats["noise"][k] / (plane_pixels / 2)
         if stats["texture_z"][k] > significance and stats["texture"][k] > kept:
             kinds.append(TEXTURED)

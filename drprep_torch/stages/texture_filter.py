@@ -139,10 +139,11 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
       ``config.own_interval`` noise deviations of the observation's own pixel (a mark that
       no other view resolves and no patch repeats would otherwise take its surroundings);
     - where ``config.oidn_weight`` is not 0, it is blended with Open Image Denoise's value on
-      the same aligned estimates, kept within ``config.oidn_interval`` noise deviations, by
-      the weight non-local means found against ``config.oidn_weight`` (:mod:`.oidn_prior`):
-      where a pixel has no like in its window, the learned prior completes the edge it
-      straddles.
+      the same aligned estimates, kept within ``config.oidn_interval`` noise deviations (or
+      ``config.oidn_wide_interval`` in a group where the prior's far departures go both
+      ways), by the weight non-local means found against ``config.oidn_weight``
+      (:mod:`.oidn_prior`): where a pixel has no like in its window, the learned prior
+      completes the edge it straddles.
     The pixels that are not mixed are filtered among themselves, then the mixed ones: a
     silhouette's pixel is alike only to others along its edge. Each pixel's noise is its
     object's at its direct irradiance and area-light share (:func:`.noise_curve.log_noise_at`),
@@ -170,8 +171,9 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
 
 def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, config):
     """Non-local means' ``filtered: (k, 3)`` blended with Open Image Denoise's value on the
-    aligned estimates, kept within ``config.oidn_interval`` noise deviations of the own pixel
-    (:mod:`.oidn_prior`).
+    aligned estimates, kept within :func:`.oidn_prior.intervals` noise deviations of the own
+    pixel: ``config.oidn_interval``, or ``config.oidn_wide_interval`` in a group (an object in
+    this camera, or its silhouette) where the prior moves its far pixels both ways.
     ``weight: (k,)`` non-local means' total weight at each target."""
     width, height = inputs.image_sizes[c].tolist()
     start, stop = int(inputs.cam_offset[c]), int(inputs.cam_offset[c + 1])
@@ -185,12 +187,17 @@ def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, con
     # As non-local means' values are, per group and channel the observed mean is kept: Open
     # Image Denoise darkens a silhouette towards the darker side of its edge.
     group = target_groups(inputs, mine, obj)
-    kept = within_own_noise(
-        with_observed_mean(prior, observed, group, 2 * len(inputs.floor)),
-        observed,
-        inputs.floor[obj] * inputs.irradiance[point],
-        config.oidn_interval * inputs.noise[point].sqrt(),
-    )
+    groups = 2 * len(inputs.floor)
+    rescaled = with_observed_mean(prior, observed, group, groups)
+    floor = inputs.floor[obj] * inputs.irradiance[point]
+    deviation = inputs.noise[point].sqrt()
+    shift = log_luminance(rescaled, floor) - log_luminance(observed, floor)
+    departure = shift / deviation.clamp(min=TINY_F64)
+    interval = oidn_prior.intervals(
+        departure, group, groups,
+        config.oidn_interval, config.oidn_wide_interval, config.oidn_sidedness,
+    )  # fmt: skip
+    kept = within_own_noise(rescaled, observed, floor, interval * deviation)
     blend = oidn_prior.blended(filtered.double(), kept, weight, config.oidn_weight)
     return blend.clamp(min=0).float()
 
@@ -318,14 +325,19 @@ def within_own_noise(
     the radiance below which differences stop counting); an estimate with no luminance
     takes the own pixel's colour."""
     y, own_y = luminance(estimate), luminance(own)
-    log_own = torch.log(own_y.clamp(min=0) + floor)
-    log_y = torch.log(y.clamp(min=0) + floor)
+    log_own, log_y = log_luminance(own, floor), log_luminance(estimate, floor)
     kept = torch.exp(torch.clamp(log_y, log_own - deviation, log_own + deviation))
     kept = (kept - floor).clamp(min=0)
     dark = y <= TINY_F64
     colour = torch.where(dark[:, None], own / own_y.clamp(min=TINY_F64)[:, None], estimate)
     base = torch.where(dark, 1.0, y.clamp(min=TINY_F64))
     return colour * (kept / base)[:, None]
+
+
+def log_luminance(rgb: torch.Tensor, floor: torch.Tensor) -> torch.Tensor:
+    """``(k,)`` ``log(Y + floor)`` of ``rgb: (k, 3)``, negative luminance taken as 0: the
+    domain :func:`within_own_noise` bounds estimates in."""
+    return torch.log(luminance(rgb).clamp(min=0) + floor)
 
 
 def shading_floor(points, observations, irradiance_of_point) -> torch.Tensor:

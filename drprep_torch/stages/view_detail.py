@@ -109,6 +109,21 @@ class ViewDetailConfig:
             paints over marks that no other view resolves (on the tiles' wall of marks 2
             let one camera of a fresh draw above its noisy input, 1.09x; 1.5 kept it at
             0.97x and the tiled floor's grout lines most of the gain).
+        oidn_wide_interval: the same in a group (an object in a camera, or its silhouette)
+            where the prior's departures beyond ``oidn_interval`` go both ways, as noise's
+            do (:func:`.oidn_prior.intervals`): there the interval held back mostly pixels
+            whose noise the curve under-reads, the grout lines' (chosen among 3, 4, 6 and
+            none on the tiles' draws).
+        oidn_sidedness: a group whose far departures average this many noise deviations
+            or more in one direction keeps ``oidn_interval``: the prior is erasing a kind of
+            feature there (on the tiles' wall of marks 2.97-3.53 on seven draws, their
+            floors 0.94-1.79, the textured fixture's objects -0.4-2.3; a silhouette's group may
+            go either way, the wall of marks' 1.0-4.0).
+        oidn_texture_effect: with the prior, an object is textured where its texture's
+            energy exceeds this fraction of the noise its aligned estimate keeps (1 without
+            it, :func:`.surface_kinds.surface_kinds`): the prior removes more of that noise
+            than non-local means alone, so a finer texture is worth the per-view filter (the
+            tiles' fine checkerboard, at 0.61-0.88 of the bar on seven draws).
         noise_bins: bins of direct irradiance the noise is measured in, per object.
         share_bins: bins of the share of that irradiance from area lights (sampled, where a
             point or directional light's is exact) it is measured in, per object.
@@ -133,12 +148,16 @@ class ViewDetailConfig:
     own_interval: float = 2.0
     oidn_weight: float = 0.0
     oidn_interval: float = 1.5
+    oidn_wide_interval: float = 4.0
+    oidn_sidedness: float = 2.7
+    oidn_texture_effect: float = 0.5
     noise_bins: int = 8
     share_bins: int = 4
 
     def __post_init__(self) -> None:
         reals = ("significance", "footprint_ratio", "estimate_footprint_ratio", "robust_scale")
-        for name in (*reals, "similarity", "guided_similarity", "own_interval", "oidn_interval"):
+        intervals = ("own_interval", "oidn_interval", "oidn_wide_interval", "oidn_sidedness")
+        for name in (*reals, "similarity", "guided_similarity", *intervals, "oidn_texture_effect"):
             value = getattr(self, name)
             require(is_real(value) and value > 0, name, "> 0", value)
         for name in ("guide_ridge", "oidn_weight"):
@@ -196,7 +215,8 @@ def view_detail(
         config.share_bins,
     )
     plane_pixels = effective_pixels(epanechnikov_window(config.view_window))
-    kinds = surface_kinds(stats, config.significance, plane_pixels)
+    effect = config.oidn_texture_effect if config.oidn_weight > 0 else 1.0
+    kinds = surface_kinds(stats, config.significance, plane_pixels, effect)
     obj = points.object_id.long()
     textured = torch.tensor([k == TEXTURED for k in kinds], dtype=torch.bool, device=obj.device)
     on_textured = textured[obj][points.obs_point]
