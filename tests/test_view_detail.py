@@ -224,7 +224,8 @@ def test_a_textured_scene_rendered_after_the_thresholds_were_fixed(tiles):
     scene, points = tiles
     kinds = {name: s.kind for name, s in points.info.surfaces.items()}
     assert kinds["floor"] == kinds["wall"] == kinds["bricks"] == TEXTURED
-    assert kinds["column"] == PLAIN
+    # The fine checkerboard is worth the per-view filter only with the prior's help.
+    assert kinds["column"] == kinds["checker"] == PLAIN
     for name in ("floor", "wall", "bricks"):
         for got, _, reference in _per_camera(scene, points, name):
             assert abs(got["std"] / reference["std"] - 1) < 0.1, name
@@ -340,6 +341,7 @@ def test_only_view_dependent_objects_keep_their_mixed_pixels_to_their_own_camera
         ("oidn_weight", -1.0),
         ("oidn_interval", 0.0),
         ("oidn_wide_interval", -1.0),
+        ("oidn_wide_interval", 1.0),  # narrower than oidn_interval
         ("oidn_sidedness", 0.0),
         ("oidn_texture_effect", 0.0),
     ],

@@ -160,6 +160,8 @@ class ViewDetailConfig:
         for name in (*reals, "similarity", "guided_similarity", *intervals, "oidn_texture_effect"):
             value = getattr(self, name)
             require(is_real(value) and value > 0, name, "> 0", value)
+        wide, narrow = self.oidn_wide_interval, self.oidn_interval
+        require(wide >= narrow, "oidn_wide_interval", f">= oidn_interval ({narrow})", wide)
         for name in ("guide_ridge", "oidn_weight"):
             value = getattr(self, name)
             require(is_real(value) and value >= 0, name, ">= 0", value)
