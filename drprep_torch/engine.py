@@ -12,8 +12,9 @@ assembles is the same bit for bit whatever the engine and the number of workers.
 threads. :class:`DaskEngine` (``pip install "drprep_torch[distributed]"``) runs them on the
 workers of a Dask ``distributed`` cluster: a local one of N worker processes, or an existing
 one joined by its scheduler's address. Dask reschedules the tasks of a worker that dies (its
-nanny starts another), and retries a task that raised, so a lost worker costs its shards' time,
-not the run. DESIGN.md says why Dask and not Ray.
+nanny starts another), and retries a task that raised, and the engine sends again a shared
+value whose last copy died with a worker, so a lost worker costs its shards' time, not the
+run. DESIGN.md says why Dask and not Ray.
 
 The workers of a local cluster are not sent the shared tables: they are written once to files
 in the spill store's folder, and each worker maps them copy-on-write, its resident set kept
@@ -44,6 +45,8 @@ SHARDS_PER_WORKER = 4
 #: Times Dask reruns a task that raised before the run fails (a worker that dies is counted by
 #: the scheduler's ``allowed-failures`` instead).
 RETRIES = 2
+#: Times a task cancelled for a shared value that the cluster lost is submitted again.
+RESUBMITS = 2
 #: Seconds to wait for a scheduler given by address.
 CONNECT_TIMEOUT = 10.0
 #: Resident bytes each worker of a local cluster keeps under, out of the run's memory limit:
@@ -145,6 +148,8 @@ class DaskEngine:
         self.client = client
         self._cluster = cluster
         self._files: dict[str, list[Path]] = {}  # a shared value's key -> the files it wrote
+        self._values: dict[str, Any] = {}  # a shared value's key -> what was sent
+        self._resent: dict[str, Any] = {}  # a shared value's key -> its handle sent again
 
     @classmethod
     def local(cls, workers: int) -> DaskEngine:
@@ -202,15 +207,39 @@ class DaskEngine:
         files: list[Path] = []
         if self._cluster is not None and store is not None:
             value = _to_files(value, store.folder, files)
-        # A list of one: scatter would send a tuple's items (a NamedTuple of tables) apart.
-        handle = self.client.scatter([value], broadcast=True, hash=False)[0]
+        handle = self._scattered(value)
         self._files[handle.key] = files
+        self._values[handle.key] = value
         return handle
+
+    def _scattered(self, value: Any) -> Any:
+        # A list of one: scatter would send a tuple's items (a NamedTuple of tables) apart.
+        return self.client.scatter([value], broadcast=True, hash=False)[0]
+
+    def _sent_again(self, shared: tuple) -> tuple:
+        """``shared`` with each handle whose value the cluster lost sent again (once per
+        loss). Dask's memory manager drops all but one worker's copy of a broadcast value
+        that no running task needs, and a value whose last copy dies with its worker is not
+        recovered: every task that reads it is cancelled."""
+        out = []
+        for handle in shared:
+            key = getattr(handle, "key", None)
+            if key in self._values and handle.status != "finished":
+                again = self._resent.get(key)
+                if again is None or again.status != "finished":
+                    again = self._resent[key] = self._scattered(self._values[key])
+                handle = again
+            out.append(handle)
+        return tuple(out)
 
     def release(self, handle: Any) -> None:
         """Forget a shared value: the workers drop it, and the files it was written to go."""
         for path in self._files.pop(handle.key, []):
             path.unlink(missing_ok=True)
+        self._values.pop(handle.key, None)
+        again = self._resent.pop(handle.key, None)
+        if again is not None:
+            again.release()
         handle.release()
 
     def resident_reserve(self) -> int:
@@ -221,31 +250,39 @@ class DaskEngine:
     def _submit(self, fn: Callable, tasks: Sequence, shared: tuple, name: str) -> list:
         run = uuid.uuid4().hex[:8]
         return [
-            self.client.submit(
-                run_task,
-                fn,
-                task,
-                WORKER_MEMORY,
-                *shared,
-                key=f"drprep-{name}-{i}-{run}",
-                pure=False,
-                retries=RETRIES,
-            )
+            self._submit_one(fn, task, shared, f"drprep-{name}-{i}-{run}")
             for i, task in enumerate(tasks)
         ]
+
+    def _submit_one(self, fn: Callable, task: Any, shared: tuple, key: str) -> Any:
+        return self.client.submit(
+            run_task, fn, task, WORKER_MEMORY, *shared, key=key, pure=False, retries=RETRIES
+        )
 
     def each(
         self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard"
     ) -> Iterator[tuple[int, Any]]:
         """``(i, fn(tasks[i], *shared))`` on the workers, as each finishes: a result is
-        dropped here once the caller has taken it."""
+        dropped here once the caller has taken it. A task cancelled because a shared value
+        was lost is submitted again with the value sent again, at most :data:`RESUBMITS`
+        times."""
         from distributed import as_completed
 
-        futures: list[Any] = self._submit(fn, tasks, shared, name)
-        index = {future.key: i for i, future in enumerate(futures)}
-        for future in as_completed(futures):
-            i = index[future.key]
-            futures[i] = None  # the workers may drop it once taken
+        futures = self._submit(fn, tasks, shared, name)
+        keys = [future.key for future in futures]
+        index = {key: i for i, key in enumerate(keys)}
+        resubmitted = [0] * len(tasks)
+        pending = as_completed(futures)
+        futures.clear()  # as_completed holds them, each until it is taken
+        for future in pending:
+            i = index.pop(future.key)
+            if future.status == "cancelled" and resubmitted[i] < RESUBMITS:
+                resubmitted[i] += 1
+                shared = self._sent_again(shared)
+                again = self._submit_one(fn, tasks[i], shared, f"{keys[i]}-{resubmitted[i]}")
+                index[again.key] = i
+                pending.add(again)
+                continue
             yield i, _fetched(future)
 
     def map(self, fn: Callable, tasks: Sequence, *shared: Any, name: str = "shard") -> list:

@@ -282,6 +282,44 @@ def test_a_local_cluster_maps_what_it_shares_from_files_it_removes(tmp_path, mon
     assert list(tmp_path.iterdir()) == []  # released with the stage
 
 
+def _plus(task, values):
+    return float(values.sum()) + task
+
+
+@pytest.mark.distributed
+def test_a_shared_value_whose_last_copy_dies_is_sent_again():
+    """Dask's memory manager keeps one worker's copy of a broadcast value that no task needs
+    yet; when that worker dies the value is gone for good and every task reading it is
+    cancelled. The engine sends the value again and resubmits them."""
+    import time
+    from contextlib import suppress
+
+    distributed = pytest.importorskip("distributed")
+
+    def die():
+        os._exit(1)
+
+    cluster = engine.DaskEngine.local(2)
+    try:
+        handle = cluster.share(np.arange(10.0))
+        client = cluster.client
+        client.amm.run_once()
+        deadline = time.monotonic() + 20
+        while len(client.who_has([handle])[handle.key]) != 1 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        holder = client.who_has([handle])[handle.key]
+        assert len(holder) == 1  # the memory manager dropped the other copy
+        with suppress(distributed.comm.CommClosedError):
+            client.run(die, workers=list(holder), nanny=False)
+        while handle.status != "cancelled" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert handle.status == "cancelled"  # lost with its worker
+        assert cluster.map(_plus, [1, 2, 3], handle, name="test") == [46.0, 47.0, 48.0]
+        cluster.release(handle)
+    finally:
+        cluster.close()
+
+
 def _die_once(distributed, marker: str):
     """A worker plugin: the first worker to start a denoising shard exits on the spot, as a
     machine that goes down does (no exception, no clean-up)."""
