@@ -272,11 +272,11 @@ def run_preprocess(
     command = [sys.executable, "-c", launcher, "preprocess", str(config)]
     cluster = workers is not None and workers > 1
     start = time.perf_counter()
-    limit = ["--memory-limit", memory_limit] if memory_limit else []
-    limit += ["--workers", str(workers)] if cluster else []
-    limit += list(options)
+    arguments = ["--memory-limit", memory_limit] if memory_limit else []
+    arguments += ["--workers", str(workers)] if cluster else []
+    arguments += list(options)
     process = subprocess.Popen(
-        [*command, "--out", str(out), "--no-progress", *limit],
+        [*command, "--out", str(out), "--no-progress", *arguments],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
