@@ -19,7 +19,8 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-from .engine import Engine, active_engine, local_reserve, running, start_engine
+from .dask_engine import local_reserve
+from .engine import Engine, active_engine, running, start_engine
 from .errors import InputError, is_count, require
 from .memory import release_free_memory
 from .points import DRPoints

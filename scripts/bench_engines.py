@@ -9,7 +9,7 @@ stages are run, on the same shards, three ways:
 
 - in this process, as one shard: the baseline, what ``drprep preprocess`` does alone;
 - on a local Dask ``distributed`` cluster of N worker processes, through the package's own
-  engine (``drprep_torch.engine.DaskEngine``; one thread each, the kernels use numba's
+  engine (``drprep_torch.dask_engine.DaskEngine``; one thread each, the kernels use numba's
   threads), what is shared scattered to every worker once, a task per shard;
 - on a local Ray cluster of N CPUs (a worker process per CPU), what is shared put once in
   its object store, a task per shard.
@@ -139,7 +139,7 @@ def _measure(name: str, start_engine, stages: dict, baselines: dict, workers: in
 def _dask(workers: int):
     """The package's own engine: a local Dask cluster, outside a spill store (the tables are
     scattered to each worker, as to a cluster elsewhere)."""
-    from drprep_torch.engine import DaskEngine
+    from drprep_torch.dask_engine import DaskEngine
 
     return DaskEngine.local(workers)
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drprep_torch import engine
+from drprep_torch import dask_engine, engine
 from drprep_torch.engine import InProcess, map_ranges, running, split
 from drprep_torch.pipeline import PreprocessConfig
 from drprep_torch.run import run_preprocess
@@ -85,7 +85,7 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys, monke
     pytest.importorskip("distributed")
     from drprep_torch.cli import main
 
-    monkeypatch.setattr(engine, "CONNECT_TIMEOUT", 1.0)
+    monkeypatch.setattr(dask_engine, "CONNECT_TIMEOUT", 1.0)
     out = tmp_path / "out"
     address = f"tcp://127.0.0.1:{_free_port()}"
     assert main(["preprocess", str(TEXTURED), "--out", str(out), "--scheduler", address]) == 2
@@ -263,14 +263,14 @@ def test_a_local_cluster_maps_what_it_shares_from_files_it_removes(tmp_path, mon
     monkeypatch.setattr(engine, "SMALLEST_POINT_SHARD", 1000)
     tables = Tables(np.arange(1 << 20, dtype=np.float64), 0.5)  # 8 MB: written to a file
     made = []
-    to_files = engine._to_files
+    to_files = dask_engine._to_files
 
     def spied(value, folder, files):
         out = to_files(value, folder, files)
         made.extend(files)
         return out
 
-    monkeypatch.setattr(engine, "_to_files", spied)
+    monkeypatch.setattr(dask_engine, "_to_files", spied)
     cluster = engine.DaskEngine.local(2)
     try:
         with spilling(SpillStore(tmp_path, limit=1 << 40)), running(cluster):

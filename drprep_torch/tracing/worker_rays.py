@@ -58,7 +58,7 @@ def counted(
 ) -> tuple[dict[str, int], dict[str, float]]:
     """What ``tracer`` cast and spent in Embree since it held ``rays`` and ``seconds``.
 
-    A worker runs one task at a time (:meth:`~drprep_torch.engine.DaskEngine.local`), so the
+    A worker runs one task at a time (:meth:`~drprep_torch.dask_engine.DaskEngine.local`), so the
     difference is the task's own.
     """
     cast = {k: v - rays.get(k, 0) for k, v in tracer.rays.items() if v != rays.get(k, 0)}
