@@ -99,9 +99,9 @@ class ViewDetailConfig:
             weight is 1), so it decides where a pixel found few likes (:mod:`.oidn_prior`).
             0, the default, leaves non-local means alone: the prior costs about 0.8 s an
             800^2 camera on two cores, mostly Open Image Denoise's own, more than the rest of
-            the texture filter; on the scale benchmark's textured capture 10-13 raw passes
-            more (``bench_scale.py --oidn-prior``: 21.6 -> 34.5 and 31.9 -> 44.7 at 32
-            cameras, 27.5 -> 37.5 at 100).
+            the texture filter; on the scale benchmark's textured capture 5-13 raw passes
+            more (``bench_scale.py --oidn-prior``: 21.6 -> 34.5, 31.9 -> 44.7 and 30.8 ->
+            36.3 at 32 cameras, 27.5 -> 37.5 and 28.7 -> 39.7 at 100).
             :data:`OIDN_PRIOR_WEIGHT` is the weight it was measured at
             (``drprep preprocess --oidn-prior``).
         oidn_interval: Open Image Denoise's value stays within this many noise deviations
