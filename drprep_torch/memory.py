@@ -9,17 +9,18 @@ that is ~0.7 GB of resident memory nobody uses, carried into every later stage. 
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import functools
 import os
 
 
 @functools.cache
 def _trim():
-    name = ctypes.util.find_library("c")
+    # The symbols already loaded into the process, libc's among them: looking the library
+    # up by name (ctypes.util.find_library) runs ``ldconfig -p`` in a child forked from a
+    # process then holding the capture's images.
     try:
-        return ctypes.CDLL(name).malloc_trim if name else None
-    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows)
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError, TypeError):  # not glibc (musl, macOS, Windows)
         return None
 
 

@@ -178,3 +178,22 @@ def test_a_capture_larger_than_the_spill_disk_is_refused_in_one_line_before_any_
         pytest.raises(InputError, match=r"spills about .* GiB to the output's disk, which has 0"),
     ):
         load_scene(TEXTURED)
+
+
+def test_freed_memory_is_given_back_without_starting_a_process(monkeypatch):
+    """The trim finds libc among the symbols the process already holds: a child started to
+    look it up (``ldconfig -p``) is forked from a process then holding the capture's images,
+    and to a sampler of the process tree it holds their high-water mark a second time."""
+    import platform
+    import subprocess
+
+    from drprep_torch import memory
+
+    def started(*args, **kwargs):
+        raise AssertionError(f"a process was started: {args}")
+
+    monkeypatch.setattr(subprocess, "Popen", started)
+    memory._trim.cache_clear()
+    memory.release_free_memory()
+    if platform.libc_ver()[0] == "glibc":
+        assert memory._trim() is not None
