@@ -85,7 +85,10 @@ def _preprocess_config(args: argparse.Namespace) -> PreprocessConfig:
         tracing=tracing,
         formation=FormationConfig(lighting=lighting),
         multi_view=not args.no_denoise,
-        view_detail=ViewDetailConfig(oidn_weight=OIDN_PRIOR_WEIGHT if args.oidn_prior else 0.0),
+        view_detail=ViewDetailConfig(
+            oidn_weight=OIDN_PRIOR_WEIGHT if args.oidn_prior else 0.0,
+            oidn_device=args.oidn_device,
+        ),
         selection=selection,
         memory_limit=args.memory_limit,
         workers=args.workers,
@@ -242,6 +245,13 @@ def build_parser() -> argparse.ArgumentParser:
         "estimates where non-local means found few likes (sharper grout lines and "
         "silhouettes, and finer textures filtered per view; about 0.8 s more a 800x800 "
         "camera on two cores)",
+    )
+    pre.add_argument(
+        "--oidn-device",
+        choices=("auto", "cpu", "cuda"),
+        default="auto",
+        help="where --oidn-prior runs Open Image Denoise: auto (a CUDA GPU where there is "
+        "one, even with the capture on the CPU, else the CPU), cpu or cuda",
     )
     pre.add_argument(
         "--keep-views",

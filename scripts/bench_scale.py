@@ -334,6 +334,7 @@ def measure(
         "workers": workers,
         "oidn_prior": oidn_prior,
         "oidn_weight": report["config"].get("oidn_weight", 0.0),  # what the run used
+        "oidn_device": report["config"].get("oidn_device"),  # and where, with the prior
         "points": report["counts"]["points"],
         "observations": observations,
         "stage_seconds": seconds,

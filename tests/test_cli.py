@@ -414,3 +414,18 @@ def test_oidn_prior_asks_the_texture_filter_for_open_image_denoise_s_prior():
     asked = _preprocess_config(parser.parse_args([*argv, "--oidn-prior"]))
     assert plain.view_detail.oidn_weight == 0.0
     assert asked.view_detail.oidn_weight == OIDN_PRIOR_WEIGHT > 0
+    assert asked.view_detail.oidn_device == "auto"
+    on_cpu = _preprocess_config(parser.parse_args([*argv, "--oidn-prior", "--oidn-device", "cpu"]))
+    assert on_cpu.view_detail.oidn_device == "cpu"
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA device")
+def test_oidn_device_cuda_where_there_is_none_exits_2_in_one_line_before_anything_is_written(
+    scene_path, tmp_path, capsys
+):
+    out = tmp_path / "out"
+    argv = ["preprocess", str(scene_path), "--out", str(out), "--no-progress", "--oidn-prior"]
+    assert main([*argv, "--oidn-device", "cuda"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "oidn_device must be auto or cpu where torch and Open Image Denoise see no" in line
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))

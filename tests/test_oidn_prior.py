@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from drprep_torch.stages.oidn_prior import blended, camera_prior, intervals
+from drprep_torch.stages import oidn_prior
+from drprep_torch.stages.oidn_prior import blended, camera_prior, denoiser_device, intervals
 
 
 def _step_camera(rng, width=96, height=64):
@@ -66,6 +67,61 @@ def test_on_a_cuda_device_the_prior_runs_there_and_agrees_with_the_cpu(rng):
     assert on_cuda.device.type == "cuda"
     # One network, two devices' kernels: the same values to well within the noise removed.
     torch.testing.assert_close(on_cuda.cpu(), on_cpu, rtol=2e-2, atol=2e-3)
+    # The capture on the CPU, the denoiser on the GPU (as `auto` chooses on such a machine).
+    gpu = oidn_prior.denoiser_device("auto", torch.device("cpu"))
+    assert gpu.type == "cuda"
+    handed = camera_prior(held, width, height, radiance, mine, pixel, aligned, gpu)
+    assert handed.device.type == "cpu"
+    torch.testing.assert_close(handed, on_cpu, rtol=2e-2, atol=2e-3)
+
+
+def test_the_image_is_denoised_on_the_device_asked_and_the_values_come_back_to_the_targets(
+    rng, monkeypatch
+):
+    """A GPU denoiser with the capture on the CPU: the cut image goes to the denoiser's
+    device, and what it returns is read at the targets and brought back to theirs. The
+    ``meta`` device stands in for a GPU: nothing is computed there, only moved."""
+    width, height = 96, 64
+    held, radiance, mine, pixel, truth = _step_camera(rng, width, height)
+    seen = []
+
+    def denoise(image):
+        seen.append(image.device)
+        return (
+            torch.arange(image[..., 0].numel(), dtype=torch.float32)
+            .reshape(*image.shape[:2], 1)
+            .expand(*image.shape[:2], 3)
+        )  # each pixel its index in the cut image
+
+    monkeypatch.setattr(oidn_prior, "_denoise", denoise)
+    meta = torch.device("meta")
+    got = camera_prior(held, width, height, radiance, mine, pixel, truth[mine], meta)
+    assert seen == [meta] and got.device == mine.device
+    # Every pixel holds an observation, so the cut is the whole camera: index = pixel.
+    assert torch.equal(got[:, 0], mine.double())
+
+
+def test_auto_takes_a_cuda_gpu_only_where_torch_and_open_image_denoise_both_have_one(
+    monkeypatch,
+):
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 0)
+    monkeypatch.setattr(oidn_prior, "_cuda_denoiser", lambda: False)
+    assert denoiser_device("auto", cpu) == cpu
+    with pytest.raises(
+        ValueError,
+        match="oidn_device must be auto or cpu where torch and Open Image Denoise see no",
+    ):
+        denoiser_device("cuda", cpu)
+    monkeypatch.setattr(oidn_prior, "_cuda_denoiser", lambda: True)
+    assert denoiser_device("auto", cpu) == torch.device("cuda", 0)
+    assert denoiser_device("cuda", cpu) == torch.device("cuda", 0)
+    assert denoiser_device("cpu", cpu) == cpu  # asked for: kept, GPU or not
+    on_gpu = torch.device("cuda", 1)
+    assert denoiser_device("auto", on_gpu) == on_gpu  # the capture's own GPU first
+    assert denoiser_device("cpu", on_gpu) == cpu
+    with pytest.raises(ValueError, match="oidn_device must be one of auto, cpu, cuda, got 'gpu'"):
+        denoiser_device("gpu", cpu)
 
 
 def test_a_pixel_with_no_likes_takes_the_prior_and_one_with_many_keeps_its_average():

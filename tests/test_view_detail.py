@@ -17,6 +17,7 @@ from drprep_torch.region_stats import region_statistics
 from drprep_torch.stages.denoising import denoised_images
 from drprep_torch.stages.mixed_reconstruction import own_view_objects
 from drprep_torch.stages.neighbourhoods import NeighbourTables
+from drprep_torch.stages.oidn_prior import denoiser_device
 from drprep_torch.stages.surface_kinds import surface_kinds
 from drprep_torch.stages.texture_filter import within_own_noise
 from drprep_torch.stages.view_detail import ViewDetailConfig, view_detail
@@ -127,7 +128,9 @@ def test_with_the_oidn_prior_the_tiles_textures_are_below_open_image_denoise(
     where the prior is kept to the narrow interval, below its noisy input on every camera
     (0.72-0.89 of it)."""
     scene, points = tiles_with_oidn_prior
-    assert points.info.config["oidn_weight"] == 8.0  # and the report says so
+    assert points.info.config["oidn_weight"] == 8.0  # and the report says so, and where
+    where = denoiser_device("auto", torch.device("cpu")).type  # "cpu" here, "cuda" on a GPU
+    assert points.info.config["oidn_device"] == where
     assert points.info.surfaces["checker"].kind == TEXTURED
     assert points.info.surfaces["column"].kind == PLAIN
     names = ("floor", "bricks", "checker")
@@ -344,6 +347,7 @@ def test_only_view_dependent_objects_keep_their_mixed_pixels_to_their_own_camera
         ("oidn_wide_interval", 1.0),  # narrower than oidn_interval
         ("oidn_sidedness", 0.0),
         ("oidn_texture_effect", 0.0),
+        ("oidn_device", "gpu"),
     ],
 )
 def test_the_configuration_refuses_what_the_filters_cannot_use(field, value):
@@ -364,3 +368,13 @@ def test_the_oidn_prior_without_pyoidn_is_refused_when_configured(monkeypatch):
     ):
         ViewDetailConfig(oidn_weight=8.0)
     ViewDetailConfig()  # the default needs no pyoidn
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA device")
+def test_the_oidn_prior_on_a_cuda_device_that_is_not_there_is_refused_when_configured():
+    with pytest.raises(
+        ValueError,
+        match="oidn_device must be auto or cpu where torch and Open Image Denoise see no",
+    ):
+        ViewDetailConfig(oidn_weight=8.0, oidn_device="cuda")
+    ViewDetailConfig(oidn_device="cuda")  # without the prior it names nothing that runs

@@ -30,6 +30,11 @@ there its departures all go one way (dark marks brightened), so the object keeps
 interval; where they go both ways it is removing noise, much of it noise the curve
 under-reads (a grout line's pixel, whose few samples straddle the line), and a narrow
 interval would hand that noise back.
+
+Where it runs is its own choice (:func:`denoiser_device`): on a machine with a CUDA GPU the
+image is handed to Open Image Denoise's CUDA device even when the capture's tables stay on
+the CPU. On two CPU cores it costs about half a second an 800^2 camera, more than the rest
+of the texture filter; a GPU takes that off the CPU.
 """
 
 from __future__ import annotations
@@ -37,6 +42,9 @@ from __future__ import annotations
 import torch
 
 from .view_filters import box
+
+#: Where :func:`denoiser_device` may run Open Image Denoise.
+DEVICES = ("auto", "cpu", "cuda")
 
 #: Pixels of context around a camera's targets that Open Image Denoise reads: its receptive
 #: field is wide, and an image cut at the targets' edge would read as an edge.
@@ -51,8 +59,9 @@ def camera_prior(
     mine: torch.Tensor,
     pixel: torch.Tensor,
     aligned: torch.Tensor,
+    denoiser: torch.device | None = None,
 ) -> torch.Tensor:
-    """Open Image Denoise's value ``(k, 3) float64`` at a camera's targets.
+    """Open Image Denoise's value ``(k, 3) float64`` at a camera's targets, on their device.
 
     Args:
         held: ``(height * width,)`` the observation each pixel of the camera holds, -1 none.
@@ -60,6 +69,8 @@ def camera_prior(
         mine: ``(k,) int64`` the camera's targets; ``pixel: (k, 2)`` their continuous
             pixel positions; ``aligned: (k, 3)`` their aligned multi-view estimates. A
             target's pixel is given the mean of its own radiance and its estimate.
+        denoiser: the device Open Image Denoise runs on (:func:`denoiser_device`); None,
+            the targets'.
     """
     device = mine.device
     row, col, (top, left, bottom, right) = box(width, height, pixel, CONTEXT)
@@ -71,7 +82,42 @@ def camera_prior(
     # Open Image Denoise takes only non-negative finite colour. The stages before keep
     # radiance so; this guard keeps a stray value from failing the whole camera.
     image = torch.nan_to_num(image, nan=0.0, posinf=0.0).clamp(min=0)
-    return _denoise(image)[row - top, col - left].double()
+    denoised = _denoise(image.to(denoiser or device)).to(device)
+    return denoised[row - top, col - left].double()
+
+
+def denoiser_device(requested: str, data: torch.device) -> torch.device:
+    """The device Open Image Denoise runs on for data on ``data``: ``"cpu"`` or ``"cuda"``
+    as asked, or for ``"auto"`` the data's own CUDA device, else the current CUDA device
+    where torch and Open Image Denoise both have one, else the CPU.
+
+    Raises:
+        ValueError: an unknown ``requested``, or ``"cuda"`` where torch or Open Image Denoise
+            has no CUDA device.
+    """
+    if requested not in DEVICES:
+        raise ValueError(f"oidn_device must be one of {', '.join(DEVICES)}, got {requested!r}")
+    if requested == "cpu":
+        return torch.device("cpu")
+    if data.type == "cuda":
+        return data
+    if _cuda_denoiser():
+        return torch.device("cuda", torch.cuda.current_device())
+    if requested == "cuda":
+        raise ValueError(
+            "oidn_device must be auto or cpu where torch and Open Image Denoise see no CUDA "
+            "device, got 'cuda'"
+        )
+    return torch.device("cpu")
+
+
+def _cuda_denoiser() -> bool:
+    """Whether torch sees a CUDA device and Open Image Denoise's CUDA backend supports it."""
+    if not torch.cuda.is_available():
+        return False
+    import pyoidn
+
+    return bool(pyoidn.Device.is_cuda_available(torch.cuda.current_device()))
 
 
 def intervals(

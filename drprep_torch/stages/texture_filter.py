@@ -177,9 +177,10 @@ def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, con
     ``weight: (k,)`` non-local means' total weight at each target."""
     width, height = inputs.image_sizes[c].tolist()
     start, stop = int(inputs.cam_offset[c]), int(inputs.cam_offset[c + 1])
+    denoiser = oidn_prior.denoiser_device(config.oidn_device, mine.device)
     prior = oidn_prior.camera_prior(
         inputs.obs_map[start:stop], width, height, inputs.obs_radiance, mine,
-        inputs.obs_pixel[mine], inputs.aligned[mine],
+        inputs.obs_pixel[mine], inputs.aligned[mine], denoiser,
     )  # fmt: skip
     point = inputs.obs_point[mine]
     obj = inputs.object_id[point].long()

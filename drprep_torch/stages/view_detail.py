@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import importlib.util
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import torch
@@ -40,6 +40,7 @@ from ..errors import is_count, is_real, require
 from ..points import DRPoints
 from ..points_info import TEXTURED, VIEW_DEPENDENT, SurfaceRecord
 from ..scene import AreaLight, Light, Scene
+from . import oidn_prior
 from .image_filters import effective_pixels, epanechnikov_window
 from .neighbourhoods import SharedTables
 from .noise_curve import sampled_share
@@ -124,6 +125,9 @@ class ViewDetailConfig:
             it, :func:`.surface_kinds.surface_kinds`): the prior removes more of that noise
             than non-local means alone, so a finer texture is worth the per-view filter (the
             tiles' fine checkerboard, at 0.61-0.88 of the bar on seven draws).
+        oidn_device: where Open Image Denoise runs: ``"auto"`` (a CUDA GPU where torch and
+            Open Image Denoise both have one, even with the capture on the CPU; else the
+            CPU), ``"cpu"`` or ``"cuda"`` (:func:`.oidn_prior.denoiser_device`).
         noise_bins: bins of direct irradiance the noise is measured in, per object.
         share_bins: bins of the share of that irradiance from area lights (sampled, where a
             point or directional light's is exact) it is measured in, per object.
@@ -151,6 +155,7 @@ class ViewDetailConfig:
     oidn_wide_interval: float = 4.0
     oidn_sidedness: float = 2.7
     oidn_texture_effect: float = 0.5
+    oidn_device: str = "auto"
     noise_bins: int = 8
     share_bins: int = 4
 
@@ -165,9 +170,14 @@ class ViewDetailConfig:
         for name in ("guide_ridge", "oidn_weight"):
             value = getattr(self, name)
             require(is_real(value) and value >= 0, name, ">= 0", value)
+        devices = ", ".join(oidn_prior.DEVICES)
+        known = self.oidn_device in oidn_prior.DEVICES
+        require(known, "oidn_device", f"one of {devices}", self.oidn_device)
         if self.oidn_weight > 0:  # before any image is read, not at the first textured camera
             found = importlib.util.find_spec("pyoidn") is not None
             require(found, "oidn_weight", "0 without pyoidn (the 'oidn' extra)", self.oidn_weight)
+            # "cuda" where there is none is refused here too, not at the first camera.
+            oidn_prior.denoiser_device(self.oidn_device, torch.device("cpu"))
         counts = ("gate_samples", "max_views", "noise_bins", "share_bins", "lobe_bins")
         for name in (*counts, "light_samples"):
             value = getattr(self, name)
@@ -202,6 +212,9 @@ def view_detail(
         and ``info.surfaces``: per object its kind and the two z-scores.
     """
     config = config or ViewDetailConfig()
+    if config.oidn_weight > 0:  # chosen once here, so every camera's task runs it alike
+        denoiser = oidn_prior.denoiser_device(config.oidn_device, points.device)
+        config = replace(config, oidn_device=denoiser.type)
     neighbour_tables = (tables or SharedTables())(points)
     donors = fit_donors(points)
     share = _area_share(points, lights)
@@ -246,6 +259,8 @@ def view_detail(
     }
     # The report says whether the textured targets had Open Image Denoise's prior.
     settings = {**points.info.config, "oidn_weight": config.oidn_weight}
+    if config.oidn_weight > 0:
+        settings["oidn_device"] = config.oidn_device
     info = points.info.replace(surfaces=surfaces, config=settings)
     return points.replace(obs_denoised=out, obs_highlight=points.obs_highlight, info=info)
 
