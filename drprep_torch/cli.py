@@ -251,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("auto", "cpu", "cuda"),
         default="auto",
         help="where --oidn-prior runs Open Image Denoise: auto (a CUDA GPU where there is "
-        "one, even with the capture on the CPU, else the CPU), cpu or cuda",
+        "one, even with the capture on the CPU, else the CPU; each worker's own on a "
+        "cluster), cpu or cuda",
     )
     pre.add_argument(
         "--keep-views",

@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
+import drprep_torch
 from drprep_torch import dask_engine, engine
 from drprep_torch.engine import InProcess, map_ranges, running, split
 from drprep_torch.pipeline import PreprocessConfig
@@ -242,6 +244,32 @@ def test_a_spilling_run_on_a_two_worker_cluster_writes_the_single_process_files(
     assert store.trims > 0 and small_shards
     _assert_same_files(tmp_path / "out", single_process)
     assert list((tmp_path / "spill").iterdir()) == []  # the shared files went with their stage
+
+
+@pytest.mark.slow
+@pytest.mark.distributed
+def test_on_a_cluster_each_worker_chooses_where_open_image_denoise_runs(
+    textured_points_with_oidn_prior, monkeypatch
+):
+    """This process sees a CUDA GPU, as a user's desktop may; the workers, started afresh on
+    this CPU-only machine, see none and run the prior on their CPUs: the values of a run in
+    one process on the CPU, and the report says each worker chose."""
+    pytest.importorskip("distributed")
+    pytest.importorskip("pyoidn")
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device: the workers would see it too")
+    from drprep_torch.stages import oidn_prior
+    from drprep_torch.stages.view_detail import OIDN_PRIOR_WEIGHT, ViewDetailConfig
+
+    monkeypatch.setattr(oidn_prior, "_cuda_denoiser", lambda: True)
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 0)
+    detail = ViewDetailConfig(oidn_weight=OIDN_PRIOR_WEIGHT)
+    assert oidn_prior.denoiser_device(detail.oidn_device, torch.device("cpu")).type == "cuda"
+    config = PreprocessConfig(view_detail=detail, workers=2)
+    points = drprep_torch.preprocess(drprep_torch.load_scene(TEXTURED), config, progress=False)
+    assert points.info.config["oidn_device"] == "auto"
+    assert textured_points_with_oidn_prior.info.config["oidn_device"] == "cpu"
+    assert torch.equal(points.obs_denoised, textured_points_with_oidn_prior.obs_denoised)
 
 
 def _mapped_sum(shard, tables, scale):

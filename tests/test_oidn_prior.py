@@ -117,6 +117,10 @@ def test_auto_takes_a_cuda_gpu_only_where_torch_and_open_image_denoise_both_have
     assert denoiser_device("auto", cpu) == torch.device("cuda", 0)
     assert denoiser_device("cuda", cpu) == torch.device("cuda", 0)
     assert denoiser_device("cpu", cpu) == cpu  # asked for: kept, GPU or not
+    # Decided once for this process's tasks; a cluster's workers each decide for "auto".
+    assert oidn_prior.task_device("auto", cpu, remote=False) == "cuda"
+    assert oidn_prior.task_device("auto", cpu, remote=True) == "auto"
+    assert oidn_prior.task_device("cpu", cpu, remote=True) == "cpu"
     on_gpu = torch.device("cuda", 1)
     assert denoiser_device("auto", on_gpu) == on_gpu  # the capture's own GPU first
     assert denoiser_device("cpu", on_gpu) == cpu

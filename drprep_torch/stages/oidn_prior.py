@@ -33,8 +33,9 @@ interval would hand that noise back.
 
 Where it runs is its own choice (:func:`denoiser_device`): on a machine with a CUDA GPU the
 image is handed to Open Image Denoise's CUDA device even when the capture's tables stay on
-the CPU. On two CPU cores it costs about half a second an 800^2 camera, more than the rest
-of the texture filter; a GPU takes that off the CPU.
+the CPU, and on a cluster each worker looks for its own (:func:`task_device`). On two CPU
+cores it costs about half a second an 800^2 camera, more than the rest of the texture
+filter; a GPU takes that off the CPU.
 """
 
 from __future__ import annotations
@@ -109,6 +110,16 @@ def denoiser_device(requested: str, data: torch.device) -> torch.device:
             "device, got 'cuda'"
         )
     return torch.device("cpu")
+
+
+def task_device(requested: str, data: torch.device, remote: bool) -> str:
+    """What a camera's task is told to run Open Image Denoise on, for data on ``data``:
+    decided once, here (:func:`denoiser_device`), so every camera's runs alike; but
+    ``"auto"`` for tasks ``remote`` on other processes, whose machines need not have this
+    one's GPU: each worker decides for itself."""
+    if remote and requested == "auto":
+        return requested
+    return denoiser_device(requested, data).type
 
 
 def _cuda_denoiser() -> bool:

@@ -36,6 +36,7 @@ import torch
 
 from .. import spill
 from ..colour import luminance
+from ..engine import active_engine
 from ..errors import is_count, is_real, require
 from ..points import DRPoints
 from ..points_info import TEXTURED, VIEW_DEPENDENT, SurfaceRecord
@@ -127,7 +128,8 @@ class ViewDetailConfig:
             tiles' fine checkerboard, at 0.61-0.88 of the bar on seven draws).
         oidn_device: where Open Image Denoise runs: ``"auto"`` (a CUDA GPU where torch and
             Open Image Denoise both have one, even with the capture on the CPU; else the
-            CPU), ``"cpu"`` or ``"cuda"`` (:func:`.oidn_prior.denoiser_device`).
+            CPU; on a cluster, each worker's own), ``"cpu"`` or ``"cuda"``
+            (:func:`.oidn_prior.task_device`).
         noise_bins: bins of direct irradiance the noise is measured in, per object.
         share_bins: bins of the share of that irradiance from area lights (sampled, where a
             point or directional light's is exact) it is measured in, per object.
@@ -212,9 +214,10 @@ def view_detail(
         and ``info.surfaces``: per object its kind and the two z-scores.
     """
     config = config or ViewDetailConfig()
-    if config.oidn_weight > 0:  # chosen once here, so every camera's task runs it alike
-        denoiser = oidn_prior.denoiser_device(config.oidn_device, points.device)
-        config = replace(config, oidn_device=denoiser.type)
+    if config.oidn_weight > 0:
+        remote = points.device.type == "cpu" and active_engine().remote
+        device = oidn_prior.task_device(config.oidn_device, points.device, remote)
+        config = replace(config, oidn_device=device)
     neighbour_tables = (tables or SharedTables())(points)
     donors = fit_donors(points)
     share = _area_share(points, lights)
