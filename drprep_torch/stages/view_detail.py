@@ -215,6 +215,7 @@ def view_detail(
     """
     config = config or ViewDetailConfig()
     if config.oidn_weight > 0:
+        # The cameras go to the engine's workers only for a capture on the CPU (per_camera).
         remote = points.device.type == "cpu" and active_engine().remote
         device = oidn_prior.task_device(config.oidn_device, points.device, remote)
         config = replace(config, oidn_device=device)
