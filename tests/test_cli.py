@@ -419,6 +419,19 @@ def test_oidn_prior_asks_the_texture_filter_for_open_image_denoise_s_prior():
     assert on_cpu.view_detail.oidn_device == "cpu"
 
 
+def test_oidn_device_takes_each_of_the_prior_s_devices_and_refuses_another_name(capsys):
+    """The parser spells them out, so that ``--help`` needs no torch; they are the stage's."""
+    from drprep_torch.cli import build_parser
+    from drprep_torch.stages.oidn_prior import DEVICES
+
+    parser = build_parser()
+    argv = ["preprocess", "scene.yaml", "--out", "out", "--oidn-device"]
+    assert [parser.parse_args([*argv, device]).oidn_device for device in DEVICES] == list(DEVICES)
+    with pytest.raises(SystemExit) as exited:
+        parser.parse_args([*argv, "gpu"])
+    assert exited.value.code == 2 and "invalid choice: 'gpu'" in capsys.readouterr().err
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA device")
 def test_oidn_device_cuda_where_there_is_none_exits_2_in_one_line_before_anything_is_written(
     scene_path, tmp_path, capsys
