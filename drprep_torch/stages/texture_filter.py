@@ -155,6 +155,8 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
     inputs = as_tensors(inputs)
     out = []
     margin = config.search // 2 + config.patch // 2
+    if config.oidn_weight > 0:  # once a task: on a cluster's worker, "auto" is its own choice
+        denoiser = oidn_prior.denoiser_device(config.oidn_device, inputs.obs_radiance.device)
     for c in range(*block):
         index = held_by(inputs.obs_map, inputs.cam_offset, c)
         mine = index[inputs.on_target[index]]
@@ -164,20 +166,22 @@ def texture_cameras(block: tuple[int, int], inputs: TextureInputs, config) -> li
         mean, weight = _two_passes(values, var, mask, groups, config)
         filtered = camera_values(inputs, mine, row, col, mean, weight, config.own_interval)
         if config.oidn_weight > 0:  # off by default: it costs about twice non-local means
-            filtered = _with_image_prior(inputs, c, mine, filtered, weight[row, col], config)
+            filtered = _with_image_prior(
+                inputs, c, mine, filtered, weight[row, col], config, denoiser
+            )
         out.append((mine, filtered))
     return out
 
 
-def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, config):
+def _with_image_prior(inputs: TextureInputs, c: int, mine, filtered, weight, config, denoiser):
     """Non-local means' ``filtered: (k, 3)`` blended with Open Image Denoise's value on the
     aligned estimates, kept within :func:`.oidn_prior.intervals` noise deviations of the own
     pixel: ``config.oidn_interval``, or ``config.oidn_wide_interval`` in a group (an object in
     this camera, or its silhouette) where the prior moves its far pixels both ways.
-    ``weight: (k,)`` non-local means' total weight at each target."""
+    ``weight: (k,)`` non-local means' total weight at each target; ``denoiser`` the device
+    Open Image Denoise runs on."""
     width, height = inputs.image_sizes[c].tolist()
     start, stop = int(inputs.cam_offset[c]), int(inputs.cam_offset[c + 1])
-    denoiser = oidn_prior.denoiser_device(config.oidn_device, mine.device)
     prior = oidn_prior.camera_prior(
         inputs.obs_map[start:stop], width, height, inputs.obs_radiance, mine,
         inputs.obs_pixel[mine], inputs.aligned[mine], denoiser,
